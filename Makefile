@@ -1,0 +1,58 @@
+# firebim — the two commands a newcomer needs: `make demo` and `make test`.
+SHELL := /bin/bash
+PY ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.firebim-setup
+GEN := build/gen
+PROTOS := $(wildcard proto/firebim/v1/*.proto)
+PROTO_STAMP := $(GEN)/.stamp
+
+.PHONY: setup proto test test-all demo bench eval lint model clean help
+
+help:
+	@echo "make demo   - set up if needed, synthesise the demo scene, run it through the local stack, print results"
+	@echo "make test   - set up if needed, run the test suite (under 15 min)"
+	@echo "make bench  - stage benchmarks (ratios against baselines measured in the same run)"
+	@echo "make eval   - case-one and case-two against the paper's Tables 5 and 6"
+	@echo "make lint   - proto lint and byte-compile"
+	@echo "make proto  - regenerate protobuf code into $(GEN)"
+	@echo "make model  - retrain the bundled segmentation model (optional deps, long)"
+
+setup: $(STAMP) $(PROTO_STAMP)
+
+$(STAMP): requirements.txt pyproject.toml tools/setup.sh
+	bash tools/setup.sh
+	touch $@
+
+proto: $(PROTO_STAMP)
+
+$(PROTO_STAMP): $(PROTOS) tools/gen_proto.py $(STAMP)
+	$(BIN)/python tools/gen_proto.py
+	touch $@
+
+test: setup
+	$(BIN)/python -m pytest -q -m "not slow" tests
+
+test-all: setup
+	$(BIN)/python -m pytest -q tests
+
+demo: setup
+	$(BIN)/firebim demo
+
+bench: setup
+	$(BIN)/python tools/bench.py
+
+eval: setup
+	$(BIN)/firebim eval
+
+lint: setup
+	$(BIN)/python tools/gen_proto.py --lint
+	$(BIN)/python -m compileall -q services tools tests
+
+model: setup
+	bash tools/train/setup.sh
+	.venv-train/bin/python tools/train/train.py
+
+clean:
+	rm -rf build .pytest_cache

@@ -1,0 +1,1 @@
+"""The coordinator: durable work queue, blob store and survey orchestration."""

@@ -1,0 +1,283 @@
+"""Survey orchestration: which tasks follow from a finished one (the pipeline DAG).
+
+    ingest ─┬─> split (per frame) ─> segment (per face) ─> merge (per frame) ─┐
+            └─> reconstruct (per survey) ──────────────────────────────────────┴─> project ─> cluster ─> bim-writer
+
+`follow_up` runs inside the queue's transaction that records a result, so a
+crash can never record a result without its follow-up tasks, or the reverse.
+Task ids are deterministic (`<stage>:<survey>[:<frame>[:<face>]]`), so
+replaying a step enqueues nothing new: duplicates are harmless.
+"""
+from __future__ import annotations
+
+import logging
+import re
+import time
+
+from firebim.v1 import common_pb2, stages_pb2, survey_pb2
+
+from services.runtime.queue import DONE, FAILED, NewTask, TaskQueue, TaskRecord
+from services.runtime.store import LocalBlobStore
+
+log = logging.getLogger(__name__)
+
+SURVEY_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
+PIPELINE_STAGES = ("ingest", "split", "segment", "merge", "reconstruct", "project", "cluster", "bim-writer")
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS surveys (
+  survey_id TEXT PRIMARY KEY,
+  request BLOB NOT NULL,
+  state INTEGER NOT NULL,
+  submitted REAL NOT NULL,
+  finished REAL,
+  failure BLOB,
+  outcome BLOB,
+  notes TEXT NOT NULL DEFAULT ''
+);
+CREATE TABLE IF NOT EXISTS expectations (
+  survey_id TEXT NOT NULL, name TEXT NOT NULL, n INTEGER NOT NULL,
+  PRIMARY KEY (survey_id, name)
+);
+"""
+
+DEFAULT_SPLIT = dict(nb_splits=6, pitches_deg=[0.0, 30.0, -30.0], face_res_px=640, fov_deg=90.0)
+
+
+def _task(stage: str, survey_id: str, msg, *parts) -> NewTask:
+    tid = ":".join([stage, survey_id, *[str(p) for p in parts]])
+    return NewTask(tid, survey_id, stage, msg.SerializeToString(), msg.DESCRIPTOR.full_name)
+
+
+def _parse(cls, data: bytes):
+    m = cls()
+    m.ParseFromString(data)
+    return m
+
+
+class Pipeline:
+    def __init__(self, queue: TaskQueue, store: LocalBlobStore, params: dict | None = None):
+        self.q = queue
+        self.db = queue.db
+        self.store = store
+        self.params = params or {}
+        queue.db.executescript(_SCHEMA)
+
+    # --- submission and status ---------------------------------------------
+    def submit(self, req: survey_pb2.SurveyRequest) -> survey_pb2.SubmitReply:
+        def refuse(msg: str, name: str = ""):
+            return survey_pb2.SubmitReply(accepted=False, error=common_pb2.Error(
+                code=common_pb2.ERROR_CODE_INVALID_INPUT, message=msg, input_name=name or req.survey_id))
+
+        if not SURVEY_ID.match(req.survey_id):
+            return refuse(f"survey id {req.survey_id!r} must match {SURVEY_ID.pattern}")
+        if not req.images and not req.video.sha256:
+            return refuse("survey has neither frames nor a video")
+        for ref in [*req.images, req.video, req.ifc]:
+            if ref.sha256 and not self.store.has(ref.sha256):
+                return refuse(f"artefact {ref.name or ref.sha256} was not uploaded to the store", ref.name)
+        opts = req.options
+        ingest = stages_pb2.IngestInput(survey_id=req.survey_id, images=req.images, video=req.video,
+                                        sample_fps=opts.sample_fps or 3.0,
+                                        min_sharpness=float(self.params.get("min_sharpness", 0.0)),
+                                        min_difference=float(self.params.get("min_difference", 0.0)))
+        with self.q._tx():
+            cur = self.db.execute("INSERT OR IGNORE INTO surveys(survey_id, request, state, submitted)"
+                                  " VALUES(?,?,?,?)", (req.survey_id, req.SerializeToString(),
+                                                       survey_pb2.SURVEY_STATE_QUEUED, time.time()))
+            if cur.rowcount:
+                self.q._insert([_task("ingest", req.survey_id, ingest)])
+                log.info("survey %s accepted (%d frames%s)", req.survey_id, len(req.images),
+                         ", video" if req.video.sha256 else "")
+        return survey_pb2.SubmitReply(accepted=True)
+
+    def _request(self, survey_id: str) -> survey_pb2.SurveyRequest:
+        row = self.db.execute("SELECT request FROM surveys WHERE survey_id=?", (survey_id,)).fetchone()
+        return _parse(survey_pb2.SurveyRequest, row[0])
+
+    def status(self, survey_id: str = "") -> survey_pb2.StatusReply:
+        with self.q._lock:
+            q = "SELECT survey_id, state, failure, outcome, notes FROM surveys"
+            rows = self.db.execute(q + (" WHERE survey_id=?" if survey_id else " ORDER BY submitted"),
+                                   (survey_id,) if survey_id else ()).fetchall()
+            reply = survey_pb2.StatusReply()
+            for sid, state, failure, outcome, notes in rows:
+                st = reply.surveys.add(survey_id=sid, state=state)
+                if failure:
+                    st.failure.ParseFromString(failure)
+                if outcome:
+                    st.outcome.ParseFromString(outcome)
+                st.notes.extend([n for n in notes.split("\n") if n])
+                stats = {r[0]: r[1:] for r in self.db.execute(
+                    "SELECT stage, COUNT(*), SUM(state='done'), SUM(state='failed'), COALESCE(SUM(duration_seconds),0)"
+                    " FROM tasks WHERE survey_id=? GROUP BY stage", (sid,)).fetchall()}
+                for stage in PIPELINE_STAGES:
+                    n, done, failed, busy = stats.get(stage, (0, 0, 0, 0.0))
+                    st.stages.add(stage=stage, tasks_total=n, tasks_done=done or 0,
+                                  tasks_failed=failed or 0, busy_seconds=busy or 0.0)
+        return reply
+
+    def survey_counts(self) -> dict[str, int]:
+        with self.q._lock:
+            rows = self.db.execute("SELECT state, COUNT(*) FROM surveys GROUP BY state").fetchall()
+        out = {survey_pb2.SurveyState.Name(s).removeprefix("SURVEY_STATE_").lower(): 0
+               for s in survey_pb2.SurveyState.values() if s}
+        for s, n in rows:
+            out[survey_pb2.SurveyState.Name(s).removeprefix("SURVEY_STATE_").lower()] = n
+        return out
+
+    # --- state changes (called inside the queue transaction) -----------------
+    def _set_state(self, survey_id: str, state: int) -> None:
+        self.db.execute("UPDATE surveys SET state=? WHERE survey_id=? AND state NOT IN (?,?)",
+                        (state, survey_id, survey_pb2.SURVEY_STATE_SUCCEEDED, survey_pb2.SURVEY_STATE_FAILED))
+
+    def _note(self, survey_id: str, note: str) -> None:
+        self.db.execute("UPDATE surveys SET notes = notes || ? WHERE survey_id=?", (note + "\n", survey_id))
+
+    def _fail(self, survey_id: str, error: common_pb2.Error) -> None:
+        self.db.execute("UPDATE surveys SET state=?, failure=?, finished=? WHERE survey_id=? AND state<>?",
+                        (survey_pb2.SURVEY_STATE_FAILED, error.SerializeToString(), time.time(), survey_id,
+                         survey_pb2.SURVEY_STATE_FAILED))
+        # Drop the survey's queued work: nothing downstream can use it any more.
+        self.db.execute("UPDATE tasks SET state='failed', error='survey failed' WHERE survey_id=? AND state='queued'",
+                        (survey_id,))
+        log.error("survey %s failed: %s (%s)", survey_id, error.message, error.input_name)
+
+    def on_failed(self, rec: TaskRecord, error: common_pb2.Error) -> None:
+        if self.db.execute("SELECT 1 FROM surveys WHERE survey_id=?", (rec.survey_id,)).fetchone() is None:
+            return
+        with self.q._tx():
+            err = common_pb2.Error()
+            err.CopyFrom(error)
+            err.message = f"stage {rec.stage} failed on {rec.task_id}: {error.message}"
+            self._fail(rec.survey_id, err)
+
+    def check_deadlines(self) -> None:
+        now = time.time_ns()
+        with self.q._tx():
+            rows = self.db.execute("SELECT task_id, survey_id, stage FROM tasks WHERE state IN ('queued','leased')"
+                                   " AND deadline_unix_nano > 0 AND deadline_unix_nano < ?", (now,)).fetchall()
+            for task_id, survey_id, stage in rows:
+                self.db.execute("UPDATE tasks SET state='failed', error='deadline exceeded' WHERE task_id=?",
+                                (task_id,))
+                if self.db.execute("SELECT 1 FROM surveys WHERE survey_id=?", (survey_id,)).fetchone():
+                    self._fail(survey_id, common_pb2.Error(code=common_pb2.ERROR_CODE_DEADLINE_EXCEEDED,
+                                                           message=f"{stage} task passed its deadline",
+                                                           input_name=task_id))
+
+    def _expect(self, survey_id: str, name: str, n: int) -> None:
+        self.db.execute("INSERT OR REPLACE INTO expectations VALUES(?,?,?)", (survey_id, name, n))
+
+    def _expected(self, survey_id: str, name: str) -> int | None:
+        row = self.db.execute("SELECT n FROM expectations WHERE survey_id=? AND name=?", (survey_id, name)).fetchone()
+        return row[0] if row else None
+
+    def _done(self, survey_id: str, stage: str, prefix: str | None = None) -> list[TaskRecord]:
+        q = ("SELECT task_id, survey_id, stage, state, attempt, worker_id, result, result_type, error,"
+             " duration_seconds, payload, payload_type FROM tasks WHERE survey_id=? AND stage=? AND state=?")
+        args: tuple = (survey_id, stage, DONE)
+        if prefix:
+            q += " AND task_id LIKE ?"
+            args += (prefix + "%",)
+        return [TaskRecord(*r) for r in self.db.execute(q + " ORDER BY seq", args).fetchall()]
+
+    def follow_up(self, rec: TaskRecord) -> list[NewTask]:
+        """Tasks that follow from a finished task (inside the ack transaction)."""
+        sid = rec.survey_id
+        row = self.db.execute("SELECT state FROM surveys WHERE survey_id=?", (sid,)).fetchone()
+        if row is None or row[0] == survey_pb2.SURVEY_STATE_FAILED:
+            return []  # raw queue task (tests, operators) or a survey that already failed
+        handler = getattr(self, "_after_" + rec.stage.replace("-", "_"), None)
+        return handler(rec) if handler else []
+
+    def _after_ingest(self, rec: TaskRecord) -> list[NewTask]:
+        sid = rec.survey_id
+        out = _parse(stages_pb2.IngestOutput, rec.result)
+        for s in out.skipped:
+            self._note(sid, f"skipped {s.name}: {s.reason}")
+        for w in out.warnings:
+            self._note(sid, f"warning: {w}")
+        if len(out.frames) < 2:
+            self._fail(sid, common_pb2.Error(code=common_pb2.ERROR_CODE_STAGE_FAILED,
+                                             message=f"only {len(out.frames)} usable frame(s); at least 2 needed",
+                                             input_name=sid))
+            return []
+        self._set_state(sid, survey_pb2.SURVEY_STATE_RUNNING)
+        req = self._request(sid)
+        split = dict(DEFAULT_SPLIT)
+        split.update({k: v for k, v in self.params.get("split", {}).items() if k in split})
+        if req.options.face_res_px:
+            split["face_res_px"] = req.options.face_res_px
+        params = stages_pb2.SplitParams(**split)
+        self._expect(sid, "frames", len(out.frames))
+        tasks = [_task("split", sid, stages_pb2.SplitInput(survey_id=sid, frame=f, params=params), f.index)
+                 for f in out.frames]
+        tasks.append(_task("reconstruct", sid, stages_pb2.ReconstructInput(
+            survey_id=sid, frames=out.frames, camera_height_m=req.options.camera_height_m or 1.6)))
+        return tasks
+
+    def _after_split(self, rec: TaskRecord) -> list[NewTask]:
+        sid = rec.survey_id
+        inp = _parse(stages_pb2.SplitInput, rec.payload)
+        out = _parse(stages_pb2.SplitOutput, rec.result)
+        self._expect(sid, f"faces:{inp.frame.index}", len(out.faces))
+        return [_task("segment", sid, stages_pb2.SegmentInput(survey_id=sid, face=face),
+                      inp.frame.index, face.face_index) for face in out.faces]
+
+    def _after_segment(self, rec: TaskRecord) -> list[NewTask]:
+        sid = rec.survey_id
+        frame_index = rec.task_id.split(":")[2]
+        expected = self._expected(sid, f"faces:{frame_index}")
+        done = self._done(sid, "segment", f"segment:{sid}:{frame_index}:")
+        if expected is None or len(done) < expected:
+            return []
+        split_rec = self.q._get_locked(f"split:{sid}:{frame_index}")
+        split_in = _parse(stages_pb2.SplitInput, split_rec.payload)
+        maps = sorted((_parse(stages_pb2.FaceLabelMap, r.result) for r in done), key=lambda m: m.face_index)
+        return [_task("merge", sid, stages_pb2.MergeInput(survey_id=sid, frame=split_in.frame,
+                                                          params=split_in.params, face_label_maps=maps),
+                      frame_index)]
+
+    def _localise_input(self, sid: str) -> stages_pb2.LocaliseInput | None:
+        frames = self._expected(sid, "frames")
+        merges = self._done(sid, "merge")
+        recon = self.q._get_locked(f"reconstruct:{sid}")
+        if frames is None or len(merges) < frames or recon is None or recon.state != DONE:
+            return None
+        masks = [self.store.put(r.result, "application/x-protobuf", r.task_id) for r in merges]
+        return stages_pb2.LocaliseInput(survey_id=sid, reconstruction=_parse(stages_pb2.Reconstruction, recon.result),
+                                        masks=masks)
+
+    def _after_merge(self, rec: TaskRecord) -> list[NewTask]:
+        inp = self._localise_input(rec.survey_id)
+        return [_task("project", rec.survey_id, inp)] if inp else []
+
+    _after_reconstruct = _after_merge
+
+    def _after_project(self, rec: TaskRecord) -> list[NewTask]:
+        sid = rec.survey_id
+        inp = _parse(stages_pb2.LocaliseInput, rec.payload)
+        inp.reconstruction.CopyFrom(_parse(stages_pb2.Reconstruction, rec.result))
+        return [_task("cluster", sid, inp)]
+
+    def _after_cluster(self, rec: TaskRecord) -> list[NewTask]:
+        sid = rec.survey_id
+        req = self._request(sid)
+        inv = _parse(stages_pb2.AssetInventory, rec.result)
+        loc = _parse(stages_pb2.LocaliseInput, rec.payload)
+        return [_task("bim-writer", sid, stages_pb2.BimInput(
+            survey_id=sid, ifc=req.ifc, inventory=inv, poses=loc.reconstruction.poses,
+            control_frames_csv=req.options.control_frames_csv,
+            camera_height_m=req.options.camera_height_m or 1.6))]
+
+    def _after_bim_writer(self, rec: TaskRecord) -> list[NewTask]:
+        sid = rec.survey_id
+        res = _parse(stages_pb2.BimResult, rec.result)
+        submitted = self.db.execute("SELECT submitted FROM surveys WHERE survey_id=?", (sid,)).fetchone()[0]
+        outcome = survey_pb2.SurveyOutcome(enriched_ifc=res.enriched_ifc, inventory_json=res.inventory_json,
+                                           report_html=res.report_html, assets=res.assets_written,
+                                           wall_seconds=time.time() - submitted)
+        self.db.execute("UPDATE surveys SET state=?, outcome=?, finished=? WHERE survey_id=?",
+                        (survey_pb2.SURVEY_STATE_SUCCEEDED, outcome.SerializeToString(), time.time(), sid))
+        log.info("survey %s succeeded: %d assets", sid, res.assets_written)
+        return []

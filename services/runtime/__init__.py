@@ -1,0 +1,1 @@
+"""Shared runtime of every firebim service: config, bus, queue, store, metrics, logs."""

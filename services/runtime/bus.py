@@ -1,0 +1,196 @@
+"""Zenoh session and typed endpoints: the only module that touches Zenoh.
+
+Facts this design rests on (DESIGN §4, measured with eclipse-zenoh 1.10.2):
+callbacks run on one 256-slot thread, so every queryable here is read from a
+FIFO channel by a thread of our own, never in a callback; `put` defaults to
+congestion control DROP, so data goes with BLOCK; a message over the transport's
+`max_message_size` is dropped silently, so every endpoint checks the payload
+size itself and rejects it with an error the sender sees.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from typing import Callable
+
+import zenoh
+from google.protobuf.message import DecodeError, Message
+
+from .config import BusConfig
+from .metrics import ServiceMetrics
+
+log = logging.getLogger(__name__)
+
+
+class BusError(RuntimeError):
+    """A request over the bus failed."""
+
+
+class BusTimeout(BusError):
+    """No reply arrived in time (service down or overloaded)."""
+
+
+class RemoteError(BusError):
+    """The remote side answered with an error."""
+
+
+class RejectedMessage(ValueError):
+    """A received message was rejected (malformed or too large)."""
+
+    def __init__(self, reason: str, message: str):
+        super().__init__(message)
+        self.reason = reason
+
+
+def session_config(cfg: BusConfig) -> zenoh.Config:
+    """Zenoh config from ours: explicit endpoints, multicast scouting off."""
+    conf = {
+        "mode": cfg.mode,
+        "connect": {"endpoints": list(cfg.connect)},
+        "listen": {"endpoints": list(cfg.listen)},
+        "scouting": {"multicast": {"enabled": False}, "gossip": {"enabled": True}},
+        "transport": {"link": {"tx": {"batch_size": 65535}}},
+    }
+    if cfg.mode == "client":
+        conf["connect"]["timeout_ms"] = -1
+    return zenoh.Config.from_json5(json.dumps(conf))
+
+
+def open_session(cfg: BusConfig) -> zenoh.Session:
+    """Open a Zenoh session; always close it (a process with an open session never exits)."""
+    return zenoh.open(session_config(cfg))
+
+
+def decode(msg_type: type[Message], payload: bytes, max_bytes: int, what: str) -> Message:
+    """Parse `payload` as `msg_type`, refusing oversized or malformed input."""
+    if len(payload) > max_bytes:
+        raise RejectedMessage("too_large", f"{what}: payload of {len(payload)} bytes exceeds "
+                                           f"max_payload_bytes={max_bytes}")
+    msg = msg_type()
+    try:
+        msg.ParseFromString(payload)
+    except DecodeError as exc:
+        raise RejectedMessage("malformed", f"{what}: not a valid {msg_type.DESCRIPTOR.full_name}: {exc}") from None
+    return msg
+
+
+class Client:
+    """Typed request/reply client for one key expression."""
+
+    def __init__(self, session: zenoh.Session, key: str, reply_type: type[Message],
+                 timeout_s: float = 10.0):
+        self.session = session
+        self.key = key
+        self.reply_type = reply_type
+        self.timeout_s = timeout_s
+
+    def call_raw(self, payload: bytes, timeout_s: float | None = None) -> bytes:
+        replies = self.session.get(self.key, payload=payload,
+                                   timeout=timeout_s or self.timeout_s,
+                                   congestion_control=zenoh.CongestionControl.BLOCK,
+                                   consolidation=zenoh.ConsolidationMode.NONE)
+        # Consolidation NONE: the default (LATEST) holds every reply back until the
+        # query is finalised, which turns each call into a full timeout.
+        for reply in replies:
+            if reply.ok is not None:
+                return reply.ok.payload.to_bytes()
+            raise RemoteError(f"{self.key}: {reply.err.payload.to_bytes().decode(errors='replace')}")
+        raise BusTimeout(f"{self.key}: no reply within {timeout_s or self.timeout_s:.1f}s")
+
+    def call(self, request: Message | bytes, timeout_s: float | None = None) -> Message:
+        payload = request if isinstance(request, bytes) else request.SerializeToString()
+        data = self.call_raw(payload, timeout_s)
+        reply = self.reply_type()
+        reply.ParseFromString(data)
+        return reply
+
+
+class Server:
+    """A queryable read from a FIFO channel by its own thread.
+
+    `handler(key, request) -> reply message | bytes`. Malformed or oversized
+    requests are answered with an error, logged and counted; the server keeps
+    serving.
+    """
+
+    def __init__(self, session: zenoh.Session, key: str, request_type: type[Message] | None,
+                 handler: Callable, metrics: ServiceMetrics, max_bytes: int,
+                 name: str = ""):
+        self.key = key
+        self.request_type = request_type
+        self.handler = handler
+        self.metrics = metrics
+        self.max_bytes = max_bytes
+        self.name = name or key
+        self.queryable = session.declare_queryable(key, zenoh.handlers.FifoChannel(1024), complete=True)
+        self.thread = threading.Thread(target=self._run, name=f"srv:{self.name}", daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        while True:
+            try:
+                query = self.queryable.recv()
+            except zenoh.ZError:
+                return
+            except Exception:  # channel closed on undeclare
+                return
+            try:
+                self._answer(query)
+            finally:
+                # Finalise the query now: the caller's get() ends only when the Query is dropped.
+                query.drop()
+
+    def _answer(self, query) -> None:
+        key = str(query.key_expr)
+        payload = query.payload.to_bytes() if query.payload is not None else b""
+        self.metrics.payload_bytes.inc(len(payload))
+        try:
+            if self.request_type is None:
+                if len(payload) > self.max_bytes:
+                    raise RejectedMessage("too_large", f"{key}: payload of {len(payload)} bytes exceeds "
+                                                       f"max_payload_bytes={self.max_bytes}")
+                request = payload
+            else:
+                request = decode(self.request_type, payload, self.max_bytes, key)
+        except RejectedMessage as exc:
+            self.metrics.rejected.labels(exc.reason).inc()
+            log.error("rejected message on %s: %s", key, exc)
+            query.reply_err(str(exc).encode())
+            return
+        try:
+            reply = self.handler(key, request)
+        except Exception as exc:  # answer the caller with the reason, keep serving
+            log.exception("handler for %s failed", key)
+            query.reply_err(f"{type(exc).__name__}: {exc}".encode())
+            return
+        if reply is None:
+            query.reply_err(b"not found")
+            return
+        data = reply if isinstance(reply, bytes) else reply.SerializeToString()
+        query.reply(query.key_expr, data, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def close(self) -> None:
+        # undeclare() while our thread blocks in recv() raises "Already borrowed";
+        # closing the session ends the channel and the thread instead.
+        pass
+
+
+class Publisher:
+    """Typed publisher on one key with congestion control BLOCK (DROP loses data)."""
+
+    def __init__(self, session: zenoh.Session, key: str):
+        self.pub = session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK)
+
+    def put(self, msg: Message) -> None:
+        self.pub.put(msg.SerializeToString())
+
+
+def wait_for(predicate: Callable[[], bool], timeout_s: float, interval_s: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval_s)
+    return predicate()

@@ -1,0 +1,210 @@
+"""Strict service configuration: a YAML file plus environment overrides.
+
+Every key has a typed default in the dataclasses below. Unknown keys are errors
+that name the key path (and the file line), so a typo never silently falls back
+to a default. Environment overrides use ``FIREBIM__SECTION__KEY=value`` (the
+value parsed as YAML, so lists and numbers work), e.g.
+``FIREBIM__BUS__CONNECT='["tcp/10.0.0.5:7447"]'``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import os
+import pathlib
+import typing
+from dataclasses import dataclass, field
+
+import yaml
+
+ENV_PREFIX = "FIREBIM__"
+
+
+class ConfigError(ValueError):
+    """Invalid configuration; the message names the key and the source."""
+
+
+@dataclass
+class BusConfig:
+    # "client" connects to a router (the deployed default); "peer" for in-process tests.
+    mode: str = "client"
+    # Router endpoints to connect to. Explicit: multicast does not cross Docker networks.
+    connect: list[str] = field(default_factory=lambda: ["tcp/127.0.0.1:7447"])
+    # Endpoints to listen on (routers and peers only).
+    listen: list[str] = field(default_factory=list)
+    # Largest payload a service accepts; larger ones are rejected and counted
+    # (Zenoh itself drops over-size messages silently).
+    max_payload_bytes: int = 64 * 1024 * 1024
+    # Seconds a request to another service waits for its reply.
+    request_timeout_s: float = 10.0
+
+
+@dataclass
+class QueueConfig:
+    # SQLite file of the durable queue and survey state (coordinator only).
+    db_path: str = ".firebim/coordinator/queue.sqlite"
+    # Seconds a leased task stays with a worker before it is redelivered.
+    lease_s: float = 10.0
+    # Deliveries before a task is failed as poison.
+    max_attempts: int = 5
+    # Seconds between lease-expiry sweeps.
+    sweep_interval_s: float = 0.5
+    # Seconds after a restart before leases of workers with no liveliness token are reclaimed.
+    liveliness_grace_s: float = 2.0
+
+
+@dataclass
+class WorkerConfig:
+    # Tasks leased per pull (bounded in-flight per worker).
+    max_in_flight: int = 1
+    # Seconds to sleep when a pull returns nothing.
+    idle_poll_s: float = 0.2
+    # Seconds SIGTERM waits for the task in hand before handing it back.
+    shutdown_grace_s: float = 7.0
+    # Seconds a worker keeps retrying an ack before leaving the task to lease expiry.
+    ack_retry_s: float = 60.0
+
+
+@dataclass
+class StoreConfig:
+    # Folder of the content-addressed blob store (coordinator) or cache (workers).
+    root: str = ".firebim/store"
+
+
+@dataclass
+class ServiceConfig:
+    # Service (stage) name; set by the launcher.
+    name: str = ""
+    # Unique worker id; empty = hostname-pid.
+    worker_id: str = ""
+    # Port of the Prometheus /metrics endpoint; 0 disables it.
+    metrics_port: int = 0
+    # Log level name.
+    log_level: str = "INFO"
+    bus: BusConfig = field(default_factory=BusConfig)
+    queue: QueueConfig = field(default_factory=QueueConfig)
+    worker: WorkerConfig = field(default_factory=WorkerConfig)
+    store: StoreConfig = field(default_factory=StoreConfig)
+    # Stage parameters, validated by each stage's own dataclass.
+    stage: dict = field(default_factory=dict)
+
+
+def _line_of(node_map: dict, path: tuple) -> str:
+    line = node_map.get(path)
+    return f" (line {line})" if line else ""
+
+
+def _key_lines(text: str) -> dict:
+    """Map key paths to their 1-based line numbers in a YAML document."""
+    lines: dict = {}
+
+    def walk(node, prefix):
+        if isinstance(node, yaml.MappingNode):
+            for k, v in node.value:
+                path = prefix + (k.value,)
+                lines[path] = k.start_mark.line + 1
+                walk(v, path)
+
+    root = yaml.compose(text)
+    if root is not None:
+        walk(root, ())
+    return lines
+
+
+def _coerce(tp, value, where: str):
+    origin = typing.get_origin(tp)
+    if tp is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if origin is list:
+        if not isinstance(value, list):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        (inner,) = typing.get_args(tp)
+        return [_coerce(inner, v, where) for v in value]
+    if tp is dict or origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a mapping, got {value!r}")
+        return value
+    if tp in (int, float, str, bool) and not isinstance(value, tp):
+        raise ConfigError(f"{where}: expected {tp.__name__}, got {value!r}")
+    if tp is int and isinstance(value, bool):
+        raise ConfigError(f"{where}: expected int, got {value!r}")
+    return value
+
+
+def build(cls, data: dict, source: str = "config", lines: dict | None = None, prefix: tuple = ()):
+    """Build dataclass `cls` from a mapping; unknown keys raise ConfigError."""
+    lines = lines or {}
+    if not isinstance(data, dict):
+        raise ConfigError(f"{source}: {'.'.join(prefix) or 'top level'} must be a mapping")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        k = unknown[0]
+        path = prefix + (k,)
+        raise ConfigError(f"{source}{_line_of(lines, path)}: unknown key {'.'.join(path)!r}; "
+                          f"known keys here: {', '.join(sorted(names))}")
+    kwargs = {}
+    for k, v in data.items():
+        tp = hints[k]
+        path = prefix + (k,)
+        where = f"{source}{_line_of(lines, path)}: {'.'.join(path)}"
+        if dataclasses.is_dataclass(tp):
+            kwargs[k] = build(tp, v, source, lines, path)
+        else:
+            kwargs[k] = _coerce(tp, v, where)
+    return cls(**kwargs)
+
+
+def _merge(base: dict, over: dict) -> dict:
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def env_overrides(environ: typing.Mapping[str, str] | None = None) -> dict:
+    """Nested mapping from FIREBIM__A__B=value variables."""
+    environ = os.environ if environ is None else environ
+    out: dict = {}
+    for key, raw in environ.items():
+        if not key.startswith(ENV_PREFIX):
+            continue
+        parts = [p.lower() for p in key[len(ENV_PREFIX):].split("__") if p]
+        node = out
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        try:
+            node[parts[-1]] = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"environment {key}: not valid YAML: {exc}") from None
+    return out
+
+
+def load(path: str | os.PathLike | None = None, overrides: dict | None = None,
+         environ: typing.Mapping[str, str] | None = None, cls=ServiceConfig):
+    """Load config from an optional YAML file, environment and explicit overrides."""
+    data: dict = {}
+    lines: dict = {}
+    source = "overrides (--set/environment)"
+    if path:
+        p = pathlib.Path(path)
+        try:
+            text = p.read_text()
+        except OSError as exc:
+            raise ConfigError(f"config file {p}: {exc.strerror}") from None
+        try:
+            data = yaml.safe_load(text) or {}
+            lines = _key_lines(text)
+        except yaml.YAMLError as exc:
+            raise ConfigError(f"config file {p}: not valid YAML: {exc}") from None
+        source = str(p)
+    env = env_overrides(environ)
+    if env:
+        data = _merge(data, env)
+    if overrides:
+        data = _merge(data, overrides)
+    return build(cls, data, source, lines)
+
+
+def as_dict(cfg) -> dict:
+    return dataclasses.asdict(cfg)

@@ -1,0 +1,111 @@
+"""Run one service process: the router, the coordinator or a stage worker.
+
+    firebim serve STAGE [--config FILE] [--set KEY=VALUE ...] [--validate-config]
+
+Start-up order: config (strict), logs, signal handlers, metrics endpoint, bus
+session, service. Shutdown is the reverse, and the process exits 0 after
+SIGTERM/SIGINT once the task in hand is finished or handed back.
+"""
+from __future__ import annotations
+
+import importlib
+import logging
+import sys
+import time
+
+import yaml
+
+from . import config as config_mod
+from . import lifecycle, logs
+from .metrics import ServiceMetrics
+
+log = logging.getLogger(__name__)
+
+
+def stage_spec(stage: str, handler: str | None = None):
+    """The StageSpec of a stage: `services.<stage>.service.SPEC`, or `module:attr`."""
+    if handler:
+        mod, _, attr = handler.partition(":")
+        return getattr(importlib.import_module(mod), attr or "SPEC")
+    return importlib.import_module(f"services.{stage.replace('-', '_')}.service").SPEC
+
+
+def parse_sets(sets: list[str]) -> dict:
+    """`a.b=value` pairs (value parsed as YAML) into a nested mapping."""
+    out: dict = {}
+    for item in sets or []:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            raise config_mod.ConfigError(f"--set {item!r}: expected KEY=VALUE")
+        node = out
+        parts = key.split(".")
+        for p in parts[:-1]:
+            node = node.setdefault(p, {})
+        node[parts[-1]] = yaml.safe_load(raw)
+    return out
+
+
+def run_router(cfg) -> int:
+    import zenoh
+    from .bus import session_config
+    from .config import BusConfig
+
+    stop = lifecycle.install_stop_event()
+    bus = BusConfig(mode="router", connect=[], listen=cfg.bus.listen or ["tcp/127.0.0.1:7447"])
+    session = zenoh.open(session_config(bus))
+    log.info("router listening on %s", ", ".join(bus.listen))
+    metrics = ServiceMetrics("router")
+    metrics.serve(cfg.metrics_port)
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        session.close()
+    return 0
+
+
+def main(stage: str, config_path: str | None, sets: list[str], validate_only: bool = False,
+         handler: str | None = None) -> int:
+    try:
+        overrides = parse_sets(sets)
+        overrides.setdefault("name", stage)
+        cfg = config_mod.load(config_path, overrides)
+        if stage not in ("router", "coordinator"):
+            spec = stage_spec(stage, handler)
+    except (config_mod.ConfigError, ImportError, AttributeError) as exc:
+        print(f"firebim serve {stage}: invalid configuration: {exc}", file=sys.stderr)
+        return 2
+    if validate_only:
+        print(f"configuration for {stage} is valid")
+        return 0
+    logs.setup(stage, cfg.log_level)
+    if stage == "router":
+        return run_router(cfg)
+
+    from .bus import open_session
+
+    stop = lifecycle.install_stop_event()
+    if stage == "coordinator":
+        from services.coordinator.service import Coordinator, CoordinatorMetrics
+        metrics = CoordinatorMetrics()
+    else:
+        metrics = ServiceMetrics(stage)
+    metrics.serve(cfg.metrics_port)
+    session = open_session(cfg.bus)
+    t0 = time.monotonic()
+    try:
+        if stage == "coordinator":
+            coord = Coordinator(cfg, session, metrics)
+            try:
+                coord.run(stop)
+            finally:
+                coord.close()
+        else:
+            from .store import BusBlobStore
+            from .worker import Worker
+            store = BusBlobStore(session, cfg.store.root, cfg.bus.request_timeout_s * 3)
+            Worker(cfg, spec, session, metrics, store).run(stop)
+    finally:
+        session.close()
+        log.info("%s exited cleanly after %.1fs", stage, time.monotonic() - t0)
+    return 0

@@ -1,0 +1,246 @@
+"""The local stack: a Zenoh router, the coordinator and every stage as processes on 127.0.0.1.
+
+State lives in $FIREBIM_HOME (default ./.firebim): stack.json (pids, ports),
+logs/, the coordinator's queue and store.
+"""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+import uuid
+
+from . import keys
+
+STAGES = keys.STAGES
+ROUTER_PORT = 7447
+METRICS_BASE = 9460
+
+
+def home() -> pathlib.Path:
+    return pathlib.Path(os.environ.get("FIREBIM_HOME", ".firebim")).resolve()
+
+
+def _state_path() -> pathlib.Path:
+    return home() / "stack.json"
+
+
+def load_state() -> dict | None:
+    try:
+        return json.loads(_state_path().read_text())
+    except FileNotFoundError:
+        return None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:  # a zombie child of ours counts as gone
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return True
+
+
+def parse_workers(items: list[str]) -> dict[str, int]:
+    counts = {s: 1 for s in STAGES}
+    for item in items or []:
+        stage, sep, n = item.partition("=")
+        if not sep or stage not in counts or not n.isdigit():
+            raise SystemExit(f"--workers {item!r}: expected STAGE=N with STAGE one of {', '.join(STAGES)}")
+        counts[stage] = int(n)
+    return counts
+
+
+def _spawn(name: str, stage: str, sets: list[str], logdir: pathlib.Path, config: str | None) -> subprocess.Popen:
+    args = [sys.executable, "-m", "services.cli", "serve", stage]
+    if config:
+        args += ["--config", config]
+    for s in sets:
+        args += ["--set", s]
+    log = open(logdir / f"{name}.log", "ab")
+    env = dict(os.environ)
+    return subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+
+
+def up(workers: dict[str, int], port: int = ROUTER_PORT, config: str | None = None) -> dict:
+    """Start (or extend) the local stack. Idempotent: running processes are kept."""
+    h = home()
+    (h / "logs").mkdir(parents=True, exist_ok=True)
+    state = load_state() or {"port": port, "procs": []}
+    state["procs"] = [p for p in state["procs"] if _alive(p["pid"])]
+    endpoint = f"tcp/127.0.0.1:{state['port']}"
+    common = [f"bus.connect=[\"{endpoint}\"]", f"queue.db_path={h}/coordinator/queue.sqlite"]
+    used_ports = {p["metrics_port"] for p in state["procs"]}
+
+    def next_port() -> int:
+        p = METRICS_BASE
+        while p in used_ports:
+            p += 1
+        used_ports.add(p)
+        return p
+
+    def have(stage: str) -> list[dict]:
+        return [p for p in state["procs"] if p["stage"] == stage]
+
+    if not have("router"):
+        mp = next_port()
+        pr = _spawn("router", "router", [f"bus.listen=[\"{endpoint}\"]", f"metrics_port={mp}"], h / "logs", config)
+        state["procs"].append({"name": "router", "stage": "router", "pid": pr.pid, "metrics_port": mp})
+        time.sleep(0.5)
+    if not have("coordinator"):
+        mp = next_port()
+        pr = _spawn("coordinator", "coordinator", common + [f"store.root={h}/store", f"metrics_port={mp}"],
+                    h / "logs", config)
+        state["procs"].append({"name": "coordinator", "stage": "coordinator", "pid": pr.pid, "metrics_port": mp})
+    for stage in STAGES:
+        running = have(stage)
+        want = workers.get(stage, 1)
+        for extra in running[want:]:
+            os.kill(extra["pid"], signal.SIGTERM)
+            state["procs"].remove(extra)
+        for _ in range(want - len(running)):
+            name = f"{stage}-{uuid.uuid4().hex[:6]}"
+            mp = next_port()
+            pr = _spawn(name, stage, common + [f"store.root={h}/cache/{name}", f"worker_id={name}",
+                                               f"metrics_port={mp}"], h / "logs", config)
+            state["procs"].append({"name": name, "stage": stage, "pid": pr.pid, "metrics_port": mp})
+    _state_path().write_text(json.dumps(state, indent=1))
+    return state
+
+
+def down(timeout_s: float = 15.0) -> int:
+    state = load_state()
+    if not state:
+        return 0
+    # Reverse start order: workers, then coordinator, then router.
+    order = sorted(state["procs"], key=lambda p: {"router": 2, "coordinator": 1}.get(p["stage"], 0))
+    for group in (0, 1, 2):
+        procs = [p for p in order if {"router": 2, "coordinator": 1}.get(p["stage"], 0) == group]
+        for p in procs:
+            if _alive(p["pid"]):
+                os.kill(p["pid"], signal.SIGTERM)
+        deadline = time.time() + timeout_s
+        for p in procs:
+            while _alive(p["pid"]) and time.time() < deadline:
+                time.sleep(0.05)
+            if _alive(p["pid"]):
+                os.kill(p["pid"], signal.SIGKILL)
+    _state_path().unlink(missing_ok=True)
+    return len(order)
+
+
+def endpoint() -> str:
+    state = load_state()
+    port = state["port"] if state else ROUTER_PORT
+    return f"tcp/127.0.0.1:{port}"
+
+
+def _metrics_ok(port: int) -> bool:
+    try:
+        with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=1) as r:
+            return b"firebim_" in r.read()
+    except OSError:
+        return False
+
+
+def register(sub) -> None:
+    p = sub.add_parser("up", help="start the local stack (router, coordinator, one worker per stage)",
+                       description="Start the local stack on 127.0.0.1, or change its worker counts "
+                                   "while it runs (workers added or stopped; the queue redistributes).")
+    p.add_argument("--workers", nargs="*", default=[], metavar="STAGE=N",
+                   help="workers per stage, e.g. --workers segment=2 (default 1 each)")
+    p.add_argument("--port", type=int, default=ROUTER_PORT, help="router TCP port (default 7447)")
+    p.add_argument("--config", help="YAML config file passed to every service")
+    p.set_defaults(func=_cmd_up)
+
+    p = sub.add_parser("down", help="stop the local stack (SIGTERM, reverse start order)")
+    p.set_defaults(func=lambda a: print(f"stopped {down()} process(es)") or 0)
+
+    p = sub.add_parser("status", help="show the local stack's processes and surveys")
+    p.set_defaults(func=_cmd_status)
+
+    p = sub.add_parser("submit", help="submit a survey to the running stack",
+                       description="Upload a survey's frames (or video) and IFC model to the stack's store "
+                                   "and queue it. Prints the survey id.")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--frames", help="folder of equirectangular JPEG/PNG frames (walk order = name order)")
+    src.add_argument("--video", help="360° video file (mp4/mov)")
+    p.add_argument("--ifc", required=True, help="the building's IFC model")
+    p.add_argument("--survey-id", help="survey id (default: generated)")
+    p.add_argument("--camera-height-m", type=float, default=1.6, help="camera height above the floor (m)")
+    p.add_argument("--control-frames", help="CSV frame,x_m,y_m[,z_m] for alignment")
+    p.add_argument("--sample-fps", type=float, default=3.0, help="video sampling rate (default 3, as the paper)")
+    p.set_defaults(func=_cmd_submit)
+
+    p = sub.add_parser("wait", help="wait for a survey, showing progress; fetch its results",
+                       description="Show per-stage progress until the survey ends; exit 0 on success.")
+    p.add_argument("survey_id")
+    p.add_argument("--out", help="folder to write enriched.ifc, inventory.json, report.html into")
+    p.add_argument("--timeout-s", type=float, default=3600)
+    p.set_defaults(func=_cmd_wait)
+
+
+def _cmd_up(a) -> int:
+    state = up(parse_workers(a.workers), a.port, a.config)
+    time.sleep(1.0)
+    for p in state["procs"]:
+        print(f"{p['name']:<28} pid {p['pid']:<8} metrics :{p['metrics_port']}")
+    print(f"stack on tcp/127.0.0.1:{state['port']}; logs in {home() / 'logs'}")
+    return 0
+
+
+def client_session():
+    from .bus import open_session
+    from .config import BusConfig
+    return open_session(BusConfig(mode="client", connect=[endpoint()]))
+
+
+def _cmd_status(a) -> int:
+    state = load_state()
+    if not state:
+        print("no local stack (firebim up starts one)")
+        return 1
+    for p in state["procs"]:
+        alive = _alive(p["pid"])
+        m = "metrics ok" if alive and _metrics_ok(p["metrics_port"]) else "-"
+        print(f"{p['name']:<28} pid {p['pid']:<8} {'running' if alive else 'DEAD':<8} {m}")
+    from .surveys import status
+    with client_session() as s:
+        try:
+            for st in status(s).surveys:
+                print(f"survey {st.survey_id}: {_state_name(st.state)}")
+        except Exception as exc:
+            print(f"coordinator not answering: {exc}")
+    return 0
+
+
+def _state_name(state: int) -> str:
+    from firebim.v1 import survey_pb2
+    return survey_pb2.SurveyState.Name(state).removeprefix("SURVEY_STATE_").lower()
+
+
+def _cmd_submit(a) -> int:
+    from .surveys import submit
+    with client_session() as s:
+        sid = submit(s, frames=a.frames, video=a.video, ifc=a.ifc, survey_id=a.survey_id,
+                     camera_height_m=a.camera_height_m, control_frames=a.control_frames,
+                     sample_fps=a.sample_fps)
+    print(sid)
+    return 0
+
+
+def _cmd_wait(a) -> int:
+    from .surveys import wait
+    with client_session() as s:
+        st = wait(s, a.survey_id, a.out, a.timeout_s)
+    return 0 if st is not None and _state_name(st.state) == "succeeded" else 1

@@ -1,0 +1,33 @@
+"""What a stage declares so the generic worker can run it."""
+from __future__ import annotations
+
+import dataclasses
+import logging
+from typing import Any, Callable
+
+from google.protobuf.message import Message
+
+
+class StageInputError(ValueError):
+    """The stage's input is bad for good (corrupt image, unknown class): fail, don't retry.
+
+    The message must name the input."""
+
+
+@dataclasses.dataclass
+class StageContext:
+    """What a stage function may use besides its input message."""
+    store: Any                     # LocalBlobStore or BusBlobStore (get/put of BlobRef)
+    params: dict                   # the `stage:` section of the service config
+    log: logging.Logger
+    progress: Callable[[float], None] = lambda _r: None   # report progress 0..1 of a long task
+    work_dir: str = ".firebim/work"
+
+
+@dataclasses.dataclass
+class StageSpec:
+    """A stage: its name, message types and the function from input to output."""
+    name: str
+    input_type: type[Message]
+    output_type: type[Message]
+    run: Callable[[Message, StageContext], Message]

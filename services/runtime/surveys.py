@@ -1,0 +1,117 @@
+"""Client side of surveys: upload, submit, status, wait with progress, fetch results."""
+from __future__ import annotations
+
+import pathlib
+import sys
+import time
+import uuid
+
+from firebim.v1 import survey_pb2
+
+from . import keys
+from .bus import BusError, Client
+from .store import BusBlobStore
+
+IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png"}
+
+
+class SurveyError(RuntimeError):
+    """A survey could not be submitted; the message names the input."""
+
+
+def list_frames(folder: str | pathlib.Path) -> list[pathlib.Path]:
+    d = pathlib.Path(folder)
+    if not d.is_dir():
+        raise SurveyError(f"frames folder {d} does not exist")
+    frames = sorted(p for p in d.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not frames:
+        raise SurveyError(f"frames folder {d} holds no .jpg/.png images")
+    return frames
+
+
+def submit(session, *, frames=None, video=None, ifc, survey_id=None, camera_height_m=1.6,
+           control_frames=None, sample_fps=3.0, face_res_px=0, building_id="", cache_root=None) -> str:
+    """Upload the survey's artefacts to the stack's store and queue the survey."""
+    store = BusBlobStore(session, cache_root or pathlib.Path(".firebim/cache/client"), 60.0)
+    ifc_path = pathlib.Path(ifc)
+    if not ifc_path.is_file():
+        raise SurveyError(f"IFC model {ifc_path} does not exist")
+    req = survey_pb2.SurveyRequest(survey_id=survey_id or f"s-{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:4]}",
+                                   building_id=building_id, submitted_unix_nano=time.time_ns())
+    req.ifc.CopyFrom(store.put(ifc_path.read_bytes(), "application/x-step", ifc_path.name))
+    if frames:
+        for p in list_frames(frames):
+            media = "image/png" if p.suffix.lower() == ".png" else "image/jpeg"
+            req.images.add().CopyFrom(store.put(p.read_bytes(), media, p.name))
+    elif video:
+        vp = pathlib.Path(video)
+        if not vp.is_file():
+            raise SurveyError(f"video {vp} does not exist")
+        req.video.CopyFrom(store.put(vp.read_bytes(), "video/mp4", vp.name))
+    else:
+        raise SurveyError("a survey needs --frames or --video")
+    req.options.camera_height_m = camera_height_m
+    req.options.sample_fps = sample_fps
+    req.options.face_res_px = face_res_px
+    if control_frames:
+        req.options.control_frames_csv = pathlib.Path(control_frames).read_bytes()
+    reply = Client(session, keys.SURVEY_SUBMIT, survey_pb2.SubmitReply, 30.0).call(req)
+    if not reply.accepted:
+        raise SurveyError(f"survey refused: {reply.error.message} ({reply.error.input_name})")
+    return req.survey_id
+
+
+def status(session, survey_id: str = "") -> survey_pb2.StatusReply:
+    return Client(session, keys.SURVEY_STATUS, survey_pb2.StatusReply, 10.0).call(
+        survey_pb2.StatusRequest(survey_id=survey_id))
+
+
+def progress_line(st: survey_pb2.SurveyStatus) -> str:
+    parts = [f"{s.stage} {s.tasks_done}/{s.tasks_total}" for s in st.stages if s.tasks_total]
+    return " | ".join(parts) or "queued"
+
+
+def fetch_outcome(session, outcome: survey_pb2.SurveyOutcome, out: str | pathlib.Path) -> list[pathlib.Path]:
+    store = BusBlobStore(session, pathlib.Path(".firebim/cache/client"), 60.0)
+    d = pathlib.Path(out)
+    d.mkdir(parents=True, exist_ok=True)
+    written = []
+    for ref, name in ((outcome.enriched_ifc, "enriched.ifc"), (outcome.inventory_json, "inventory.json"),
+                      (outcome.report_html, "report.html")):
+        if ref.sha256:
+            (d / name).write_bytes(store.get(ref))
+            written.append(d / name)
+    return written
+
+
+def wait(session, survey_id: str, out=None, timeout_s: float = 3600, stream=sys.stderr):
+    """Poll the survey until it ends, printing progress. Returns its final status (None on timeout)."""
+    deadline = time.time() + timeout_s
+    last = ""
+    while time.time() < deadline:
+        try:
+            reply = status(session, survey_id)
+        except BusError as exc:
+            print(f"waiting for the coordinator: {exc}", file=stream)
+            time.sleep(1.0)
+            continue
+        if not reply.surveys:
+            raise SurveyError(f"no survey {survey_id!r}")
+        st = reply.surveys[0]
+        line = progress_line(st)
+        if line != last:
+            print(f"[{survey_id}] {line}", file=stream, flush=True)
+            last = line
+        if st.state == survey_pb2.SURVEY_STATE_SUCCEEDED:
+            for n in st.notes:
+                print(f"note: {n}", file=stream)
+            if out:
+                for p in fetch_outcome(session, st.outcome, out):
+                    print(f"wrote {p}", file=stream)
+            return st
+        if st.state == survey_pb2.SURVEY_STATE_FAILED:
+            print(f"survey {survey_id} FAILED: {st.failure.message} (input: {st.failure.input_name})", file=stream)
+            return st
+        time.sleep(0.5)
+    print(f"survey {survey_id}: still running after {timeout_s:.0f}s", file=stream)
+    return None

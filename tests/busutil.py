@@ -1,0 +1,126 @@
+"""Helpers for tests that run real Zenoh on loopback: a router, services as processes."""
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Proc:
+    def __init__(self, name: str, args: list[str], log_path: str, env: dict):
+        self.name = name
+        self.log_path = log_path
+        self.log = open(log_path, "ab")
+        self.p = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+
+    def signal(self, sig) -> None:
+        self.p.send_signal(sig)
+
+    def wait(self, timeout: float) -> int:
+        return self.p.wait(timeout)
+
+    def alive(self) -> bool:
+        return self.p.poll() is None
+
+    def output(self) -> str:
+        self.log.flush()
+        with open(self.log_path, "rb") as f:
+            return f.read().decode(errors="replace")
+
+    def stop(self) -> None:
+        if self.alive():
+            try:
+                self.p.send_signal(signal.SIGCONT)
+            except ProcessLookupError:
+                pass
+            self.p.terminate()
+            try:
+                self.p.wait(15)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait(5)
+        self.log.close()
+
+
+class LocalBus:
+    """A router plus services on 127.0.0.1 with their own ports and folders."""
+
+    def __init__(self, tmp_path, extra_env: dict | None = None):
+        self.tmp = tmp_path
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.procs: list[Proc] = []
+        self.env = dict(os.environ)
+        self.env["PYTHONPATH"] = ROOT + os.pathsep + self.env.get("PYTHONPATH", "")
+        self.env.update(extra_env or {})
+        self.router = self.start("router", [f"bus.listen=[\"{self.endpoint}\"]"])
+        self._wait_port()
+
+    def _wait_port(self) -> None:
+        deadline = time.time() + 15
+        while time.time() < deadline:
+            with socket.socket() as s:
+                if s.connect_ex(("127.0.0.1", self.port)) == 0:
+                    return
+            time.sleep(0.05)
+        raise RuntimeError("router did not start:\n" + self.router.output())
+
+    def common_sets(self) -> list[str]:
+        return [f"bus.connect=[\"{self.endpoint}\"]",
+                f"queue.db_path={self.tmp}/coordinator/queue.sqlite",
+                f"store.root={self.tmp}/store"]
+
+    def start(self, stage: str, sets: list[str] | None = None, handler: str | None = None,
+              name: str | None = None, metrics_port: int = 0) -> Proc:
+        name = name or f"{stage}-{len(self.procs)}"
+        args = [sys.executable, "-m", "services.cli", "serve", stage]
+        all_sets = list(sets or [])
+        if stage != "router":
+            all_sets = self.common_sets() + all_sets
+            if stage != "coordinator":
+                all_sets.append(f"store.root={self.tmp}/cache-{name}")
+                all_sets.append(f"worker_id={name}")
+        if metrics_port:
+            all_sets.append(f"metrics_port={metrics_port}")
+        for s in all_sets:
+            args += ["--set", s]
+        if handler:
+            args += ["--handler", handler]
+        proc = Proc(name, args, str(self.tmp / f"{name}.log"), self.env)
+        self.procs.append(proc)
+        return proc
+
+    def session(self):
+        from services.runtime.bus import open_session
+        from services.runtime.config import BusConfig
+        return open_session(BusConfig(mode="client", connect=[self.endpoint]))
+
+    def close(self) -> None:
+        for p in reversed(self.procs):
+            p.stop()
+
+
+def scrape(port: int) -> str:
+    with urllib.request.urlopen(f"http://127.0.0.1:{port}/metrics", timeout=5) as r:
+        return r.read().decode()
+
+
+def metric_value(text: str, name: str, labels: str = "") -> float:
+    for line in text.splitlines():
+        if line.startswith(name + (("{" + labels + "}") if labels else "")) and not line.startswith("#"):
+            head, _, val = line.rpartition(" ")
+            if labels or head == name:
+                return float(val)
+    return 0.0

@@ -1,0 +1,15 @@
+"""A trivial stage for queue tests: echoes the task name with the worker's pid."""
+import os
+import time
+
+from firebim.v1 import stages_pb2
+
+from services.runtime.stage import StageSpec
+
+
+def _echo(msg: stages_pb2.SkippedInput, ctx) -> stages_pb2.SkippedInput:
+    time.sleep(float(ctx.params.get("sleep_s", 0.0)))
+    return stages_pb2.SkippedInput(name=msg.name, reason=str(os.getpid()))
+
+
+SPEC = StageSpec("echo", stages_pb2.SkippedInput, stages_pb2.SkippedInput, _echo)

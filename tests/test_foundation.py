@@ -1,0 +1,84 @@
+"""Contracts, config and the queue's semantics without the bus."""
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import pytest
+
+from services.runtime import config
+from services.runtime.queue import NewTask, TaskQueue
+
+
+def test_proto_lint_clean():
+    sys.path.insert(0, "tools")
+    import gen_proto
+    assert gen_proto.lint() == []
+
+
+def test_config_rejects_unknown_key_with_line(tmp_path):
+    f = tmp_path / "c.yaml"
+    f.write_text("bus:\n  mode: client\n  conect: [tcp/1.2.3.4:7447]\n")
+    with pytest.raises(config.ConfigError, match=r"line 3.*unknown key 'bus.conect'"):
+        config.load(f, environ={})
+
+
+def test_config_env_override_and_types(tmp_path):
+    cfg = config.load(None, environ={"FIREBIM__BUS__CONNECT": '["tcp/10.0.0.5:7447"]',
+                                     "FIREBIM__QUEUE__LEASE_S": "4"})
+    assert cfg.bus.connect == ["tcp/10.0.0.5:7447"] and cfg.queue.lease_s == 4.0
+    with pytest.raises(config.ConfigError, match="queue.lease_s: expected float"):
+        config.load(None, environ={"FIREBIM__QUEUE__LEASE_S": "soon"})
+
+
+def test_validate_config_cli(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("worker:\n  max_in_flght: 2\n")
+    r = subprocess.run([sys.executable, "-m", "services.cli", "serve", "coordinator", "--config", str(bad),
+                        "--validate-config"], capture_output=True, text=True)
+    assert r.returncode == 2 and "worker.max_in_flght" in r.stderr
+
+
+def _task(i, survey="s1"):
+    return NewTask(f"t{i}", survey, "echo", b"p%d" % i, "x")
+
+
+def test_queue_idempotent_enqueue_and_duplicate_ack(tmp_path):
+    q = TaskQueue(str(tmp_path / "q.sqlite"))
+    assert q.enqueue([_task(1), _task(2)]) == 2
+    assert q.enqueue([_task(1)]) == 0
+    (a,) = q.lease("echo", "w1", 1)
+    assert q.complete(a.task_id, a.lease_id, b"r1", "x").first
+    dup = q.complete(a.task_id, a.lease_id, b"other", "x")
+    assert dup.duplicate and q.get(a.task_id).result == b"r1"
+
+
+def test_queue_lease_expiry_and_poison(tmp_path):
+    q = TaskQueue(str(tmp_path / "q.sqlite"), lease_s=1.0, max_attempts=2)
+    q.enqueue([_task(1)])
+    now = time.time()
+    q.lease("echo", "w1", 1, now=now)
+    assert q.expire(now + 5) == ["t1"]
+    q.lease("echo", "w2", 1, now=now)
+    q.expire(now + 5)
+    assert q.get("t1").state == "failed" and "gave up after 2" in q.get("t1").error
+
+
+def test_queue_round_robin_across_surveys(tmp_path):
+    q = TaskQueue(str(tmp_path / "q.sqlite"))
+    q.enqueue([_task(i, "big") for i in range(50)])
+    q.enqueue([NewTask("small0", "small", "echo", b"", "x")])
+    leased = q.lease("echo", "w", 2)
+    assert {t.survey_id for t in leased} == {"big", "small"}
+
+
+def test_queue_survives_reopen(tmp_path):
+    path = str(tmp_path / "q.sqlite")
+    q = TaskQueue(path)
+    q.enqueue([_task(i) for i in range(5)])
+    (a,) = q.lease("echo", "w1", 1)
+    q.close()
+    q2 = TaskQueue(path)
+    assert q2.depth() == {("echo", "queued"): 4, ("echo", "leased"): 1}
+    assert q2.release_workers_not_in(set()) == [a.task_id]

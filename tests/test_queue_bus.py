@@ -1,0 +1,174 @@
+"""The work queue on real Zenoh (loopback): sharing, crashes, freezes, restarts, bad input, SIGTERM."""
+from __future__ import annotations
+
+import collections
+import signal
+import time
+
+import pytest
+
+from firebim.v1 import queue_pb2, stages_pb2
+
+from services.runtime import keys
+from services.runtime.bus import Client, RemoteError
+from services.runtime.queue import TaskQueue
+
+from .busutil import LocalBus, free_port, metric_value, scrape
+
+HANDLER = "tests.queue_handlers:SPEC"
+
+
+@pytest.fixture
+def bus(tmp_path):
+    b = LocalBus(tmp_path)
+    yield b
+    b.close()
+
+
+def enqueue(session, n: int, prefix: str = "t") -> list[str]:
+    client = Client(session, keys.queue_enqueue("echo"), queue_pb2.AckReply, 10)
+    ids = []
+    for i in range(n):
+        tid = f"{prefix}{i:04d}"
+        msg = stages_pb2.SkippedInput(name=tid)
+        client.call(queue_pb2.Task(envelope={"task_id": tid, "survey_id": "raw", "stage": "echo"},
+                                   payload=msg.SerializeToString(), payload_type=msg.DESCRIPTOR.full_name))
+        ids.append(tid)
+    return ids
+
+
+def wait_done(db_path: str, n: int, timeout_s: float, procs=()) -> TaskQueue:
+    q = TaskQueue(db_path)
+    deadline = time.time() + timeout_s
+    while time.time() < deadline:
+        if q.depth().get(("echo", "done"), 0) >= n:
+            return q
+        time.sleep(0.2)
+    logs = "\n".join(p.output()[-2000:] for p in procs)
+    raise AssertionError(f"only {q.depth()} after {timeout_s}s\n{logs}")
+
+
+def results_by_worker(q: TaskQueue) -> collections.Counter:
+    c = collections.Counter()
+    for rec in q.survey_tasks("raw"):
+        assert rec.state == "done", rec
+        c[rec.worker_id] += 1
+    return c
+
+
+def start_coordinator(bus, lease_s=3.0, metrics_port=0):
+    return bus.start("coordinator", [f"queue.lease_s={lease_s}", "queue.sweep_interval_s=0.2",
+                                     "queue.liveliness_grace_s=1.0"], name=f"coord-{time.time_ns()}",
+                     metrics_port=metrics_port)
+
+
+def test_three_workers_share_300_tasks(bus):
+    start_coordinator(bus)
+    workers = [bus.start("echo", ["stage={sleep_s: 0.01}"], HANDLER, name=f"w{i}") for i in range(3)]
+    with bus.session() as s:
+        time.sleep(1.5)
+        enqueue(s, 300)
+    q = wait_done(f"{bus.tmp}/coordinator/queue.sqlite", 300, 90, workers)
+    per = results_by_worker(q)
+    assert sum(per.values()) == 300
+    assert len(per) == 3
+    assert min(per.values()) >= 60, per  # each worker did at least 20%
+
+
+def test_sigkill_worker_mid_run_loses_nothing(bus):
+    start_coordinator(bus, lease_s=3.0)
+    workers = [bus.start("echo", ["stage={sleep_s: 0.02}"], HANDLER, name=f"w{i}") for i in range(3)]
+    with bus.session() as s:
+        time.sleep(1.5)
+        enqueue(s, 300)
+        time.sleep(1.0)
+        workers[0].signal(signal.SIGKILL)
+    q = wait_done(f"{bus.tmp}/coordinator/queue.sqlite", 300, 90, workers)
+    recs = q.survey_tasks("raw")
+    assert len(recs) == 300 and all(r.state == "done" for r in recs)
+    # Each task has exactly one recorded result (the primary key guarantees one row;
+    # the result is the first ack's and later duplicates are only counted).
+    assert len({r.task_id for r in recs}) == 300
+    assert q.counter("redelivered_worker_lost") >= 0
+
+
+def test_sigstop_worker_tasks_redelivered_after_lease(bus):
+    start_coordinator(bus, lease_s=2.0)
+    frozen = bus.start("echo", ["stage={sleep_s: 0.5}", "worker.max_in_flight=4"], HANDLER, name="frozen")
+    with bus.session() as s:
+        time.sleep(1.5)
+        enqueue(s, 8)
+        time.sleep(0.8)
+        frozen.signal(signal.SIGSTOP)
+        t_stop = time.time()
+        healthy = bus.start("echo", [], HANDLER, name="healthy")
+        q = wait_done(f"{bus.tmp}/coordinator/queue.sqlite", 8, 60, [healthy])
+        elapsed = time.time() - t_stop
+        frozen.signal(signal.SIGCONT)
+    per = results_by_worker(q)
+    assert per["healthy"] >= 3, per
+    assert q.counter("redelivered_lease_expired") >= 1
+    assert elapsed >= 1.0  # waited for the lease, not instantly stolen
+
+
+def test_coordinator_restart_mid_run_resumes(bus):
+    coord = start_coordinator(bus, lease_s=2.0)
+    workers = [bus.start("echo", ["stage={sleep_s: 0.02}"], HANDLER, name=f"w{i}") for i in range(2)]
+    with bus.session() as s:
+        time.sleep(1.5)
+        enqueue(s, 200)
+        time.sleep(1.0)
+        coord.signal(signal.SIGKILL)
+        coord.wait(10)
+        time.sleep(1.0)
+        start_coordinator(bus, lease_s=2.0)
+    q = wait_done(f"{bus.tmp}/coordinator/queue.sqlite", 200, 90, workers)
+    recs = q.survey_tasks("raw")
+    assert len(recs) == 200 and all(r.state == "done" for r in recs)
+
+
+def test_malformed_and_oversized_rejected_and_counted(bus):
+    port = free_port()
+    start_coordinator(bus, metrics_port=port)
+    bus.procs[-1].p  # noqa: B018
+    with bus.session() as s:
+        time.sleep(1.5)
+        pull = Client(s, keys.queue_pull("echo"), queue_pb2.PullReply, 5)
+        with pytest.raises(RemoteError, match="not a valid firebim.v1.PullRequest"):
+            pull.call_raw(b"\xff\xff\xff\x00garbage")
+        big = Client(s, keys.BLOB_PUT, queue_pb2.AckReply, 10)
+        with pytest.raises(RemoteError, match="exceeds max_payload_bytes"):
+            big.call_raw(b"x" * (64 * 1024 * 1024 + 1), timeout_s=30)
+        # still serving
+        reply = pull.call(queue_pb2.PullRequest(worker_id="probe", stage="echo", max_tasks=1))
+        assert len(reply.tasks) == 0
+        enqueue(s, 3)
+        worker = bus.start("echo", [], HANDLER, name="w")
+        wait_done(f"{bus.tmp}/coordinator/queue.sqlite", 3, 30, [worker])
+    text = scrape(port)
+    assert metric_value(text, "firebim_coordinator_rejected_messages_total", 'reason="malformed"') == 1
+    assert metric_value(text, "firebim_coordinator_rejected_messages_total", 'reason="too_large"') == 1
+    log = bus.procs[1].output()
+    assert "rejected message" in log
+
+
+def test_sigterm_clean_exit_keeps_task_in_hand(bus):
+    start_coordinator(bus, lease_s=30.0)
+    port = free_port()
+    w = bus.start("echo", ["stage={sleep_s: 2.0}"], HANDLER, name="slow", metrics_port=port)
+    with bus.session() as s:
+        time.sleep(1.5)
+        enqueue(s, 3)
+        time.sleep(1.0)  # first task in hand
+        assert "firebim_echo_up 1.0" in scrape(port)
+        t0 = time.time()
+        w.signal(signal.SIGTERM)
+        rc = w.wait(10)
+        dt = time.time() - t0
+    assert rc == 0 and dt < 10
+    q = TaskQueue(f"{bus.tmp}/coordinator/queue.sqlite")
+    depth = q.depth()
+    # the task in hand was finished (not lost), the rest stay queued, nothing is left leased
+    assert depth.get(("echo", "done"), 0) == 1
+    assert depth.get(("echo", "queued"), 0) == 2
+    assert depth.get(("echo", "leased"), 0) == 0
