@@ -1,0 +1,1 @@
+"""The bim_writer stage."""
