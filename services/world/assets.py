@@ -1,0 +1,308 @@
+"""Procedural firefighting assets: realistic sizes, shapes, colours, pictograms and text.
+
+Each asset is a few parts (boxes and cylinders) in its local frame: z_local out
+of the mounting surface (the wall normal, or down from the ceiling), y_local up
+along the surface (for ceiling mounts: along `facing`), x_local = y × z. The
+surface is z_local = 0 and the asset occupies z_local >= 0. Parts carry images:
+a box's front (+z) face shows `front`; a cylinder's cap shows `cap` and its
+curved side `side` (unwrapped: column = angle, row = along the axis).
+Every asset varies with the seed: colours, sizes, wording, pictograms.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import cv2
+import numpy as np
+
+WALL, CEILING, FLOOR = "wall", "ceiling", "floor"
+
+MOUNT = {
+    "fire_extinguisher": WALL, "fire_exit_sign": WALL, "fire_door_sign": WALL, "fire_alarm": WALL,
+    "emergency_light": CEILING, "smoke_detector": CEILING, "fire_hose_reel": WALL, "piping_system": CEILING,
+    "sprinkler": CEILING, "fire_call_point": WALL, "emergency_door_release": WALL, "fire_blanket": WALL,
+    "fire_equipment_sign": WALL, "firefighting_lift_switch": WALL, "hidden_fire_equipment": WALL,
+}
+
+RED = (30, 30, 200)      # BGR
+GREEN = (60, 150, 20)
+BLUE = (160, 70, 20)
+WHITE = (245, 245, 245)
+BLACK = (25, 25, 25)
+
+
+@dataclasses.dataclass
+class Part:
+    shape: str                 # "box" (size = w, h, d) or "cylinder" (radius, length, axis "y" or "z" or "x")
+    size: tuple
+    offset: tuple              # local position of the part's centre
+    colour: tuple              # BGR of faces without an image
+    front: np.ndarray | None = None
+    cap: np.ndarray | None = None
+    side: np.ndarray | None = None
+    axis: str = "z"
+
+
+@dataclasses.dataclass
+class AssetModel:
+    cls: str
+    parts: list[Part]
+    extent: tuple              # overall (w, h, d) in local axes
+
+    @property
+    def centre_local(self) -> np.ndarray:
+        return np.array([0.0, 0.0, self.extent[2] / 2])
+
+
+def _canvas(w: int, h: int, colour) -> np.ndarray:
+    img = np.zeros((h, w, 3), np.uint8)
+    img[:] = colour
+    return img
+
+
+def _text(img, text: str, y_frac: float, colour, scale: float | None = None, thick: int = 2):
+    h, w = img.shape[:2]
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    scale = scale or 1.0
+    (tw, th), _ = cv2.getTextSize(text, font, scale, thick)
+    s = min(scale, scale * 0.9 * w / max(tw, 1))
+    (tw, th), _ = cv2.getTextSize(text, font, s, thick)
+    cv2.putText(img, text, (int((w - tw) / 2), int(y_frac * h + th / 2)), font, s, colour, thick, cv2.LINE_AA)
+
+
+def _running_man(img, cx, cy, size, colour, mirror=False):
+    s = size
+    sign = -1 if mirror else 1
+    cv2.circle(img, (int(cx + sign * 0.15 * s), int(cy - 0.42 * s)), int(0.11 * s), colour, -1, cv2.LINE_AA)
+    pts = {
+        "neck": (cx + sign * 0.08 * s, cy - 0.28 * s), "hip": (cx - sign * 0.05 * s, cy + 0.05 * s),
+        "hand1": (cx + sign * 0.35 * s, cy - 0.05 * s), "hand2": (cx - sign * 0.30 * s, cy - 0.25 * s),
+        "knee1": (cx + sign * 0.18 * s, cy + 0.25 * s), "foot1": (cx + sign * 0.10 * s, cy + 0.50 * s),
+        "knee2": (cx - sign * 0.25 * s, cy + 0.22 * s), "foot2": (cx - sign * 0.45 * s, cy + 0.35 * s),
+    }
+    t = max(int(0.09 * s), 2)
+    for a, b in (("neck", "hip"), ("neck", "hand1"), ("neck", "hand2"), ("hip", "knee1"), ("knee1", "foot1"),
+                 ("hip", "knee2"), ("knee2", "foot2")):
+        cv2.line(img, tuple(map(int, pts[a])), tuple(map(int, pts[b])), colour, t, cv2.LINE_AA)
+
+
+def _arrow(img, x0, y, x1, colour, thick):
+    cv2.arrowedLine(img, (int(x0), int(y)), (int(x1), int(y)), colour, thick, cv2.LINE_AA, tipLength=0.4)
+
+
+def _noise_tint(img, rng, amount=12):
+    n = rng.normal(0, amount, img.shape[:2])[..., None]
+    return np.clip(img.astype(np.float32) + n, 0, 255).astype(np.uint8)
+
+
+def _jitter(colour, rng, amount=18):
+    return tuple(int(np.clip(c + rng.integers(-amount, amount + 1), 0, 255)) for c in colour)
+
+
+def build(cls: str, rng: np.random.Generator) -> AssetModel:
+    """A varied procedural model of class `cls`."""
+    return _BUILDERS[cls](rng)
+
+
+def _exit_sign(rng):
+    w, h = rng.uniform(0.34, 0.44), rng.uniform(0.15, 0.2)
+    img = _canvas(320, int(320 * h / w), _jitter(GREEN, rng))
+    H, W = img.shape[:2]
+    mirror = bool(rng.integers(2))
+    cv2.rectangle(img, (int(0.62 * W), int(0.12 * H)), (int(0.82 * W), int(0.88 * H)), WHITE, 3)
+    _running_man(img, 0.42 * W, 0.55 * H, 0.75 * H, WHITE, mirror)
+    _arrow(img, 0.2 * W if not mirror else 0.3 * W, 0.5 * H, 0.06 * W if not mirror else 0.18 * W, WHITE, 5) \
+        if rng.random() < 0.5 else _text(img, rng.choice(["EXIT", "FIRE EXIT", "SALIDA"]), 0.5, WHITE, 0.6, 2)
+    return AssetModel("fire_exit_sign", [Part("box", (w, h, 0.02), (0, 0, 0.01), (220, 220, 220), front=img)],
+                      (w, h, 0.02))
+
+
+def _door_sign(rng):
+    w, h = rng.uniform(0.26, 0.32), rng.uniform(0.08, 0.11)
+    img = _canvas(300, int(300 * h / w), _jitter(BLUE, rng))
+    cv2.rectangle(img, (4, 4), (img.shape[1] - 5, img.shape[0] - 5), WHITE, 2)
+    _text(img, "FIRE DOOR", 0.33, WHITE, 0.9, 2)
+    _text(img, str(rng.choice(["KEEP SHUT", "KEEP LOCKED", "KEEP CLEAR"])), 0.7, WHITE, 0.9, 2)
+    return AssetModel("fire_door_sign", [Part("box", (w, h, 0.004), (0, 0, 0.002), WHITE, front=img)],
+                      (w, h, 0.004))
+
+
+def _equipment_sign(rng):
+    s = rng.uniform(0.18, 0.24)
+    img = _canvas(200, 200, _jitter(RED, rng))
+    kind = rng.integers(3)
+    if kind == 0:  # extinguisher silhouette
+        cv2.rectangle(img, (80, 60), (120, 170), WHITE, -1)
+        cv2.rectangle(img, (90, 40), (110, 60), WHITE, -1)
+        cv2.line(img, (110, 45), (145, 70), WHITE, 6)
+    elif kind == 1:  # hose reel icon
+        cv2.circle(img, (100, 100), 55, WHITE, 8)
+        cv2.circle(img, (100, 100), 30, WHITE, 6)
+        cv2.line(img, (100, 155), (160, 175), WHITE, 6)
+    else:
+        _text(img, "FIRE", 0.35, WHITE, 1.2, 3)
+        _text(img, str(rng.choice(["ALARM", "POINT", "HOSE"])), 0.7, WHITE, 1.0, 3)
+    return AssetModel("fire_equipment_sign", [Part("box", (s, s, 0.004), (0, 0, 0.002), WHITE, front=img)],
+                      (s, s, 0.004))
+
+
+def _call_point(rng):
+    s = rng.uniform(0.085, 0.1)
+    img = _canvas(120, 120, _jitter(RED, rng, 10))
+    cv2.rectangle(img, (28, 28), (92, 92), WHITE, -1)
+    cv2.rectangle(img, (28, 28), (92, 92), BLACK, 2)
+    cv2.polylines(img, [np.array([[45, 75], [60, 45], [75, 75]])], True, BLACK, 2)
+    _text(img, str(rng.choice(["PUSH", "BREAK GLASS", "FIRE"])), 0.12, WHITE, 0.5, 1)
+    return AssetModel("fire_call_point", [Part("box", (s, s, 0.05), (0, 0, 0.025), _jitter(RED, rng, 10), front=img)],
+                      (s, s, 0.05))
+
+
+def _door_release(rng):
+    s = rng.uniform(0.085, 0.1)
+    img = _canvas(120, 120, _jitter(GREEN, rng, 10))
+    cv2.rectangle(img, (28, 28), (92, 92), WHITE, -1)
+    _text(img, "PUSH", 0.5, GREEN, 0.6, 2)
+    _text(img, str(rng.choice(["EMERGENCY", "DOOR RELEASE", "EXIT"])), 0.12, WHITE, 0.45, 1)
+    return AssetModel("emergency_door_release",
+                      [Part("box", (s, s, 0.05), (0, 0, 0.025), _jitter(GREEN, rng, 10), front=img)], (s, s, 0.05))
+
+
+def _lift_switch(rng):
+    w, h = rng.uniform(0.1, 0.13), rng.uniform(0.12, 0.15)
+    img = _canvas(120, int(120 * h / w), _jitter((40, 40, 40), rng, 8))
+    H = img.shape[0]
+    cv2.rectangle(img, (8, 8), (112, int(0.4 * H)), _jitter(RED, rng), -1)
+    _text(img, "FIREFIGHTING", 0.16, WHITE, 0.4, 1)
+    _text(img, "LIFT", 0.3, WHITE, 0.5, 1)
+    cv2.circle(img, (60, int(0.7 * H)), 18, (190, 190, 190), -1)
+    cv2.rectangle(img, (57, int(0.7 * H) - 12), (63, int(0.7 * H) + 12), BLACK, -1)
+    return AssetModel("firefighting_lift_switch",
+                      [Part("box", (w, h, 0.03), (0, 0, 0.015), (60, 60, 60), front=img)], (w, h, 0.03))
+
+
+def _hidden_equipment(rng):
+    w, h = rng.uniform(0.55, 0.75), rng.uniform(0.7, 0.9)
+    base = _jitter((200, 205, 210), rng, 20)
+    img = _canvas(300, int(300 * h / w), base)
+    H = img.shape[0]
+    cv2.rectangle(img, (6, 6), (294, H - 7), (120, 120, 120), 3)
+    cv2.rectangle(img, (20, int(0.1 * H)), (280, int(0.3 * H)), _jitter(RED, rng), -1)
+    _text(img, str(rng.choice(["FIRE HOSE REEL", "FIRE EQUIPMENT", "EXTINGUISHER INSIDE"])), 0.2, WHITE, 0.9, 2)
+    cv2.circle(img, (260, int(0.6 * H)), 8, (80, 80, 80), -1)
+    return AssetModel("hidden_fire_equipment", [Part("box", (w, h, 0.03), (0, 0, 0.015), base, front=img)],
+                      (w, h, 0.03))
+
+
+def _blanket(rng):
+    w, h = rng.uniform(0.25, 0.3), rng.uniform(0.28, 0.34)
+    img = _canvas(200, int(200 * h / w), WHITE)
+    H = img.shape[0]
+    cv2.rectangle(img, (0, 0), (200, int(0.3 * H)), _jitter(RED, rng), -1)
+    _text(img, "FIRE", 0.45, _jitter(RED, rng), 1.0, 2)
+    _text(img, "BLANKET", 0.62, _jitter(RED, rng), 1.0, 2)
+    cv2.rectangle(img, (40, int(0.85 * H)), (70, H), BLACK, -1)
+    cv2.rectangle(img, (130, int(0.85 * H)), (160, H), BLACK, -1)
+    return AssetModel("fire_blanket", [Part("box", (w, h, 0.07), (0, 0, 0.035), WHITE, front=img)], (w, h, 0.07))
+
+
+def _hose_reel(rng):
+    s = rng.uniform(0.55, 0.7)
+    red = _jitter(RED, rng)
+    img = _canvas(240, 240, red)
+    cv2.circle(img, (120, 120), 95, (40, 40, 140), -1)
+    for r in range(35, 95, 9):
+        cv2.circle(img, (120, 120), r, _jitter((20, 20, 170), rng, 10), 4)
+    cv2.circle(img, (120, 120), 25, (180, 180, 180), -1)
+    return AssetModel("fire_hose_reel", [Part("box", (s, s, 0.22), (0, 0, 0.11), red, front=img)], (s, s, 0.22))
+
+
+def _alarm(rng):
+    r = rng.uniform(0.07, 0.1)
+    red = _jitter(RED, rng)
+    cap = _canvas(128, 128, red)
+    cv2.circle(cap, (64, 64), 60, (20, 20, 150), 5)
+    cv2.circle(cap, (64, 64), 22, (90, 90, 235), -1)
+    cv2.circle(cap, (58, 58), 7, (200, 200, 255), -1)
+    side = _canvas(64, 16, red)
+    return AssetModel("fire_alarm", [Part("cylinder", (r, 0.07), (0, 0, 0.035), red, cap=cap, side=side, axis="z")],
+                      (2 * r, 2 * r, 0.07))
+
+
+def _emergency_light(rng):
+    w, h = rng.uniform(0.3, 0.4), rng.uniform(0.1, 0.14)
+    img = _canvas(300, int(300 * h / w), (235, 240, 240))
+    H = img.shape[0]
+    cv2.rectangle(img, (20, int(0.25 * H)), (280, int(0.75 * H)), (255, 255, 255), -1)
+    cv2.rectangle(img, (20, int(0.25 * H)), (280, int(0.75 * H)), (170, 170, 170), 2)
+    cv2.circle(img, (265, int(0.85 * H)), 5, (40, 200, 40), -1)
+    return AssetModel("emergency_light", [Part("box", (w, h, 0.06), (0, 0, 0.03), (225, 225, 225), front=img)],
+                      (w, h, 0.06))
+
+
+def _smoke_detector(rng):
+    r = rng.uniform(0.05, 0.065)
+    cap = _canvas(128, 128, (238, 240, 240))
+    for rr in (50, 38, 26):
+        cv2.circle(cap, (64, 64), rr, (185, 190, 190), 3)
+    cv2.circle(cap, (64, 64), 12, (215, 220, 220), -1)
+    cv2.circle(cap, (90, 64), 5, (30, 30, 230), -1)
+    side = _canvas(64, 16, (225, 228, 228))
+    return AssetModel("smoke_detector",
+                      [Part("cylinder", (r, 0.045), (0, 0, 0.0225), (230, 230, 230), cap=cap, side=side, axis="z")],
+                      (2 * r, 2 * r, 0.045))
+
+
+def _sprinkler(rng):
+    metal = (60, 160, 200) if rng.random() < 0.5 else (190, 190, 195)
+    cap = _canvas(64, 64, metal)
+    for a in range(0, 360, 30):
+        x = int(32 + 28 * math.cos(math.radians(a)))
+        y = int(32 + 28 * math.sin(math.radians(a)))
+        cv2.line(cap, (32, 32), (x, y), (40, 40, 40), 2)
+    side = _canvas(32, 8, metal)
+    rosette = _canvas(64, 64, (235, 235, 235))
+    return AssetModel("sprinkler", [
+        Part("cylinder", (0.035, 0.01), (0, 0, 0.005), (230, 230, 230), cap=rosette, side=side, axis="z"),
+        Part("cylinder", (0.012, 0.05), (0, 0, 0.035), metal, cap=cap, side=side, axis="z"),
+        Part("cylinder", (0.028, 0.006), (0, 0, 0.063), metal, cap=cap, side=side, axis="z"),
+    ], (0.07, 0.07, 0.066))
+
+
+def _piping(rng):
+    length = rng.uniform(2.0, 4.0)
+    r = rng.uniform(0.04, 0.06)
+    red = _jitter(RED, rng)
+    side = _canvas(64, 256, red)
+    for y in range(20, 256, 64):
+        cv2.rectangle(side, (0, y), (64, y + 6), WHITE, -1)
+    return AssetModel("piping_system", [Part("cylinder", (r, length), (0, 0, 0.15), red, cap=_canvas(16, 16, red),
+                                             side=side, axis="x")], (length, 2 * r, 0.15 + r))
+
+
+def _extinguisher(rng):
+    r = rng.uniform(0.07, 0.09)
+    h = rng.uniform(0.45, 0.6)
+    red = _jitter(RED, rng)
+    side = _canvas(128, 256, red)
+    band = {"CO2": BLACK, "FOAM": (150, 225, 245), "POWDER": (200, 110, 40), "WATER": red}
+    kind = str(rng.choice(list(band)))
+    cv2.rectangle(side, (20, 70), (108, 170), (235, 240, 240), -1)
+    cv2.rectangle(side, (20, 70), (108, 95), band[kind], -1)
+    _text(side, kind, 0.5, BLACK, 0.6, 2)
+    top = _canvas(64, 64, BLACK)
+    return AssetModel("fire_extinguisher", [
+        Part("cylinder", (r, h), (0, h / 2 - (h + 0.08) / 2, r + 0.01), red, cap=top, side=side, axis="y"),
+        Part("cylinder", (r * 0.4, 0.08), (0, h + 0.04 - (h + 0.08) / 2, r + 0.01), BLACK, cap=top,
+             side=_canvas(16, 16, BLACK), axis="y"),
+    ], (2 * r, h + 0.08, 2 * r + 0.01))
+
+
+_BUILDERS = {
+    "fire_extinguisher": _extinguisher, "fire_exit_sign": _exit_sign, "fire_door_sign": _door_sign,
+    "fire_alarm": _alarm, "emergency_light": _emergency_light, "smoke_detector": _smoke_detector,
+    "fire_hose_reel": _hose_reel, "piping_system": _piping, "sprinkler": _sprinkler,
+    "fire_call_point": _call_point, "emergency_door_release": _door_release, "fire_blanket": _blanket,
+    "fire_equipment_sign": _equipment_sign, "firefighting_lift_switch": _lift_switch,
+    "hidden_fire_equipment": _hidden_equipment,
+}

@@ -1,0 +1,138 @@
+"""The scene file of `firebim synth` (a fixed interface; unknown keys are errors)."""
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import yaml
+
+from services.runtime.classes import CLASS_NAMES, UnknownClassError, normalise
+
+
+class SceneError(ValueError):
+    """A scene file that cannot be used; the message names the file and key."""
+
+
+@dataclasses.dataclass
+class Generate:
+    kind: str = "corridor-loop"
+    length_m: float = 30.0
+    width_m: float = 2.2
+    height_m: float = 2.8
+    rooms: int = 6
+    depth_m: float = 11.48  # outer depth of the loop (the default makes case one's 136.76 m² with 24 m)
+    wall_thickness_m: float = 0.2
+    units: str = "m"        # "m" or "mm": the length unit the IFC model is written in
+
+
+@dataclasses.dataclass
+class Building:
+    ifc: str | None = None
+    generate: Generate | None = None
+    storey: str | None = None
+
+
+@dataclasses.dataclass
+class Survey:
+    path_m: list
+    camera_height_m: float = 1.6
+    spacing_m: float = 0.4
+    resolution: tuple = (2048, 1024)
+    surveyor: bool = True
+    # Random sway of the camera on its stick: yaw/pitch/roll degrees and height metres (1 sigma).
+    sway_deg: float = 1.0
+    sway_height_m: float = 0.01
+    jpeg_quality: int = 92
+
+
+@dataclasses.dataclass
+class AssetSpec:
+    cls: str
+    position_m: list
+    facing_deg: float | None = None
+    id: str | None = None
+    mount: str | None = None  # wall / ceiling / floor; default per class
+    variant: int | None = None
+
+
+@dataclasses.dataclass
+class Scene:
+    building: Building
+    survey: Survey
+    assets: list
+    seed: int = 0
+    name: str = "scene"
+    base_dir: str = "."
+    raw: dict = dataclasses.field(default_factory=dict)
+
+
+def _strict(cls, data, where: str, rename: dict | None = None):
+    if not isinstance(data, dict):
+        raise SceneError(f"{where}: expected a mapping")
+    rename = rename or {}
+    fields = {f.name for f in dataclasses.fields(cls)}
+    kwargs = {}
+    for k, v in data.items():
+        name = rename.get(k, k)
+        if name not in fields:
+            allowed = sorted((fields - set(rename.values())) | set(rename))
+            raise SceneError(f"{where}: unknown key {k!r} (allowed: {', '.join(allowed)})")
+        kwargs[name] = v
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:
+        raise SceneError(f"{where}: {exc}") from None
+
+
+def load_scene(path: str | pathlib.Path) -> Scene:
+    p = pathlib.Path(path)
+    try:
+        raw = yaml.safe_load(p.read_text())
+    except OSError as exc:
+        raise SceneError(f"scene file {p}: {exc.strerror}") from None
+    except yaml.YAMLError as exc:
+        raise SceneError(f"scene file {p}: not valid YAML: {exc}") from None
+    return parse_scene(raw, str(p), str(p.parent), p.stem)
+
+
+def parse_scene(raw: dict, where: str = "scene", base_dir: str = ".", name: str = "scene") -> Scene:
+    if not isinstance(raw, dict):
+        raise SceneError(f"{where}: expected a mapping at the top level")
+    top = {k: v for k, v in raw.items()}
+    for k in top:
+        if k not in ("building", "survey", "assets", "seed", "name"):
+            raise SceneError(f"{where}: unknown key {k!r} (allowed: assets, building, name, seed, survey)")
+    b = dict(top.get("building") or {})
+    gen = b.get("generate")
+    if gen is not None:
+        b["generate"] = _strict(Generate, gen, f"{where}: building.generate")
+        if b["generate"].kind != "corridor-loop":
+            raise SceneError(f"{where}: building.generate.kind {b['generate'].kind!r} unknown (corridor-loop)")
+        if b["generate"].units not in ("m", "mm"):
+            raise SceneError(f"{where}: building.generate.units must be 'm' or 'mm'")
+    building = _strict(Building, b, f"{where}: building")
+    if (building.ifc is None) == (building.generate is None):
+        raise SceneError(f"{where}: building needs exactly one of 'ifc' or 'generate'")
+    if "survey" not in top:
+        raise SceneError(f"{where}: missing 'survey'")
+    survey = _strict(Survey, top["survey"], f"{where}: survey")
+    if len(survey.path_m) < 2 or any(len(pt) != 2 for pt in survey.path_m):
+        raise SceneError(f"{where}: survey.path_m needs at least two [x, y] points")
+    w, h = survey.resolution
+    if w != 2 * h:
+        raise SceneError(f"{where}: survey.resolution must be 2:1, got {w}x{h}")
+    survey.resolution = (int(w), int(h))
+    assets = []
+    for i, a in enumerate(top.get("assets") or []):
+        spec = _strict(AssetSpec, a, f"{where}: assets[{i}]", rename={"class": "cls"})
+        try:
+            spec.cls = CLASS_NAMES[CLASS_NAMES.index(normalise(spec.cls))] if normalise(spec.cls) in CLASS_NAMES \
+                else (_ for _ in ()).throw(UnknownClassError(spec.cls))
+        except UnknownClassError:
+            raise SceneError(f"{where}: assets[{i}]: unknown class {a.get('class')!r}; "
+                             f"expected one of {', '.join(CLASS_NAMES)}") from None
+        if len(spec.position_m) != 3:
+            raise SceneError(f"{where}: assets[{i}].position_m needs [x, y, z]")
+        spec.id = spec.id or f"a{i:03d}"
+        assets.append(spec)
+    return Scene(building, survey, assets, int(top.get("seed", 0)), str(top.get("name", name)), base_dir, raw)

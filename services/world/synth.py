@@ -1,0 +1,231 @@
+"""`firebim synth SCENE.yaml --out DIR`: a synthetic 360° survey with ground truth.
+
+Writes into DIR: frames/*.jpg, instances/*.png (uint16 per-pixel instance ids:
+0 building, k = asset k of gt.json, 65535 surveyor), poses.json, gt.json (the
+asset file format), model.ifc (the model used), scene.yaml (as run),
+stats.json, and video.mp4 with --video. Same scene and seed: same bytes.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import math
+import pathlib
+import shutil
+import sys
+import time
+
+import cv2
+import numpy as np
+import open3d as o3d
+import yaml
+
+from . import assets as asset_lib
+from .buildingmesh import choose_storey, open_model, tessellate
+from .ifcgen import corridor_loop
+from .render import SURVEYOR_ID, PlacedAsset, World
+from .scene import Scene, SceneError, load_scene
+
+log = logging.getLogger(__name__)
+ASSET_SCHEMA = "firebim.assets/v1"
+
+
+class _Probe:
+    """Ray queries against the building alone (to mount assets)."""
+
+    def __init__(self, elements):
+        self.scene = o3d.t.geometry.RaycastingScene()
+        for el in elements:
+            self.scene.add_triangles(o3d.core.Tensor(el.verts.astype(np.float32)),
+                                     o3d.core.Tensor(el.tris.astype(np.uint32)))
+
+    def cast(self, origins, dirs):
+        rays = o3d.core.Tensor(np.concatenate([np.atleast_2d(origins), np.atleast_2d(dirs)], 1).astype(np.float32))
+        ans = self.scene.cast_rays(rays)
+        return ans["t_hit"].numpy(), ans["primitive_normals"].numpy()
+
+
+def _frame(x, y, z) -> np.ndarray:
+    return np.stack([x, y, z], axis=1)
+
+
+def mount_asset(probe: _Probe, spec, model: asset_lib.AssetModel, where: str) -> np.ndarray:
+    """world_from_local of an asset mounted on the nearest wall, the ceiling or the floor."""
+    p = np.asarray(spec.position_m, np.float64)
+    mount = spec.mount or asset_lib.MOUNT[spec.cls]
+    up = np.array([0.0, 0.0, 1.0])
+    if mount in (asset_lib.WALL, asset_lib.FLOOR):
+        if spec.facing_deg is not None:
+            f = np.array([math.cos(math.radians(spec.facing_deg)), math.sin(math.radians(spec.facing_deg)), 0.0])
+            t, n = probe.cast(p, -f)
+            if not np.isfinite(t[0]):
+                raise SceneError(f"{where}: no wall behind {spec.id} ({spec.cls}) facing {spec.facing_deg}°")
+            wall_pt, normal = p - f * t[0], n[0].astype(np.float64)
+        else:
+            angles = np.linspace(0, 2 * np.pi, 32, endpoint=False)
+            dirs = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], 1)
+            t, n = probe.cast(np.tile(p, (32, 1)), dirs)
+            k = int(np.argmin(t))
+            if not np.isfinite(t[k]):
+                raise SceneError(f"{where}: no wall near {spec.id} ({spec.cls}) at {p.tolist()}")
+            wall_pt, normal = p + dirs[k] * t[k], n[k].astype(np.float64)
+        normal[2] = 0.0
+        normal /= np.linalg.norm(normal)
+        if normal @ (p - wall_pt) < 0:
+            normal = -normal
+        if mount == asset_lib.FLOOR:
+            tf, _ = probe.cast(p, -up)
+            floor_z = p[2] - (tf[0] if np.isfinite(tf[0]) else p[2])
+            wall_pt[2] = floor_z + model.extent[1] / 2 + 0.02
+        z = normal
+        y = up
+        origin = wall_pt
+    else:
+        t, _ = probe.cast(p, up)
+        if not np.isfinite(t[0]):
+            raise SceneError(f"{where}: no ceiling above {spec.id} ({spec.cls}) at {p.tolist()}")
+        origin = p + up * t[0]
+        z = -up
+        ang = math.radians(spec.facing_deg or 0.0)
+        y = np.array([math.cos(ang), math.sin(ang), 0.0])
+    x = np.cross(y, z)
+    T = np.eye(4)
+    T[:3, :3] = _frame(x, y, z)
+    T[:3, 3] = origin
+    return T
+
+
+def walk_poses(path_m, spacing_m: float, floor_z: float, camera_height_m: float, sway_deg: float,
+               sway_height_m: float, rng: np.random.Generator) -> list[np.ndarray]:
+    pts = np.asarray(path_m, np.float64)
+    seg = np.diff(pts, axis=0)
+    lengths = np.linalg.norm(seg, axis=1)
+    total = lengths.sum()
+    n = max(int(total // spacing_m) + 1, 2)
+    poses = []
+    cum = np.concatenate([[0], np.cumsum(lengths)])
+    for s in np.linspace(0, total, n):
+        k = min(int(np.searchsorted(cum, s, side="right") - 1), len(seg) - 1)
+        xy = pts[k] + seg[k] * ((s - cum[k]) / lengths[k])
+        heading = math.atan2(seg[k][1], seg[k][0])
+        yaw = heading + math.radians(rng.normal(0, sway_deg * 2))
+        pitch = math.radians(rng.normal(0, sway_deg))
+        roll = math.radians(rng.normal(0, sway_deg))
+        fwd = np.array([math.cos(yaw), math.sin(yaw), 0.0])
+        down = np.array([0.0, 0.0, -1.0])
+        right = np.cross(down, fwd)
+        R = _frame(right, down, fwd)
+        # small pitch (about camera x) and roll (about camera z)
+        cp, sp, cr, sr = math.cos(pitch), math.sin(pitch), math.cos(roll), math.sin(roll)
+        Rp = np.array([[1, 0, 0], [0, cp, -sp], [0, sp, cp]])
+        Rr = np.array([[cr, -sr, 0], [sr, cr, 0], [0, 0, 1]])
+        T = np.eye(4)
+        T[:3, :3] = R @ Rp @ Rr
+        T[:3, 3] = [xy[0], xy[1], floor_z + camera_height_m + rng.normal(0, sway_height_m)]
+        poses.append(T)
+    return poses
+
+
+def build_world(scene: Scene, out: pathlib.Path | None = None):
+    """Model, storey, building meshes and placed assets of a scene."""
+    if scene.building.generate is not None:
+        f = corridor_loop(scene.building.generate, scene.seed)
+        model_path = None
+    else:
+        model_path = (pathlib.Path(scene.base_dir) / scene.building.ifc).resolve()
+        f = open_model(str(model_path))
+    storey, z0, z1 = choose_storey(f, scene.building.storey, str(model_path or "generated model"))
+    elements = tessellate(f, z_range=(z0, z1))
+    if not elements:
+        raise SceneError(f"{model_path or 'generated model'}: no renderable elements on storey {storey.Name!r}")
+    probe = _Probe(elements)
+    rng = np.random.default_rng(scene.seed + 1000)
+    placed = []
+    for i, spec in enumerate(scene.assets):
+        model = asset_lib.build(spec.cls, np.random.default_rng([scene.seed, i, spec.variant or 0]))
+        T = mount_asset(probe, spec, model, f"scene {scene.name}")
+        placed.append(PlacedAsset(i + 1, spec.id, spec.cls, model, T))
+    del rng
+    return f, model_path, storey, z0, elements, placed
+
+
+def synth(scene: Scene, out_dir: str | pathlib.Path, video: bool = False, progress=None) -> dict:
+    out = pathlib.Path(out_dir)
+    (out / "frames").mkdir(parents=True, exist_ok=True)
+    (out / "instances").mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    f, model_path, storey, z0, elements, placed = build_world(scene, out)
+    if model_path is None:
+        f.write(str(out / "model.ifc"))
+    else:
+        shutil.copyfile(model_path, out / "model.ifc")
+    world = World(elements, placed, scene.seed)
+    rng = np.random.default_rng(scene.seed)
+    sv = scene.survey
+    poses = walk_poses(sv.path_m, sv.spacing_m, z0, sv.camera_height_m, sv.sway_deg, sv.sway_height_m, rng)
+    w, h = sv.resolution
+    frames_doc = []
+    seen = np.zeros(len(placed) + 1, np.int64)
+    t_render = 0.0
+    for i, T in enumerate(poses):
+        name = f"frame_{i:04d}.jpg"
+        tr = time.perf_counter()
+        sv_geo = {"forward": T[:3, 2], "floor_z": z0} if sv.surveyor else None
+        img, inst, _ = world.render(T, w, h, sv_geo)
+        t_render += time.perf_counter() - tr
+        cv2.imwrite(str(out / "frames" / name), img, [cv2.IMWRITE_JPEG_QUALITY, sv.jpeg_quality])
+        cv2.imwrite(str(out / "instances" / name.replace(".jpg", ".png")), inst)
+        ids, counts = np.unique(inst[inst != SURVEYOR_ID], return_counts=True)
+        seen[ids[ids <= len(placed)]] += 1
+        frames_doc.append({"name": name, "world_from_camera": np.round(T, 9).tolist()})
+        if progress:
+            progress(i + 1, len(poses))
+    (out / "poses.json").write_text(json.dumps({"frames": frames_doc}, indent=1))
+    gt = {"schema": ASSET_SCHEMA, "units": "m", "scene": scene.name, "storey": storey.Name, "assets": [
+        {"id": a.asset_id, "class": a.cls, "position_m": np.round(a.position_m, 6).tolist(),
+         "instance_id": a.index, "normal": np.round(a.world_from_local[:3, 2], 6).tolist(),
+         "extent_m": np.round(np.asarray(a.model.extent, np.float64), 4).tolist(),
+         "frames_visible": int(seen[a.index])} for a in placed]}
+    (out / "gt.json").write_text(json.dumps(gt, indent=1))
+    raw = dict(scene.raw)
+    if model_path is not None:
+        raw["building"] = dict(raw["building"], ifc=str(model_path))
+    (out / "scene.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
+    if video:
+        write_video(out / "frames", out / "video.mp4", fps=3.0)
+    megapixels = len(poses) * w * h / 1e6
+    stats = {"frames": len(poses), "resolution": [w, h], "assets": len(placed),
+             "render_seconds": round(t_render, 3), "seconds_per_megapixel": round(t_render / megapixels, 4),
+             "total_seconds": round(time.perf_counter() - t0, 3),
+             "assets_never_visible": [a.asset_id for a in placed if seen[a.index] == 0]}
+    (out / "stats.json").write_text(json.dumps(stats, indent=1, sort_keys=True))
+    return stats
+
+
+def write_video(frames_dir: pathlib.Path, path: pathlib.Path, fps: float = 3.0) -> None:
+    """Encode the frames as an mp4 (the walk at `fps`)."""
+    import subprocess
+    cmd = ["ffmpeg", "-y", "-loglevel", "error", "-framerate", str(fps), "-i", str(frames_dir / "frame_%04d.jpg"),
+           "-c:v", "libx264", "-preset", "veryfast", "-crf", "18", "-pix_fmt", "yuv420p", "-threads", "1",
+           "-fflags", "+bitexact", "-flags:v", "+bitexact", str(path)]
+    subprocess.run(cmd, check=True)
+
+
+def main_cli(scene_path: str, out: str, video: bool = False) -> int:
+    try:
+        scene = load_scene(scene_path)
+    except SceneError as exc:
+        print(f"firebim synth: {exc}", file=sys.stderr)
+        return 2
+
+    def progress(i, n):
+        if i == n or i % 10 == 0:
+            print(f"rendered {i}/{n} frames", file=sys.stderr, flush=True)
+
+    try:
+        stats = synth(scene, out, video, progress)
+    except (SceneError, ValueError) as exc:
+        print(f"firebim synth: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(stats, indent=1, sort_keys=True))
+    return 0
