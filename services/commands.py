@@ -8,6 +8,8 @@ import sys
 def register(sub) -> None:
     from services.runtime import stack
     stack.register(sub)
+    from services import runner
+    runner.register(sub)
 
     p = sub.add_parser("synth", help="render a synthetic 360° survey with ground truth from a scene file",
                        description="Render a benchmark-world survey: frames/, instances/, poses.json, gt.json, "

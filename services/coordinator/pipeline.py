@@ -265,10 +265,12 @@ class Pipeline:
         req = self._request(sid)
         inv = _parse(stages_pb2.AssetInventory, rec.result)
         loc = _parse(stages_pb2.LocaliseInput, rec.payload)
+        ingest = _parse(stages_pb2.IngestOutput, self.q._get_locked(f"ingest:{sid}").result)
         return [_task("bim-writer", sid, stages_pb2.BimInput(
             survey_id=sid, ifc=req.ifc, inventory=inv, poses=loc.reconstruction.poses,
             control_frames_csv=req.options.control_frames_csv,
-            camera_height_m=req.options.camera_height_m or 1.6))]
+            camera_height_m=req.options.camera_height_m or 1.6,
+            point_chunks=loc.reconstruction.point_chunks, frames=ingest.frames))]
 
     def _after_bim_writer(self, rec: TaskRecord) -> list[NewTask]:
         sid = rec.survey_id

@@ -306,3 +306,60 @@ _BUILDERS = {
     "fire_equipment_sign": _equipment_sign, "firefighting_lift_switch": _lift_switch,
     "hidden_fire_equipment": _hidden_equipment,
 }
+
+
+# --- distractors: things a corridor has that are not firefighting assets -----------
+DISTRACTOR_MOUNT = {"room_sign": WALL, "toilet_sign": WALL, "light_switch": WALL, "poster": WALL,
+                    "electrical_box": WALL, "ceiling_light": CEILING, "vent": CEILING, "motion_sensor": CEILING}
+
+
+def build_distractor(kind: str, rng: np.random.Generator) -> AssetModel:
+    if kind == "room_sign":
+        img = _canvas(240, 90, _jitter((200, 200, 200), rng, 40))
+        _text(img, f"ROOM {rng.integers(1, 400)}", 0.5, _jitter((60, 60, 60), rng, 30), 1.0, 2)
+        return AssetModel(kind, [Part("box", (0.24, 0.09, 0.005), (0, 0, 0.0025), WHITE, front=img)], (0.24, 0.09, 0.005))
+    if kind == "toilet_sign":
+        img = _canvas(150, 150, _jitter((150, 90, 40), rng, 20))
+        cv2.circle(img, (50, 40), 12, WHITE, -1)
+        cv2.circle(img, (100, 40), 12, WHITE, -1)
+        cv2.rectangle(img, (38, 58), (62, 120), WHITE, -1)
+        cv2.fillPoly(img, [np.array([[100, 58], [80, 120], [120, 120]])], WHITE)
+        return AssetModel(kind, [Part("box", (0.15, 0.15, 0.005), (0, 0, 0.0025), WHITE, front=img)], (0.15, 0.15, 0.005))
+    if kind == "light_switch":
+        img = _canvas(80, 80, (235, 235, 235))
+        cv2.rectangle(img, (30, 20), (50, 60), (200, 200, 200), -1)
+        return AssetModel(kind, [Part("box", (0.08, 0.08, 0.012), (0, 0, 0.006), (230, 230, 230), front=img)],
+                          (0.08, 0.08, 0.012))
+    if kind == "poster":
+        w, h = rng.uniform(0.4, 0.7), rng.uniform(0.5, 0.9)
+        img = _canvas(200, int(200 * h / w), tuple(int(c) for c in rng.integers(0, 255, 3)))
+        for _ in range(6):
+            c = tuple(int(v) for v in rng.integers(0, 255, 3))
+            x0, y0 = rng.integers(0, 150), rng.integers(0, img.shape[0] - 40)
+            cv2.rectangle(img, (int(x0), int(y0)), (int(x0 + rng.integers(20, 80)), int(y0 + rng.integers(10, 60))), c, -1)
+        _text(img, str(rng.choice(["WELCOME", "SEMINAR", "NOTICE", "LAB 3"])), 0.15, BLACK, 0.8, 2)
+        return AssetModel(kind, [Part("box", (w, h, 0.003), (0, 0, 0.0015), WHITE, front=img)], (w, h, 0.003))
+    if kind == "electrical_box":
+        w, h = rng.uniform(0.3, 0.45), rng.uniform(0.4, 0.6)
+        col = _jitter((150, 150, 150), rng, 30)
+        img = _canvas(200, int(200 * h / w), col)
+        cv2.rectangle(img, (60, 20), (140, 50), (0, 200, 240), -1)
+        _text(img, "ELECTRICAL", 0.12, BLACK, 0.5, 1)
+        return AssetModel(kind, [Part("box", (w, h, 0.12), (0, 0, 0.06), col, front=img)], (w, h, 0.12))
+    if kind == "ceiling_light":
+        s = rng.uniform(0.55, 0.62)
+        img = _canvas(120, 120, (250, 250, 250))
+        for x in range(10, 120, 20):
+            cv2.line(img, (x, 0), (x, 120), (215, 215, 215), 2)
+        return AssetModel(kind, [Part("box", (s, s, 0.03), (0, 0, 0.015), (240, 240, 240), front=img)], (s, s, 0.03))
+    if kind == "vent":
+        img = _canvas(120, 120, (180, 180, 180))
+        for y in range(8, 120, 12):
+            cv2.line(img, (5, y), (115, y), (90, 90, 90), 3)
+        return AssetModel(kind, [Part("box", (0.3, 0.3, 0.02), (0, 0, 0.01), (170, 170, 170), front=img)], (0.3, 0.3, 0.02))
+    if kind == "motion_sensor":
+        cap = _canvas(64, 64, (240, 240, 240))
+        cv2.circle(cap, (32, 32), 18, (200, 200, 200), -1)
+        return AssetModel(kind, [Part("cylinder", (0.045, 0.03), (0, 0, 0.015), (235, 235, 235), cap=cap,
+                                      side=_canvas(32, 8, (230, 230, 230)), axis="z")], (0.09, 0.09, 0.03))
+    raise KeyError(f"unknown distractor {kind!r}; expected one of {', '.join(DISTRACTOR_MOUNT)}")

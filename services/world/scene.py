@@ -56,6 +56,16 @@ class AssetSpec:
 
 
 @dataclasses.dataclass
+class DistractorSpec:
+    """Something that is not a firefighting asset (a room sign, a ceiling light): background."""
+    kind: str
+    position_m: list
+    facing_deg: float | None = None
+    mount: str | None = None
+    id: str | None = None
+
+
+@dataclasses.dataclass
 class Scene:
     building: Building
     survey: Survey
@@ -64,6 +74,7 @@ class Scene:
     name: str = "scene"
     base_dir: str = "."
     raw: dict = dataclasses.field(default_factory=dict)
+    distractors: list = dataclasses.field(default_factory=list)
 
 
 def _strict(cls, data, where: str, rename: dict | None = None):
@@ -100,8 +111,8 @@ def parse_scene(raw: dict, where: str = "scene", base_dir: str = ".", name: str 
         raise SceneError(f"{where}: expected a mapping at the top level")
     top = {k: v for k, v in raw.items()}
     for k in top:
-        if k not in ("building", "survey", "assets", "seed", "name"):
-            raise SceneError(f"{where}: unknown key {k!r} (allowed: assets, building, name, seed, survey)")
+        if k not in ("building", "survey", "assets", "seed", "name", "distractors"):
+            raise SceneError(f"{where}: unknown key {k!r} (allowed: assets, building, distractors, name, seed, survey)")
     b = dict(top.get("building") or {})
     gen = b.get("generate")
     if gen is not None:
@@ -135,4 +146,14 @@ def parse_scene(raw: dict, where: str = "scene", base_dir: str = ".", name: str 
             raise SceneError(f"{where}: assets[{i}].position_m needs [x, y, z]")
         spec.id = spec.id or f"a{i:03d}"
         assets.append(spec)
-    return Scene(building, survey, assets, int(top.get("seed", 0)), str(top.get("name", name)), base_dir, raw)
+    from .assets import DISTRACTOR_MOUNT
+    distractors = []
+    for i, d in enumerate(top.get("distractors") or []):
+        spec = _strict(DistractorSpec, d, f"{where}: distractors[{i}]")
+        if spec.kind not in DISTRACTOR_MOUNT:
+            raise SceneError(f"{where}: distractors[{i}]: unknown kind {spec.kind!r} "
+                             f"(one of {', '.join(DISTRACTOR_MOUNT)})")
+        spec.id = spec.id or f"d{i:03d}"
+        distractors.append(spec)
+    return Scene(building, survey, assets, int(top.get("seed", 0)), str(top.get("name", name)), base_dir, raw,
+                 distractors)

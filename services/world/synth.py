@@ -52,14 +52,15 @@ def _frame(x, y, z) -> np.ndarray:
 def mount_asset(probe: _Probe, spec, model: asset_lib.AssetModel, where: str) -> np.ndarray:
     """world_from_local of an asset mounted on the nearest wall, the ceiling or the floor."""
     p = np.asarray(spec.position_m, np.float64)
-    mount = spec.mount or asset_lib.MOUNT[spec.cls]
+    mount = spec.mount or (asset_lib.MOUNT[spec.cls] if hasattr(spec, "cls")
+                           else asset_lib.DISTRACTOR_MOUNT[spec.kind])
     up = np.array([0.0, 0.0, 1.0])
     if mount in (asset_lib.WALL, asset_lib.FLOOR):
         if spec.facing_deg is not None:
             f = np.array([math.cos(math.radians(spec.facing_deg)), math.sin(math.radians(spec.facing_deg)), 0.0])
             t, n = probe.cast(p, -f)
             if not np.isfinite(t[0]):
-                raise SceneError(f"{where}: no wall behind {spec.id} ({spec.cls}) facing {spec.facing_deg}°")
+                raise SceneError(f"{where}: no wall behind {spec.id} facing {spec.facing_deg}°")
             wall_pt, normal = p - f * t[0], n[0].astype(np.float64)
         else:
             angles = np.linspace(0, 2 * np.pi, 32, endpoint=False)
@@ -67,7 +68,7 @@ def mount_asset(probe: _Probe, spec, model: asset_lib.AssetModel, where: str) ->
             t, n = probe.cast(np.tile(p, (32, 1)), dirs)
             k = int(np.argmin(t))
             if not np.isfinite(t[k]):
-                raise SceneError(f"{where}: no wall near {spec.id} ({spec.cls}) at {p.tolist()}")
+                raise SceneError(f"{where}: no wall near {spec.id} at {p.tolist()}")
             wall_pt, normal = p + dirs[k] * t[k], n[k].astype(np.float64)
         normal[2] = 0.0
         normal /= np.linalg.norm(normal)
@@ -83,7 +84,7 @@ def mount_asset(probe: _Probe, spec, model: asset_lib.AssetModel, where: str) ->
     else:
         t, _ = probe.cast(p, up)
         if not np.isfinite(t[0]):
-            raise SceneError(f"{where}: no ceiling above {spec.id} ({spec.cls}) at {p.tolist()}")
+            raise SceneError(f"{where}: no ceiling above {spec.id} at {p.tolist()}")
         origin = p + up * t[0]
         z = -up
         ang = math.radians(spec.facing_deg or 0.0)
@@ -146,7 +147,12 @@ def build_world(scene: Scene, out: pathlib.Path | None = None):
         T = mount_asset(probe, spec, model, f"scene {scene.name}")
         placed.append(PlacedAsset(i + 1, spec.id, spec.cls, model, T))
     del rng
-    return f, model_path, storey, z0, elements, placed
+    others = []
+    for i, spec in enumerate(scene.distractors):
+        model = asset_lib.build_distractor(spec.kind, np.random.default_rng([scene.seed, 10_000 + i]))
+        T = mount_asset(probe, spec, model, f"scene {scene.name}")
+        others.append(PlacedAsset(0, spec.id, spec.kind, model, T))  # instance 0: background
+    return f, model_path, storey, z0, elements, placed, others
 
 
 def synth(scene: Scene, out_dir: str | pathlib.Path, video: bool = False, progress=None) -> dict:
@@ -154,12 +160,12 @@ def synth(scene: Scene, out_dir: str | pathlib.Path, video: bool = False, progre
     (out / "frames").mkdir(parents=True, exist_ok=True)
     (out / "instances").mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    f, model_path, storey, z0, elements, placed = build_world(scene, out)
+    f, model_path, storey, z0, elements, placed, others = build_world(scene, out)
     if model_path is None:
         f.write(str(out / "model.ifc"))
     else:
         shutil.copyfile(model_path, out / "model.ifc")
-    world = World(elements, placed, scene.seed)
+    world = World(elements, placed + others, scene.seed)
     rng = np.random.default_rng(scene.seed)
     sv = scene.survey
     poses = walk_poses(sv.path_m, sv.spacing_m, z0, sv.camera_height_m, sv.sway_deg, sv.sway_height_m, rng)

@@ -1,0 +1,271 @@
+"""Alignment of a reconstruction to the IFC model (paper §3.4, automated).
+
+- `umeyama`: the least-squares similarity (s, R, t) with dst ≈ s R src + t.
+- `from_control_frames`: where the camera stood at >= 3 frames, in model coordinates.
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import io
+import pathlib
+
+import numpy as np
+
+
+class AlignmentError(ValueError):
+    """An alignment that cannot be computed or trusted; the message says why."""
+
+
+@dataclasses.dataclass
+class Similarity:
+    scale: float
+    rotation: np.ndarray    # 3x3
+    translation: np.ndarray  # 3
+
+    def matrix(self) -> np.ndarray:
+        T = np.eye(4)
+        T[:3, :3] = self.scale * self.rotation
+        T[:3, 3] = self.translation
+        return T
+
+    def apply(self, pts: np.ndarray) -> np.ndarray:
+        return self.scale * np.asarray(pts) @ self.rotation.T + self.translation
+
+    def apply_pose(self, world_from_camera: np.ndarray) -> np.ndarray:
+        """A camera pose moved into the target frame (rotation kept orthonormal)."""
+        T = np.eye(4)
+        T[:3, :3] = self.rotation @ world_from_camera[:3, :3]
+        T[:3, 3] = self.apply(world_from_camera[:3, 3][None])[0]
+        return T
+
+    @classmethod
+    def from_matrix(cls, M: np.ndarray) -> "Similarity":
+        A = np.asarray(M)[:3, :3]
+        s = float(np.cbrt(np.linalg.det(A)))
+        return cls(s, A / s, np.asarray(M)[:3, 3].copy())
+
+
+def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> Similarity:
+    """Umeyama (1991): the similarity minimising sum ||dst - (s R src + t)||²."""
+    src = np.asarray(src, np.float64)
+    dst = np.asarray(dst, np.float64)
+    if src.shape != dst.shape or len(src) < 3:
+        raise AlignmentError(f"need >= 3 corresponding points, got {len(src)}")
+    mu_s, mu_d = src.mean(0), dst.mean(0)
+    xs, xd = src - mu_s, dst - mu_d
+    cov = xd.T @ xs / len(src)
+    U, D, Vt = np.linalg.svd(cov)
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1
+    R = U @ S @ Vt
+    var_s = (xs ** 2).sum() / len(src)
+    if var_s < 1e-12:
+        raise AlignmentError("control points are all at one place")
+    s = float(np.trace(np.diag(D) @ S) / var_s) if with_scale else 1.0
+    t = mu_d - s * R @ mu_s
+    return Similarity(s, R, t)
+
+
+def residuals(sim: Similarity, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(sim.apply(src) - np.asarray(dst), axis=1)
+
+
+def read_control_frames(data: bytes | str | pathlib.Path, camera_height_m: float, floor_z_m: float = 0.0):
+    """Rows `frame,x_m,y_m[,z_m]` (header optional); a missing z means the camera height above the floor."""
+    if isinstance(data, (str, pathlib.Path)) and pathlib.Path(data).is_file():
+        text = pathlib.Path(data).read_text()
+    else:
+        text = data.decode() if isinstance(data, bytes) else str(data)
+    rows = []
+    for i, row in enumerate(csv.reader(io.StringIO(text))):
+        if not row or row[0].strip().startswith("#"):
+            continue
+        if i == 0 and row[0].strip().lower() == "frame":
+            continue
+        if len(row) not in (3, 4):
+            raise AlignmentError(f"control frames line {i + 1}: expected frame,x_m,y_m[,z_m], got {row}")
+        try:
+            xyz = [float(v) for v in row[1:]]
+        except ValueError:
+            raise AlignmentError(f"control frames line {i + 1}: not numbers: {row[1:]}") from None
+        if len(xyz) == 2:
+            xyz.append(floor_z_m + camera_height_m)
+        rows.append((row[0].strip(), np.array(xyz)))
+    if len(rows) < 3:
+        raise AlignmentError(f"need at least 3 control frames, got {len(rows)}")
+    return rows
+
+
+def stem(name: str) -> str:
+    return name.rsplit("/", 1)[-1].rsplit(".", 1)[0]
+
+
+def from_control_frames(rows, centres_by_name: dict[str, np.ndarray]):
+    """Similarity reconstruction -> model from control frames; returns (sim, residuals by frame)."""
+    by_stem = {stem(k): v for k, v in centres_by_name.items()}
+    src, dst, names = [], [], []
+    for name, xyz in rows:
+        c = by_stem.get(stem(name))
+        if c is None:
+            raise AlignmentError(f"control frame {name!r} is not a registered frame of the reconstruction")
+        src.append(c)
+        dst.append(xyz)
+        names.append(name)
+    sim = umeyama(np.array(src), np.array(dst))
+    res = residuals(sim, np.array(src), np.array(dst))
+    return sim, dict(zip(names, res.tolist()))
+
+
+@dataclasses.dataclass
+class AutoAlignment:
+    similarity: Similarity | None
+    fitness: float            # share of reconstruction wall points within `inlier_m` of the model's surfaces
+    rms_m: float              # RMS distance of those inliers
+    ambiguity: float          # fitness of the best clearly different candidate / best fitness
+    accepted: bool
+    reason: str
+    candidates: list
+
+
+def _sample_walls(elements, z0: float, band=(0.3, 2.2), spacing_m: float = 0.03) -> np.ndarray:
+    import open3d as o3d
+    o3d.utility.random.seed(0)  # sampling is random: fix it so alignment is repeatable
+    pts = []
+    for el in elements:
+        if el.kind not in ("wall", "other"):
+            continue
+        m = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(el.verts), o3d.utility.Vector3iVector(el.tris))
+        area = m.get_surface_area()
+        n = int(min(max(area / spacing_m ** 2, 50), 400_000))
+        pts.append(np.asarray(m.sample_points_uniformly(n).points))
+    if not pts:
+        raise AlignmentError("the model has no walls to align to")
+    p = np.concatenate(pts)
+    return p[(p[:, 2] > z0 + band[0]) & (p[:, 2] < z0 + band[1])]
+
+
+def _occupancy(xy: np.ndarray, origin: np.ndarray, shape: tuple, res: float) -> np.ndarray:
+    img = np.zeros(shape, np.float32)
+    ij = np.floor((xy - origin) / res).astype(np.int64)
+    ok = (ij[:, 0] >= 0) & (ij[:, 1] >= 0) & (ij[:, 0] < shape[1]) & (ij[:, 1] < shape[0])
+    np.add.at(img, (ij[ok, 1], ij[ok, 0]), 1.0)
+    return img
+
+
+def _see_through(xyz: np.ndarray, centres: np.ndarray, T: np.ndarray, scene, n: int = 4000,
+                 margin_m: float = 0.15) -> float:
+    """Share of reconstructed points that the model says are hidden behind a surface from the
+    nearest camera: a wrong placement (e.g. a symmetric building turned 180°) puts points seen
+    through open doorways behind solid walls."""
+    import open3d as o3d
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(0)
+    pts = xyz[rng.choice(len(xyz), min(n, len(xyz)), replace=False)]
+    sim = Similarity.from_matrix(T)
+    P = sim.apply(pts)
+    C = sim.apply(centres)
+    _, k = cKDTree(C).query(P)
+    d = P - C[k]
+    L = np.linalg.norm(d, axis=1)
+    ok = L > 0.3
+    rays = np.concatenate([C[k][ok], d[ok] / L[ok, None]], 1).astype(np.float32)
+    t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+    return float((t < L[ok] - margin_m).mean()) if ok.any() else 0.0
+
+
+def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floor_z_m: float = 0.0,
+               yaw_step_deg: float = 2.0, res_m: float = 0.1, inlier_m: float = 0.05,
+               min_fitness: float = 0.35, max_ambiguity: float = 0.85) -> AutoAlignment:
+    """Align a gravity-aligned metric reconstruction (floor at z = 0) to the model's walls.
+
+    A search over yaw and xy translation scores how well the reconstruction's wall
+    points fall on the model's walls (2-D, FFT correlation with a distance-based
+    score); the best candidates are refined in 3-D by ICP with scale (Open3D).
+    Refuses (accepted = False) when the best fit is poor or a clearly different
+    candidate fits almost as well (a symmetric building)."""
+    import cv2
+    import open3d as o3d
+    from scipy.signal import fftconvolve
+
+    model = _sample_walls(elements, floor_z_m)
+    band = (recon_xyz[:, 2] > 0.3) & (recon_xyz[:, 2] < 2.2)
+    rec = recon_xyz[band]
+    if len(rec) < 100:
+        return AutoAlignment(None, 0.0, 0.0, 1.0, False, f"only {len(rec)} reconstructed wall points", [])
+    # model score image: high on walls, falling off over ~0.2 m
+    rc = rec[:, :2].mean(0)
+    reach = float(np.linalg.norm(rec[:, :2] - rc, axis=1).max()) + 1.0  # any rotation of the cloud fits
+    lo = model[:, :2].min(0) - reach
+    hi = model[:, :2].max(0) + reach
+    shape = (int(np.ceil((hi[1] - lo[1]) / res_m)) + 1, int(np.ceil((hi[0] - lo[0]) / res_m)) + 1)
+    occ = _occupancy(model[:, :2], lo, shape, res_m) > 0
+    dist = cv2.distanceTransform((~occ).astype(np.uint8), cv2.DIST_L2, 5) * res_m
+    score_img = np.exp(-(dist / 0.15) ** 2).astype(np.float32)
+    cands = []
+    for yaw in np.arange(0.0, 360.0, yaw_step_deg):
+        a = np.radians(yaw)
+        R2 = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        xy = (rec[:, :2] - rc) @ R2.T
+        rlo = xy.min(0)
+        rshape = (int(np.ceil((xy[:, 1].max() - rlo[1]) / res_m)) + 1, int(np.ceil((xy[:, 0].max() - rlo[0]) / res_m)) + 1)
+        if rshape[0] >= shape[0] or rshape[1] >= shape[1]:
+            continue
+        r_img = _occupancy(xy, rlo, rshape, res_m)
+        r_img = np.minimum(r_img, 3.0)
+        corr = fftconvolve(score_img, r_img[::-1, ::-1], mode="valid")
+        k = int(np.argmax(corr))
+        iy, ix = np.unravel_index(k, corr.shape)
+        t = lo + np.array([ix, iy]) * res_m - rlo  # xy offset after rotation about rc
+        cands.append((float(corr[iy, ix] / r_img.sum()), yaw, t))
+    cands.sort(key=lambda c: -c[0])
+    model_pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(model))
+    scene = o3d.t.geometry.RaycastingScene()
+    for el in elements:
+        scene.add_triangles(o3d.core.Tensor(el.verts.astype(np.float32)), o3d.core.Tensor(el.tris.astype(np.uint32)))
+    rec_pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rec))
+    refined = []
+    for score, yaw, t in cands[:8]:
+        a = np.radians(yaw)
+        T0 = np.eye(4)
+        T0[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+        T0[:2, 3] = t - T0[:2, :2] @ rc
+        T0[2, 3] = floor_z_m
+        est = o3d.pipelines.registration.TransformationEstimationPointToPoint(with_scaling=True)
+        T = T0
+        for thr in (0.3, 0.1, inlier_m):
+            reg = o3d.pipelines.registration.registration_icp(rec_pcd, model_pcd, thr, T, est,
+                                                              o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=50))
+            T = reg.transformation
+        ev = o3d.pipelines.registration.evaluate_registration(rec_pcd, model_pcd, inlier_m, T)
+        seen = 1.0 - _see_through(recon_xyz, camera_centres, T, scene)
+        refined.append((float(ev.fitness) * seen, float(ev.inlier_rmse), T, yaw, score, float(ev.fitness), seen))
+    refined.sort(key=lambda r: -r[0])
+    best = refined[0]
+    sim = Similarity.from_matrix(best[2])
+
+    def differs(T):
+        d = np.linalg.norm(sim.apply(rec[:1]) - Similarity.from_matrix(T).apply(rec[:1]))
+        R_rel = sim.rotation.T @ Similarity.from_matrix(T).rotation
+        ang = np.degrees(np.arccos(np.clip((np.trace(R_rel) - 1) / 2, -1, 1)))
+        return d > 0.5 or ang > 5.0
+
+    alt = max((r[0] for r in refined[1:] if differs(r[2])), default=0.0)
+    ambiguity = alt / best[0] if best[0] > 0 else 1.0
+    tilt = np.degrees(np.arccos(np.clip(sim.rotation[2, 2], -1, 1)))
+    accepted, reason = True, "ok"
+    if best[0] < min_fitness:
+        accepted, reason = False, f"best fit too weak: {best[0]:.2f} of wall points within {inlier_m} m (< {min_fitness})"
+    elif ambiguity > max_ambiguity:
+        accepted, reason = False, (f"ambiguous: a different placement fits {ambiguity:.0%} as well "
+                                   "(symmetric layout); give control frames")
+    elif tilt > 3.0 or abs(np.log(sim.scale)) > 0.1:
+        accepted, reason = False, f"implausible correction (tilt {tilt:.1f}°, scale {sim.scale:.3f})"
+    cand_doc = [{"score": r[0], "wall_fitness": r[5], "visible_share": r[6], "rms_m": r[1],
+                 "search_yaw_deg": float(r[3]),
+                 "yaw_deg": float(np.degrees(np.arctan2(r[2][1, 0], r[2][0, 0]))),
+                 "translation_m": np.round(r[2][:3, 3], 3).tolist(), "different": bool(differs(r[2]))}
+                for r in refined]
+    return AutoAlignment(sim if accepted else None, best[0], best[1], ambiguity, accepted, reason, cand_doc)

@@ -1,0 +1,110 @@
+"""report.html: per storey a floor plan drawn from the model's walls with the assets by class,
+counts per class, the change list, and an image crop of the evidence for each asset."""
+from __future__ import annotations
+
+import base64
+import html
+import math
+
+import cv2
+import numpy as np
+
+from services.runtime import panorama as pano
+from services.runtime.classes import CLASS_NAMES
+
+COLOURS = ["#d62728", "#2ca02c", "#1f77b4", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
+           "#bcbd22", "#17becf", "#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173"]
+
+
+def evidence_crop(image: np.ndarray, world_from_camera: np.ndarray, p_world: np.ndarray, size_px: int = 160,
+                  fov_deg: float = 30.0) -> np.ndarray | None:
+    """A rectilinear view of the panorama centred on a world point (None if behind nothing)."""
+    from services.split.stage import FaceSpec, forward_maps
+    d = (p_world - world_from_camera[:3, 3]) @ world_from_camera[:3, :3]
+    if np.linalg.norm(d) < 1e-6:
+        return None
+    yaw = math.degrees(math.atan2(d[0], d[2]))
+    pitch = -math.degrees(math.atan2(d[1], math.hypot(d[0], d[2])))
+    dist = float(np.linalg.norm(d))
+    fov = float(np.clip(math.degrees(2 * math.atan2(0.5, dist)), 8.0, 60.0)) if fov_deg <= 0 else fov_deg
+    h, w = image.shape[:2]
+    face = FaceSpec(0, pitch, yaw, size_px, fov)
+    mx, my = forward_maps(w, h, face)
+    crop = cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+    c = size_px // 2
+    cv2.circle(crop, (c, c), size_px // 6, (0, 255, 255), 1, cv2.LINE_AA)
+    return crop
+
+
+def _b64(img: np.ndarray) -> str:
+    ok, buf = cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, 85])
+    return base64.b64encode(buf.tobytes()).decode()
+
+
+def floor_plan_svg(walls_xy: list[np.ndarray], assets: list[dict], width_px: int = 900) -> str:
+    pts = np.concatenate(walls_xy) if walls_xy else np.zeros((1, 2))
+    if assets:
+        pts = np.concatenate([pts, np.array([a["position_m"][:2] for a in assets])])
+    lo, hi = pts.min(0) - 1.0, pts.max(0) + 1.0
+    s = width_px / max(hi[0] - lo[0], 1e-6)
+    hpx = int((hi[1] - lo[1]) * s)
+
+    def tx(p):
+        return (p[0] - lo[0]) * s, (hi[1] - p[1]) * s
+
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width_px}" height="{hpx}" '
+             f'style="background:#fafafa;border:1px solid #ccc">']
+    for poly in walls_xy:
+        d = " ".join(f"{x:.1f},{y:.1f}" for x, y in (tx(p) for p in poly))
+        parts.append(f'<polygon points="{d}" fill="#555" stroke="#333" stroke-width="0.5"/>')
+    for a in assets:
+        x, y = tx(a["position_m"])
+        col = COLOURS[CLASS_NAMES.index(a["class"]) % len(COLOURS)]
+        parts.append(f'<circle cx="{x:.1f}" cy="{y:.1f}" r="5" fill="{col}" stroke="#000" stroke-width="0.5">'
+                     f'<title>{html.escape(a["id"])}: {a["class"]}</title></circle>')
+    parts.append("</svg>")
+    return "".join(parts)
+
+
+def wall_footprints(elements, z0: float, z1: float) -> list[np.ndarray]:
+    """Convex hulls (xy) of the walls of a storey."""
+    out = []
+    for el in elements:
+        if el.kind != "wall":
+            continue
+        v = el.verts[(el.verts[:, 2] >= z0 - 0.5) & (el.verts[:, 2] <= z1 + 0.5)]
+        if len(v) < 3:
+            continue
+        hull = cv2.convexHull(v[:, :2].astype(np.float32))
+        out.append(hull.reshape(-1, 2).astype(np.float64))
+    return out
+
+
+def render_report(title: str, storeys: list[dict], inventory: list[dict], changes: list[dict], crops: dict,
+                  alignment: dict) -> str:
+    counts = {c: sum(1 for a in inventory if a["class"] == c) for c in CLASS_NAMES}
+    rows = "".join(f"<tr><td><span style='color:{COLOURS[i % 15]}'>&#9679;</span> {c}</td><td>{n}</td></tr>"
+                   for i, (c, n) in enumerate(counts.items()) if n)
+    def dist(c):
+        return "" if c.get("distance_m") is None else f"{c['distance_m']:.2f} m"
+
+    ch_rows = "".join(f"<tr><td>{html.escape(c['kind'])}</td><td>{html.escape(c['asset_id'])}</td>"
+                      f"<td>{c['class']}</td><td>{dist(c)}</td></tr>" for c in changes if c["kind"] != "unchanged")
+    plans = "".join(f"<h2>Storey {html.escape(str(s['name']))}</h2>{s['svg']}" for s in storeys)
+    cards = []
+    for a in inventory:
+        img = crops.get(a["id"])
+        pic = f"<img src='data:image/jpeg;base64,{_b64(img)}'/>" if img is not None else "<div class='noimg'>no view</div>"
+        pos = ", ".join(f"{v:.2f}" for v in a["position_m"])
+        conf = a.get("confidence")
+        cards.append(f"<div class='card'>{pic}<div><b>{html.escape(a['id'])}</b><br>{a['class']}<br>"
+                     f"({pos}) m<br>confidence {0 if conf is None else conf:.2f}<br>"
+                     f"{html.escape(str(a.get('space') or ''))}</div></div>")
+    align = html.escape(", ".join(f"{k}: {v}" for k, v in alignment.items()))
+    return f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
+<style>body{{font-family:sans-serif;margin:20px}} table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:3px 8px}}
+.card{{display:inline-flex;gap:8px;margin:6px;padding:6px;border:1px solid #ddd;width:330px;font-size:12px}} .noimg{{width:160px;height:160px;background:#eee}}</style>
+</head><body><h1>{html.escape(title)}</h1><p>{len(inventory)} assets. Alignment: {align}</p>
+{plans}<h2>Assets by class</h2><table><tr><th>class</th><th>count</th></tr>{rows}</table>
+<h2>Changes since the previous survey</h2><table><tr><th>change</th><th>asset</th><th>class</th><th>distance</th></tr>{ch_rows or '<tr><td colspan=4>none</td></tr>'}</table>
+<h2>Evidence</h2>{''.join(cards)}</body></html>"""

@@ -1,0 +1,63 @@
+"""BIM writer service: BimInput -> BimResult (enriched IFC, inventory, report in the blob store)."""
+from __future__ import annotations
+
+import pathlib
+import tempfile
+
+import numpy as np
+
+from firebim.v1 import stages_pb2
+
+from services.runtime.codec import chunks_to_points, decode_image, matrix_to_proto, proto_to_matrix
+from services.runtime.stage import StageContext, StageInputError, StageSpec
+
+from .align import AlignmentError
+from .stage import align, write_outputs
+from .writer import EnrichError
+
+
+def assets_from_inventory(inv: stages_pb2.AssetInventory) -> list[dict]:
+    return [{"id": a.id, "class": a.class_name, "position_m": list(a.position_m), "confidence": float(a.confidence),
+             "frames": list(a.frames), "observations": len(a.frames), "method": a.method} for a in inv.assets]
+
+
+def run(msg: stages_pb2.BimInput, ctx: StageContext) -> stages_pb2.BimResult:
+    poses = {p.name: proto_to_matrix(p.world_from_camera) for p in msg.poses if p.registered}
+    chunks = []
+    for ref in msg.point_chunks:
+        c = stages_pb2.PointChunk()
+        c.ParseFromString(ctx.store.get(ref))
+        chunks.append(c)
+    xyz = chunks_to_points(chunks)[0] if chunks else None
+    with tempfile.TemporaryDirectory() as tmp:
+        ifc_path = pathlib.Path(tmp) / (msg.ifc.name or "model.ifc")
+        ifc_path.write_bytes(ctx.store.get(msg.ifc))
+        try:
+            sim, doc = align(str(ifc_path), poses, xyz, msg.control_frames_csv or None, msg.camera_height_m or 1.6)
+        except AlignmentError as exc:
+            raise StageInputError(f"survey {msg.survey_id}: {exc}") from None
+        assets = assets_from_inventory(msg.inventory)
+        for a in assets:
+            a["position_m"] = sim.apply(np.array([a["position_m"]]))[0].tolist()
+        poses_model = {n: sim.apply_pose(T) for n, T in poses.items()}
+        frames = {f.name: f for f in msg.frames}
+
+        def frame_image(name):
+            f = frames.get(name)
+            return decode_image(ctx.store.get(f.image), name) if f is not None else None
+
+        out_dir = pathlib.Path(tmp) / "out"
+        try:
+            res = write_outputs(str(ifc_path), out_dir, assets, msg.survey_id, doc, frame_image, poses_model)
+        except EnrichError as exc:
+            raise StageInputError(str(exc)) from None
+        out = stages_pb2.BimResult(assets_written=len(res["inventory"]), alignment_rms_m=float(doc.get("rms_m", 0.0)))
+        out.enriched_ifc.CopyFrom(ctx.store.put((out_dir / "enriched.ifc").read_bytes(), "application/x-step", "enriched.ifc"))
+        out.inventory_json.CopyFrom(ctx.store.put((out_dir / "inventory.json").read_bytes(), "application/json",
+                                                  "inventory.json"))
+        out.report_html.CopyFrom(ctx.store.put((out_dir / "report.html").read_bytes(), "text/html", "report.html"))
+        matrix_to_proto(sim.matrix(), out.model_from_reconstruction)
+    return out
+
+
+SPEC = StageSpec("bim-writer", stages_pb2.BimInput, stages_pb2.BimResult, run)

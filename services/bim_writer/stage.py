@@ -1,0 +1,94 @@
+"""BIM writer stage: align the located assets to the IFC model and write the deliverables.
+
+Outputs in the output folder: enriched.ifc, inventory.json (firebim.assets/v1 +
+confidence, storey, space, GlobalId), inventory.csv, changes.json,
+alignment.json, report.html.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import logging
+import pathlib
+
+import numpy as np
+
+from services.world.buildingmesh import choose_storey, open_model, tessellate
+
+from .align import AlignmentError, Similarity, auto_align, from_control_frames, read_control_frames
+from .report import evidence_crop, floor_plan_svg, render_report, wall_footprints
+from .writer import EnrichError, enrich
+
+log = logging.getLogger(__name__)
+
+
+def align(ifc_path: str, poses: dict[str, np.ndarray], points_xyz: np.ndarray | None, control_csv=None,
+          camera_height_m: float = 1.6, storey: str | None = None) -> tuple[Similarity, dict]:
+    """model_from_reconstruction and a report of how it was found."""
+    f = open_model(ifc_path)
+    st, z0, z1 = choose_storey(f, storey, ifc_path)
+    centres = {n: T[:3, 3] for n, T in poses.items()}
+    if control_csv:
+        rows = read_control_frames(control_csv, camera_height_m, z0)
+        sim, res = from_control_frames(rows, centres)
+        rms = float(np.sqrt(np.mean(np.square(list(res.values())))))
+        return sim, {"method": "control frames", "frames": len(rows), "rms_m": round(rms, 4),
+                     "residuals_m": {k: round(v, 4) for k, v in res.items()}, "scale": round(sim.scale, 5)}
+    if points_xyz is None or len(points_xyz) == 0:
+        raise AlignmentError("automatic alignment needs the reconstruction's points")
+    elements = tessellate(f, z_range=(z0, z1))
+    auto = auto_align(points_xyz, np.array(list(centres.values())), elements, z0)
+    doc = {"method": "automatic", "fitness": round(auto.fitness, 4), "rms_m": round(auto.rms_m, 4),
+           "ambiguity": round(auto.ambiguity, 4), "accepted": auto.accepted, "reason": auto.reason}
+    if not auto.accepted:
+        raise AlignmentError(f"automatic alignment refused: {auto.reason}")
+    return auto.similarity, doc
+
+
+def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list[dict], survey_id: str,
+                  alignment_doc: dict, frame_images: dict | None = None, poses_model: dict | None = None,
+                  detected_at: str | None = None) -> dict:
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    res = enrich(ifc_path, str(out / "enriched.ifc"), assets_model, survey_id, detected_at)
+    inv = res["inventory"]
+    (out / "inventory.json").write_text(json.dumps({"schema": "firebim.assets/v1", "units": "m",
+                                                    "survey_id": survey_id, "assets": inv}, indent=1))
+    buf = io.StringIO()
+    wr = csv.writer(buf)
+    wr.writerow(["id", "class", "x_m", "y_m", "z_m", "confidence", "storey", "space", "global_id", "method"])
+    for a in inv:
+        wr.writerow([a["id"], a["class"], *a["position_m"], a["confidence"], a["storey"], a["space"],
+                     a["global_id"], a["method"]])
+    (out / "inventory.csv").write_text(buf.getvalue())
+    (out / "changes.json").write_text(json.dumps({"survey_id": survey_id, "changes": res["changes"]}, indent=1))
+    (out / "alignment.json").write_text(json.dumps(alignment_doc, indent=1))
+    crops = {}
+    if frame_images and poses_model:
+        by_id = {a["id"]: a for a in assets_model}
+        for a in inv:
+            src = by_id.get(a["id"], {})
+            names = [n for n in src.get("frames", []) if n in poses_model] or list(poses_model)
+            p = np.asarray(a["position_m"])
+            best = min(names, key=lambda n: np.linalg.norm(poses_model[n][:3, 3] - p))
+            img = frame_images(best)
+            if img is not None:
+                crops[a["id"]] = evidence_crop(img, poses_model[best], p)
+    f = open_model(str(out / "enriched.ifc"))
+    from services.world.buildingmesh import storeys as storey_list
+    levels = storey_list(f)
+    elements = tessellate(f)
+    plans = []
+    for i, (z0, st) in enumerate(levels):
+        z1 = levels[i + 1][0] if i + 1 < len(levels) else z0 + 4.0
+        on = [a for a in inv if a["storey"] == st.Name]
+        if not on:
+            continue
+        plans.append({"name": st.Name, "svg": floor_plan_svg(wall_footprints(elements, z0, z1), on)})
+    html = render_report(f"firebim survey {survey_id}", plans, inv, res["changes"], crops, alignment_doc)
+    (out / "report.html").write_text(html)
+    return {"inventory": inv, "changes": res["changes"]}
+
+
+__all__ = ["align", "write_outputs", "AlignmentError", "EnrichError"]

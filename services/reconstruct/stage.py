@@ -1,0 +1,415 @@
+"""Reconstruct: camera poses and a sparse point cloud from equirectangular frames (pycolmap).
+
+Default: the native EQUIRECTANGULAR camera with SIFT, sequential matching
+(linear in frames: each frame is matched to the next `overlap`) and the global
+mapper — what registered every frame here where the incremental mapper found
+no initial pair (DESIGN §3.5). Fallback when too few frames register: a rig of
+virtual pinhole views per panorama (`pycolmap.panorama`). Options that hazard
+the run are never used: guided matching aborts the process with a spherical
+camera; loop detection and vocabulary trees need a download.
+
+The surveyor stands at the nadir: a camera mask blanks the cap within
+`nadir_mask_deg` of straight down.
+
+Resumable: the COLMAP database in the work folder keeps features and matches;
+a restart skips the steps whose stamp files exist for the same inputs.
+
+Gravity and metric scale: the floor is the dominant plane below the cameras
+(RANSAC, Open3D); its normal is "up", and the mean camera height above it,
+equated with the known `camera_height_m`, gives the scale. Without a floor
+plane, "up" is minus the mean camera down axis (the camera is held level).
+The output frame: z up, floor at z = 0, metres, the first camera above the
+origin looking along +x.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import os
+import pathlib
+import shutil
+import time
+
+import cv2
+import numpy as np
+
+log = logging.getLogger(__name__)
+
+
+class ReconstructionError(RuntimeError):
+    """The frames could not be reconstructed; the message says why."""
+
+
+@dataclasses.dataclass
+class ReconstructParams:
+    # "global" (default, registers sparse indoor tours) or "incremental".
+    mapper: str = "global"
+    # Longest image side given to SIFT; larger frames are downscaled by COLMAP.
+    max_image_size_px: int = 2048
+    # Sequential matching window: each frame is matched to this many following ones.
+    overlap: int = 10
+    # Lower SIFT peak threshold finds features on low-contrast (white) walls.
+    peak_threshold: float = 0.004
+    max_num_features: int = 8192
+    # Blank the cap within this angle of the nadir (the surveyor); 0 disables.
+    nadir_mask_deg: float = 35.0
+    # Below this share of registered frames, the perspective-rig fallback runs.
+    min_registered_ratio: float = 0.5
+    # Use the rig fallback at all.
+    rig_fallback: bool = True
+    random_seed: int = 0
+    num_threads: int = -1
+
+
+@dataclasses.dataclass
+class FrameResult:
+    name: str
+    registered: bool
+    world_from_camera: np.ndarray  # 4x4, identity when not registered
+
+
+@dataclasses.dataclass
+class Result:
+    frames: list[FrameResult]
+    xyz: np.ndarray          # (N, 3) float64, metres (gravity-aligned frame)
+    rgb: np.ndarray          # (N, 3) uint8
+    track_length: np.ndarray  # (N,) uint32
+    observers: list[list[str]]  # per point: frames that observe it
+    stats: dict
+
+    def centres(self) -> dict[str, np.ndarray]:
+        return {f.name: f.world_from_camera[:3, 3] for f in self.frames if f.registered}
+
+
+def check_frames(paths: list[pathlib.Path]) -> tuple[list[pathlib.Path], list[tuple[str, str]], tuple]:
+    """Frames usable by SfM (readable, 2:1, all one size); the rest with reasons."""
+    good, bad, size = [], [], None
+    for p in paths:
+        img = cv2.imread(str(p), cv2.IMREAD_REDUCED_GRAYSCALE_8)
+        head = cv2.imread(str(p), cv2.IMREAD_UNCHANGED) if img is not None else None
+        if img is None or head is None:
+            bad.append((p.name, "unreadable image"))
+            continue
+        h, w = head.shape[:2]
+        if w != 2 * h:
+            bad.append((p.name, f"not 2:1 ({w}x{h})"))
+            continue
+        if size is None:
+            size = (w, h)
+        elif (w, h) != size:
+            bad.append((p.name, f"size {w}x{h} differs from the survey's {size[0]}x{size[1]}"))
+            continue
+        good.append(p)
+    return good, bad, size
+
+
+def nadir_mask(width: int, height: int, deg: float) -> np.ndarray:
+    m = np.full((height, width), 255, np.uint8)
+    if deg > 0:
+        row = int(round((90.0 - deg + 90.0) / 180.0 * height))
+        m[min(row, height):] = 0
+    return m
+
+
+def _digest(paths: list[pathlib.Path], params: ReconstructParams) -> str:
+    h = hashlib.sha256(json.dumps(dataclasses.asdict(params), sort_keys=True).encode())
+    for p in paths:
+        st = p.stat()
+        h.update(f"{p.name}:{st.st_size}:{int(st.st_mtime)}".encode())
+    return h.hexdigest()[:16]
+
+
+def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], size, params, progress):
+    import pycolmap
+
+    db = work / "database.db"
+    timings = {}
+    mask_path = work / "nadir_mask.png"
+    cv2.imwrite(str(mask_path), nadir_mask(size[0], size[1], params.nadir_mask_deg))
+    t0 = time.perf_counter()
+    if not (work / "extracted.stamp").exists():
+        db.unlink(missing_ok=True)
+        reader = pycolmap.ImageReaderOptions(camera_model="EQUIRECTANGULAR", camera_mask_path=str(mask_path))
+        ext = pycolmap.FeatureExtractionOptions(max_image_size=params.max_image_size_px,
+                                                num_threads=params.num_threads, use_gpu=False)
+        ext.sift.peak_threshold = params.peak_threshold
+        ext.sift.max_num_features = params.max_num_features
+        pycolmap.extract_features(db, image_dir, image_names=names, reader_options=reader,
+                                  camera_mode=pycolmap.CameraMode.SINGLE, extraction_options=ext)
+        (work / "extracted.stamp").write_text("ok")
+    timings["extract_seconds"] = time.perf_counter() - t0
+    progress(0.3)
+    t0 = time.perf_counter()
+    if not (work / "matched.stamp").exists():
+        pairing = pycolmap.SequentialPairingOptions(overlap=params.overlap, loop_detection=False)
+        matching = pycolmap.FeatureMatchingOptions(num_threads=params.num_threads, use_gpu=False)
+        matching.guided_matching = False  # aborts the process with a spherical camera
+        pycolmap.match_sequential(db, pairing_options=pairing, matching_options=matching)
+        (work / "matched.stamp").write_text("ok")
+    timings["match_seconds"] = time.perf_counter() - t0
+    progress(0.6)
+    t0 = time.perf_counter()
+    sparse = work / "sparse"
+    if sparse.exists():
+        shutil.rmtree(sparse)
+    sparse.mkdir()
+    if params.mapper == "global":
+        opts = pycolmap.GlobalPipelineOptions(num_threads=params.num_threads, random_seed=params.random_seed)
+        recs = pycolmap.global_mapping(db, image_dir, sparse, opts)
+    else:
+        opts = pycolmap.IncrementalPipelineOptions(num_threads=params.num_threads, random_seed=params.random_seed)
+        recs = pycolmap.incremental_mapping(db, image_dir, sparse, opts)
+    timings["map_seconds"] = time.perf_counter() - t0
+    return recs, timings
+
+
+def _rig_fallback(image_dir: pathlib.Path, work: pathlib.Path, params):
+    import pycolmap
+    from pycolmap import panorama as pano_rec
+
+    out = work / "rig"
+    if out.exists():
+        shutil.rmtree(out)
+    opts = pano_rec.PanoramaReconstructionOptions(matcher=pano_rec.Matcher.SEQUENTIAL,
+                                                  mapper=pano_rec.Mapper.INCREMENTAL,
+                                                  render_type=pano_rec.PanoRenderType.PERSPECTIVE_OVERLAPPING,
+                                                  random_seed=params.random_seed, use_gpu=False,
+                                                  show_progress=False)
+    recs = pano_rec.reconstruct(image_dir, out, opts)
+    return recs, pycolmap
+
+
+def _poses_from_native(rec, names: list[str]) -> dict[str, np.ndarray]:
+    out = {}
+    for img in rec.images.values():
+        if img.has_pose:
+            out[img.name] = np.linalg.inv(_m44(img.cam_from_world().matrix()))
+    return out
+
+
+def _poses_from_rig(rec) -> dict[str, np.ndarray]:
+    """Panorama poses from a rig reconstruction: the rig frame is the panorama's camera."""
+    out = {}
+    for img in rec.images.values():
+        if not img.has_pose:
+            continue
+        pano_name = img.name.split("/", 1)[-1]
+        if pano_name in out:
+            continue
+        frame = rec.frame(img.frame_id)
+        out[pano_name] = np.linalg.inv(_m44(frame.rig_from_world.matrix()))
+    return out
+
+
+def _m44(m34) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :4] = np.asarray(m34)
+    return T
+
+
+def _points(rec) -> tuple:
+    ids = list(rec.points3D.keys())
+    xyz = np.array([rec.points3D[i].xyz for i in ids], np.float64).reshape(-1, 3)
+    rgb = np.array([rec.points3D[i].color for i in ids], np.uint8).reshape(-1, 3)
+    tl = np.array([rec.points3D[i].track.length() for i in ids], np.uint32)
+    observers = []
+    for i in ids:
+        names = sorted({rec.images[el.image_id].name.split("/", 1)[-1] for el in rec.points3D[i].track.elements})
+        observers.append(names)
+    err = float(rec.compute_mean_reprojection_error()) if ids else 0.0
+    return xyz, rgb, tl, observers, err
+
+
+def gravity_and_scale(centres: np.ndarray, down_axes: np.ndarray, xyz: np.ndarray, camera_height_m: float):
+    """Similarity (as 4x4) into the gravity-aligned metric frame, and its diagnostics."""
+    import open3d as o3d
+
+    up = -down_axes.mean(axis=0)
+    up /= np.linalg.norm(up)
+    info = {"up_source": "camera axes"}
+    spread = np.linalg.norm(centres - centres.mean(0), axis=1).mean() if len(centres) > 1 else 1.0
+    floor_normal, floor_d = None, None
+    if len(xyz) > 50:
+        # candidate floor points: the lowest band of heights along the rough up direction;
+        # walls also run through it, so planes are peeled off until a horizontal one appears
+        h = (xyz - centres.mean(0)) @ up
+        lo, hi = np.percentile(h, [2, 98])
+        cand = xyz[h < min(lo + 0.15 * (hi - lo), -1e-6)]
+        for _ in range(4):
+            if len(cand) < 30:
+                break
+            pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(cand))
+            plane, inl = pcd.segment_plane(distance_threshold=0.005 * (hi - lo) + 1e-9, ransac_n=3,
+                                           num_iterations=2000, probability=0.9999)
+            n = np.asarray(plane[:3], np.float64)
+            norm = np.linalg.norm(n)
+            n, d = n / norm, plane[3] / norm
+            if abs(n @ up) > 0.95 and len(inl) > 20:
+                if n @ up < 0:
+                    n, d = -n, -d
+                floor_normal, floor_d = n, d
+                up = n
+                info.update(up_source="floor plane", floor_inliers=int(len(inl)))
+                break
+            cand = np.delete(cand, inl, axis=0)
+    if floor_normal is not None:
+        heights = centres @ floor_normal + floor_d
+    else:
+        heights = None
+    R_up = _rotation_to(up, np.array([0.0, 0.0, 1.0]))
+    scale = 1.0
+    if heights is not None and np.median(heights) > 0:
+        scale = camera_height_m / float(np.median(heights))
+        info["height_cv"] = float(np.std(heights) / np.mean(heights))
+    else:
+        info["scale_source"] = "none (no floor plane): unit scale"
+    T = np.eye(4)
+    T[:3, :3] = scale * R_up
+    if floor_normal is not None:
+        # floor to z = 0
+        T[:3, 3] = [0, 0, scale * floor_d]
+    c0 = (T[:3, :3] @ centres[0]) + T[:3, 3]
+    T[:2, 3] -= c0[:2]
+    info["metric_scale"] = scale
+    return T, info
+
+
+def _rotation_to(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    a = a / np.linalg.norm(a)
+    b = b / np.linalg.norm(b)
+    v = np.cross(a, b)
+    c = float(a @ b)
+    if np.linalg.norm(v) < 1e-12:
+        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx * (1 / (1 + c))
+
+
+def _heading_align(T: np.ndarray, R0_world: np.ndarray) -> np.ndarray:
+    """Rotate about z so the first camera's forward axis projects onto +x."""
+    fwd = T[:3, :3] @ R0_world[:, 2]
+    ang = np.arctan2(fwd[1], fwd[0])
+    c, s = np.cos(-ang), np.sin(-ang)
+    Rz = np.eye(4)
+    Rz[:2, :2] = [[c, -s], [s, c]]
+    return Rz @ T
+
+
+def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path, camera_height_m: float = 1.6,
+                params: ReconstructParams = ReconstructParams(), progress=lambda r: None,
+                frame_paths: list[pathlib.Path] | None = None) -> Result:
+    frames_dir = pathlib.Path(frames_dir)
+    work = pathlib.Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
+    paths = frame_paths or sorted(p for p in frames_dir.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
+    good, bad, size = check_frames(paths)
+    for name, why in bad:
+        log.warning("skipping frame %s: %s", name, why)
+    if len(good) < 2:
+        raise ReconstructionError(f"{frames_dir}: only {len(good)} usable frame(s) of {len(paths)}; "
+                                  f"need at least 2 ({'; '.join(f'{n}: {w}' for n, w in bad[:5])})")
+    digest = _digest(good, params)
+    stamp = work / "inputs.digest"
+    if not stamp.exists() or stamp.read_text() != digest:
+        for f in ("extracted.stamp", "matched.stamp"):
+            (work / f).unlink(missing_ok=True)
+        stamp.write_text(digest)
+    image_dir = work / "images"
+    if image_dir.exists():
+        shutil.rmtree(image_dir)
+    image_dir.mkdir()
+    for p in good:
+        os.symlink(p.resolve(), image_dir / p.name)
+    names = [p.name for p in good]
+    t_all = time.perf_counter()
+    recs, timings = _run_native(image_dir, work, names, size, params, progress)
+    mode = f"equirectangular-{params.mapper}"
+    best = max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None
+    poses = _poses_from_native(best, names) if best is not None else {}
+    if len(poses) < params.min_registered_ratio * len(good) and params.rig_fallback:
+        log.warning("only %d/%d frames registered natively; trying the perspective-rig fallback",
+                    len(poses), len(good))
+        t0 = time.perf_counter()
+        rig_recs, _ = _rig_fallback(image_dir, work, params)
+        timings["rig_seconds"] = time.perf_counter() - t0
+        rbest = max(rig_recs.values(), key=lambda r: r.num_reg_frames()) if rig_recs else None
+        rposes = _poses_from_rig(rbest) if rbest is not None else {}
+        if len(rposes) > len(poses):
+            best, poses, mode = rbest, rposes, "rig-incremental"
+    if len(poses) < 2:
+        raise ReconstructionError(f"{frames_dir}: SfM registered {len(poses)} of {len(good)} frames "
+                                  "(too little texture or overlap between consecutive frames)")
+    progress(0.9)
+    xyz, rgb, tl, observers, err = _points(best)
+    reg = [n for n in names if n in poses]
+    centres = np.array([poses[n][:3, 3] for n in reg])
+    downs = np.array([poses[n][:3, 1] for n in reg])
+    T, info = gravity_and_scale(centres, downs, xyz, camera_height_m)
+    T = _heading_align(T, poses[reg[0]][:3, :3])
+    scale = info["metric_scale"]
+    R = T[:3, :3] / scale
+    out_frames = []
+    for p in paths:
+        if p.name in poses:
+            W = np.eye(4)
+            W[:3, :3] = R @ poses[p.name][:3, :3]
+            W[:3, 3] = T[:3, :3] @ poses[p.name][:3, 3] + T[:3, 3]
+            out_frames.append(FrameResult(p.name, True, W))
+        else:
+            out_frames.append(FrameResult(p.name, False, np.eye(4)))
+    xyz_m = xyz @ T[:3, :3].T + T[:3, 3] if len(xyz) else xyz
+    stats = {"frames_total": len(paths), "frames_usable": len(good), "frames_registered": len(poses),
+             "skipped": [{"name": n, "reason": w} for n, w in bad], "points": int(len(xyz)),
+             "mean_reprojection_error_px": err, "mode": mode, **{k: round(v, 3) for k, v in timings.items()},
+             "total_seconds": round(time.perf_counter() - t_all, 3), **info}
+    progress(1.0)
+    return Result(out_frames, xyz_m, rgb, tl, observers, stats)
+
+
+def write_outputs(res: Result, out_dir: str | pathlib.Path) -> None:
+    """poses.json (benchmark-world format + "registered") and points.ply."""
+    import open3d as o3d
+
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    doc = {"frames": [{"name": f.name, "registered": f.registered,
+                       "world_from_camera": np.round(f.world_from_camera, 9).tolist()} for f in res.frames],
+           "stats": res.stats}
+    (out / "poses.json").write_text(json.dumps(doc, indent=1))
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(res.xyz))
+    pcd.colors = o3d.utility.Vector3dVector(res.rgb.astype(np.float64) / 255.0)
+    o3d.io.write_point_cloud(str(out / "points.ply"), pcd, write_ascii=False)
+
+
+def import_colmap_model(model_dir: str | pathlib.Path, camera_height_m: float = 1.6) -> Result:
+    """An existing COLMAP reconstruction (text or binary model folder), gravity-aligned and scaled."""
+    import pycolmap
+
+    d = pathlib.Path(model_dir)
+    if not d.is_dir():
+        raise ReconstructionError(f"{d}: not a COLMAP model folder")
+    try:
+        rec = pycolmap.Reconstruction(str(d))
+    except Exception as exc:  # pycolmap raises plain RuntimeError/ValueError on bad folders
+        raise ReconstructionError(f"{d}: not a readable COLMAP model ({exc})") from None
+    poses = _poses_from_native(rec, [])
+    if len(poses) < 2:
+        raise ReconstructionError(f"{d}: model has {len(poses)} registered images")
+    xyz, rgb, tl, observers, err = _points(rec)
+    names = sorted(poses)
+    centres = np.array([poses[n][:3, 3] for n in names])
+    downs = np.array([poses[n][:3, 1] for n in names])
+    T, info = gravity_and_scale(centres, downs, xyz, camera_height_m)
+    T = _heading_align(T, poses[names[0]][:3, :3])
+    R = T[:3, :3] / info["metric_scale"]
+    frames = []
+    for n in names:
+        W = np.eye(4)
+        W[:3, :3] = R @ poses[n][:3, :3]
+        W[:3, 3] = T[:3, :3] @ poses[n][:3, 3] + T[:3, 3]
+        frames.append(FrameResult(n, True, W))
+    return Result(frames, xyz @ T[:3, :3].T + T[:3, 3], rgb, tl, observers,
+                  {"frames_registered": len(frames), "points": len(xyz), "mode": "import",
+                   "mean_reprojection_error_px": err, **info})

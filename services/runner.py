@@ -1,0 +1,162 @@
+"""`firebim run`: one survey end to end, through the local stack or in one process.
+
+In-process mode runs the very same orchestration (`coordinator.pipeline`) and
+stage functions (`services.<stage>.service.SPEC.run`) over an in-process queue
+and blob store, so both modes give the same inventory.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import pathlib
+import sys
+import tempfile
+import time
+
+from firebim.v1 import common_pb2, survey_pb2
+
+from services.coordinator.pipeline import PIPELINE_STAGES, Pipeline
+from services.runtime.queue import TaskQueue
+from services.runtime.serve import stage_spec
+from services.runtime.stage import StageContext, StageInputError
+from services.runtime.store import LocalBlobStore
+from services.runtime.surveys import list_frames
+
+log = logging.getLogger(__name__)
+
+
+def build_request(store, survey_id: str, frames=None, video=None, ifc=None, camera_height_m=1.6,
+                  control_frames=None, sample_fps=3.0) -> survey_pb2.SurveyRequest:
+    req = survey_pb2.SurveyRequest(survey_id=survey_id, submitted_unix_nano=time.time_ns())
+    p = pathlib.Path(ifc)
+    req.ifc.CopyFrom(store.put(p.read_bytes(), "application/x-step", p.name))
+    if frames:
+        for fp in list_frames(frames):
+            req.images.add().CopyFrom(store.put(fp.read_bytes(), "image/jpeg", fp.name))
+    else:
+        vp = pathlib.Path(video)
+        req.video.CopyFrom(store.put(vp.read_bytes(), "video/mp4", vp.name))
+    req.options.camera_height_m = camera_height_m
+    req.options.sample_fps = sample_fps
+    if control_frames:
+        req.options.control_frames_csv = pathlib.Path(control_frames).read_bytes()
+    return req
+
+
+def run_in_process(req_builder, out_dir: str, params: dict | None = None, work_dir: str | None = None,
+                   progress=None) -> survey_pb2.SurveyStatus:
+    """Run a survey through the pipeline DAG in this process; returns its final status."""
+    work = pathlib.Path(work_dir or tempfile.mkdtemp(prefix="firebim-run-"))
+    queue = TaskQueue(str(work / "queue.sqlite"))
+    store = LocalBlobStore(work / "store")
+    pipeline = Pipeline(queue, store, params or {})
+    req = req_builder(store)
+    reply = pipeline.submit(req)
+    if not reply.accepted:
+        raise StageInputError(reply.error.message)
+    specs = {s: stage_spec(s) for s in PIPELINE_STAGES}
+    timings: dict[str, float] = {}
+    while True:
+        ran = False
+        for stage in PIPELINE_STAGES:
+            for task in queue.lease(stage, "in-process", 64, lease_s=1e9):
+                spec = specs[stage]
+                msg = spec.input_type()
+                msg.ParseFromString(task.payload)
+                ctx = StageContext(store=store, params=params or {}, log=logging.getLogger(f"stage.{stage}"),
+                                   work_dir=str(work / "work" / stage))
+                t0 = time.perf_counter()
+                try:
+                    result = spec.run(msg, ctx)
+                except Exception as exc:  # as the worker does: the survey fails with the reason
+                    code = (common_pb2.ERROR_CODE_INVALID_INPUT if isinstance(exc, StageInputError)
+                            else common_pb2.ERROR_CODE_STAGE_FAILED)
+                    text = str(exc) if isinstance(exc, StageInputError) else f"{type(exc).__name__}: {exc}"
+                    rec = queue.fail(task.task_id, task.lease_id, text).record
+                    pipeline.on_failed(rec, common_pb2.Error(code=code, message=text, input_name=task.task_id))
+                    continue
+                dt = time.perf_counter() - t0
+                timings[stage] = timings.get(stage, 0.0) + dt
+                queue.complete(task.task_id, task.lease_id, result.SerializeToString(), result.DESCRIPTOR.full_name,
+                               dt, follow_up=pipeline.follow_up)
+                ran = True
+                if progress:
+                    progress(stage, task.task_id)
+        if not ran:
+            break
+    st = pipeline.status(req.survey_id).surveys[0]
+    out = pathlib.Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    if st.state == survey_pb2.SURVEY_STATE_SUCCEEDED:
+        for ref, name in ((st.outcome.enriched_ifc, "enriched.ifc"), (st.outcome.inventory_json, "inventory.json"),
+                          (st.outcome.report_html, "report.html")):
+            (out / name).write_bytes(store.get(ref))
+    write_timings(st, out, n_frames=len(req.images))
+    return st
+
+
+def write_timings(st: survey_pb2.SurveyStatus, out: pathlib.Path, n_frames: int = 0) -> dict:
+    doc = {"survey_id": st.survey_id, "state": survey_pb2.SurveyState.Name(st.state),
+           "stages": {s.stage: {"tasks": s.tasks_total, "busy_seconds": round(s.busy_seconds, 3)} for s in st.stages},
+           "wall_seconds": round(st.outcome.wall_seconds, 3), "notes": list(st.notes)}
+    if st.failure.message:
+        doc["failure"] = st.failure.message
+    (out / "timings.json").write_text(json.dumps(doc, indent=1))
+    return doc
+
+
+def main_cli(a) -> int:
+    from services.runtime.surveys import SurveyError
+    sid = a.survey_id or f"run-{time.strftime('%Y%m%d-%H%M%S')}"
+    try:
+        if a.in_process:
+            def builder(store):
+                return build_request(store, sid, a.frames, a.video, a.ifc, a.camera_height_m, a.control_frames,
+                                     a.sample_fps)
+
+            def progress(stage, task_id):
+                print(f"[{sid}] done {task_id}", file=sys.stderr, flush=True)
+            st = run_in_process(builder, a.out, progress=progress)
+        else:
+            from services.runtime import stack
+            from services.runtime.surveys import fetch_outcome, submit, wait
+            if stack.load_state() is None:
+                print("starting the local stack (firebim up)", file=sys.stderr)
+                stack.up(stack.parse_workers([]))
+                time.sleep(2.0)
+            with stack.client_session() as s:
+                submit(s, frames=a.frames, video=a.video, ifc=a.ifc, survey_id=sid,
+                       camera_height_m=a.camera_height_m, control_frames=a.control_frames, sample_fps=a.sample_fps)
+                st = wait(s, sid, None, a.timeout_s)
+                if st is None:
+                    return 1
+                if st.state == survey_pb2.SURVEY_STATE_SUCCEEDED:
+                    fetch_outcome(s, st.outcome, a.out)
+            write_timings(st, pathlib.Path(a.out))
+    except (SurveyError, StageInputError, FileNotFoundError) as exc:
+        print(f"firebim run: {exc}", file=sys.stderr)
+        return 2
+    if st.state != survey_pb2.SURVEY_STATE_SUCCEEDED:
+        print(f"survey {sid} failed: {st.failure.message}", file=sys.stderr)
+        return 1
+    for n in ("enriched.ifc", "inventory.json", "report.html", "timings.json"):
+        print(pathlib.Path(a.out) / n)
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("run", help="run one survey end to end (local stack, or --in-process)",
+                       description="Run a survey through all eight stages and write DIR/enriched.ifc, "
+                                   "inventory.json, report.html and timings.json.")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--frames", help="folder of equirectangular frames")
+    src.add_argument("--video", help="360° video")
+    p.add_argument("--ifc", required=True, help="the building's IFC model (never modified)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--control-frames", help="CSV frame,x_m,y_m[,z_m]: where the camera stood at >= 3 frames")
+    p.add_argument("--camera-height-m", type=float, default=1.6)
+    p.add_argument("--sample-fps", type=float, default=3.0)
+    p.add_argument("--survey-id")
+    p.add_argument("--in-process", action="store_true", help="run the stage functions in this process")
+    p.add_argument("--timeout-s", type=float, default=7200)
+    p.set_defaults(func=main_cli)

@@ -1,0 +1,282 @@
+"""Segment: an Ultralytics YOLOv8/YOLO11-seg ONNX export run on onnxruntime, decoded as Ultralytics does.
+
+Decoder (DESIGN §3.3, checked against ultralytics 8.4 `SegmentationPredictor`):
+letterbox to the model size (grey 114, centred); `output0 [1, 4+nc+32, N]` holds
+decoded boxes (cx, cy, w, h in input pixels), sigmoided class scores and 32 mask
+coefficients; candidates above the score threshold take their best class;
+class-aware NMS (IoU 0.7, boxes offset by class x 7680 as Ultralytics does);
+at most 300 detections; mask logits = coefficients · prototypes (`output1`),
+upsampled bilinearly to the input size, thresholded at 0, cropped to the box;
+detections whose mask is empty are dropped. Boxes and masks are mapped back
+from the letterbox to the face.
+
+Then firebim's own steps: the model's class names (metadata `names`) are mapped
+to the 15 Fire-ART ids by name; per-class score thresholds; person suppression
+(the masks of a `person` class — from this model or a second one — removed from
+every asset mask, Fig. 10); a nadir cone where the surveyor stands is cleared.
+"""
+from __future__ import annotations
+
+import ast
+import dataclasses
+import functools
+import logging
+import math
+
+import cv2
+import numpy as np
+import onnxruntime as ort
+
+from services.runtime.classes import CLASS_NAMES, PERSON, normalise
+
+log = logging.getLogger(__name__)
+MAX_WH = 7680
+
+
+class ModelError(ValueError):
+    """A model that cannot be used; the message says what is wrong with it."""
+
+
+@dataclasses.dataclass
+class SegmentParams:
+    # Default score threshold (Ultralytics' predict default 0.25).
+    score_threshold: float = 0.25
+    # Per-class overrides {class id: threshold}.
+    class_thresholds: dict = dataclasses.field(default_factory=dict)
+    # NMS IoU threshold.
+    iou_threshold: float = 0.7
+    max_detections: int = 300
+    # Remove asset pixels covered by a person mask (Fig. 10).
+    person_suppression: bool = True
+    # Score threshold of person masks.
+    person_threshold: float = 0.25
+    # Clear faces within this angle of the nadir (surveyor); 0 disables.
+    nadir_cone_deg: float = 30.0
+    # onnxruntime threads and graph optimisation ("all", "extended", "basic", "none").
+    intra_op_threads: int = 2
+    graph_optimization: str = "all"
+
+
+@dataclasses.dataclass
+class Detection:
+    class_name: str          # Fire-ART id, or "person"
+    score: float
+    box: np.ndarray          # x0, y0, x1, y1 in face pixels
+    mask: np.ndarray         # (h, w) bool in face pixels
+
+
+@dataclasses.dataclass
+class FaceResult:
+    label_map: np.ndarray     # (h, w) uint8: 0 background, 1 + class index
+    instance_map: np.ndarray  # (h, w) uint16: 0 none, k = detections[k-1]
+    detections: list[Detection]   # asset detections in the label map (after suppression)
+    raw: list[Detection]          # every decoded detection, persons included
+    suppressed_px: int
+
+
+_OPT = {"all": ort.GraphOptimizationLevel.ORT_ENABLE_ALL, "extended": ort.GraphOptimizationLevel.ORT_ENABLE_EXTENDED,
+        "basic": ort.GraphOptimizationLevel.ORT_ENABLE_BASIC, "none": ort.GraphOptimizationLevel.ORT_DISABLE_ALL}
+
+
+def letterbox(img: np.ndarray, size: int) -> tuple[np.ndarray, float, tuple[int, int]]:
+    """Ultralytics LetterBox(auto=False, center=True): resize keeping aspect, pad with 114."""
+    h, w = img.shape[:2]
+    r = min(size / h, size / w)
+    nw, nh = int(round(w * r)), int(round(h * r))
+    if (nw, nh) != (w, h):
+        img = cv2.resize(img, (nw, nh), interpolation=cv2.INTER_LINEAR)
+    dw, dh = (size - nw) / 2, (size - nh) / 2
+    top, bottom = int(round(dh - 0.1)), int(round(dh + 0.1))
+    left, right = int(round(dw - 0.1)), int(round(dw + 0.1))
+    out = cv2.copyMakeBorder(img, top, bottom, left, right, cv2.BORDER_CONSTANT, value=(114, 114, 114))
+    return out, r, (left, top)
+
+
+def nms(boxes: np.ndarray, scores: np.ndarray, iou: float) -> np.ndarray:
+    """Greedy NMS (torchvision semantics: IoU without the +1, highest score first)."""
+    order = np.argsort(-scores, kind="stable")
+    x1, y1, x2, y2 = boxes.T
+    area = (x2 - x1).clip(0) * (y2 - y1).clip(0)
+    keep = []
+    while order.size:
+        i = order[0]
+        keep.append(i)
+        rest = order[1:]
+        xx1 = np.maximum(x1[i], x1[rest])
+        yy1 = np.maximum(y1[i], y1[rest])
+        xx2 = np.minimum(x2[i], x2[rest])
+        yy2 = np.minimum(y2[i], y2[rest])
+        inter = (xx2 - xx1).clip(0) * (yy2 - yy1).clip(0)
+        ov = inter / (area[i] + area[rest] - inter + 1e-12)
+        order = rest[ov <= iou]
+    return np.array(keep, np.int64)
+
+
+class SegmentModel:
+    """An ONNX instance-segmentation model, validated at load."""
+
+    def __init__(self, path: str, params: SegmentParams = SegmentParams()):
+        self.path = path
+        self.params = params
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = params.intra_op_threads
+        so.inter_op_num_threads = 1
+        if params.graph_optimization not in _OPT:
+            raise ModelError(f"graph_optimization {params.graph_optimization!r}: one of {', '.join(_OPT)}")
+        so.graph_optimization_level = _OPT[params.graph_optimization]
+        try:
+            self.session = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own exception types for unreadable files
+            raise ModelError(f"{path}: not a loadable ONNX model ({exc})") from None
+        ins, outs = self.session.get_inputs(), self.session.get_outputs()
+        if len(ins) != 1 or len(ins[0].shape) != 4 or ins[0].shape[1] != 3:
+            raise ModelError(f"{path}: expected one input [1, 3, S, S] (images), got "
+                             f"{[(i.name, i.shape) for i in ins]}")
+        if len(outs) != 2 or len(outs[0].shape) != 3 or len(outs[1].shape) != 4:
+            raise ModelError(f"{path}: expected outputs output0 [1, 4+nc+32, N] and output1 [1, 32, S/4, S/4] "
+                             f"(a YOLO-seg export), got {[(o.name, o.shape) for o in outs]}")
+        meta = self.session.get_modelmeta().custom_metadata_map
+        if "names" not in meta:
+            raise ModelError(f"{path}: no class names in the model metadata ('names'); export with Ultralytics")
+        try:
+            names = ast.literal_eval(meta["names"])
+        except (ValueError, SyntaxError):
+            raise ModelError(f"{path}: metadata 'names' is not a dict literal: {meta['names'][:80]!r}") from None
+        self.names = {int(k): str(v) for k, v in names.items()}
+        self.nc = len(self.names)
+        self.nm = outs[1].shape[1]
+        ch = outs[0].shape[1]
+        if isinstance(ch, int) and ch != 4 + self.nc + self.nm:
+            raise ModelError(f"{path}: output0 has {ch} channels but 4 + {self.nc} classes + {self.nm} mask "
+                             f"coefficients = {4 + self.nc + self.nm}")
+        size = ins[0].shape[2]
+        if not isinstance(size, int):
+            size = int(ast.literal_eval(meta.get("imgsz", "[640, 640]"))[0])
+        self.size = size
+        self.input_name = ins[0].name
+        # model class index -> our label (1 + Fire-ART index), -1 = person, 0 = not ours
+        self.label_of = np.zeros(self.nc, np.int64)
+        unknown = []
+        for i, n in self.names.items():
+            key = normalise(n)
+            if key in CLASS_NAMES:
+                self.label_of[i] = CLASS_NAMES.index(key) + 1
+            elif key == PERSON:
+                self.label_of[i] = -1
+            else:
+                unknown.append(n)
+        if unknown:
+            log.warning("%s: classes not among the 15 Fire-ART ids are ignored: %s", path, ", ".join(unknown))
+        if not (self.label_of > 0).any() and not (self.label_of < 0).any():
+            raise ModelError(f"{path}: none of its classes ({', '.join(self.names.values())}) is a Fire-ART id or person")
+
+    def run_raw(self, blob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        out0, out1 = self.session.run(None, {self.input_name: blob})
+        return out0, out1
+
+    def preprocess(self, face_bgr: np.ndarray):
+        img, r, pad = letterbox(face_bgr, self.size)
+        blob = np.ascontiguousarray(img[:, :, ::-1].transpose(2, 0, 1)[None], np.float32) / 255.0
+        return blob, r, pad
+
+    def decode(self, out0: np.ndarray, out1: np.ndarray, face_shape, r: float, pad, conf: float | None = None):
+        p = self.params
+        conf = p.score_threshold if conf is None else conf
+        if p.class_thresholds:
+            conf = min([conf, p.person_threshold] + [float(v) for v in p.class_thresholds.values()])
+        pred = out0[0].T  # (N, 4 + nc + nm)
+        scores_all = pred[:, 4:4 + self.nc]
+        cls = scores_all.argmax(1)
+        score = scores_all[np.arange(len(pred)), cls]
+        sel = score > conf
+        pred, cls, score = pred[sel], cls[sel], score[sel]
+        if not len(pred):
+            return []
+        xywh = pred[:, :4]
+        boxes = np.concatenate([xywh[:, :2] - xywh[:, 2:] / 2, xywh[:, :2] + xywh[:, 2:] / 2], 1)
+        order = np.argsort(-score, kind="stable")[:30000]
+        boxes, cls, score, coef = boxes[order], cls[order], score[order], pred[order, 4 + self.nc:]
+        keep = nms(boxes + (cls * MAX_WH)[:, None], score, p.iou_threshold)[:p.max_detections]
+        boxes, cls, score, coef = boxes[keep], cls[keep], score[keep], coef[keep]
+        protos = out1[0]
+        nm, mh, mw = protos.shape
+        logits = (coef @ protos.reshape(nm, -1)).reshape(-1, mh, mw)
+        S = self.size
+        dets = []
+        h, w = face_shape[:2]
+        left, top = pad
+        nh, nw = int(round(h * r)), int(round(w * r))
+        cols = np.arange(S)[None, :]
+        rows = np.arange(S)[:, None]
+        for k in range(len(keep)):
+            up = cv2.resize(logits[k], (S, S), interpolation=cv2.INTER_LINEAR)
+            x1, y1, x2, y2 = boxes[k]
+            m = (up > 0) & (cols >= x1) & (cols < x2) & (rows >= y1) & (rows < y2)
+            if not m.any():
+                continue
+            m = m[top:top + nh, left:left + nw]
+            if (nh, nw) != (h, w):
+                m = cv2.resize(m.astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST).astype(bool)
+            b = (boxes[k] - [left, top, left, top]) / r
+            b = np.clip(b, 0, [w, h, w, h])
+            dets.append((int(cls[k]), float(score[k]), b, m))
+        return dets
+
+    def detect(self, face_bgr: np.ndarray) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
+        """Decoded detections (model class, score, box xyxy, mask) in face pixels."""
+        blob, r, pad = self.preprocess(face_bgr)
+        out0, out1 = self.run_raw(blob)
+        return self.decode(out0, out1, face_bgr.shape, r, pad)
+
+
+@functools.lru_cache(maxsize=64)
+def nadir_cone_mask(res_px: int, fov_deg: float, pitch_deg: float, yaw_deg: float, cone_deg: float) -> np.ndarray:
+    """True where a face pixel looks within `cone_deg` of straight down (pano +y)."""
+    from services.runtime import panorama as pano
+    if cone_deg <= 0:
+        return np.zeros((res_px, res_px), bool)
+    d = pano.face_rays(res_px, fov_deg) @ pano.face_rotation(pitch_deg, yaw_deg).T
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    return d[..., 1] > math.cos(math.radians(cone_deg))
+
+
+def segment_face(model: SegmentModel, face_bgr: np.ndarray, pitch_deg: float = 0.0, yaw_deg: float = 0.0,
+                 fov_deg: float = 90.0, person_model: SegmentModel | None = None) -> FaceResult:
+    p = model.params
+    raw = model.detect(face_bgr)
+    h, w = face_bgr.shape[:2]
+    assets, persons = [], []
+    for c, s, b, m in raw:
+        lab = int(model.label_of[c])
+        if lab < 0:
+            if s > p.person_threshold:
+                persons.append(m)
+        elif lab > 0:
+            name = CLASS_NAMES[lab - 1]
+            if s > float(p.class_thresholds.get(name, p.score_threshold)):
+                assets.append(Detection(name, s, b, m))
+    if person_model is not None:
+        for c, s, b, m in person_model.detect(face_bgr):
+            if person_model.label_of[c] < 0 and s > p.person_threshold:
+                persons.append(m)
+    blocked = np.zeros((h, w), bool)
+    if p.person_suppression:
+        for m in persons:
+            blocked |= m
+    if p.nadir_cone_deg > 0 and h == w:
+        blocked |= nadir_cone_mask(h, fov_deg, pitch_deg, yaw_deg, p.nadir_cone_deg)
+    label = np.zeros((h, w), np.uint8)
+    inst = np.zeros((h, w), np.uint16)
+    kept: list[Detection] = []
+    suppressed = 0
+    for d in sorted(assets, key=lambda d: d.score):  # highest score painted last wins
+        m = d.mask & ~blocked
+        suppressed += int((d.mask & blocked).sum())
+        if not m.any():
+            continue
+        kept.append(Detection(d.class_name, d.score, d.box, m))
+        label[m] = CLASS_NAMES.index(d.class_name) + 1
+        inst[m] = len(kept)
+    all_raw = [Detection(CLASS_NAMES[model.label_of[c] - 1] if model.label_of[c] > 0 else PERSON, s, b, m)
+               for c, s, b, m in raw if model.label_of[c] != 0]
+    return FaceResult(label, inst, kept, all_raw, suppressed)

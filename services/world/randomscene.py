@@ -1,0 +1,70 @@
+"""Random corridor scenes with all 15 classes and distractors, for training and stress tests."""
+from __future__ import annotations
+
+import numpy as np
+
+from services.runtime.classes import CLASS_NAMES
+
+from .assets import DISTRACTOR_MOUNT
+
+# centre height ranges (m) of wall-mounted classes
+HEIGHTS = {
+    "fire_extinguisher": (0.35, 1.1), "fire_exit_sign": (2.0, 2.5), "fire_door_sign": (1.4, 1.8),
+    "fire_alarm": (1.9, 2.4), "emergency_light": (2.1, 2.5), "fire_hose_reel": (0.9, 1.4),
+    "fire_call_point": (1.2, 1.5), "emergency_door_release": (1.0, 1.3), "fire_blanket": (1.2, 1.6),
+    "fire_equipment_sign": (1.5, 2.2), "firefighting_lift_switch": (1.3, 1.8), "hidden_fire_equipment": (0.6, 1.2),
+}
+CEILING_CLASSES = ("smoke_detector", "sprinkler", "piping_system")
+
+
+def random_scene(seed: int, n_assets: int = 30, n_distractors: int = 12, resolution=(2048, 1024),
+                 spacing_m: float = 1.2) -> dict:
+    rng = np.random.default_rng(seed)
+    L = float(rng.uniform(14, 26))
+    D = float(rng.uniform(8, 14))
+    w = float(rng.uniform(1.8, 2.8))
+    H = float(rng.uniform(2.5, 3.2))
+    half = w / 2
+    ring = [[half, half], [L - half, half], [L - half, D - half], [half, D - half], [half, half]]
+    start = int(rng.integers(4))
+    path = [ring[(start + k) % 4] for k in range(int(rng.integers(2, 5)))]
+
+    def point_on_ring():
+        side = int(rng.integers(4))
+        if side in (0, 2):
+            x, y = rng.uniform(0.5, L - 0.5), (half if side == 0 else D - half)
+            off = np.array([0, rng.choice([-1, 1]) * (half - 0.05)])
+        else:
+            x, y = (half if side == 3 else L - half), rng.uniform(0.5, D - 0.5)
+            off = np.array([rng.choice([-1, 1]) * (half - 0.05), 0])
+        return np.array([x, y]), off
+
+    assets = []
+    classes = list(CLASS_NAMES) + [CLASS_NAMES[int(i)] for i in rng.integers(0, len(CLASS_NAMES), n_assets)]
+    for cls in classes[:max(n_assets, len(CLASS_NAMES))]:
+        c, off = point_on_ring()
+        if cls in CEILING_CLASSES or (cls == "emergency_light" and rng.random() < 0.5):
+            p = [float(c[0] + rng.uniform(-0.3, 0.3) * (off[0] == 0)), float(c[1]), H - 0.1]
+            assets.append({"class": cls, "position_m": p, "facing_deg": float(rng.choice([0, 90]))})
+        else:
+            z = float(rng.uniform(*HEIGHTS[cls]))
+            p = c + off
+            assets.append({"class": cls, "position_m": [float(p[0]), float(p[1]), z]})
+    distractors = []
+    kinds = list(DISTRACTOR_MOUNT)
+    for _ in range(n_distractors):
+        kind = kinds[int(rng.integers(len(kinds)))]
+        c, off = point_on_ring()
+        if DISTRACTOR_MOUNT[kind] == "ceiling":
+            distractors.append({"kind": kind, "position_m": [float(c[0]), float(c[1]), H - 0.1]})
+        else:
+            p = c + off
+            distractors.append({"kind": kind, "position_m": [float(p[0]), float(p[1]), float(rng.uniform(1.0, 1.9))]})
+    return {
+        "name": f"random-{seed}",
+        "building": {"generate": {"kind": "corridor-loop", "length_m": L, "depth_m": D, "width_m": w, "height_m": H,
+                                  "rooms": int(rng.integers(2, 7))}},
+        "survey": {"path_m": path, "camera_height_m": float(rng.uniform(1.5, 1.8)), "spacing_m": spacing_m,
+                   "resolution": list(resolution), "surveyor": True},
+        "assets": assets, "distractors": distractors, "seed": int(seed),
+    }
