@@ -8,8 +8,9 @@ import sys
 def register(sub) -> None:
     from services.runtime import stack
     stack.register(sub)
-    from services import runner
+    from services import demo, runner
     runner.register(sub)
+    demo.register(sub)
 
     p = sub.add_parser("synth", help="render a synthetic 360° survey with ground truth from a scene file",
                        description="Render a benchmark-world survey: frames/, instances/, poses.json, gt.json, "

@@ -28,6 +28,8 @@ from .scene import Scene, SceneError, load_scene
 
 log = logging.getLogger(__name__)
 ASSET_SCHEMA = "firebim.assets/v1"
+# Bump when a change alters rendered output: cached scenes are keyed by it.
+RENDER_VERSION = "1"
 
 
 class _Probe:

@@ -1,0 +1,176 @@
+"""Localisation by triangulating detections (beyond the paper; DESIGN §3 "Localisation beyond the paper").
+
+Every frame-level instance (instance identity carried from segment through
+merge) gives a ray from its camera centre through the spherical centroid of its
+mask. Rays of one class from different frames are intersected pairwise; close
+intersections (gap < `pair_gap_m`, angle > `min_angle_deg`, in front of both
+cameras, within `max_range_m`) are clustered (DBSCAN), each cluster is refined
+by least-squares intersection of the rays that pass near it, and a candidate
+is kept only if it reprojects onto a mask of its class in at least
+`min_views` frames and in at least `min_view_ratio` of the frames within
+`verify_radius_m`. Duplicates closer than `nms_m` are suppressed (the one with
+more support wins), so paired extinguishers 0.5 m apart stay two.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from services.runtime import panorama as pano
+from services.runtime.classes import CLASS_NAMES
+
+from .stage import Instance, dbscan
+
+
+@dataclasses.dataclass
+class TriangulationParams:
+    pair_gap_m: float = 0.08
+    min_angle_deg: float = 3.0
+    max_range_m: float = 10.0
+    cluster_eps_m: float = 0.12
+    cluster_min_points: int = 2
+    support_m: float = 0.10
+    min_views: int = 4
+    min_view_ratio: float = 0.5
+    verify_radius_m: float = 6.0
+    verify_window_px: int = 2
+    nms_m: float = 0.3
+    min_mask_px: int = 6
+
+
+@dataclasses.dataclass
+class Ray:
+    frame: str
+    origin: np.ndarray
+    direction: np.ndarray
+    label: int
+    area_px: int
+
+
+def instance_rays(name: str, world_from_camera: np.ndarray, instance_map: np.ndarray, instance_label: dict,
+                  min_px: int = 6) -> list[Ray]:
+    """One ray per frame-level instance: camera centre -> spherical centroid of its mask."""
+    h, w = instance_map.shape
+    ids = instance_map.ravel()
+    nz = np.flatnonzero(ids)
+    if not len(nz):
+        return []
+    v, u = np.divmod(nz, w)
+    d = pano.equirect_to_dirs(u.astype(np.float64), v.astype(np.float64), w, h)
+    sums = np.zeros((int(ids.max()) + 1, 3))
+    np.add.at(sums, ids[nz], d)
+    counts = np.bincount(ids[nz], minlength=len(sums))
+    R, c = world_from_camera[:3, :3], world_from_camera[:3, 3]
+    out = []
+    for iid in np.flatnonzero(counts >= min_px):
+        lab = instance_label.get(int(iid))
+        if not lab:
+            continue
+        dc = sums[iid] / np.linalg.norm(sums[iid])
+        out.append(Ray(name, c, R @ dc, lab, int(counts[iid])))
+    return out
+
+
+def _pair_points(O, D, P: TriangulationParams):
+    """Closest-point midpoints of all ray pairs (i < j) from different frames that nearly meet."""
+    n = len(O)
+    i, j = np.triu_indices(n, 1)
+    d1, d2 = D[i], D[j]
+    w0 = O[i] - O[j]
+    b = np.einsum("ij,ij->i", d1, d2)
+    d_ = np.einsum("ij,ij->i", d1, w0)
+    e = np.einsum("ij,ij->i", d2, w0)
+    den = 1 - b * b
+    ok = den > np.sin(np.radians(P.min_angle_deg)) ** 2
+    den = np.where(ok, den, 1)
+    s = (b * e - d_) / den
+    t = (e - b * d_) / den
+    p1 = O[i] + s[:, None] * d1
+    p2 = O[j] + t[:, None] * d2
+    gap = np.linalg.norm(p1 - p2, axis=1)
+    ok &= (s > 0.2) & (t > 0.2) & (s < P.max_range_m) & (t < P.max_range_m) & (gap < P.pair_gap_m)
+    return (p1[ok] + p2[ok]) / 2
+
+
+def _intersect(O, D) -> np.ndarray:
+    A = np.zeros((3, 3))
+    bvec = np.zeros(3)
+    for o, d in zip(O, D):
+        M = np.eye(3) - np.outer(d, d)
+        A += M
+        bvec += M @ o
+    return np.linalg.lstsq(A, bvec, rcond=None)[0]
+
+
+def _ray_dist(p, O, D):
+    v = p - O
+    along = np.einsum("ij,ij->i", v, D)
+    return np.linalg.norm(v - along[:, None] * D, axis=1), along
+
+
+def _views(p, label, frames, P: TriangulationParams) -> tuple[int, int, list[str]]:
+    hits, total, names = 0, 0, []
+    k = P.verify_window_px
+    for fr in frames:
+        R, c = fr.world_from_camera[:3, :3], fr.world_from_camera[:3, 3]
+        rel = p - c
+        if np.linalg.norm(rel) > P.verify_radius_m:
+            continue
+        total += 1
+        h, w = fr.mask.shape
+        u, v = pano.dirs_to_equirect((rel @ R)[None], w, h)
+        iu, iv = int(np.floor(u[0] + 0.5)), int(np.floor(v[0] + 0.5))
+        rows = np.clip(np.arange(iv - k, iv + k + 1), 0, h - 1)
+        cols = np.arange(iu - k, iu + k + 1) % w
+        if (fr.mask[np.ix_(rows, cols)] == label).any():
+            hits += 1
+            names.append(fr.name)
+    return hits, total, names
+
+
+def triangulate(rays: list[Ray], frames, params: TriangulationParams = TriangulationParams()) -> list[Instance]:
+    """Assets from detection rays; `frames` (FrameView: pose + class mask) verify them."""
+    P = params
+    cands = []
+    for label in sorted({r.label for r in rays}):
+        rs = [r for r in rays if r.label == label]
+        if len(rs) < 2:
+            continue
+        O = np.array([r.origin for r in rs])
+        D = np.array([r.direction for r in rs])
+        pts = _pair_points(O, D, P)
+        if len(pts) < P.cluster_min_points:
+            continue
+        cl = dbscan(pts, P.cluster_eps_m, P.cluster_min_points)
+        for k in range(cl.max() + 1):
+            p = np.median(pts[cl == k], axis=0)
+            for _ in range(3):
+                dist, along = _ray_dist(p, O, D)
+                sup = (dist < P.support_m) & (along > 0.2)
+                # one ray per frame: the closest
+                best: dict[str, int] = {}
+                for idx in np.flatnonzero(sup):
+                    f = rs[idx].frame
+                    if f not in best or dist[idx] < dist[best[f]]:
+                        best[f] = idx
+                sel = np.array(sorted(best.values()), np.int64)
+                if len(sel) < 2:
+                    break
+                p = _intersect(O[sel], D[sel])
+            else:
+                dist, _ = _ray_dist(p, O[sel], D[sel])
+                hits, total, seen = _views(p, label, frames, P)
+                if hits >= P.min_views and hits >= P.min_view_ratio * max(total, 1):
+                    cands.append((len(sel), label, p, float(np.sqrt(np.mean(dist ** 2))), seen, hits / max(total, 1)))
+    cands.sort(key=lambda c: (-c[0], c[3]))
+    kept: list = []
+    for c in cands:
+        if all(not (k[1] == c[1] and np.linalg.norm(k[2] - c[2]) < P.nms_m) for k in kept):
+            kept.append(c)
+    out = []
+    for support, label, p, rms, seen, ratio in kept:
+        conf = float(ratio * min(1.0, support / 8.0))
+        inst = Instance(CLASS_NAMES[label - 1], p, np.full(3, rms), support, seen, conf)
+        out.append(inst)
+    return out

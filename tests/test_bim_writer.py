@@ -1,0 +1,157 @@
+"""BIM enrichment: valid typed IFC out for IFC4X3/IFC4/IFC2X3, exact placement, re-enrichment, alignment, IDS."""
+from __future__ import annotations
+
+import collections
+import json
+import pathlib
+
+import ifcopenshell
+import ifcopenshell.validate
+import numpy as np
+import pytest
+
+from services.bim_writer.align import AlignmentError, from_control_frames, read_control_frames
+from services.bim_writer.readback import assets_from_ifc
+from services.bim_writer.writer import EnrichError, enrich
+from services.runtime.classes import CLASS_NAMES
+from services.world.ifcgen import corridor_loop
+from services.world.scene import Generate
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+SHARED = ROOT.parent / "shared" / "data" / "ifc"
+
+
+def all_classes(offset=(2.0, 0.1, 1.5)):
+    return [{"id": f"x{i:02d}", "class": c, "position_m": [offset[0] + 0.7 * i, offset[1], offset[2]],
+             "confidence": 0.9, "frames": ["f1", "f2", "f3"], "method": "triangulation"}
+            for i, c in enumerate(CLASS_NAMES)]
+
+
+def errors(path) -> collections.Counter:
+    f = ifcopenshell.open(str(path))
+    log = ifcopenshell.validate.json_logger()
+    ifcopenshell.validate.validate(f, log, express_rules=True)
+    return collections.Counter((s["message"].split("\n")[0], str(s.get("instance", "")).split("(")[0].split("=")[-1])
+                               for s in log.statements)
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    d = tmp_path_factory.mktemp("models")
+    out = {}
+    for units in ("m", "mm"):
+        p = d / f"generated-{units}.ifc"
+        corridor_loop(Generate(length_m=24, units=units), seed=3).write(str(p))
+        out[units] = p
+    p = d / "generated-ifc4.ifc"
+    corridor_loop(Generate(length_m=24), seed=3, schema="IFC4").write(str(p))
+    out["ifc4"] = p
+    return out
+
+
+@pytest.mark.parametrize("key", ["m", "mm", "ifc4"])
+def test_enriched_generated_models_are_valid_and_exact(tmp_path, models, key):
+    src = models[key]
+    before = src.read_bytes()
+    res = enrich(str(src), str(tmp_path / "out.ifc"), all_classes(), "survey-1")
+    assert src.read_bytes() == before  # the input is never modified
+    assert not (errors(tmp_path / "out.ifc") - errors(src))
+    back = {a["id"]: a for a in assets_from_ifc(str(tmp_path / "out.ifc"))}
+    for a in all_classes():
+        assert np.linalg.norm(np.array(back[a["id"]]["position_m"]) - a["position_m"]) < 1e-3
+        assert back[a["id"]]["storey"] == "Level 1"
+        assert back[a["id"]]["space"] == "Corridor"
+    f = ifcopenshell.open(str(tmp_path / "out.ifc"))
+    ext = [e for e in f.by_type("IfcFireSuppressionTerminal")]
+    assert len(ext) == 4
+    types = {e.Name: e for e in f.by_type("IfcFireSuppressionTerminalType")}
+    assert types["firebim fire_extinguisher"].PredefinedType == "USERDEFINED"
+    assert types["firebim fire_extinguisher"].ElementType == "FIREEXTINGUISHER"
+    signs = f.by_type("IfcSign") if key != "ifc4" else []
+    assert len(signs) == (3 if key != "ifc4" else 0)
+    system = [s for s in f.by_type("IfcDistributionSystem") if s.Name == "Fire protection (firebim)"][0]
+    assert system.PredefinedType == "FIREPROTECTION"
+    members = {o for rel in system.IsGroupedBy for o in rel.RelatedObjects}
+    assert len(members) == 15
+    assert len(res["changes"]) == 15 and all(c["kind"] == "added" for c in res["changes"])
+
+
+@pytest.mark.skipif(not SHARED.exists(), reason="../shared/data is absent")
+@pytest.mark.parametrize("name,offset", [("AC20-FZK-Haus.ifc", (2.0, 5.0, 1.5)), ("duplex.ifc", (1.0, -15.0, 1.5))])
+def test_enriched_real_models_add_no_errors(tmp_path, name, offset):
+    src = SHARED / name
+    enrich(str(src), str(tmp_path / "out.ifc"), all_classes(offset), "survey-1")
+    new = errors(tmp_path / "out.ifc") - errors(src)
+    assert not new, new
+    back = {a["id"]: a for a in assets_from_ifc(str(tmp_path / "out.ifc"))}
+    assert len(back) == 15
+    for a in all_classes(offset):
+        assert np.linalg.norm(np.array(back[a["id"]]["position_m"]) - a["position_m"]) < 1e-3
+    f = ifcopenshell.open(str(tmp_path / "out.ifc"))
+    if f.schema == "IFC2X3":
+        assert len(f.by_type("IfcFlowTerminal")) >= 4 and f.by_type("IfcSystem")
+
+
+def test_second_survey_reports_exactly_the_changes(tmp_path, models):
+    first = all_classes()
+    enrich(str(models["m"]), str(tmp_path / "s1.ifc"), first, "survey-1")
+    second = [dict(a) for a in first if a["id"] != "x03"]               # x03 removed
+    moved = next(a for a in second if a["id"] == "x05")
+    moved["position_m"] = [moved["position_m"][0] + 1.0, moved["position_m"][1], moved["position_m"][2]]  # 1 m
+    for a in second:
+        a["id"] = "new-" + a["id"]                                       # a new survey's own ids
+    res = enrich(str(tmp_path / "s1.ifc"), str(tmp_path / "s2.ifc"), second, "survey-2")
+    kinds = collections.Counter(c["kind"] for c in res["changes"])
+    assert kinds == {"unchanged": 13, "removed": 1, "moved": 1}
+    removed = next(c for c in res["changes"] if c["kind"] == "removed")
+    assert removed["asset_id"] == "x03"
+    mv = next(c for c in res["changes"] if c["kind"] == "moved")
+    assert mv["asset_id"] == "x05" and mv["distance_m"] == pytest.approx(1.0, abs=1e-6)
+    assert len(res["inventory"]) == 14  # the removed one is kept in the model, marked MISSING
+
+
+def test_model_without_storeys_is_refused(tmp_path):
+    f = ifcopenshell.file(schema="IFC4")
+    ifcopenshell.api.run("root.create_entity", f, ifc_class="IfcProject", name="empty")
+    f.write(str(tmp_path / "empty.ifc"))
+    with pytest.raises(EnrichError, match="no IfcBuildingStorey"):
+        enrich(str(tmp_path / "empty.ifc"), str(tmp_path / "o.ifc"), all_classes(), "s")
+    with pytest.raises(EnrichError, match="unknown class 'fire_hydrant'"):
+        enrich(str(tmp_path / "empty.ifc"), str(tmp_path / "o.ifc"),
+               [{"id": "a", "class": "fire_hydrant", "position_m": [0, 0, 0]}], "s")
+
+
+def test_control_frames_with_2cm_noise_give_5cm_at_assets():
+    rng = np.random.default_rng(4)
+    # a reconstruction frame: arbitrary similarity of the model frame
+    a = np.radians(37.0)
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    s, t = 0.8, np.array([3.0, -2.0, 0.4])
+    true_c = np.stack([np.linspace(1, 22, 40), np.full(40, 1.1), np.full(40, 1.6)], 1)
+    true_c[20:, 1] = np.linspace(1.1, 9.0, 20)
+    true_c[20:, 0] = 22.9
+    rec_c = ((true_c - t) / s) @ R   # inverse of model = s R rec + t
+    names = [f"frame_{i:04d}.jpg" for i in range(40)]
+    rows = [(names[i][:-4], true_c[i] + np.r_[rng.normal(0, 0.02, 2), 0]) for i in (0, 13, 26, 39)]
+    csv = "frame,x_m,y_m\n" + "".join(f"{n},{p[0]:.4f},{p[1]:.4f}\n" for n, p in rows)
+    sim, res = from_control_frames(read_control_frames(csv, 1.6), dict(zip(names, rec_c)))
+    assets_true = np.array([[5.0, 0.1, 0.7], [12.0, 2.1, 2.3], [22.9, 5.0, 2.7]])
+    assets_rec = ((assets_true - t) / s) @ R
+    err = np.linalg.norm(sim.apply(assets_rec) - assets_true, axis=1)
+    assert err.max() <= 0.05, err
+    assert max(res.values()) < 0.05
+    with pytest.raises(AlignmentError, match="not a registered frame"):
+        from_control_frames(read_control_frames("frame_9999,1,1\nframe_0000,1,1\nframe_0001,2,2\n", 1.6),
+                            dict(zip(names, rec_c)))
+
+
+def test_ids_requirements_pass(tmp_path, models):
+    ifctester = pytest.importorskip("ifctester")
+    from ifctester import ids, reporter
+    enrich(str(models["m"]), str(tmp_path / "out.ifc"), all_classes(), "survey-1")
+    spec = ids.open(str(ROOT / "deploy" / "ids" / "firebim.ids"))
+    model = ifcopenshell.open(str(tmp_path / "out.ifc"))  # keep a reference: the report reads its entities
+    spec.validate(model)
+    rep = reporter.Json(spec).report()
+    assert rep["status"] is True, json.dumps([(s["name"], s["status"]) for s in rep["specifications"]])
+    assert len(rep["specifications"]) >= 3
