@@ -12,6 +12,8 @@ def register(sub) -> None:
     runner.register(sub)
     demo.register(sub)
 
+    register_stage_commands(sub)
+
     p = sub.add_parser("synth", help="render a synthetic 360° survey with ground truth from a scene file",
                        description="Render a benchmark-world survey: frames/, instances/, poses.json, gt.json, "
                                    "model.ifc, scene.yaml, stats.json (and video.mp4 with --video).")
@@ -59,3 +61,149 @@ def _split(a) -> int:
         print(f"skipped {e['input']}: {e['error']}", file=sys.stderr)
     print(f"wrote {18 * len(doc['panoramas'])} faces of {len(doc['panoramas'])} panorama(s) to {a.out}")
     return 1 if doc["errors"] and not doc["panoramas"] else 0
+
+
+def register_stage_commands(sub) -> None:
+    p = sub.add_parser("reconstruct", help="camera poses and a point cloud from 360° frames (pycolmap)",
+                       description="SfM on a folder of equirectangular frames: writes DIR/poses.json "
+                                   "(world_from_camera + registered per frame) and DIR/points.ply, gravity-aligned, "
+                                   "metric from the camera height. Resumable: rerun with the same --out.")
+    p.add_argument("frames_dir")
+    p.add_argument("--out", required=True)
+    p.add_argument("--camera-height-m", type=float, default=1.6)
+    p.add_argument("--mapper", choices=["global", "incremental"], default="global")
+    p.add_argument("--max-image-size", type=int, default=2048)
+    p.add_argument("--import-model", action="store_true", help="FRAMES_DIR is an existing COLMAP model folder")
+    p.set_defaults(func=_reconstruct)
+
+    p = sub.add_parser("segment", help="run the segmentation model on face images",
+                       description="Writes per face <stem>_labels.png (0 = background, 1 + class index), "
+                                   "<stem>_instances.png and <stem>.json (detections).")
+    p.add_argument("faces", nargs="+")
+    p.add_argument("--out", required=True)
+    p.add_argument("--model", help="YOLO-seg ONNX export (default: the bundled model)")
+    p.add_argument("--score-threshold", type=float, default=0.25)
+    p.set_defaults(func=_segment)
+
+    p = sub.add_parser("enrich", help="write located assets into a copy of an IFC model",
+                       description="Assets (firebim.assets/v1, model coordinates) into OUT.ifc; an earlier survey's "
+                                   "assets in the model are matched and updated, added or marked missing.")
+    p.add_argument("--ifc", required=True)
+    p.add_argument("--assets", required=True)
+    p.add_argument("--out", required=True)
+    p.add_argument("--survey-id", default="manual")
+    p.set_defaults(func=_enrich)
+
+    p = sub.add_parser("align", help="the similarity that maps a reconstruction into the IFC model",
+                       description="From control frames (CSV frame,x_m,y_m[,z_m]) or automatically from the "
+                                   "model's walls; writes transform.json with residuals / confidence.")
+    p.add_argument("--poses", required=True)
+    p.add_argument("--points", required=True)
+    p.add_argument("--ifc", required=True)
+    p.add_argument("--control-frames")
+    p.add_argument("--camera-height-m", type=float, default=1.6)
+    p.add_argument("--out", required=True)
+    p.set_defaults(func=_align)
+
+    p = sub.add_parser("synth-faces", help="a YOLO-seg training set of cube-map faces from random scenes")
+    p.add_argument("--out", required=True)
+    p.add_argument("--scenes", type=int, default=10)
+    p.add_argument("--seed", type=int, default=100)
+    p.add_argument("--crop-px", type=int, default=320)
+    p.set_defaults(func=_synth_faces)
+
+
+def _reconstruct(a) -> int:
+    from services.reconstruct.stage import (ReconstructionError, ReconstructParams, import_colmap_model,
+                                            reconstruct, write_outputs)
+    import pathlib
+    try:
+        if a.import_model:
+            res = import_colmap_model(a.frames_dir, a.camera_height_m)
+        else:
+            params = ReconstructParams(mapper=a.mapper, max_image_size_px=a.max_image_size)
+            res = reconstruct(a.frames_dir, pathlib.Path(a.out) / "work", a.camera_height_m, params,
+                              lambda r: print(f"reconstruct: {100 * r:.0f}%", file=sys.stderr, flush=True))
+    except ReconstructionError as exc:
+        print(f"firebim reconstruct: {exc}", file=sys.stderr)
+        return 2
+    write_outputs(res, a.out)
+    for s in res.stats.get("skipped", []):
+        print(f"skipped {s['name']}: {s['reason']}", file=sys.stderr)
+    print(json.dumps({k: v for k, v in res.stats.items() if k != "skipped"}, indent=1, default=str))
+    return 0
+
+
+def _segment(a) -> int:
+    import pathlib
+    import cv2
+    from services.runtime.codec import encode_png
+    from services.segment.service import DEFAULT_MODEL
+    from services.segment.stage import ModelError, SegmentModel, SegmentParams, segment_face
+    try:
+        model = SegmentModel(a.model or DEFAULT_MODEL, SegmentParams(score_threshold=a.score_threshold,
+                                                                      nadir_cone_deg=0.0))
+    except ModelError as exc:
+        print(f"firebim segment: {exc}", file=sys.stderr)
+        return 2
+    out = pathlib.Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    bad = 0
+    for p in a.faces:
+        img = cv2.imread(p)
+        if img is None:
+            print(f"skipped {p}: unreadable image", file=sys.stderr)
+            bad += 1
+            continue
+        r = segment_face(model, img)
+        stem = pathlib.Path(p).stem
+        (out / f"{stem}_labels.png").write_bytes(encode_png(r.label_map))
+        (out / f"{stem}_instances.png").write_bytes(encode_png(r.instance_map))
+        (out / f"{stem}.json").write_text(json.dumps([{"class": d.class_name, "score": round(d.score, 4),
+                                                       "box_px": [round(float(v), 1) for v in d.box],
+                                                       "area_px": int(d.mask.sum())} for d in r.detections]))
+        print(f"{p}: {len(r.detections)} detection(s)")
+    return 1 if bad == len(a.faces) else 0
+
+
+def _enrich(a) -> int:
+    from services.bim_writer.writer import EnrichError, enrich
+    from services.world.evaluate import EvalError, load_assets
+    try:
+        assets = load_assets(a.assets)
+        res = enrich(a.ifc, a.out, assets, a.survey_id)
+    except (EnrichError, EvalError) as exc:
+        print(f"firebim enrich: {exc}", file=sys.stderr)
+        return 2
+    from collections import Counter
+    print(f"wrote {a.out}: {dict(Counter(c['kind'] for c in res['changes']))}")
+    return 0
+
+
+def _align(a) -> int:
+    import numpy as np
+    import open3d as o3d
+    from services.bim_writer.align import AlignmentError
+    from services.bim_writer.stage import align
+    doc = json.loads(open(a.poses).read())
+    poses = {f["name"]: np.array(f["world_from_camera"]) for f in doc["frames"] if f.get("registered", True)}
+    pts = np.asarray(o3d.io.read_point_cloud(a.points).points)
+    try:
+        sim, info = align(a.ifc, poses, pts, open(a.control_frames).read() if a.control_frames else None,
+                          a.camera_height_m)
+    except AlignmentError as exc:
+        print(f"firebim align: {exc}", file=sys.stderr)
+        return 2
+    out = {"model_from_reconstruction": sim.matrix().tolist(), "scale": sim.scale, **info}
+    with open(a.out, "w") as f:
+        json.dump(out, f, indent=1)
+    print(json.dumps(info, indent=1))
+    return 0
+
+
+def _synth_faces(a) -> int:
+    from services.world.faces import write_dataset
+    doc = write_dataset(a.out, a.scenes, a.seed, crop_px=a.crop_px,
+                        progress=lambda m: print(m, file=sys.stderr, flush=True))
+    print(json.dumps(doc["images"]))
+    return 0

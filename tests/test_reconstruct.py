@@ -1,0 +1,77 @@
+"""SfM with pycolmap: registration, accuracy after Sim(3), metric scale, bad frames, failure with a reason."""
+from __future__ import annotations
+
+import json
+import pathlib
+
+import cv2
+import numpy as np
+import pytest
+
+from services.bim_writer.align import residuals, umeyama
+from services.reconstruct.stage import ReconstructionError, ReconstructParams, reconstruct, write_outputs
+from services.world.scene import load_scene
+from services.world.synth import synth
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+FLAT = ROOT.parent / "shared" / "data" / "pano" / "openmvg-360-flat"
+
+
+@pytest.fixture(scope="module")
+def small_survey(tmp_path_factory):
+    d = tmp_path_factory.mktemp("survey")
+    sc = load_scene(ROOT / "scenes" / "smoke.yaml")
+    sc.survey.resolution = (1024, 512)
+    sc.survey.path_m = [[1.0, 1.1], [9.0, 1.1]]
+    sc.survey.spacing_m = 0.6
+    synth(sc, d)
+    return d
+
+
+def test_synthetic_survey_registers_accurately_with_metric_scale(small_survey, tmp_path):
+    frames = small_survey / "frames"
+    (frames / "zz_broken.jpg").write_bytes(b"\xff\xd8\xff\xe0 not really a jpeg")
+    cv2.imwrite(str(frames / "zz_square.jpg"), np.zeros((100, 100, 3), np.uint8))
+    try:
+        res = reconstruct(frames, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=1024))
+    finally:
+        (frames / "zz_broken.jpg").unlink()
+        (frames / "zz_square.jpg").unlink()
+    skipped = {s["name"]: s["reason"] for s in res.stats["skipped"]}
+    assert skipped == {"zz_broken.jpg": "unreadable image", "zz_square.jpg": "not 2:1 (100x100)"}
+    gt = {f["name"]: np.array(f["world_from_camera"]) for f in json.loads((small_survey / "poses.json").read_text())["frames"]}
+    reg = [f for f in res.frames if f.registered]
+    assert len(reg) == len(gt)  # every real frame registered
+    A = np.array([f.world_from_camera[:3, 3] for f in reg])
+    B = np.array([gt[f.name][:3, 3] for f in reg])
+    sim = umeyama(A, B)
+    rmse = float(np.sqrt(np.mean(residuals(sim, A, B) ** 2)))
+    assert rmse < 0.05
+    assert abs(sim.scale - 1.0) < 0.02          # metric from the camera height, within 2%
+    assert res.stats["up_source"] == "floor plane"
+    # z is up: camera heights above the floor come out near 1.6 m
+    assert abs(np.median(A[:, 2]) - 1.6) < 0.05
+    write_outputs(res, tmp_path / "out")
+    doc = json.loads((tmp_path / "out" / "poses.json").read_text())
+    assert all("registered" in f for f in doc["frames"]) and (tmp_path / "out" / "points.ply").stat().st_size > 1000
+    # resumable: a second run reuses features and matches
+    res2 = reconstruct(frames, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=1024))
+    assert res2.stats["extract_seconds"] < 0.5 and res2.stats["match_seconds"] < 0.5
+
+
+def test_unreconstructable_frames_fail_with_a_reason(tmp_path):
+    d = tmp_path / "frames"
+    d.mkdir()
+    rng = np.random.default_rng(0)
+    for i in range(4):
+        cv2.imwrite(str(d / f"f{i}.jpg"), np.full((256, 512, 3), 80 + 40 * i, np.uint8))  # textureless
+    with pytest.raises(ReconstructionError, match="registered .* of 4 frames|usable"):
+        reconstruct(d, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=512, rig_fallback=False))
+    del rng
+
+
+@pytest.mark.skipif(not FLAT.exists(), reason="../shared/data is absent")
+def test_real_openmvg_flat_frames_all_register(tmp_path):
+    res = reconstruct(FLAT, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=2048))
+    assert res.stats["frames_registered"] == 11
+    assert res.stats["mode"] == "equirectangular-global"
