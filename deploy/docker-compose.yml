@@ -1,0 +1,48 @@
+# firebim on one host: the Zenoh router, the coordinator, the eight stages, Prometheus and Grafana.
+#   docker compose -f deploy/docker-compose.yml up --build --scale segment=2
+x-service: &service
+  image: firebim:latest
+  build: { context: .., dockerfile: deploy/Dockerfile }
+  restart: unless-stopped
+  environment:
+    FIREBIM__BUS__CONNECT: '["tcp/zenoh:7447"]'
+    FIREBIM__STORE__ROOT: /var/lib/firebim/cache
+  depends_on: [zenoh, coordinator]
+
+services:
+  zenoh:
+    image: eclipse/zenoh:1.10.2
+    command: ["-c", "/etc/zenoh/router.json5"]
+    volumes: ["./zenoh/router.json5:/etc/zenoh/router.json5:ro"]
+    ports: ["7447:7447"]
+  coordinator:
+    image: firebim:latest
+    build: { context: .., dockerfile: deploy/Dockerfile }
+    command: ["serve", "coordinator"]
+    environment:
+      FIREBIM__BUS__CONNECT: '["tcp/zenoh:7447"]'
+      FIREBIM__QUEUE__DB_PATH: /var/lib/firebim/queue.sqlite
+      FIREBIM__STORE__ROOT: /var/lib/firebim/store
+    volumes: ["firebim-state:/var/lib/firebim"]
+    depends_on: [zenoh]
+  ingest: { <<: *service, command: ["serve", "ingest"] }
+  split: { <<: *service, command: ["serve", "split"] }
+  segment: { <<: *service, command: ["serve", "segment"] }
+  merge: { <<: *service, command: ["serve", "merge"] }
+  reconstruct: { <<: *service, command: ["serve", "reconstruct"] }
+  project: { <<: *service, command: ["serve", "project"] }
+  cluster: { <<: *service, command: ["serve", "cluster"] }
+  bim-writer: { <<: *service, command: ["serve", "bim-writer"] }
+  prometheus:
+    image: prom/prometheus:v3.5.0
+    volumes: ["./prometheus/prometheus.yml:/etc/prometheus/prometheus.yml:ro"]
+    ports: ["9090:9090"]
+  grafana:
+    image: grafana/grafana:12.1.0
+    environment: { GF_AUTH_ANONYMOUS_ENABLED: "true" }
+    volumes:
+      - "./grafana/provisioning:/etc/grafana/provisioning:ro"
+      - "./grafana/dashboards:/var/lib/grafana/dashboards:ro"
+    ports: ["3000:3000"]
+volumes:
+  firebim-state: {}

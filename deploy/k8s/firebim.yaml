@@ -1,0 +1,817 @@
+# firebim on Kubernetes: router, coordinator (StatefulSet), a Deployment per stage, KEDA for segment.
+# Generated from deploy/k8s (edit here; keep one name for folder = image = deployment = service).
+apiVersion: v1
+kind: Namespace
+metadata:
+  name: firebim
+---
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: zenoh
+  namespace: firebim
+  labels:
+    app: zenoh
+spec:
+  replicas: 1
+  selector:
+    matchLabels:
+      app: zenoh
+  template:
+    metadata:
+      labels:
+        app: zenoh
+    spec:
+      containers:
+      - name: zenoh
+        image: eclipse/zenoh:1.10.2
+        args:
+        - -c
+        - /etc/zenoh/router.json5
+        ports:
+        - containerPort: 7447
+          name: zenoh
+        livenessProbe:
+          tcpSocket:
+            port: 7447
+          periodSeconds: 10
+        resources:
+          requests:
+            cpu: 250m
+            memory: 256Mi
+          limits:
+            cpu: '2'
+            memory: 1Gi
+        securityContext:
+          runAsNonRoot: true
+          runAsUser: 10001
+          readOnlyRootFilesystem: true
+          allowPrivilegeEscalation: false
+        volumeMounts:
+        - name: config
+          mountPath: /etc/zenoh
+      volumes:
+      - name: config
+        configMap:
+          name: zenoh-router
+---
+apiVersion: v1
+kind: ConfigMap
+metadata:
+  name: zenoh-router
+  namespace: firebim
+data:
+  router.json5: "// zenohd router for the compose/k8s deployment: explicit endpoints,\
+    \ multicast off\n// (multicast scouting does not cross Docker networks).\n{\n\
+    \  mode: \"router\",\n  listen: { endpoints: [\"tcp/0.0.0.0:7447\"] },\n  scouting:\
+    \ { multicast: { enabled: false } },\n}\n"
+---
+apiVersion: v1
+kind: Service
+metadata:
+  name: zenoh
+  namespace: firebim
+spec:
+  selector:
+    app: zenoh
+  ports:
+  - name: zenoh
+    port: 7447
+---
+apiVersion: apps/v1
+kind: StatefulSet
+metadata:
+  name: coordinator
+  namespace: firebim
+  labels:
+    app: coordinator
+spec:
+  serviceName: coordinator
+  replicas: 1
+  selector:
+    matchLabels:
+      app: coordinator
+  template:
+    metadata:
+      labels:
+        app: coordinator
+      annotations:
+        prometheus.io/scrape: 'true'
+        prometheus.io/port: '9464'
+    spec:
+      securityContext:
+        runAsNonRoot: true
+        fsGroup: 10001
+      containers:
+      - name: coordinator
+        image: firebim:latest
+        args:
+        - serve
+        - coordinator
+        env:
+        - name: FIREBIM__BUS__CONNECT
+          value: '["tcp/zenoh:7447"]'
+        - name: FIREBIM__METRICS_PORT
+          value: '9464'
+        - name: FIREBIM__STORE__ROOT
+          value: /var/lib/firebim/cache
+        - name: FIREBIM__QUEUE__DB_PATH
+          value: /var/lib/firebim/state/queue.sqlite
+        - name: FIREBIM__STORE__ROOT
+          value: /var/lib/firebim/state/store
+        ports:
+        - name: metrics
+          containerPort: 9464
+        livenessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 10
+          failureThreshold: 6
+        readinessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 5
+        resources:
+          requests:
+            cpu: 500m
+            memory: 1Gi
+          limits:
+            cpu: '2'
+            memory: 4Gi
+        securityContext:
+          runAsNonRoot: true
+          runAsUser: 10001
+          readOnlyRootFilesystem: true
+          allowPrivilegeEscalation: false
+          capabilities:
+            drop:
+            - ALL
+        volumeMounts:
+        - name: state
+          mountPath: /var/lib/firebim/state
+        - name: tmp
+          mountPath: /tmp
+        - name: cache
+          mountPath: /var/lib/firebim/cache
+      volumes:
+      - name: tmp
+        emptyDir: {}
+      - name: cache
+        emptyDir: {}
+  volumeClaimTemplates:
+  - metadata:
+      name: state
+    spec:
+      accessModes:
+      - ReadWriteOnce
+      resources:
+        requests:
+          storage: 50Gi
+---
+apiVersion: v1
+kind: Service
+metadata:
+  name: coordinator
+  namespace: firebim
+spec:
+  selector:
+    app: coordinator
+  ports:
+  - name: metrics
+    port: 9464
+---
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: ingest
+  namespace: firebim
+  labels:
+    app: ingest
+spec:
+  replicas: 1
+  selector:
+    matchLabels:
+      app: ingest
+  template:
+    metadata:
+      labels:
+        app: ingest
+      annotations:
+        prometheus.io/scrape: 'true'
+        prometheus.io/port: '9464'
+    spec:
+      terminationGracePeriodSeconds: 30
+      securityContext:
+        runAsNonRoot: true
+        fsGroup: 10001
+      containers:
+      - name: ingest
+        image: firebim:latest
+        args:
+        - serve
+        - ingest
+        env:
+        - name: FIREBIM__BUS__CONNECT
+          value: '["tcp/zenoh:7447"]'
+        - name: FIREBIM__METRICS_PORT
+          value: '9464'
+        - name: FIREBIM__STORE__ROOT
+          value: /var/lib/firebim/cache
+        ports:
+        - name: metrics
+          containerPort: 9464
+        livenessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 10
+          failureThreshold: 6
+        readinessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 5
+        resources:
+          requests:
+            cpu: 250m
+            memory: 512Mi
+          limits:
+            cpu: '1'
+            memory: 2Gi
+        securityContext:
+          runAsNonRoot: true
+          runAsUser: 10001
+          readOnlyRootFilesystem: true
+          allowPrivilegeEscalation: false
+          capabilities:
+            drop:
+            - ALL
+        volumeMounts:
+        - name: tmp
+          mountPath: /tmp
+        - name: cache
+          mountPath: /var/lib/firebim/cache
+      volumes:
+      - name: tmp
+        emptyDir: {}
+      - name: cache
+        emptyDir: {}
+---
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: split
+  namespace: firebim
+  labels:
+    app: split
+spec:
+  replicas: 1
+  selector:
+    matchLabels:
+      app: split
+  template:
+    metadata:
+      labels:
+        app: split
+      annotations:
+        prometheus.io/scrape: 'true'
+        prometheus.io/port: '9464'
+    spec:
+      terminationGracePeriodSeconds: 30
+      securityContext:
+        runAsNonRoot: true
+        fsGroup: 10001
+      containers:
+      - name: split
+        image: firebim:latest
+        args:
+        - serve
+        - split
+        env:
+        - name: FIREBIM__BUS__CONNECT
+          value: '["tcp/zenoh:7447"]'
+        - name: FIREBIM__METRICS_PORT
+          value: '9464'
+        - name: FIREBIM__STORE__ROOT
+          value: /var/lib/firebim/cache
+        ports:
+        - name: metrics
+          containerPort: 9464
+        livenessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 10
+          failureThreshold: 6
+        readinessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 5
+        resources:
+          requests:
+            cpu: 250m
+            memory: 512Mi
+          limits:
+            cpu: '1'
+            memory: 2Gi
+        securityContext:
+          runAsNonRoot: true
+          runAsUser: 10001
+          readOnlyRootFilesystem: true
+          allowPrivilegeEscalation: false
+          capabilities:
+            drop:
+            - ALL
+        volumeMounts:
+        - name: tmp
+          mountPath: /tmp
+        - name: cache
+          mountPath: /var/lib/firebim/cache
+      volumes:
+      - name: tmp
+        emptyDir: {}
+      - name: cache
+        emptyDir: {}
+---
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: segment
+  namespace: firebim
+  labels:
+    app: segment
+spec:
+  replicas: 2
+  selector:
+    matchLabels:
+      app: segment
+  template:
+    metadata:
+      labels:
+        app: segment
+      annotations:
+        prometheus.io/scrape: 'true'
+        prometheus.io/port: '9464'
+    spec:
+      terminationGracePeriodSeconds: 30
+      securityContext:
+        runAsNonRoot: true
+        fsGroup: 10001
+      containers:
+      - name: segment
+        image: firebim:latest
+        args:
+        - serve
+        - segment
+        env:
+        - name: FIREBIM__BUS__CONNECT
+          value: '["tcp/zenoh:7447"]'
+        - name: FIREBIM__METRICS_PORT
+          value: '9464'
+        - name: FIREBIM__STORE__ROOT
+          value: /var/lib/firebim/cache
+        ports:
+        - name: metrics
+          containerPort: 9464
+        livenessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 10
+          failureThreshold: 6
+        readinessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 5
+        resources:
+          requests:
+            cpu: '1'
+            memory: 2Gi
+          limits:
+            cpu: '2'
+            memory: 4Gi
+        securityContext:
+          runAsNonRoot: true
+          runAsUser: 10001
+          readOnlyRootFilesystem: true
+          allowPrivilegeEscalation: false
+          capabilities:
+            drop:
+            - ALL
+        volumeMounts:
+        - name: tmp
+          mountPath: /tmp
+        - name: cache
+          mountPath: /var/lib/firebim/cache
+      volumes:
+      - name: tmp
+        emptyDir: {}
+      - name: cache
+        emptyDir: {}
+---
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: merge
+  namespace: firebim
+  labels:
+    app: merge
+spec:
+  replicas: 1
+  selector:
+    matchLabels:
+      app: merge
+  template:
+    metadata:
+      labels:
+        app: merge
+      annotations:
+        prometheus.io/scrape: 'true'
+        prometheus.io/port: '9464'
+    spec:
+      terminationGracePeriodSeconds: 30
+      securityContext:
+        runAsNonRoot: true
+        fsGroup: 10001
+      containers:
+      - name: merge
+        image: firebim:latest
+        args:
+        - serve
+        - merge
+        env:
+        - name: FIREBIM__BUS__CONNECT
+          value: '["tcp/zenoh:7447"]'
+        - name: FIREBIM__METRICS_PORT
+          value: '9464'
+        - name: FIREBIM__STORE__ROOT
+          value: /var/lib/firebim/cache
+        ports:
+        - name: metrics
+          containerPort: 9464
+        livenessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 10
+          failureThreshold: 6
+        readinessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 5
+        resources:
+          requests:
+            cpu: 250m
+            memory: 512Mi
+          limits:
+            cpu: '1'
+            memory: 2Gi
+        securityContext:
+          runAsNonRoot: true
+          runAsUser: 10001
+          readOnlyRootFilesystem: true
+          allowPrivilegeEscalation: false
+          capabilities:
+            drop:
+            - ALL
+        volumeMounts:
+        - name: tmp
+          mountPath: /tmp
+        - name: cache
+          mountPath: /var/lib/firebim/cache
+      volumes:
+      - name: tmp
+        emptyDir: {}
+      - name: cache
+        emptyDir: {}
+---
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: reconstruct
+  namespace: firebim
+  labels:
+    app: reconstruct
+spec:
+  replicas: 1
+  selector:
+    matchLabels:
+      app: reconstruct
+  template:
+    metadata:
+      labels:
+        app: reconstruct
+      annotations:
+        prometheus.io/scrape: 'true'
+        prometheus.io/port: '9464'
+    spec:
+      terminationGracePeriodSeconds: 30
+      securityContext:
+        runAsNonRoot: true
+        fsGroup: 10001
+      containers:
+      - name: reconstruct
+        image: firebim:latest
+        args:
+        - serve
+        - reconstruct
+        env:
+        - name: FIREBIM__BUS__CONNECT
+          value: '["tcp/zenoh:7447"]'
+        - name: FIREBIM__METRICS_PORT
+          value: '9464'
+        - name: FIREBIM__STORE__ROOT
+          value: /var/lib/firebim/cache
+        ports:
+        - name: metrics
+          containerPort: 9464
+        livenessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 10
+          failureThreshold: 6
+        readinessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 5
+        resources:
+          requests:
+            cpu: '2'
+            memory: 4Gi
+          limits:
+            cpu: '4'
+            memory: 16Gi
+        securityContext:
+          runAsNonRoot: true
+          runAsUser: 10001
+          readOnlyRootFilesystem: true
+          allowPrivilegeEscalation: false
+          capabilities:
+            drop:
+            - ALL
+        volumeMounts:
+        - name: tmp
+          mountPath: /tmp
+        - name: cache
+          mountPath: /var/lib/firebim/cache
+      volumes:
+      - name: tmp
+        emptyDir: {}
+      - name: cache
+        emptyDir: {}
+---
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: project
+  namespace: firebim
+  labels:
+    app: project
+spec:
+  replicas: 1
+  selector:
+    matchLabels:
+      app: project
+  template:
+    metadata:
+      labels:
+        app: project
+      annotations:
+        prometheus.io/scrape: 'true'
+        prometheus.io/port: '9464'
+    spec:
+      terminationGracePeriodSeconds: 30
+      securityContext:
+        runAsNonRoot: true
+        fsGroup: 10001
+      containers:
+      - name: project
+        image: firebim:latest
+        args:
+        - serve
+        - project
+        env:
+        - name: FIREBIM__BUS__CONNECT
+          value: '["tcp/zenoh:7447"]'
+        - name: FIREBIM__METRICS_PORT
+          value: '9464'
+        - name: FIREBIM__STORE__ROOT
+          value: /var/lib/firebim/cache
+        ports:
+        - name: metrics
+          containerPort: 9464
+        livenessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 10
+          failureThreshold: 6
+        readinessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 5
+        resources:
+          requests:
+            cpu: 250m
+            memory: 512Mi
+          limits:
+            cpu: '1'
+            memory: 2Gi
+        securityContext:
+          runAsNonRoot: true
+          runAsUser: 10001
+          readOnlyRootFilesystem: true
+          allowPrivilegeEscalation: false
+          capabilities:
+            drop:
+            - ALL
+        volumeMounts:
+        - name: tmp
+          mountPath: /tmp
+        - name: cache
+          mountPath: /var/lib/firebim/cache
+      volumes:
+      - name: tmp
+        emptyDir: {}
+      - name: cache
+        emptyDir: {}
+---
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: cluster
+  namespace: firebim
+  labels:
+    app: cluster
+spec:
+  replicas: 1
+  selector:
+    matchLabels:
+      app: cluster
+  template:
+    metadata:
+      labels:
+        app: cluster
+      annotations:
+        prometheus.io/scrape: 'true'
+        prometheus.io/port: '9464'
+    spec:
+      terminationGracePeriodSeconds: 30
+      securityContext:
+        runAsNonRoot: true
+        fsGroup: 10001
+      containers:
+      - name: cluster
+        image: firebim:latest
+        args:
+        - serve
+        - cluster
+        env:
+        - name: FIREBIM__BUS__CONNECT
+          value: '["tcp/zenoh:7447"]'
+        - name: FIREBIM__METRICS_PORT
+          value: '9464'
+        - name: FIREBIM__STORE__ROOT
+          value: /var/lib/firebim/cache
+        ports:
+        - name: metrics
+          containerPort: 9464
+        livenessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 10
+          failureThreshold: 6
+        readinessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 5
+        resources:
+          requests:
+            cpu: 250m
+            memory: 512Mi
+          limits:
+            cpu: '1'
+            memory: 2Gi
+        securityContext:
+          runAsNonRoot: true
+          runAsUser: 10001
+          readOnlyRootFilesystem: true
+          allowPrivilegeEscalation: false
+          capabilities:
+            drop:
+            - ALL
+        volumeMounts:
+        - name: tmp
+          mountPath: /tmp
+        - name: cache
+          mountPath: /var/lib/firebim/cache
+      volumes:
+      - name: tmp
+        emptyDir: {}
+      - name: cache
+        emptyDir: {}
+---
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: bim-writer
+  namespace: firebim
+  labels:
+    app: bim-writer
+spec:
+  replicas: 1
+  selector:
+    matchLabels:
+      app: bim-writer
+  template:
+    metadata:
+      labels:
+        app: bim-writer
+      annotations:
+        prometheus.io/scrape: 'true'
+        prometheus.io/port: '9464'
+    spec:
+      terminationGracePeriodSeconds: 30
+      securityContext:
+        runAsNonRoot: true
+        fsGroup: 10001
+      containers:
+      - name: bim-writer
+        image: firebim:latest
+        args:
+        - serve
+        - bim-writer
+        env:
+        - name: FIREBIM__BUS__CONNECT
+          value: '["tcp/zenoh:7447"]'
+        - name: FIREBIM__METRICS_PORT
+          value: '9464'
+        - name: FIREBIM__STORE__ROOT
+          value: /var/lib/firebim/cache
+        ports:
+        - name: metrics
+          containerPort: 9464
+        livenessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 10
+          failureThreshold: 6
+        readinessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 5
+        resources:
+          requests:
+            cpu: 500m
+            memory: 1Gi
+          limits:
+            cpu: '1'
+            memory: 4Gi
+        securityContext:
+          runAsNonRoot: true
+          runAsUser: 10001
+          readOnlyRootFilesystem: true
+          allowPrivilegeEscalation: false
+          capabilities:
+            drop:
+            - ALL
+        volumeMounts:
+        - name: tmp
+          mountPath: /tmp
+        - name: cache
+          mountPath: /var/lib/firebim/cache
+      volumes:
+      - name: tmp
+        emptyDir: {}
+      - name: cache
+        emptyDir: {}
+---
+apiVersion: keda.sh/v1alpha1
+kind: ScaledObject
+metadata:
+  name: segment
+  namespace: firebim
+spec:
+  scaleTargetRef:
+    name: segment
+  minReplicaCount: 1
+  maxReplicaCount: 16
+  cooldownPeriod: 120
+  triggers:
+  - type: prometheus
+    metadata:
+      serverAddress: http://prometheus.monitoring:9090
+      query: sum(firebim_coordinator_queue_depth_tasks{stage="segment"})
+      threshold: '50'

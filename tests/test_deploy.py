@@ -1,0 +1,77 @@
+"""deploy/: files parse, dashboard queries name exported metrics, entrypoints are the tested commands."""
+from __future__ import annotations
+
+import json
+import pathlib
+import re
+
+import yaml
+
+from services.coordinator.service import CoordinatorMetrics
+from services.runtime import keys
+from services.runtime.metrics import ServiceMetrics
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+DEPLOY = ROOT / "deploy"
+
+
+def exported_metric_names() -> set[str]:
+    names = set()
+    for reg in [CoordinatorMetrics().registry] + [ServiceMetrics(s).registry for s in keys.STAGES]:
+        for fam in reg.collect():
+            for sample in fam.samples:
+                names.add(sample.name)
+            names.add(fam.name)
+            if fam.type == "counter":  # labelled counters have no samples until first used
+                names.add(fam.name + "_total")
+            if fam.type == "histogram":
+                names |= {fam.name + sfx for sfx in ("_bucket", "_sum", "_count")}
+    return names
+
+
+def test_every_dashboard_query_names_an_exported_metric():
+    exported = exported_metric_names()
+    dash = json.loads((DEPLOY / "grafana" / "dashboards" / "firebim.json").read_text())
+    queried = set()
+    for panel in dash["panels"]:
+        for t in panel["targets"]:
+            queried |= set(re.findall(r"firebim_[a-z0-9_]+", t["expr"]))
+    assert queried and queried <= exported, queried - exported
+    keda = [d for d in yaml.safe_load_all((DEPLOY / "k8s" / "firebim.yaml").read_text()) if d["kind"] == "ScaledObject"]
+    q = keda[0]["spec"]["triggers"][0]["metadata"]["query"]
+    assert set(re.findall(r"firebim_[a-z0-9_]+", q)) <= exported
+
+
+def test_compose_runs_every_service_with_the_tested_entrypoint():
+    compose = yaml.safe_load((DEPLOY / "docker-compose.yml").read_text())
+    svcs = compose["services"]
+    assert svcs["zenoh"]["image"] == "eclipse/zenoh:1.10.2"  # pinned to the wheel's version
+    import zenoh  # noqa: F401
+    from importlib.metadata import version
+    assert version("eclipse-zenoh") == "1.10.2"
+    commands = {name: s["command"] for name, s in svcs.items() if s.get("image") == "firebim:latest"}
+    assert set(commands) == set(keys.STAGES) | {"coordinator"}
+    for name, cmd in commands.items():
+        assert cmd == ["serve", name]          # with ENTRYPOINT firebim: `firebim serve <name>`, as the tests run
+    docker = (DEPLOY / "Dockerfile").read_text()
+    assert 'ENTRYPOINT ["firebim"]' in docker and "USER 10001" in docker
+    prom = yaml.safe_load((DEPLOY / "prometheus" / "prometheus.yml").read_text())
+    names = prom["scrape_configs"][0]["dns_sd_configs"][0]["names"]
+    assert set(names) == set(commands)
+
+
+def test_kubernetes_manifests_have_probes_limits_and_run_as_non_root():
+    docs = list(yaml.safe_load_all((DEPLOY / "k8s" / "firebim.yaml").read_text()))
+    workloads = [d for d in docs if d["kind"] in ("Deployment", "StatefulSet")]
+    names = {d["metadata"]["name"] for d in workloads}
+    assert names == set(keys.STAGES) | {"coordinator", "zenoh"}
+    for d in workloads:
+        for c in d["spec"]["template"]["spec"]["containers"]:
+            assert "livenessProbe" in c and c["resources"]["limits"] and c["resources"]["requests"]
+            assert c["securityContext"]["runAsNonRoot"] is True
+            if d["metadata"]["name"] != "zenoh":
+                assert c["args"] == ["serve", d["metadata"]["name"]] and "readinessProbe" in c
+    kust = yaml.safe_load((DEPLOY / "k8s" / "kustomization.yaml").read_text())
+    assert kust["resources"] == ["firebim.yaml"]
+    for p in (DEPLOY / "grafana" / "provisioning").rglob("*.yml"):
+        assert yaml.safe_load(p.read_text())["apiVersion"] == 1
