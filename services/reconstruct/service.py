@@ -1,6 +1,7 @@
 """Reconstruct service: ReconstructInput (a survey's frames) -> Reconstruction (poses, point chunks)."""
 from __future__ import annotations
 
+import hashlib
 import pathlib
 
 from firebim.v1 import stages_pb2
@@ -31,7 +32,10 @@ def to_proto(res: Result, store) -> stages_pb2.Reconstruction:
 
 def run(msg: stages_pb2.ReconstructInput, ctx: StageContext) -> stages_pb2.Reconstruction:
     params = build(ReconstructParams, dict(ctx.params.get("reconstruct", {})), "stage.reconstruct")
-    work = pathlib.Path(ctx.work_dir) / msg.survey_id
+    # Keyed by the frames' content: a survey redelivered to a restarted worker, or the same frames
+    # submitted again, resume from the cached features and matches.
+    digest = hashlib.sha256("".join(f.image.sha256 for f in msg.frames).encode()).hexdigest()[:16]
+    work = pathlib.Path(ctx.work_dir) / digest
     frames_dir = work / "frames"
     frames_dir.mkdir(parents=True, exist_ok=True)
     paths = []

@@ -1,0 +1,158 @@
+"""A survey through all eight services on the bus: results, faults (SIGKILL mid-survey), metrics, Prometheus."""
+from __future__ import annotations
+
+import json
+import pathlib
+import shutil
+import signal
+import subprocess
+import time
+import urllib.request
+
+import numpy as np
+import pytest
+
+from services.segment.service import DEFAULT_MODEL
+
+from .busutil import LocalBus, free_port, scrape
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+STAGES = ["ingest", "split", "segment", "merge", "reconstruct", "project", "cluster", "bim-writer"]
+pytestmark = pytest.mark.skipif(not pathlib.Path(DEFAULT_MODEL).exists(), reason="no bundled model")
+
+
+@pytest.fixture(scope="module")
+def survey(tmp_path_factory):
+    from services.demo import control_frames
+    from services.world.scene import load_scene
+    from services.world.synth import synth
+    d = tmp_path_factory.mktemp("survey")
+    sc = load_scene(ROOT / "scenes" / "smoke.yaml")
+    sc.survey.resolution = (1024, 512)
+    sc.survey.path_m = [[1.0, 1.1], [8.0, 1.1]]
+    sc.survey.spacing_m = 0.7
+    synth(sc, d)
+    control_frames(d)
+    return d
+
+
+@pytest.fixture(scope="module")
+def reference(survey, tmp_path_factory):
+    from services.runner import build_request, run_in_process
+    out = tmp_path_factory.mktemp("ref")
+    st = run_in_process(lambda store: build_request(store, "ref", survey / "frames", None, survey / "model.ifc", 1.6,
+                                                    survey / "control_frames.csv"), str(out))
+    assert st.outcome.inventory_json.sha256, st.failure.message
+    return json.loads((out / "inventory.json").read_text())["assets"]
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory):
+    bus = LocalBus(tmp_path_factory.mktemp("bus"))
+    ports = {"coordinator": free_port()}
+    bus.start("coordinator", ["queue.lease_s=20", "queue.liveliness_grace_s=2"], name="coordinator",
+              metrics_port=ports["coordinator"])
+    procs = {}
+    for s in STAGES:
+        ports[s] = free_port()
+        procs[s] = bus.start(s, [], name=f"{s}-0", metrics_port=ports[s])
+    bus.ports, bus.stage_procs = ports, procs
+    time.sleep(4)
+    yield bus
+    bus.close()
+
+
+def same_inventory(a, b, tol_m=0.03):
+    if sorted(x["class"] for x in a) != sorted(x["class"] for x in b):
+        return False
+    for x in a:
+        cands = [y for y in b if y["class"] == x["class"]]
+        if min(np.linalg.norm(np.subtract(x["position_m"], y["position_m"])) for y in cands) > tol_m:
+            return False
+    return True
+
+
+def run_survey(bus, survey, sid, out, during=None, timeout=600):
+    from firebim.v1 import survey_pb2
+    from services.runtime.surveys import fetch_outcome, status, submit
+    with bus.session() as s:
+        submit(s, frames=survey / "frames", ifc=survey / "model.ifc", survey_id=sid, camera_height_m=1.6,
+               control_frames=survey / "control_frames.csv", cache_root=bus.tmp / "client")
+        deadline = time.time() + timeout
+        fired = False
+        while time.time() < deadline:
+            st = status(s, sid).surveys[0]
+            if during and not fired and during(st):
+                fired = True
+            if st.state in (survey_pb2.SURVEY_STATE_SUCCEEDED, survey_pb2.SURVEY_STATE_FAILED):
+                break
+            time.sleep(0.5)
+        assert st.state == survey_pb2.SURVEY_STATE_SUCCEEDED, (st.failure.message, [p.output()[-1500:] for p in bus.procs])
+        fetch_outcome(s, st.outcome, out)
+    return json.loads((out / "inventory.json").read_text())["assets"], st
+
+
+def test_survey_through_eight_services_matches_in_process(stack, survey, reference, tmp_path):
+    inv, st = run_survey(stack, survey, "bus-1", tmp_path)
+    assert same_inventory(inv, reference)
+    assert (tmp_path / "enriched.ifc").stat().st_size > 10_000 and (tmp_path / "report.html").exists()
+    for name, port in stack.ports.items():
+        text = scrape(port)
+        assert "firebim_" in text, name
+    assert "firebim_segment_task_duration_seconds_count" in scrape(stack.ports["segment"])
+
+
+def test_sigkill_segment_and_reconstruct_mid_survey_same_inventory(stack, survey, reference, tmp_path):
+    killed = {}
+
+    def chaos(st):
+        stages = {p.stage: p for p in st.stages}
+        seg = stages["segment"]
+        if "segment" not in killed and seg.tasks_done > 20:
+            stack.stage_procs["segment"].signal(signal.SIGKILL)
+            killed["segment"] = time.time()
+            stack.stage_procs["segment"] = stack.start("segment", [], name="segment-1")
+            rec = stack.stage_procs["reconstruct"]
+            rec.signal(signal.SIGKILL)
+            killed["reconstruct"] = time.time()
+            stack.stage_procs["reconstruct"] = stack.start("reconstruct", [], name="reconstruct-1")
+            return True
+        return False
+
+    inv, st = run_survey(stack, survey, "bus-2", tmp_path, during=chaos)
+    assert killed, "the survey finished before the faults could be injected"
+    assert same_inventory(inv, reference)
+
+
+@pytest.mark.skipif(shutil.which("prometheus") is None, reason="prometheus not installed")
+def test_real_prometheus_scrapes_the_stack(stack, tmp_path):
+    port = free_port()
+    targets = [f"127.0.0.1:{p}" for p in stack.ports.values()]
+    cfg = tmp_path / "prometheus.yml"
+    cfg.write_text(json.dumps({"global": {"scrape_interval": "1s"},
+                               "scrape_configs": [{"job_name": "firebim", "static_configs": [{"targets": targets}]}]}))
+    proc = subprocess.Popen(["prometheus", f"--config.file={cfg}", f"--storage.tsdb.path={tmp_path / 'tsdb'}",
+                             f"--web.listen-address=127.0.0.1:{port}"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        def query(q):
+            url = f"http://127.0.0.1:{port}/api/v1/query?query={urllib.parse.quote(q)}"
+            with urllib.request.urlopen(url, timeout=5) as r:
+                return json.loads(r.read())["data"]["result"]
+        import urllib.parse
+        deadline = time.time() + 30
+        depth = lat = []
+        while time.time() < deadline:
+            try:
+                depth = query('firebim_coordinator_queue_depth_tasks{stage="segment"}')
+                lat = query("firebim_segment_task_duration_seconds_count")
+                if depth and lat:
+                    break
+            except OSError:
+                pass
+            time.sleep(1)
+        assert depth and lat
+        assert float(lat[0]["value"][1]) > 0
+    finally:
+        proc.terminate()
+        proc.wait(10)

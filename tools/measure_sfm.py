@@ -1,0 +1,78 @@
+"""Measure SfM on benchmark scenes (issue 5): registration, camera-centre RMSE after Sim(3), metric scale,
+time per frame, and growth with the number of frames.
+
+    python tools/measure_sfm.py case-one case-two [--subsets 50,100] [--stack-cache]
+
+--stack-cache runs in the folder the local stack's reconstruct service uses for the same frames, so a later
+`make eval` resumes from these features and matches instead of recomputing them.
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import pathlib
+import shutil
+import sys
+import time
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+
+def measure(scene: str, n: int | None, stack_cache: bool) -> dict:
+    import yaml
+    from services.bim_writer.align import residuals, umeyama
+    from services.demo import ensure_scene
+    from services.reconstruct.stage import ReconstructParams, reconstruct
+    d = ensure_scene(ROOT / "scenes" / f"{scene}.yaml")
+    frames = sorted((d / "frames").glob("*.jpg"))[:n] if n else sorted((d / "frames").glob("*.jpg"))
+    cam_h = float(yaml.safe_load((d / "scene.yaml").read_text())["survey"].get("camera_height_m", 1.6))
+    digest = hashlib.sha256("".join(hashlib.sha256(p.read_bytes()).hexdigest() for p in frames).encode()).hexdigest()[:16]
+    base = (ROOT / ".firebim" / "cache" / "work" / "reconstruct" if stack_cache
+            else pathlib.Path("/tmp") / "firebim-sfm") / digest
+    (base / "frames").mkdir(parents=True, exist_ok=True)
+    paths = []
+    for p in frames:
+        q = base / "frames" / p.name
+        if not q.exists():
+            shutil.copyfile(p, q)
+        paths.append(q)
+    t0 = time.perf_counter()
+    res = reconstruct(base / "frames", base / "sfm", cam_h, ReconstructParams(), frame_paths=paths)
+    wall = time.perf_counter() - t0
+    gt = {f["name"]: np.array(f["world_from_camera"]) for f in json.loads((d / "poses.json").read_text())["frames"]}
+    reg = [f for f in res.frames if f.registered]
+    A = np.array([f.world_from_camera[:3, 3] for f in reg])
+    B = np.array([gt[f.name][:3, 3] for f in reg])
+    sim = umeyama(A, B)
+    r = residuals(sim, A, B)
+    return {"scene": scene, "frames": len(frames), "registered": len(reg), "registered_ratio": len(reg) / len(frames),
+            "rmse_m": float(np.sqrt(np.mean(r ** 2))), "max_err_m": float(r.max()),
+            "scale_error": float(abs(sim.scale - 1.0)), "seconds": round(wall, 1),
+            "seconds_per_frame": round(wall / len(frames), 2),
+            **{k: res.stats[k] for k in ("extract_seconds", "match_seconds", "map_seconds", "points", "mode",
+                                         "up_source", "mean_reprojection_error_px") if k in res.stats}}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scenes", nargs="+")
+    ap.add_argument("--subsets", default="", help="also run on the first N frames, e.g. 50,100")
+    ap.add_argument("--stack-cache", action="store_true")
+    a = ap.parse_args()
+    rows = []
+    for s in a.scenes:
+        for n in [int(v) for v in a.subsets.split(",") if v] + [None]:
+            row = measure(s, n, a.stack_cache and n is None)
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    (ROOT / "build").mkdir(exist_ok=True)
+    (ROOT / "build" / "sfm.json").write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
