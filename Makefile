@@ -56,3 +56,10 @@ model: setup
 
 clean:
 	rm -rf build .pytest_cache
+
+.PHONY: eval-localisers measure-sfm
+measure-sfm: setup
+	$(BIN)/python tools/measure_sfm.py case-one case-two --subsets 50 --stack-cache
+
+eval-localisers: setup
+	$(BIN)/python tools/eval_localisers.py case-one case-two

@@ -172,3 +172,25 @@ def test_sigterm_clean_exit_keeps_task_in_hand(bus):
     assert depth.get(("echo", "done"), 0) == 1
     assert depth.get(("echo", "queued"), 0) == 2
     assert depth.get(("echo", "leased"), 0) == 0
+
+
+def test_two_workers_double_throughput_when_the_model_step_is_the_bottleneck(bus):
+    """Injected 0.25 s per task stands for the model's cost (2 cores cannot show it with real inference)."""
+    start_coordinator(bus)
+    db = f"{bus.tmp}/coordinator/queue.sqlite"
+    times = {}
+    with bus.session() as s:
+        time.sleep(1.5)
+        for n_workers, prefix in ((1, "a"), (2, "b")):
+            ws = [bus.start("echo", ["stage={sleep_s: 0.25}"], HANDLER, name=f"{prefix}{i}") for i in range(n_workers)]
+            time.sleep(2.0)
+            t0 = time.time()
+            enqueue(s, 24, prefix)
+            q = TaskQueue(db)
+            while sum(1 for r in q.survey_tasks("raw") if r.task_id.startswith(prefix) and r.state == "done") < 24:
+                time.sleep(0.05)
+            times[n_workers] = time.time() - t0
+            for w in ws:
+                w.stop()
+    ratio = times[1] / times[2]
+    assert ratio >= 1.8, times

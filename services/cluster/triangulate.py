@@ -36,6 +36,10 @@ class TriangulationParams:
     verify_radius_m: float = 6.0
     verify_window_px: int = 2
     nms_m: float = 0.3
+    seed_separation_m: float = 0.2
+    # a kept asset needs this many rays no other asset claimed, and this share of its own
+    min_rays: int = 3
+    min_free_share: float = 0.6
     min_mask_px: int = 6
 
 
@@ -129,6 +133,39 @@ def _views(p, label, frames, P: TriangulationParams) -> tuple[int, int, list[str
     return hits, total, names
 
 
+def _seeds(pts: np.ndarray, separation_m: float, max_seeds: int = 24) -> list[np.ndarray]:
+    """Density peaks of a cluster of intersection points, at least `separation_m` apart."""
+    from scipy.spatial import cKDTree
+    tree = cKDTree(pts)
+    density = np.array([len(n) for n in tree.query_ball_point(pts, separation_m / 4)])
+    seeds: list[np.ndarray] = []
+    for i in np.argsort(-density, kind="stable"):
+        if all(np.linalg.norm(pts[i] - q) >= separation_m for q in seeds):
+            seeds.append(pts[i])
+            if len(seeds) >= max_seeds:
+                break
+    return seeds
+
+
+def _refine(p, rs, O, D, P):
+    """Least-squares intersection of the rays (one per frame) that pass near p, iterated."""
+    sel = None
+    for _ in range(3):
+        dist, along = _ray_dist(p, O, D)
+        sup = (dist < P.support_m) & (along > 0.2)
+        best: dict[str, int] = {}
+        for idx in np.flatnonzero(sup):
+            f = rs[idx].frame
+            if f not in best or dist[idx] < dist[best[f]]:
+                best[f] = idx
+        sel = np.array(sorted(best.values()), np.int64)
+        if len(sel) < 2:
+            return None
+        p = _intersect(O[sel], D[sel])
+    dist, _ = _ray_dist(p, O[sel], D[sel])
+    return p, sel, float(np.sqrt(np.mean(dist ** 2)))
+
+
 def triangulate(rays: list[Ray], frames, params: TriangulationParams = TriangulationParams()) -> list[Instance]:
     """Assets from detection rays; `frames` (FrameView: pose + class mask) verify them."""
     P = params
@@ -144,32 +181,34 @@ def triangulate(rays: list[Ray], frames, params: TriangulationParams = Triangula
             continue
         cl = dbscan(pts, P.cluster_eps_m, P.cluster_min_points)
         for k in range(cl.max() + 1):
-            p = np.median(pts[cl == k], axis=0)
-            for _ in range(3):
-                dist, along = _ray_dist(p, O, D)
-                sup = (dist < P.support_m) & (along > 0.2)
-                # one ray per frame: the closest
-                best: dict[str, int] = {}
-                for idx in np.flatnonzero(sup):
-                    f = rs[idx].frame
-                    if f not in best or dist[idx] < dist[best[f]]:
-                        best[f] = idx
-                sel = np.array(sorted(best.values()), np.int64)
-                if len(sel) < 2:
-                    break
-                p = _intersect(O[sel], D[sel])
-            else:
-                dist, _ = _ray_dist(p, O[sel], D[sel])
+            # Rays to neighbouring assets on one wall are nearly coplanar and cross between them, so a
+            # cluster of intersections can hold several assets: refine from several density peaks.
+            for seed in _seeds(pts[cl == k], P.seed_separation_m):
+                c = _refine(seed, rs, O, D, P)
+                if c is None:
+                    continue
+                p, sel, rms = c
                 hits, total, seen = _views(p, label, frames, P)
                 if hits >= P.min_views and hits >= P.min_view_ratio * max(total, 1):
-                    cands.append((len(sel), label, p, float(np.sqrt(np.mean(dist ** 2))), seen, hits / max(total, 1)))
-    cands.sort(key=lambda c: (-c[0], c[3]))
+                    rays_used = {(label, int(i)) for i in sel}
+                    cands.append((len(sel), label, p, rms, seen, hits / max(total, 1), rays_used))
+    # Each ray belongs to one asset: accept candidates by support, each claiming its rays; a ghost
+    # (where rays to different assets cross) loses the rays the real assets claimed before it.
+    claimed: set = set()
     kept: list = []
-    for c in cands:
-        if all(not (k[1] == c[1] and np.linalg.norm(k[2] - c[2]) < P.nms_m) for k in kept):
-            kept.append(c)
+    pending = sorted(cands, key=lambda c: (-c[0], c[3]))
+    while pending:
+        pending.sort(key=lambda c: (-len(c[6] - claimed), c[3]))
+        c = pending.pop(0)
+        free = c[6] - claimed
+        if len(free) < P.min_rays or len(free) < P.min_free_share * len(c[6]):
+            continue
+        if any(k[1] == c[1] and np.linalg.norm(k[2] - c[2]) < P.nms_m for k in kept):
+            continue
+        kept.append(c)
+        claimed |= c[6]
     out = []
-    for support, label, p, rms, seen, ratio in kept:
+    for support, label, p, rms, seen, ratio, _rays in kept:
         conf = float(ratio * min(1.0, support / 8.0))
         inst = Instance(CLASS_NAMES[label - 1], p, np.full(3, rms), support, seen, conf)
         out.append(inst)

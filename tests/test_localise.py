@@ -1,0 +1,51 @@
+"""Triangulation of detections: neighbouring instances of one class stay separate; with perfect masks and
+poses it finds every asset within centimetres."""
+from __future__ import annotations
+
+import json
+import pathlib
+
+import numpy as np
+import pytest
+
+from services.cluster.triangulate import instance_rays, triangulate
+from services.project.stage import FrameView
+from services.world.evaluate import averages, match
+from services.world.oracle import gt_masks
+from services.world.scene import parse_scene
+from services.world.synth import synth
+
+
+@pytest.fixture(scope="module")
+def pair_scene(tmp_path_factory):
+    d = tmp_path_factory.mktemp("pair")
+    raw = {"building": {"generate": {"kind": "corridor-loop", "length_m": 12.0, "depth_m": 8.0, "rooms": 2}},
+           "survey": {"path_m": [[1.0, 1.1], [10.0, 1.1]], "spacing_m": 0.5, "resolution": [1024, 512],
+                      "surveyor": True},
+           "assets": [{"class": "fire_extinguisher", "position_m": [4.0, 0.1, 0.7], "facing_deg": 90},
+                      {"class": "fire_extinguisher", "position_m": [4.5, 0.1, 0.7], "facing_deg": 90},
+                      {"class": "sprinkler", "position_m": [6.0, 1.1, 2.7]},
+                      {"class": "sprinkler", "position_m": [7.0, 1.1, 2.7]},
+                      {"class": "smoke_detector", "position_m": [8.0, 0.8, 2.7]}],
+           "seed": 5}
+    synth(parse_scene(raw, "pair"), d)
+    return d
+
+
+def test_paired_extinguishers_and_sprinkler_rows_stay_separate(pair_scene):
+    d = pair_scene
+    poses = {f["name"]: np.array(f["world_from_camera"]) for f in json.loads((d / "poses.json").read_text())["frames"]}
+    masks = gt_masks(d)
+    views = [FrameView(n, poses[n], masks[n][0]) for n in sorted(poses)]
+    rays = [r for n in sorted(poses) for r in instance_rays(n, poses[n], masks[n][1], masks[n][2])]
+    inst = triangulate(rays, views)
+    ext = sorted(a.centroid_m[0] for a in inst if a.class_name == "fire_extinguisher")
+    assert len(ext) == 2 and abs(ext[1] - ext[0] - 0.5) < 0.1
+    spr = [a for a in inst if a.class_name == "sprinkler"]
+    assert len(spr) == 2
+    gt = json.loads((d / "gt.json").read_text())["assets"]
+    rows, pairs = match([{"id": str(i), "class": a.class_name, "position_m": a.centroid_m.tolist()}
+                         for i, a in enumerate(inst)], gt)
+    avg = averages(rows)
+    assert avg["f1"] == 1.0 and avg["distance_m"] < 0.1
+    assert all(a.frames for a in inst)  # every asset names the frames that support it
