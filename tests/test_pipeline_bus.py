@@ -111,11 +111,13 @@ def test_sigkill_segment_and_reconstruct_mid_survey_same_inventory(stack, survey
         if "segment" not in killed and seg.tasks_done > 20:
             stack.stage_procs["segment"].signal(signal.SIGKILL)
             killed["segment"] = time.time()
-            stack.stage_procs["segment"] = stack.start("segment", [], name="segment-1")
+            stack.stage_procs["segment"] = stack.start("segment", [], name="segment-1",
+                                                       metrics_port=stack.ports["segment"])
             rec = stack.stage_procs["reconstruct"]
             rec.signal(signal.SIGKILL)
             killed["reconstruct"] = time.time()
-            stack.stage_procs["reconstruct"] = stack.start("reconstruct", [], name="reconstruct-1")
+            stack.stage_procs["reconstruct"] = stack.start("reconstruct", [], name="reconstruct-1",
+                                                           metrics_port=stack.ports["reconstruct"])
             return True
         return False
 
@@ -152,7 +154,10 @@ def test_real_prometheus_scrapes_the_stack(stack, tmp_path):
                 pass
             time.sleep(1)
         assert depth and lat
-        assert float(lat[0]["value"][1]) > 0
+        # what Prometheus stored is what the worker exports
+        from .busutil import metric_value
+        direct = metric_value(scrape(stack.ports["segment"]), "firebim_segment_task_duration_seconds_count")
+        assert abs(float(lat[0]["value"][1]) - direct) <= 2
     finally:
         proc.terminate()
         proc.wait(10)

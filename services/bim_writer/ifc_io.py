@@ -1,6 +1,7 @@
 """IFC reading/writing helpers shared by the generator and the BIM writer."""
 from __future__ import annotations
 
+import contextlib
 import functools
 
 import ifcopenshell
@@ -33,3 +34,19 @@ def canonical_order(f: ifcopenshell.file) -> None:
                 srt = tuple(sorted(v, key=lambda x: x.id()))
                 if srt != v:
                     e[i] = srt
+
+
+@contextlib.contextmanager
+def owner_settings(user=None, application=None):
+    """Set ifcopenshell.api's owner-history callbacks for the duration of a block, then restore them.
+
+    They are process-wide: left set by an IFC2X3 run, they would stamp owner histories with the
+    current time into every later file, breaking byte-for-byte reproducibility."""
+    import ifcopenshell.api.owner.settings as owner
+    saved = owner.get_user, owner.get_application
+    owner.get_user = lambda _f: user
+    owner.get_application = lambda _f: application
+    try:
+        yield
+    finally:
+        owner.get_user, owner.get_application = saved

@@ -32,7 +32,7 @@ from scipy.optimize import linear_sum_assignment
 
 from services.runtime.classes import CLASS_NAMES
 
-from .ifc_io import canonical_order
+from .ifc_io import canonical_order, owner_settings
 from .mapping import MAPPING, TOGGLE_SWITCH_TYPE, resolve
 
 log = logging.getLogger(__name__)
@@ -83,6 +83,20 @@ def existing_assets(f) -> list[dict]:
     return out
 
 
+def ifc2x3_owner(f):
+    """(person and organisation, application) for IFC2X3, which needs an owner history."""
+    pao = (f.by_type("IfcPersonAndOrganization") or [None])[0]
+    if pao is None:
+        person = _run(f, "owner.add_person", identification="firebim", family_name="firebim")
+        org = _run(f, "owner.add_organisation", identification="firebim", name="firebim")
+        pao = _run(f, "owner.add_person_and_organisation", person=person, organisation=org)
+    app = next((a for a in f.by_type("IfcApplication") if a.ApplicationIdentifier == "firebim"), None)
+    if app is None:
+        app = _run(f, "owner.add_application", application_developer=pao.TheOrganization,
+                   version="0.1", application_full_name="firebim", application_identifier="firebim")
+    return pao, app
+
+
 class _Writer:
     def __init__(self, f: ifcopenshell.file, path: str):
         self.f = f
@@ -91,8 +105,6 @@ class _Writer:
         self.is2x3 = self.schema.upper().startswith("IFC2X3")
         self.scale = ifcopenshell.util.unit.calculate_unit_scale(f)  # metres per project unit
         self.types: dict[str, object] = {}
-        if self.is2x3:
-            self._owner_history()
         self.body = self._body_context()
         self.builder = ShapeBuilder(f)
         self.system = self._system()
@@ -101,21 +113,6 @@ class _Writer:
         if not self.storeys:
             raise EnrichError(f"{path}: the model has no IfcBuildingStorey to hold the assets")
         self._spaces = None
-
-    def _owner_history(self) -> None:
-        import ifcopenshell.api.owner.settings as owner
-        f = self.f
-        pao = (f.by_type("IfcPersonAndOrganization") or [None])[0]
-        if pao is None:
-            person = _run(f, "owner.add_person", identification="firebim", family_name="firebim")
-            org = _run(f, "owner.add_organisation", identification="firebim", name="firebim")
-            pao = _run(f, "owner.add_person_and_organisation", person=person, organisation=org)
-        app = next((a for a in f.by_type("IfcApplication") if a.ApplicationIdentifier == "firebim"), None)
-        if app is None:
-            app = _run(f, "owner.add_application", application_developer=pao.TheOrganization,
-                       version="0.1", application_full_name="firebim", application_identifier="firebim")
-        owner.get_user = lambda _f: pao
-        owner.get_application = lambda _f: app
 
     def _body_context(self):
         for c in self.f.by_type("IfcGeometricRepresentationSubContext"):
@@ -258,6 +255,16 @@ def enrich(in_path: str, out_path: str, assets: list[dict], survey_id: str, dete
         if a["class"] not in CLASS_NAMES:
             raise EnrichError(f"asset {a.get('id')}: unknown class {a['class']!r}")
     detected_at = detected_at or dt.datetime.now(dt.timezone.utc).replace(microsecond=0).isoformat()
+    if (f.schema_identifier if hasattr(f, "schema_identifier") else f.schema).upper().startswith("IFC2X3"):
+        with owner_settings(None, None):
+            pao, app = ifc2x3_owner(f)
+    else:
+        pao, app = None, None
+    with owner_settings(pao, app):
+        return _enrich(f, in_path, dst, assets, survey_id, detected_at, match_dist_m, moved_m)
+
+
+def _enrich(f, in_path, dst, assets, survey_id, detected_at, match_dist_m, moved_m) -> dict:
     w = _Writer(f, in_path)
     old = [o for o in existing_assets(f) if o["status"] != "MISSING"]
     changes: list[Change] = []

@@ -22,7 +22,7 @@ import ifcopenshell.guid
 import numpy as np
 from ifcopenshell.util.shape_builder import ShapeBuilder
 
-from services.bim_writer.ifc_io import canonical_order
+from services.bim_writer.ifc_io import canonical_order, owner_settings
 
 from .scene import Generate
 
@@ -98,6 +98,12 @@ def corridor_loop(gen: Generate, seed: int = 0, schema: str = "IFC4X3_ADD2") -> 
     L, D, w, H, t = gen.length_m, gen.depth_m, gen.width_m, gen.height_m, gen.wall_thickness_m
     if L <= 2 * w + 1 or D <= 2 * w + 1:
         raise ValueError(f"corridor loop {L}x{D} m is too small for a {w} m corridor")
+    with owner_settings():  # no owner history stamped with the current time: reproducible bytes
+        return _corridor_loop(gen, seed, schema)
+
+
+def _corridor_loop(gen: Generate, seed: int, schema: str) -> ifcopenshell.file:
+    L, D, w, H, t = gen.length_m, gen.depth_m, gen.width_m, gen.height_m, gen.wall_thickness_m
     m = Model(schema, gen.units)
     walls = {
         "Outer S": (-t, -t, L + t, 0), "Outer N": (-t, D, L + t, D + t),
