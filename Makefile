@@ -50,9 +50,11 @@ lint: setup
 	$(BIN)/python tools/gen_proto.py --lint
 	$(BIN)/python -m compileall -q services tools tests
 
+FACES := $(HOME)/.cache/firebim/faces-v1
 model: setup
 	bash tools/train/setup.sh
-	.venv-train/bin/python tools/train/train.py
+	$(BIN)/firebim synth-faces --out $(FACES)
+	.venv-train/bin/python tools/train/train.py --data $(FACES) --epochs 14 --out models
 
 clean:
 	rm -rf build .pytest_cache

@@ -105,11 +105,17 @@ def register_stage_commands(sub) -> None:
     p.add_argument("--out", required=True)
     p.set_defaults(func=_align)
 
-    p = sub.add_parser("synth-faces", help="a YOLO-seg training set of cube-map faces from random scenes")
+    p = sub.add_parser("synth-faces", help="a YOLO-seg training set of cube-map faces from random scenes",
+                       description="Random benchmark scenes -> faces of the modified cube-map -> native-scale crops "
+                                   "with YOLO-seg polygons (15 classes + person); the last 2/9 of scenes are "
+                                   "validation. Defaults reproduce the bundled model's data.")
     p.add_argument("--out", required=True)
-    p.add_argument("--scenes", type=int, default=10)
+    p.add_argument("--scenes", type=int, default=9)
     p.add_argument("--seed", type=int, default=100)
     p.add_argument("--crop-px", type=int, default=320)
+    p.add_argument("--crops-per-face", type=int, default=1)
+    p.add_argument("--background-keep", type=float, default=0.04, help="share of faces without assets kept")
+    p.add_argument("--spacing-m", type=float, default=2.0, help="frame spacing of the random walks")
     p.set_defaults(func=_synth_faces)
 
 
@@ -203,7 +209,8 @@ def _align(a) -> int:
 
 def _synth_faces(a) -> int:
     from services.world.faces import write_dataset
-    doc = write_dataset(a.out, a.scenes, a.seed, crop_px=a.crop_px,
+    doc = write_dataset(a.out, a.scenes, a.seed, val_fraction=2 / 9, crop_px=a.crop_px,
+                        crops_per_face=a.crops_per_face, background_keep=a.background_keep, spacing_m=a.spacing_m,
                         progress=lambda m: print(m, file=sys.stderr, flush=True))
     print(json.dumps(doc["images"]))
     return 0

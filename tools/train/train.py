@@ -32,6 +32,31 @@ def offline_env(cfg_dir: pathlib.Path) -> None:
             shutil.copyfile(ttf, font_dir / name)
 
 
+def model_card_markdown(card: dict) -> str:
+    ds = card["dataset"] if isinstance(card["dataset"], dict) else {}
+    rows = "\n".join(f"| {c} | {ds.get('instances', {}).get('train', {}).get(c, '-')} | "
+                     f"{ds.get('instances', {}).get('val', {}).get(c, '-')} | "
+                     f"{card['per_class'].get(c, {}).get('mask_map50', float('nan')):.3f} | "
+                     f"{card['per_class'].get(c, {}).get('mask_map50_95', float('nan')):.3f} |"
+                     for c in card["classes"])
+    return f"""# Model card: {card['model']}
+
+- Architecture: {card['architecture']}; ONNX input {card['export_imgsz']}² (whole cube-map faces).
+- Data: `firebim synth-faces` (benchmark world, random corridor scenes; {ds.get('scenes', '?')} scenes, of which
+  {ds.get('val_scenes', '?')} held out for validation; {ds.get('images', {})} native-scale {ds.get('crop_px', '?')}² crops
+  of 640² faces). Not trained on Fire-ART: on real photographs expect far worse results; train on Fire-ART with
+  `tools/train/train.py --data FIRE_ART_DIR` for real use.
+- Training: {card['epochs']} epochs, batch {card['batch']}, imgsz {card['train_imgsz']}, seed {card['seed']}, CPU (2 cores),
+  {card['train_seconds'] / 60:.0f} min, no pretrained weights, offline (`make model` reproduces it).
+- Validation (held-out scenes, {card['train_imgsz']}² crops, Ultralytics val): mask mAP50 {card['val_mask_map50']:.3f},
+  mask mAP50-95 {card['val_mask_map50_95']:.3f}, box mAP50 {card['val_box_map50']:.3f}.
+
+| class | train instances | val instances | mask mAP50 | mask mAP50-95 |
+|---|---|---|---|---|
+{rows}
+"""
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True, help="dataset folder with data.yaml")
@@ -81,6 +106,7 @@ def main(argv=None) -> int:
             "val_box_map50": float(metrics.box.map50), "per_class": per_class,
             "dataset": json.loads(counts.read_text()) if counts.exists() else str(a.data)}
     (out / f"{a.name}.card.json").write_text(json.dumps(card, indent=1))
+    (out / f"{a.name}.md").write_text(model_card_markdown(card))
     print(json.dumps({k: card[k] for k in ("model", "train_seconds", "val_mask_map50", "val_mask_map50_95")}))
     return 0
 
