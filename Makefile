@@ -49,6 +49,7 @@ eval: setup
 lint: setup
 	$(BIN)/python tools/gen_proto.py --lint
 	$(BIN)/python -m compileall -q services tools tests
+	$(BIN)/python -m pyflakes services tools tests
 
 FACES := $(HOME)/.cache/firebim/faces-v1
 model: setup

@@ -146,7 +146,7 @@ def test_control_frames_with_2cm_noise_give_5cm_at_assets():
 
 
 def test_ids_requirements_pass(tmp_path, models):
-    ifctester = pytest.importorskip("ifctester")
+    pytest.importorskip("ifctester")
     from ifctester import ids, reporter
     enrich(str(models["m"]), str(tmp_path / "out.ifc"), all_classes(), "survey-1")
     spec = ids.open(str(ROOT / "deploy" / "ids" / "firebim.ids"))

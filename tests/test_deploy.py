@@ -46,7 +46,6 @@ def test_compose_runs_every_service_with_the_tested_entrypoint():
     compose = yaml.safe_load((DEPLOY / "docker-compose.yml").read_text())
     svcs = compose["services"]
     assert svcs["zenoh"]["image"] == "eclipse/zenoh:1.10.2"  # pinned to the wheel's version
-    import zenoh  # noqa: F401
     from importlib.metadata import version
     assert version("eclipse-zenoh") == "1.10.2"
     commands = {name: s["command"] for name, s in svcs.items() if s.get("image") == "firebim:latest"}

@@ -82,3 +82,12 @@ def test_queue_survives_reopen(tmp_path):
     q2 = TaskQueue(path)
     assert q2.depth() == {("echo", "queued"): 4, ("echo", "leased"): 1}
     assert q2.release_workers_not_in(set()) == [a.task_id]
+
+
+def test_sources_have_no_unused_or_undefined_names():
+    import pyflakes.api
+    import pyflakes.reporter
+    import io
+    out = io.StringIO()
+    n = pyflakes.api.checkRecursive(["services", "tools", "tests"], pyflakes.reporter.Reporter(out, out))
+    assert n == 0, out.getvalue()

@@ -3,7 +3,6 @@ poses it finds every asset within centimetres."""
 from __future__ import annotations
 
 import json
-import pathlib
 
 import numpy as np
 import pytest

@@ -7,6 +7,7 @@ import shutil
 import signal
 import subprocess
 import time
+import urllib.parse
 import urllib.request
 
 import numpy as np
@@ -141,7 +142,6 @@ def test_real_prometheus_scrapes_the_stack(stack, tmp_path):
             url = f"http://127.0.0.1:{port}/api/v1/query?query={urllib.parse.quote(q)}"
             with urllib.request.urlopen(url, timeout=5) as r:
                 return json.loads(r.read())["data"]["result"]
-        import urllib.parse
         deadline = time.time() + 30
         depth = lat = []
         while time.time() < deadline:
@@ -161,3 +161,50 @@ def test_real_prometheus_scrapes_the_stack(stack, tmp_path):
     finally:
         proc.terminate()
         proc.wait(10)
+
+
+def test_video_and_frames_give_the_same_inventory(survey, reference, tmp_path):
+    from services.runner import build_request, run_in_process
+    from services.world.synth import write_video
+    video = tmp_path / "walk.mp4"
+    write_video(survey / "frames", video, fps=3.0)
+    st = run_in_process(lambda store: build_request(store, "vid", None, video, survey / "model.ifc", 1.6,
+                                                    _renamed_control(survey, tmp_path)), str(tmp_path / "out"))
+    assert st.outcome.inventory_json.sha256, st.failure.message
+    inv = json.loads((tmp_path / "out" / "inventory.json").read_text())["assets"]
+    assert same_inventory(inv, reference, tol_m=0.05)
+
+
+def _renamed_control(survey, tmp_path):
+    """Video frames are named frame_00000.jpg... by ingest: the same control frames under those names."""
+    lines = (survey / "control_frames.csv").read_text().splitlines()
+    out = [lines[0]] + [f"frame_{int(l.split(',')[0][6:10]):05d}.jpg," + l.split(",", 1)[1] for l in lines[1:]]
+    p = tmp_path / "control_video.csv"
+    p.write_text("\n".join(out) + "\n")
+    return p
+
+
+def test_person_suppression_removes_detections_on_the_surveyor(survey):
+    """Asset detections overlapping the rendered surveyor, before and after the person masks are applied
+    (a low score threshold makes the model's confusions on the surveyor visible)."""
+    import cv2
+    from services.segment.stage import SegmentModel, SegmentParams, segment_face
+    from services.split.stage import Layout, faces, forward_maps
+    model = SegmentModel(DEFAULT_MODEL, SegmentParams(score_threshold=0.05, nadir_cone_deg=0))
+    before = after = 0
+    for fp in sorted((survey / "frames").glob("*.jpg"))[:6]:
+        img = cv2.imread(str(fp))
+        inst = cv2.imread(str(survey / "instances" / fp.name.replace(".jpg", ".png")), cv2.IMREAD_UNCHANGED)
+        h, w = inst.shape
+        for f in faces(Layout()):
+            mx, my = forward_maps(w, h, f)
+            person = cv2.remap(inst, mx, my, cv2.INTER_NEAREST, borderMode=cv2.BORDER_WRAP) == 65535
+            if person.sum() < 500:
+                continue
+            face = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
+            r = segment_face(model, face, f.pitch_deg, f.yaw_deg)
+            before += sum(int((d.mask & person).sum() > 20) for d in r.raw if d.class_name != "person")
+            after += sum(int((d.mask & person).sum() > 20) for d in r.detections)
+    print(f"asset detections on the surveyor: {before} before, {after} after person suppression")
+    assert before > 0
+    assert after <= before // 2

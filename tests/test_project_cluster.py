@@ -7,7 +7,6 @@ import numpy as np
 
 from services.cluster.stage import ClusterParams, cluster_instances, dbscan
 from services.project.stage import UNSEEN, FrameView, ProjectParams, project_labels
-from services.runtime import panorama as pano
 
 W, H = 720, 360
 

@@ -8,7 +8,7 @@ import pathlib
 import numpy as np
 import pytest
 
-from services.world.evaluate import averages, evaluate_files, match, row_from_counts
+from services.world.evaluate import averages, evaluate_files, row_from_counts
 from services.world.scene import SceneError, load_scene, parse_scene
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent

@@ -9,39 +9,29 @@ Uses the SfM of tools/measure_sfm.py (run it first; same cache), aligns with the
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import pathlib
 import sys
 import time
 
-import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))
 
 
 def main() -> int:
-    import yaml
     from services.bim_writer.align import from_control_frames, read_control_frames
     from services.cluster.stage import ClusterParams, cluster_instances
     from services.cluster.triangulate import instance_rays, triangulate
-    from services.demo import control_frames, ensure_scene
+    from services.demo import control_frames
+    from sfmcache import scene_sfm
     from services.project.stage import FrameView, ProjectParams, project_labels
-    from services.reconstruct.stage import ReconstructParams, reconstruct
     from services.world.evaluate import averages, format_table, match
     from services.world.oracle import gt_masks
     summary = {}
     for scene in sys.argv[1:]:
-        d = ensure_scene(ROOT / "scenes" / f"{scene}.yaml")
-        frames = sorted((d / "frames").glob("*.jpg"))
-        digest = hashlib.sha256("".join(hashlib.sha256(p.read_bytes()).hexdigest() for p in frames).encode()).hexdigest()[:16]
-        base = ROOT / ".firebim" / "cache" / "work" / "reconstruct" / digest
-        if not (base / "frames").exists():
-            base = pathlib.Path("/tmp") / "firebim-sfm" / digest
-        cam_h = float(yaml.safe_load((d / "scene.yaml").read_text())["survey"].get("camera_height_m", 1.6))
-        res = reconstruct(base / "frames", base / "sfm", cam_h, ReconstructParams(),
-                          frame_paths=[base / "frames" / p.name for p in frames])
+        d, res, cam_h = scene_sfm(scene)
         poses = {f.name: f.world_from_camera for f in res.frames if f.registered}
         sim, _ = from_control_frames(read_control_frames(control_frames(d).read_text(), cam_h), res.centres())
         masks = gt_masks(d)

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import pathlib
 import re
-import site
 import sys
 import sysconfig
 import tempfile

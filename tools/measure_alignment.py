@@ -5,7 +5,6 @@ assets from the truth when it does? Uses the SfM of tools/measure_sfm.py.
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import pathlib
 import sys
@@ -14,23 +13,16 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))
 
 
 def main() -> int:
-    import yaml
     from services.bim_writer.align import auto_align, umeyama
-    from services.demo import ensure_scene
-    from services.reconstruct.stage import ReconstructParams, reconstruct
+    from sfmcache import scene_sfm
     from services.world.buildingmesh import choose_storey, open_model, tessellate
     rows = []
     for scene in sys.argv[1:]:
-        d = ensure_scene(ROOT / "scenes" / f"{scene}.yaml")
-        frames = sorted((d / "frames").glob("*.jpg"))
-        digest = hashlib.sha256("".join(hashlib.sha256(p.read_bytes()).hexdigest() for p in frames).encode()).hexdigest()[:16]
-        base = ROOT / ".firebim" / "cache" / "work" / "reconstruct" / digest
-        cam_h = float(yaml.safe_load((d / "scene.yaml").read_text())["survey"].get("camera_height_m", 1.6))
-        res = reconstruct(base / "frames", base / "sfm", cam_h, ReconstructParams(),
-                          frame_paths=[base / "frames" / p.name for p in frames])
+        d, res, cam_h = scene_sfm(scene)
         f = open_model(str(d / "model.ifc"))
         st, z0, z1 = choose_storey(f, None)
         C = np.array([fr.world_from_camera[:3, 3] for fr in res.frames if fr.registered])
@@ -46,7 +38,6 @@ def main() -> int:
             row["camera_rms_m"] = float(np.sqrt(np.mean(np.sum((auto.similarity.apply(C) - G) ** 2, 1))))
         else:
             # what the top candidate would have given: is the refusal right?
-            from services.bim_writer.align import Similarity
             top = auto.candidates[0]
             row["top_candidate"] = top
         rows.append(row)

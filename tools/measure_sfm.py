@@ -9,7 +9,6 @@ time per frame, and growth with the number of frames.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import pathlib
 import shutil
@@ -20,6 +19,7 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))
 
 
 def measure(scene: str, n: int | None, stack_cache: bool) -> dict:
@@ -30,9 +30,8 @@ def measure(scene: str, n: int | None, stack_cache: bool) -> dict:
     d = ensure_scene(ROOT / "scenes" / f"{scene}.yaml")
     frames = sorted((d / "frames").glob("*.jpg"))[:n] if n else sorted((d / "frames").glob("*.jpg"))
     cam_h = float(yaml.safe_load((d / "scene.yaml").read_text())["survey"].get("camera_height_m", 1.6))
-    digest = hashlib.sha256("".join(hashlib.sha256(p.read_bytes()).hexdigest() for p in frames).encode()).hexdigest()[:16]
-    base = (ROOT / ".firebim" / "cache" / "work" / "reconstruct" if stack_cache
-            else pathlib.Path("/tmp") / "firebim-sfm") / digest
+    from sfmcache import scene_sfm_dir
+    base = scene_sfm_dir(frames, stack_cache)
     (base / "frames").mkdir(parents=True, exist_ok=True)
     paths = []
     for p in frames:

@@ -9,7 +9,6 @@ import math
 import cv2
 import numpy as np
 
-from services.runtime import panorama as pano
 from services.runtime.classes import CLASS_NAMES
 
 COLOURS = ["#d62728", "#2ca02c", "#1f77b4", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",

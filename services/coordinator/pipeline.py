@@ -16,7 +16,7 @@ import time
 
 from firebim.v1 import common_pb2, stages_pb2, survey_pb2
 
-from services.runtime.queue import DONE, FAILED, NewTask, TaskQueue, TaskRecord
+from services.runtime.queue import DONE, NewTask, TaskQueue, TaskRecord
 from services.runtime.store import LocalBlobStore
 
 log = logging.getLogger(__name__)

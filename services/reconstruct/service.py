@@ -30,12 +30,16 @@ def to_proto(res: Result, store) -> stages_pb2.Reconstruction:
     return out
 
 
+def frames_digest(sha256s: list[str]) -> str:
+    """Cache key of a survey's frames (their content hashes, in order)."""
+    return hashlib.sha256("".join(sha256s).encode()).hexdigest()[:16]
+
+
 def run(msg: stages_pb2.ReconstructInput, ctx: StageContext) -> stages_pb2.Reconstruction:
     params = build(ReconstructParams, dict(ctx.params.get("reconstruct", {})), "stage.reconstruct")
     # Keyed by the frames' content: a survey redelivered to a restarted worker, or the same frames
     # submitted again, resume from the cached features and matches.
-    digest = hashlib.sha256("".join(f.image.sha256 for f in msg.frames).encode()).hexdigest()[:16]
-    work = pathlib.Path(ctx.work_dir) / digest
+    work = pathlib.Path(ctx.work_dir) / frames_digest([f.image.sha256 for f in msg.frames])
     frames_dir = work / "frames"
     frames_dir.mkdir(parents=True, exist_ok=True)
     paths = []

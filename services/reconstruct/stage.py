@@ -229,7 +229,6 @@ def gravity_and_scale(centres: np.ndarray, down_axes: np.ndarray, xyz: np.ndarra
     up = -down_axes.mean(axis=0)
     up /= np.linalg.norm(up)
     info = {"up_source": "camera axes"}
-    spread = np.linalg.norm(centres - centres.mean(0), axis=1).mean() if len(centres) > 1 else 1.0
     floor_normal, floor_d = None, None
     if len(xyz) > 50:
         # candidate floor points: the lowest band of heights along the rough up direction;

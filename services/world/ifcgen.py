@@ -95,7 +95,7 @@ class Model:
 
 def corridor_loop(gen: Generate, seed: int = 0, schema: str = "IFC4X3_ADD2") -> ifcopenshell.file:
     """The generated corridor-loop model (see module docstring)."""
-    L, D, w, H, t = gen.length_m, gen.depth_m, gen.width_m, gen.height_m, gen.wall_thickness_m
+    L, D, w = gen.length_m, gen.depth_m, gen.width_m
     if L <= 2 * w + 1 or D <= 2 * w + 1:
         raise ValueError(f"corridor loop {L}x{D} m is too small for a {w} m corridor")
     with owner_settings():  # no owner history stamped with the current time: reproducible bytes

@@ -9,7 +9,6 @@ classes and scores. Ultralytics is only imported here (training environment).
 from __future__ import annotations
 
 import argparse
-import io
 import os
 import pathlib
 import sys
@@ -49,7 +48,6 @@ def main() -> int:
     pathlib.Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(a.out, **arrays)
     print(f"wrote {a.out} ({os.path.getsize(a.out) / 1e3:.0f} kB)")
-    del io
     return 0
 
 

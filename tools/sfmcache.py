@@ -1,0 +1,35 @@
+"""Where the SfM of a benchmark scene is cached, shared by the measurement tools.
+
+The folder is the one the local stack's reconstruct service uses for the same frames
+(`.firebim/cache/work/reconstruct/<frames digest>`), so features and matches computed by one are
+reused by the other.
+"""
+from __future__ import annotations
+
+import hashlib
+import pathlib
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+def scene_sfm_dir(frames: list[pathlib.Path], stack_cache: bool = True) -> pathlib.Path:
+    from services.reconstruct.service import frames_digest
+    digest = frames_digest([hashlib.sha256(p.read_bytes()).hexdigest() for p in frames])
+    base = ROOT / ".firebim" / "cache" / "work" / "reconstruct" if stack_cache else pathlib.Path("/tmp") / "firebim-sfm"
+    return base / digest
+
+
+def scene_sfm(scene: str):
+    """(scene folder, reconstruction Result, camera height) of a rendered scene, from the cache."""
+    import yaml
+    from services.demo import ensure_scene
+    from services.reconstruct.stage import ReconstructParams, reconstruct
+    d = ensure_scene(ROOT / "scenes" / f"{scene}.yaml")
+    frames = sorted((d / "frames").glob("*.jpg"))
+    base = scene_sfm_dir(frames)
+    if not (base / "frames").exists():
+        base = scene_sfm_dir(frames, stack_cache=False)
+    cam_h = float(yaml.safe_load((d / "scene.yaml").read_text())["survey"].get("camera_height_m", 1.6))
+    res = reconstruct(base / "frames", base / "sfm", cam_h, ReconstructParams(),
+                      frame_paths=[base / "frames" / p.name for p in frames])
+    return d, res, cam_h
