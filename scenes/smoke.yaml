@@ -6,7 +6,7 @@ survey:
   path_m: [[1.0, 1.1], [12.9, 1.1], [12.9, 7.0]]
   camera_height_m: 1.6
   spacing_m: 0.5
-  resolution: [1024, 512]
+  resolution: [2048, 1024]
   surveyor: true
 assets:
   - {class: fire_extinguisher, position_m: [3.0, 0.1, 0.7], facing_deg: 90}

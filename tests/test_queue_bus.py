@@ -70,6 +70,7 @@ def test_three_workers_share_300_tasks(bus):
         enqueue(s, 300)
     q = wait_done(f"{bus.tmp}/coordinator/queue.sqlite", 300, 90, workers)
     per = results_by_worker(q)
+    print(f"(a) 300 tasks by worker: {dict(per)}")
     assert sum(per.values()) == 300
     assert len(per) == 3
     assert min(per.values()) >= 60, per  # each worker did at least 20%
@@ -89,7 +90,9 @@ def test_sigkill_worker_mid_run_loses_nothing(bus):
     # Each task has exactly one recorded result (the primary key guarantees one row;
     # the result is the first ack's and later duplicates are only counted).
     assert len({r.task_id for r in recs}) == 300
-    assert q.counter("redelivered_worker_lost") >= 0
+    print(f"(b) SIGKILL: 300/300 done, by worker {dict(results_by_worker(q))}, redelivered after liveliness loss: "
+          f"{q.counter('redelivered_worker_lost')}, lease expiries: {q.counter('redelivered_lease_expired')}, "
+          f"duplicate acks: {q.counter('duplicate_acks')}")
 
 
 def test_sigstop_worker_tasks_redelivered_after_lease(bus):
@@ -106,6 +109,8 @@ def test_sigstop_worker_tasks_redelivered_after_lease(bus):
         elapsed = time.time() - t_stop
         frozen.signal(signal.SIGCONT)
     per = results_by_worker(q)
+    print(f"(c) SIGSTOP: by worker {dict(per)}, lease expiries {q.counter('redelivered_lease_expired')}, "
+          f"all 8 done {elapsed:.1f}s after the freeze (lease 2 s)")
     assert per["healthy"] >= 3, per
     assert q.counter("redelivered_lease_expired") >= 1
     assert elapsed >= 1.0  # waited for the lease, not instantly stolen
@@ -124,6 +129,9 @@ def test_coordinator_restart_mid_run_resumes(bus):
         start_coordinator(bus, lease_s=2.0)
     q = wait_done(f"{bus.tmp}/coordinator/queue.sqlite", 200, 90, workers)
     recs = q.survey_tasks("raw")
+    print(f"(d) coordinator SIGKILL + restart: {sum(r.state == 'done' for r in recs)}/200 done, "
+          f"redelivered {q.counter('redelivered_worker_lost') + q.counter('redelivered_lease_expired')}, "
+          f"duplicate acks {q.counter('duplicate_acks')}")
     assert len(recs) == 200 and all(r.state == "done" for r in recs)
 
 
@@ -165,6 +173,7 @@ def test_sigterm_clean_exit_keeps_task_in_hand(bus):
         w.signal(signal.SIGTERM)
         rc = w.wait(10)
         dt = time.time() - t0
+    print(f"(f) SIGTERM: exit {rc} after {dt:.2f}s")
     assert rc == 0 and dt < 10
     q = TaskQueue(f"{bus.tmp}/coordinator/queue.sqlite")
     depth = q.depth()
@@ -193,4 +202,5 @@ def test_two_workers_double_throughput_when_the_model_step_is_the_bottleneck(bus
             for w in ws:
                 w.stop()
     ratio = times[1] / times[2]
+    print(f"scaling: 24 tasks of 0.25 s: 1 worker {times[1]:.2f}s, 2 workers {times[2]:.2f}s, ratio {ratio:.2f}")
     assert ratio >= 1.8, times

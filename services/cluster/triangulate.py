@@ -31,10 +31,10 @@ class TriangulationParams:
     cluster_eps_m: float = 0.12
     cluster_min_points: int = 2
     support_m: float = 0.10
-    min_views: int = 4
-    min_view_ratio: float = 0.5
+    min_views: int = 3
+    min_view_ratio: float = 0.15
     verify_radius_m: float = 6.0
-    verify_window_px: int = 2
+    verify_window_px: int = 4
     nms_m: float = 0.3
     seed_separation_m: float = 0.2
     # a kept asset needs this many rays no other asset claimed, and this share of its own

@@ -87,7 +87,7 @@ def fetch_outcome(session, outcome: survey_pb2.SurveyOutcome, out: str | pathlib
 def wait(session, survey_id: str, out=None, timeout_s: float = 3600, stream=sys.stderr):
     """Poll the survey until it ends, printing progress. Returns its final status (None on timeout)."""
     deadline = time.time() + timeout_s
-    last = ""
+    last, last_t, last_done = "", 0.0, None
     while time.time() < deadline:
         try:
             reply = status(session, survey_id)
@@ -99,9 +99,11 @@ def wait(session, survey_id: str, out=None, timeout_s: float = 3600, stream=sys.
             raise SurveyError(f"no survey {survey_id!r}")
         st = reply.surveys[0]
         line = progress_line(st)
-        if line != last:
+        done = [s.tasks_done == s.tasks_total and s.tasks_total > 0 for s in st.stages]
+        # at most every 5 s, and whenever a stage completes
+        if line != last and (time.time() - last_t > 5 or done != last_done):
             print(f"[{survey_id}] {line}", file=stream, flush=True)
-            last = line
+            last, last_t, last_done = line, time.time(), done
         if st.state == survey_pb2.SURVEY_STATE_SUCCEEDED:
             for n in st.notes:
                 print(f"note: {n}", file=stream)
