@@ -25,6 +25,7 @@ def test_decoder_matches_ultralytics():
     fx = np.load(FIXTURE)
     model = SegmentModel(DEFAULT_MODEL, SegmentParams(score_threshold=0.25))
     total = 0
+    worst = {"box_iou": 1.0, "mask_iou": 1.0, "score_diff": 0.0}
     for i in range(int(fx["n_faces"])):
         img = cv2.imdecode(fx[f"face{i}_jpeg"], cv2.IMREAD_COLOR)
         ours = model.detect(img)
@@ -35,9 +36,13 @@ def test_decoder_matches_ultralytics():
         for b, c, s, m in zip(boxes, cls, conf, masks):
             j = max(range(len(ours)), key=lambda k: box_iou(ours[k][2], b))
             oc, os_, ob, om = ours[j]
+            inter, union = (om & m).sum(), (om | m).sum()
+            worst["box_iou"] = min(worst["box_iou"], box_iou(ob, b))
+            worst["mask_iou"] = min(worst["mask_iou"], inter / max(union, 1))
+            worst["score_diff"] = max(worst["score_diff"], abs(os_ - s))
             assert box_iou(ob, b) >= 0.99
             assert oc == c and abs(os_ - s) < 1e-3
-            inter, union = (om & m).sum(), (om | m).sum()
             assert inter / max(union, 1) >= 0.98
             total += 1
+    print(f"{total} detections matched Ultralytics; worst: {worst}")
     assert total > 0

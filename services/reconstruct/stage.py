@@ -152,6 +152,12 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
     progress(0.6)
     t0 = time.perf_counter()
     sparse = work / "sparse"
+    if (work / "mapped.stamp").exists():
+        # a crash after mapping: the models on disk are the result
+        recs = {int(d.name): pycolmap.Reconstruction(str(d)) for d in sorted(sparse.iterdir()) if d.is_dir()}
+        if recs:
+            timings["map_seconds"] = time.perf_counter() - t0
+            return recs, timings
     if sparse.exists():
         shutil.rmtree(sparse)
     sparse.mkdir()
@@ -161,6 +167,9 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
     else:
         opts = pycolmap.IncrementalPipelineOptions(num_threads=params.num_threads, random_seed=params.random_seed)
         recs = pycolmap.incremental_mapping(db, image_dir, sparse, opts)
+    for idx, rec in recs.items():
+        rec.write(str(sparse / str(idx)))
+    (work / "mapped.stamp").write_text("ok")
     timings["map_seconds"] = time.perf_counter() - t0
     return recs, timings
 
@@ -312,7 +321,7 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path, ca
     digest = _digest(good, params)
     stamp = work / "inputs.digest"
     if not stamp.exists() or stamp.read_text() != digest:
-        for f in ("extracted.stamp", "matched.stamp"):
+        for f in ("extracted.stamp", "matched.stamp", "mapped.stamp"):
             (work / f).unlink(missing_ok=True)
         stamp.write_text(digest)
     image_dir = work / "images"
