@@ -129,12 +129,21 @@ def bench_segment(out):
         return
     m = SegmentModel(DEFAULT_MODEL, SegmentParams())
     faces = [textured(640, 640, s) for s in range(12)]
-    blobs = [m.preprocess(f)[0] for f in faces]
-    m.run_raw(blobs[0])
-    raw = timeit(lambda: [m.run_raw(b) for b in blobs], 3) / len(faces)
-    full = timeit(lambda: [segment_face(m, f) for f in faces], 3) / len(faces)
-    out["segment"] = {"raw_session_run_ms": 1000 * raw, "stage_ms": 1000 * full, "overhead": full / raw - 1,
-                      "faces_per_s": 1 / full}
+    m.run_raw(m.preprocess(faces[0])[0])
+    # interleaved per face, so a change in machine load hits both sides alike
+    raw, full = [], []
+    for _ in range(3):
+        for f in faces:
+            t0 = time.perf_counter()
+            m.run_raw(m.preprocess(f)[0])
+            t1 = time.perf_counter()
+            segment_face(m, f)
+            t2 = time.perf_counter()
+            raw.append(t1 - t0)
+            full.append(t2 - t1)
+    ratio = statistics.median(b / a for a, b in zip(raw, full))
+    out["segment"] = {"raw_session_run_ms": 1000 * statistics.median(raw), "stage_ms": 1000 * statistics.median(full),
+                      "overhead": ratio - 1, "faces_per_s": 1 / statistics.median(full)}
     del cv2
 
 

@@ -206,12 +206,24 @@ class SegmentModel:
         h, w = face_shape[:2]
         left, top = pad
         nh, nw = int(round(h * r)), int(round(w * r))
-        cols = np.arange(S)[None, :]
-        rows = np.arange(S)[:, None]
+        scale = S // mh
         for k in range(len(keep)):
-            up = cv2.resize(logits[k], (S, S), interpolation=cv2.INTER_LINEAR)
             x1, y1, x2, y2 = boxes[k]
-            m = (up > 0) & (cols >= x1) & (cols < x2) & (rows >= y1) & (rows < y2)
+            # Upsample only the box's window of the prototypes (with a 2-cell margin, so the bilinear
+            # weights inside the box equal those of upsampling the whole map, as Ultralytics does).
+            gx0 = int(np.clip(np.floor(x1 / scale) - 2, 0, mw))
+            gy0 = int(np.clip(np.floor(y1 / scale) - 2, 0, mh))
+            gx1 = int(np.clip(np.ceil(x2 / scale) + 2, 0, mw))
+            gy1 = int(np.clip(np.ceil(y2 / scale) + 2, 0, mh))
+            m = np.zeros((S, S), bool)
+            # pixels with x1 <= col < x2 and y1 <= row < y2 (Ultralytics' crop_mask)
+            cx0, cx1 = int(np.clip(np.ceil(x1), 0, S)), int(np.clip(np.ceil(x2), 0, S))
+            cy0, cy1 = int(np.clip(np.ceil(y1), 0, S)), int(np.clip(np.ceil(y2), 0, S))
+            if gx1 > gx0 and gy1 > gy0 and cx1 > cx0 and cy1 > cy0:
+                win = logits[k][gy0:gy1, gx0:gx1]
+                up = cv2.resize(win, ((gx1 - gx0) * scale, (gy1 - gy0) * scale), interpolation=cv2.INTER_LINEAR)
+                ox, oy = gx0 * scale, gy0 * scale
+                m[cy0:cy1, cx0:cx1] = up[cy0 - oy:cy1 - oy, cx0 - ox:cx1 - ox] > 0
             if not m.any():
                 continue
             m = m[top:top + nh, left:left + nw]
