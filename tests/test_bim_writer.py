@@ -134,12 +134,25 @@ def test_control_frames_with_2cm_noise_give_5cm_at_assets():
     names = [f"frame_{i:04d}.jpg" for i in range(40)]
     rows = [(names[i][:-4], true_c[i] + np.r_[rng.normal(0, 0.02, 2), 0]) for i in (0, 13, 26, 39)]
     csv = "frame,x_m,y_m\n" + "".join(f"{n},{p[0]:.4f},{p[1]:.4f}\n" for n, p in rows)
-    sim, res = from_control_frames(read_control_frames(csv, 1.6), dict(zip(names, rec_c)))
+    sim, res = from_control_frames(read_control_frames(csv, 1.6), dict(zip(names, rec_c)), gravity_aligned=False)
     assets_true = np.array([[5.0, 0.1, 0.7], [12.0, 2.1, 2.3], [22.9, 5.0, 2.7]])
     assets_rec = ((assets_true - t) / s) @ R
     err = np.linalg.norm(sim.apply(assets_rec) - assets_true, axis=1)
     assert err.max() <= 0.05, err
     assert max(res.values()) < 0.05
+    # gravity-aligned (reconstruct's output frame): rotation about z only, collinear frames are fine
+    R_up = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    rec_up = ((true_c - t) / s) @ R_up
+    line = [(names[i][:-4], true_c[i] + np.r_[rng.normal(0, 0.02, 2), 0]) for i in (0, 6, 12, 19)]  # collinear
+    csv_line = "frame,x_m,y_m\n" + "".join(f"{n},{p[0]:.4f},{p[1]:.4f}\n" for n, p in line)
+    assets_up = ((assets_true - t) / s) @ R_up
+    sim_up, _ = from_control_frames(read_control_frames(csv, 1.6), dict(zip(names, rec_up)))
+    assert np.linalg.norm(sim_up.apply(assets_up) - assets_true, axis=1).max() <= 0.05
+    # frames along one straight corridor: determined with gravity known (near the line: within 5 cm)
+    sim_line, _ = from_control_frames(read_control_frames(csv_line, 1.6), dict(zip(names, rec_up)))
+    assert np.linalg.norm(sim_line.apply(assets_up[:1]) - assets_true[:1]) <= 0.05
+    with pytest.raises(AlignmentError, match="collinear"):
+        from_control_frames(read_control_frames(csv_line, 1.6), dict(zip(names, rec_up)), gravity_aligned=False)
     with pytest.raises(AlignmentError, match="not a registered frame"):
         from_control_frames(read_control_frames("frame_9999,1,1\nframe_0000,1,1\nframe_0001,2,2\n", 1.6),
                             dict(zip(names, rec_c)))

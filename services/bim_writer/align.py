@@ -68,6 +68,32 @@ def umeyama(src: np.ndarray, dst: np.ndarray, with_scale: bool = True) -> Simila
     return Similarity(s, R, t)
 
 
+def umeyama_upright(src: np.ndarray, dst: np.ndarray) -> Similarity:
+    """Similarity with rotation about z only (scale, yaw, translation): for a gravity-aligned
+    reconstruction. Control frames along one straight corridor are collinear, which leaves a full
+    Sim(3) free to roll about the corridor; with gravity known, two points suffice."""
+    src = np.asarray(src, np.float64)
+    dst = np.asarray(dst, np.float64)
+    if src.shape != dst.shape or len(src) < 2:
+        raise AlignmentError(f"need >= 2 corresponding points, got {len(src)}")
+    a, b = src[:, :2], dst[:, :2]
+    mu_a, mu_b = a.mean(0), b.mean(0)
+    xa, xb = a - mu_a, b - mu_b
+    var = (xa ** 2).sum() / len(a)
+    if var < 1e-12:
+        raise AlignmentError("control points are all at one place")
+    U, D, Vt = np.linalg.svd(xb.T @ xa / len(a))
+    S = np.diag([1.0, np.sign(np.linalg.det(U) * np.linalg.det(Vt)) or 1.0])
+    R2 = U @ S @ Vt
+    scale = float(np.trace(np.diag(D) @ S) / var)
+    R = np.eye(3)
+    R[:2, :2] = R2
+    t = np.zeros(3)
+    t[:2] = mu_b - scale * R2 @ mu_a
+    t[2] = float(np.mean(dst[:, 2] - scale * src[:, 2]))
+    return Similarity(scale, R, t)
+
+
 def residuals(sim: Similarity, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     return np.linalg.norm(sim.apply(src) - np.asarray(dst), axis=1)
 
@@ -102,8 +128,11 @@ def stem(name: str) -> str:
     return name.rsplit("/", 1)[-1].rsplit(".", 1)[0]
 
 
-def from_control_frames(rows, centres_by_name: dict[str, np.ndarray]):
-    """Similarity reconstruction -> model from control frames; returns (sim, residuals by frame)."""
+def from_control_frames(rows, centres_by_name: dict[str, np.ndarray], gravity_aligned: bool = True):
+    """Similarity reconstruction -> model from control frames; returns (sim, residuals by frame).
+
+    With a gravity-aligned reconstruction (what `reconstruct` produces) only scale, yaw and
+    translation are estimated; otherwise a full Sim(3), which needs non-collinear frames."""
     by_stem = {stem(k): v for k, v in centres_by_name.items()}
     src, dst, names = [], [], []
     for name, xyz in rows:
@@ -113,8 +142,16 @@ def from_control_frames(rows, centres_by_name: dict[str, np.ndarray]):
         src.append(c)
         dst.append(xyz)
         names.append(name)
-    sim = umeyama(np.array(src), np.array(dst))
-    res = residuals(sim, np.array(src), np.array(dst))
+    S, T = np.array(src), np.array(dst)
+    if gravity_aligned:
+        sim = umeyama_upright(S, T)
+    else:
+        spread = np.linalg.svd(S - S.mean(0), compute_uv=False)
+        if len(S) < 3 or spread[1] < 1e-3 * max(spread[0], 1e-12):
+            raise AlignmentError("control frames are collinear: a full similarity is undetermined "
+                                 "(add a frame off the line, or use the gravity-aligned reconstruction)")
+        sim = umeyama(S, T)
+    res = residuals(sim, S, T)
     return sim, dict(zip(names, res.tolist()))
 
 
