@@ -8,7 +8,7 @@ import numpy as np
 
 from firebim.v1 import stages_pb2
 
-from services.runtime.codec import chunks_to_points, decode_image, matrix_to_proto, proto_to_matrix
+from services.runtime.codec import decode_image, load_point_chunks, matrix_to_proto, proto_to_matrix
 from services.runtime.stage import StageContext, StageInputError, StageSpec
 
 from .align import AlignmentError
@@ -23,12 +23,7 @@ def assets_from_inventory(inv: stages_pb2.AssetInventory) -> list[dict]:
 
 def run(msg: stages_pb2.BimInput, ctx: StageContext) -> stages_pb2.BimResult:
     poses = {p.name: proto_to_matrix(p.world_from_camera) for p in msg.poses if p.registered}
-    chunks = []
-    for ref in msg.point_chunks:
-        c = stages_pb2.PointChunk()
-        c.ParseFromString(ctx.store.get(ref))
-        chunks.append(c)
-    xyz = chunks_to_points(chunks)[0] if chunks else None
+    xyz = load_point_chunks(msg.point_chunks, ctx.store)[0] if msg.point_chunks else None
     with tempfile.TemporaryDirectory() as tmp:
         ifc_path = pathlib.Path(tmp) / (msg.ifc.name or "model.ifc")
         ifc_path.write_bytes(ctx.store.get(msg.ifc))

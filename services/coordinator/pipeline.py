@@ -16,7 +16,7 @@ import time
 
 from firebim.v1 import common_pb2, stages_pb2, survey_pb2
 
-from services.runtime.queue import DONE, NewTask, TaskQueue, TaskRecord
+from services.runtime.queue import DONE, RECORD_SELECT, NewTask, TaskQueue, TaskRecord
 from services.runtime.store import LocalBlobStore
 
 log = logging.getLogger(__name__)
@@ -173,8 +173,7 @@ class Pipeline:
         return row[0] if row else None
 
     def _done(self, survey_id: str, stage: str, prefix: str | None = None) -> list[TaskRecord]:
-        q = ("SELECT task_id, survey_id, stage, state, attempt, worker_id, result, result_type, error,"
-             " duration_seconds, payload, payload_type FROM tasks WHERE survey_id=? AND stage=? AND state=?")
+        q = RECORD_SELECT + " WHERE survey_id=? AND stage=? AND state=?"
         args: tuple = (survey_id, stage, DONE)
         if prefix:
             q += " AND task_id LIKE ?"

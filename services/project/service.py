@@ -5,7 +5,7 @@ import numpy as np
 
 from firebim.v1 import stages_pb2
 
-from services.runtime.codec import chunks_to_points, decode_png, points_to_chunks, proto_to_matrix
+from services.runtime.codec import decode_png, load_point_chunks, points_to_chunks, proto_to_matrix
 from services.runtime.config import build
 from services.runtime.stage import StageContext, StageInputError, StageSpec
 
@@ -13,12 +13,7 @@ from .stage import FrameView, ProjectParams, project_labels
 
 
 def load_points(recon: stages_pb2.Reconstruction, store):
-    chunks = []
-    for ref in recon.point_chunks:
-        c = stages_pb2.PointChunk()
-        c.ParseFromString(store.get(ref))
-        chunks.append(c)
-    return chunks_to_points(chunks)
+    return load_point_chunks(recon.point_chunks, store)
 
 
 def load_masks(refs, store) -> dict[str, stages_pb2.EquirectMask]:

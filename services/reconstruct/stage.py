@@ -305,6 +305,25 @@ def _heading_align(T: np.ndarray, R0_world: np.ndarray) -> np.ndarray:
     return Rz @ T
 
 
+def to_metric_frame(poses: dict[str, np.ndarray], order: list[str], xyz: np.ndarray, camera_height_m: float):
+    """Poses and points moved into the gravity-aligned metric frame (see module docstring).
+
+    `order` gives the registered frames in walk order: the first one fixes the heading."""
+    centres = np.array([poses[n][:3, 3] for n in order])
+    downs = np.array([poses[n][:3, 1] for n in order])
+    T, info = gravity_and_scale(centres, downs, xyz, camera_height_m)
+    T = _heading_align(T, poses[order[0]][:3, :3])
+    R = T[:3, :3] / info["metric_scale"]
+    moved = {}
+    for n in order:
+        W = np.eye(4)
+        W[:3, :3] = R @ poses[n][:3, :3]
+        W[:3, 3] = T[:3, :3] @ poses[n][:3, 3] + T[:3, 3]
+        moved[n] = W
+    xyz_m = xyz @ T[:3, :3].T + T[:3, 3] if len(xyz) else xyz
+    return moved, xyz_m, info
+
+
 def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path, camera_height_m: float = 1.6,
                 params: ReconstructParams = ReconstructParams(), progress=lambda r: None,
                 frame_paths: list[pathlib.Path] | None = None) -> Result:
@@ -351,23 +370,9 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path, ca
                                   "(too little texture or overlap between consecutive frames)")
     progress(0.9)
     xyz, rgb, tl, observers, err = _points(best)
-    reg = [n for n in names if n in poses]
-    centres = np.array([poses[n][:3, 3] for n in reg])
-    downs = np.array([poses[n][:3, 1] for n in reg])
-    T, info = gravity_and_scale(centres, downs, xyz, camera_height_m)
-    T = _heading_align(T, poses[reg[0]][:3, :3])
-    scale = info["metric_scale"]
-    R = T[:3, :3] / scale
-    out_frames = []
-    for p in paths:
-        if p.name in poses:
-            W = np.eye(4)
-            W[:3, :3] = R @ poses[p.name][:3, :3]
-            W[:3, 3] = T[:3, :3] @ poses[p.name][:3, 3] + T[:3, 3]
-            out_frames.append(FrameResult(p.name, True, W))
-        else:
-            out_frames.append(FrameResult(p.name, False, np.eye(4)))
-    xyz_m = xyz @ T[:3, :3].T + T[:3, 3] if len(xyz) else xyz
+    moved, xyz_m, info = to_metric_frame(poses, [n for n in names if n in poses], xyz, camera_height_m)
+    out_frames = [FrameResult(p.name, True, moved[p.name]) if p.name in moved
+                  else FrameResult(p.name, False, np.eye(4)) for p in paths]
     stats = {"frames_total": len(paths), "frames_usable": len(good), "frames_registered": len(poses),
              "skipped": [{"name": n, "reason": w} for n, w in bad], "points": int(len(xyz)),
              "mean_reprojection_error_px": err, "mode": mode, **{k: round(v, 3) for k, v in timings.items()},
@@ -407,17 +412,7 @@ def import_colmap_model(model_dir: str | pathlib.Path, camera_height_m: float = 
         raise ReconstructionError(f"{d}: model has {len(poses)} registered images")
     xyz, rgb, tl, observers, err = _points(rec)
     names = sorted(poses)
-    centres = np.array([poses[n][:3, 3] for n in names])
-    downs = np.array([poses[n][:3, 1] for n in names])
-    T, info = gravity_and_scale(centres, downs, xyz, camera_height_m)
-    T = _heading_align(T, poses[names[0]][:3, :3])
-    R = T[:3, :3] / info["metric_scale"]
-    frames = []
-    for n in names:
-        W = np.eye(4)
-        W[:3, :3] = R @ poses[n][:3, :3]
-        W[:3, 3] = T[:3, :3] @ poses[n][:3, 3] + T[:3, 3]
-        frames.append(FrameResult(n, True, W))
-    return Result(frames, xyz @ T[:3, :3].T + T[:3, 3], rgb, tl, observers,
-                  {"frames_registered": len(frames), "points": len(xyz), "mode": "import",
+    moved, xyz_m, info = to_metric_frame(poses, names, xyz, camera_height_m)
+    return Result([FrameResult(n, True, moved[n]) for n in names], xyz_m, rgb, tl, observers,
+                  {"frames_registered": len(names), "points": len(xyz), "mode": "import",
                    "mean_reprojection_error_px": err, **info})

@@ -75,3 +75,13 @@ def proto_to_matrix(msg) -> np.ndarray:
     if v.size != 16:
         raise StageInputError(f"a 4x4 matrix needs 16 values, got {v.size}")
     return v.reshape(4, 4)
+
+
+def load_point_chunks(refs, store):
+    """xyz, rgb, track length, labels of a cloud stored as serialized PointChunk blobs."""
+    chunks = []
+    for ref in refs:
+        c = stages_pb2.PointChunk()
+        c.ParseFromString(store.get(ref))
+        chunks.append(c)
+    return chunks_to_points(chunks)

@@ -51,6 +51,11 @@ CREATE TABLE IF NOT EXISTS counters (name TEXT PRIMARY KEY, value INTEGER NOT NU
 """
 
 
+# The columns of a TaskRecord, in its field order.
+RECORD_SELECT = ("SELECT task_id, survey_id, stage, state, attempt, worker_id, result, result_type, error,"
+                 " duration_seconds, payload, payload_type FROM tasks")
+
+
 @dataclasses.dataclass
 class NewTask:
     """A task to enqueue."""
@@ -180,9 +185,7 @@ class TaskQueue:
 
     def get(self, task_id: str) -> TaskRecord | None:
         with self._lock:
-            r = self.db.execute(
-                "SELECT task_id, survey_id, stage, state, attempt, worker_id, result, result_type, error,"
-                " duration_seconds, payload, payload_type FROM tasks WHERE task_id=?", (task_id,)).fetchone()
+            r = self.db.execute(RECORD_SELECT + " WHERE task_id=?", (task_id,)).fetchone()
         return TaskRecord(*r) if r else None
 
     def complete(self, task_id: str, lease_id: str, result: bytes, result_type: str,
@@ -274,8 +277,7 @@ class TaskQueue:
         return {(s, st): n for s, st, n in rows}
 
     def survey_tasks(self, survey_id: str, stage: str | None = None) -> list[TaskRecord]:
-        q = ("SELECT task_id, survey_id, stage, state, attempt, worker_id, result, result_type, error,"
-             " duration_seconds, payload, payload_type FROM tasks WHERE survey_id=?")
+        q = RECORD_SELECT + " WHERE survey_id=?"
         args: tuple = (survey_id,)
         if stage:
             q += " AND stage=?"
@@ -284,9 +286,7 @@ class TaskQueue:
             return [TaskRecord(*r) for r in self.db.execute(q + " ORDER BY seq", args).fetchall()]
 
     def _get_locked(self, task_id: str) -> TaskRecord | None:
-        r = self.db.execute(
-            "SELECT task_id, survey_id, stage, state, attempt, worker_id, result, result_type, error,"
-            " duration_seconds, payload, payload_type FROM tasks WHERE task_id=?", (task_id,)).fetchone()
+        r = self.db.execute(RECORD_SELECT + " WHERE task_id=?", (task_id,)).fetchone()
         return TaskRecord(*r) if r else None
 
 
