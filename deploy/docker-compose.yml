@@ -1,4 +1,5 @@
-# firebim on one host: the Zenoh router, the coordinator, the eight stages, Prometheus and Grafana.
+# firebim on one host: the Zenoh router, the coordinator, the eight stages, the portfolio service with
+# PostgreSQL, Prometheus and Grafana.
 #   docker compose -f deploy/docker-compose.yml up --build --scale segment=2
 x-service: &service
   image: firebim:latest
@@ -33,6 +34,22 @@ services:
   project: { <<: *service, command: ["serve", "project"] }
   cluster: { <<: *service, command: ["serve", "cluster"] }
   bim-writer: { <<: *service, command: ["serve", "bim-writer"] }
+  # Portfolio: buildings, inbox intake (./inbox/<building id>/), history and schedules, on PostgreSQL.
+  portfolio:
+    <<: *service
+    command: ["serve", "portfolio"]
+    environment:
+      FIREBIM__BUS__CONNECT: '["tcp/zenoh:7447"]'
+      FIREBIM__STORE__ROOT: /var/lib/firebim/cache
+      FIREBIM__PORTFOLIO__DB: postgresql://firebim:firebim@postgres/firebim
+      FIREBIM__PORTFOLIO__INBOX: /var/lib/firebim/inbox
+      FIREBIM__PORTFOLIO__RESULTS: /var/lib/firebim/inbox/.results
+    volumes: ["./inbox:/var/lib/firebim/inbox"]
+    depends_on: [zenoh, coordinator, postgres]
+  postgres:
+    image: postgres:15
+    environment: { POSTGRES_USER: firebim, POSTGRES_PASSWORD: firebim, POSTGRES_DB: firebim }
+    volumes: ["portfolio-db:/var/lib/postgresql/data"]
   prometheus:
     image: prom/prometheus:v3.5.0
     volumes: ["./prometheus/prometheus.yml:/etc/prometheus/prometheus.yml:ro"]
@@ -46,3 +63,4 @@ services:
     ports: ["3000:3000"]
 volumes:
   firebim-state: {}
+  portfolio-db: {}

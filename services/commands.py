@@ -13,6 +13,8 @@ def register(sub) -> None:
     demo.register(sub)
 
     register_stage_commands(sub)
+    from services.portfolio import cli as portfolio_cli
+    portfolio_cli.register(sub)
 
     p = sub.add_parser("synth", help="render a synthetic 360° survey with ground truth from a scene file",
                        description="Render a benchmark-world survey: frames/, instances/, poses.json, gt.json, "

@@ -88,8 +88,8 @@ def run_in_process(req_builder, out_dir: str, params: dict | None = None, work_d
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if st.state == survey_pb2.SURVEY_STATE_SUCCEEDED:
-        for ref, name in ((st.outcome.enriched_ifc, "enriched.ifc"), (st.outcome.inventory_json, "inventory.json"),
-                          (st.outcome.report_html, "report.html")):
+        from services.runtime.surveys import outcome_files
+        for ref, name in outcome_files(st.outcome):
             (out / name).write_bytes(store.get(ref))
     write_timings(st, out, n_frames=len(req.images))
     return st

@@ -124,3 +124,20 @@ def metric_value(text: str, name: str, labels: str = "") -> float:
             if labels or head == name:
                 return float(val)
     return 0.0
+
+
+def wait_coordinator(session, timeout_s: float = 30.0) -> None:
+    """Block until the coordinator answers (a Zenoh get with no queryable returns at once)."""
+    from firebim.v1 import survey_pb2
+    from services.runtime import keys
+    from services.runtime.bus import BusError, Client
+    client = Client(session, keys.SURVEY_STATUS, survey_pb2.StatusReply, 2.0)
+    deadline = time.time() + timeout_s
+    while True:
+        try:
+            client.call(survey_pb2.StatusRequest(survey_id="-"))
+            return
+        except BusError:
+            if time.time() > deadline:
+                raise
+            time.sleep(0.2)

@@ -8,6 +8,7 @@ import re
 import yaml
 
 from services.coordinator.service import CoordinatorMetrics
+from services.portfolio.service import PortfolioMetrics
 from services.runtime import keys
 from services.runtime.metrics import ServiceMetrics
 
@@ -17,7 +18,7 @@ DEPLOY = ROOT / "deploy"
 
 def exported_metric_names() -> set[str]:
     names = set()
-    for reg in [CoordinatorMetrics().registry] + [ServiceMetrics(s).registry for s in keys.STAGES]:
+    for reg in [CoordinatorMetrics().registry, PortfolioMetrics().registry] + [ServiceMetrics(s).registry for s in keys.STAGES]:
         for fam in reg.collect():
             for sample in fam.samples:
                 names.add(sample.name)
@@ -49,7 +50,7 @@ def test_compose_runs_every_service_with_the_tested_entrypoint():
     from importlib.metadata import version
     assert version("eclipse-zenoh") == "1.10.2"
     commands = {name: s["command"] for name, s in svcs.items() if s.get("image") == "firebim:latest"}
-    assert set(commands) == set(keys.STAGES) | {"coordinator"}
+    assert set(commands) == set(keys.STAGES) | {"coordinator", "portfolio"}
     for name, cmd in commands.items():
         assert cmd == ["serve", name]          # with ENTRYPOINT firebim: `firebim serve <name>`, as the tests run
     docker = (DEPLOY / "Dockerfile").read_text()
@@ -63,7 +64,10 @@ def test_kubernetes_manifests_have_probes_limits_and_run_as_non_root():
     docs = list(yaml.safe_load_all((DEPLOY / "k8s" / "firebim.yaml").read_text()))
     workloads = [d for d in docs if d["kind"] in ("Deployment", "StatefulSet")]
     names = {d["metadata"]["name"] for d in workloads}
-    assert names == set(keys.STAGES) | {"coordinator", "zenoh"}
+    assert names == set(keys.STAGES) | {"coordinator", "zenoh", "portfolio"}
+    for d in workloads:
+        env = [e["name"] for c in d["spec"]["template"]["spec"]["containers"] for e in c.get("env", [])]
+        assert len(env) == len(set(env)), (d["metadata"]["name"], env)
     for d in workloads:
         for c in d["spec"]["template"]["spec"]["containers"]:
             assert "livenessProbe" in c and c["resources"]["limits"] and c["resources"]["requests"]

@@ -73,6 +73,16 @@ def test_queue_round_robin_across_surveys(tmp_path):
     assert {t.survey_id for t in leased} == {"big", "small"}
 
 
+def test_queue_single_task_pulls_alternate_between_surveys(tmp_path):
+    """Workers pull one task at a time: a survey that arrives behind 50 queued tasks of another
+    must get every other task, not wait for the first to drain."""
+    q = TaskQueue(str(tmp_path / "q.sqlite"))
+    q.enqueue([_task(i, "big") for i in range(50)])
+    q.enqueue([NewTask(f"late{i}", "late", "echo", b"", "x") for i in range(5)])
+    order = [q.lease("echo", "w", 1)[0].survey_id for _ in range(10)]
+    assert order.count("late") == 5 and order[:4] in (["late", "big"] * 2, ["big", "late"] * 2), order
+
+
 def test_queue_survives_reopen(tmp_path):
     path = str(tmp_path / "q.sqlite")
     q = TaskQueue(path)

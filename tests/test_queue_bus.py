@@ -13,7 +13,7 @@ from services.runtime import keys
 from services.runtime.bus import Client, RemoteError
 from services.runtime.queue import TaskQueue
 
-from .busutil import LocalBus, free_port, metric_value, scrape
+from .busutil import LocalBus, free_port, metric_value, scrape, wait_coordinator
 
 HANDLER = "tests.queue_handlers:SPEC"
 
@@ -26,6 +26,7 @@ def bus(tmp_path):
 
 
 def enqueue(session, n: int, prefix: str = "t") -> list[str]:
+    wait_coordinator(session)
     client = Client(session, keys.queue_enqueue("echo"), queue_pb2.AckReply, 10)
     ids = []
     for i in range(n):

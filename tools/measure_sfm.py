@@ -22,7 +22,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
 
-def measure(scene: str, n: int | None, stack_cache: bool) -> dict:
+def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False) -> dict:
     import yaml
     from services.bim_writer.align import residuals, umeyama
     from services.demo import ensure_scene
@@ -32,6 +32,8 @@ def measure(scene: str, n: int | None, stack_cache: bool) -> dict:
     cam_h = float(yaml.safe_load((d / "scene.yaml").read_text())["survey"].get("camera_height_m", 1.6))
     from sfmcache import scene_sfm_dir
     base = scene_sfm_dir(frames, stack_cache)
+    if fresh:
+        shutil.rmtree(base / "sfm", ignore_errors=True)
     (base / "frames").mkdir(parents=True, exist_ok=True)
     paths = []
     for p in frames:
@@ -39,9 +41,9 @@ def measure(scene: str, n: int | None, stack_cache: bool) -> dict:
         if not q.exists():
             shutil.copyfile(p, q)
         paths.append(q)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     res = reconstruct(base / "frames", base / "sfm", cam_h, ReconstructParams(), frame_paths=paths)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     gt = {f["name"]: np.array(f["world_from_camera"]) for f in json.loads((d / "poses.json").read_text())["frames"]}
     reg = [f for f in res.frames if f.registered]
     A = np.array([f.world_from_camera[:3, 3] for f in reg])
@@ -52,6 +54,9 @@ def measure(scene: str, n: int | None, stack_cache: bool) -> dict:
             "rmse_m": float(np.sqrt(np.mean(r ** 2))), "max_err_m": float(r.max()),
             "scale_error": float(abs(sim.scale - 1.0)), "seconds": round(wall, 1),
             "seconds_per_frame": round(wall / len(frames), 2),
+            # CPU seconds of all threads: what growth is judged on, since wall time on a shared machine
+            # moves with the other load
+            "cpu_seconds": round(cpu, 1), "cpu_seconds_per_frame": round(cpu / len(frames), 2),
             **{k: res.stats[k] for k in ("extract_seconds", "match_seconds", "map_seconds", "points", "mode",
                                          "up_source", "mean_reprojection_error_px") if k in res.stats}}
 
@@ -61,11 +66,12 @@ def main() -> int:
     ap.add_argument("scenes", nargs="+")
     ap.add_argument("--subsets", default="", help="also run on the first N frames, e.g. 50,100")
     ap.add_argument("--stack-cache", action="store_true")
+    ap.add_argument("--fresh", action="store_true", help="discard cached features/matches first (for timings)")
     a = ap.parse_args()
     rows = []
     for s in a.scenes:
         for n in [int(v) for v in a.subsets.split(",") if v] + [None]:
-            row = measure(s, n, a.stack_cache and n is None)
+            row = measure(s, n, a.stack_cache and n is None, a.fresh)
             rows.append(row)
             print(json.dumps(row), flush=True)
     (ROOT / "build").mkdir(exist_ok=True)

@@ -14,7 +14,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 def scene_sfm_dir(frames: list[pathlib.Path], stack_cache: bool = True) -> pathlib.Path:
     from services.reconstruct.service import frames_digest
-    digest = frames_digest([hashlib.sha256(p.read_bytes()).hexdigest() for p in frames])
+    digest = frames_digest([(p.name, hashlib.sha256(p.read_bytes()).hexdigest()) for p in frames])
     base = ROOT / ".firebim" / "cache" / "work" / "reconstruct" if stack_cache else pathlib.Path("/tmp") / "firebim-sfm"
     return base / digest
 

@@ -113,8 +113,6 @@ spec:
           value: '["tcp/zenoh:7447"]'
         - name: FIREBIM__METRICS_PORT
           value: '9464'
-        - name: FIREBIM__STORE__ROOT
-          value: /var/lib/firebim/cache
         - name: FIREBIM__QUEUE__DB_PATH
           value: /var/lib/firebim/state/queue.sqlite
         - name: FIREBIM__STORE__ROOT
@@ -815,3 +813,107 @@ spec:
       serverAddress: http://prometheus.monitoring:9090
       query: sum(firebim_coordinator_queue_depth_tasks{stage="segment"})
       threshold: '50'
+---
+# Portfolio service: buildings, survey intake from the inbox volume, history, schedules. Its store is
+# PostgreSQL (the URL from the Secret firebim-portfolio, key db-url), so the CLI works from any host.
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: portfolio
+  namespace: firebim
+spec:
+  replicas: 1
+  strategy:
+    type: Recreate
+  selector:
+    matchLabels:
+      app: portfolio
+  template:
+    metadata:
+      labels:
+        app: portfolio
+      annotations:
+        prometheus.io/scrape: 'true'
+        prometheus.io/port: '9464'
+    spec:
+      securityContext:
+        runAsNonRoot: true
+        fsGroup: 10001
+      containers:
+      - name: portfolio
+        image: firebim:latest
+        args:
+        - serve
+        - portfolio
+        env:
+        - name: FIREBIM__BUS__CONNECT
+          value: '["tcp/zenoh:7447"]'
+        - name: FIREBIM__METRICS_PORT
+          value: '9464'
+        - name: FIREBIM__STORE__ROOT
+          value: /var/lib/firebim/cache
+        - name: FIREBIM__PORTFOLIO__DB
+          valueFrom:
+            secretKeyRef:
+              name: firebim-portfolio
+              key: db-url
+        - name: FIREBIM__PORTFOLIO__INBOX
+          value: /var/lib/firebim/inbox
+        - name: FIREBIM__PORTFOLIO__RESULTS
+          value: /var/lib/firebim/inbox/.results
+        ports:
+        - name: metrics
+          containerPort: 9464
+        livenessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 10
+          failureThreshold: 6
+        readinessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 5
+        resources:
+          requests:
+            cpu: 100m
+            memory: 256Mi
+          limits:
+            cpu: '1'
+            memory: 2Gi
+        securityContext:
+          runAsNonRoot: true
+          runAsUser: 10001
+          readOnlyRootFilesystem: true
+          allowPrivilegeEscalation: false
+          capabilities:
+            drop:
+            - ALL
+        volumeMounts:
+        - name: inbox
+          mountPath: /var/lib/firebim/inbox
+        - name: tmp
+          mountPath: /tmp
+        - name: cache
+          mountPath: /var/lib/firebim/cache
+      volumes:
+      - name: inbox
+        persistentVolumeClaim:
+          claimName: firebim-inbox
+      - name: tmp
+        emptyDir: {}
+      - name: cache
+        emptyDir: {}
+---
+apiVersion: v1
+kind: PersistentVolumeClaim
+metadata:
+  name: firebim-inbox
+  namespace: firebim
+spec:
+  accessModes:
+  - ReadWriteMany
+  resources:
+    requests:
+      storage: 500Gi

@@ -50,6 +50,8 @@ def run(msg: stages_pb2.BimInput, ctx: StageContext) -> stages_pb2.BimResult:
         out.enriched_ifc.CopyFrom(ctx.store.put((out_dir / "enriched.ifc").read_bytes(), "application/x-step", "enriched.ifc"))
         out.inventory_json.CopyFrom(ctx.store.put((out_dir / "inventory.json").read_bytes(), "application/json",
                                                   "inventory.json"))
+        out.changes_json.CopyFrom(ctx.store.put((out_dir / "changes.json").read_bytes(), "application/json",
+                                                "changes.json"))
         out.report_html.CopyFrom(ctx.store.put((out_dir / "report.html").read_bytes(), "text/html", "report.html"))
         matrix_to_proto(sim.matrix(), out.model_from_reconstruction)
     return out

@@ -276,7 +276,8 @@ class Pipeline:
         res = _parse(stages_pb2.BimResult, rec.result)
         submitted = self.db.execute("SELECT submitted FROM surveys WHERE survey_id=?", (sid,)).fetchone()[0]
         outcome = survey_pb2.SurveyOutcome(enriched_ifc=res.enriched_ifc, inventory_json=res.inventory_json,
-                                           report_html=res.report_html, assets=res.assets_written,
+                                           report_html=res.report_html, changes_json=res.changes_json,
+                                           assets=res.assets_written,
                                            wall_seconds=time.time() - submitted)
         self.db.execute("UPDATE surveys SET state=?, outcome=?, finished=? WHERE survey_id=?",
                         (survey_pb2.SURVEY_STATE_SUCCEEDED, outcome.SerializeToString(), time.time(), sid))

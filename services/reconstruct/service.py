@@ -30,16 +30,17 @@ def to_proto(res: Result, store) -> stages_pb2.Reconstruction:
     return out
 
 
-def frames_digest(sha256s: list[str]) -> str:
-    """Cache key of a survey's frames (their content hashes, in order)."""
-    return hashlib.sha256("".join(sha256s).encode()).hexdigest()[:16]
+def frames_digest(frames: list[tuple[str, str]]) -> str:
+    """Cache key of a survey's frames: (name, content hash) in order. Names count: the cached
+    reconstruction refers to frames by name, so the same images under other names are another key."""
+    return hashlib.sha256("".join(f"{n}\0{sha}\n" for n, sha in frames).encode()).hexdigest()[:16]
 
 
 def run(msg: stages_pb2.ReconstructInput, ctx: StageContext) -> stages_pb2.Reconstruction:
     params = build(ReconstructParams, dict(ctx.params.get("reconstruct", {})), "stage.reconstruct")
     # Keyed by the frames' content: a survey redelivered to a restarted worker, or the same frames
     # submitted again, resume from the cached features and matches.
-    work = pathlib.Path(ctx.work_dir) / frames_digest([f.image.sha256 for f in msg.frames])
+    work = pathlib.Path(ctx.work_dir) / frames_digest([(f.name, f.image.sha256) for f in msg.frames])
     frames_dir = work / "frames"
     frames_dir.mkdir(parents=True, exist_ok=True)
     paths = []

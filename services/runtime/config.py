@@ -71,6 +71,24 @@ class StoreConfig:
 
 
 @dataclass
+class PortfolioConfig:
+    # Portfolio database: a SQLite file path (embedded, the default) or a postgresql:// URL.
+    db: str = ".firebim/portfolio.sqlite"
+    # Inbox: one folder per building id; uploads dropped there become surveys.
+    inbox: str = ".firebim/inbox"
+    # Where each finished survey's files (enriched.ifc, inventory.json, changes.json, report.html) go.
+    results: str = ".firebim/portfolio/surveys"
+    # Seconds an upload must stay unchanged before it is taken (a copy in progress is left alone).
+    settle_s: float = 5.0
+    # Seconds between inbox scans and survey polls.
+    poll_s: float = 2.0
+    # Fewest usable frames an upload must have.
+    min_frames: int = 3
+    # Hours a survey may run before the portfolio gives up on it and marks it failed.
+    survey_timeout_h: float = 12.0
+
+
+@dataclass
 class ServiceConfig:
     # Service (stage) name; set by the launcher.
     name: str = ""
@@ -84,6 +102,7 @@ class ServiceConfig:
     queue: QueueConfig = field(default_factory=QueueConfig)
     worker: WorkerConfig = field(default_factory=WorkerConfig)
     store: StoreConfig = field(default_factory=StoreConfig)
+    portfolio: PortfolioConfig = field(default_factory=PortfolioConfig)
     # Stage parameters, validated by each stage's own dataclass.
     stage: dict = field(default_factory=dict)
 

@@ -48,6 +48,10 @@ CREATE TABLE IF NOT EXISTS tasks (
 CREATE INDEX IF NOT EXISTS tasks_stage_state ON tasks(stage, state);
 CREATE INDEX IF NOT EXISTS tasks_survey ON tasks(survey_id, stage);
 CREATE TABLE IF NOT EXISTS counters (name TEXT PRIMARY KEY, value INTEGER NOT NULL);
+CREATE INDEX IF NOT EXISTS tasks_stage_state_survey ON tasks(stage, state, survey_id, seq);
+-- round-robin across surveys: the turn (a global counter) at which each survey last got a task of a stage
+CREATE TABLE IF NOT EXISTS turns (stage TEXT NOT NULL, survey_id TEXT NOT NULL, turn INTEGER NOT NULL,
+                                  PRIMARY KEY (stage, survey_id));
 """
 
 
@@ -159,13 +163,23 @@ class TaskQueue:
         lease_s = self.lease_s if lease_s is None else lease_s
         now = time.time() if now is None else now
         with self._tx():
-            rows = self.db.execute(
-                "SELECT task_id FROM ("
-                " SELECT task_id, seq, ROW_NUMBER() OVER (PARTITION BY survey_id ORDER BY seq) AS rn"
-                " FROM tasks WHERE stage=? AND state=?) ORDER BY rn, seq LIMIT ?",
-                (stage, QUEUED, n)).fetchall()
             out = []
-            for (task_id,) in rows:
+            for _ in range(n):
+                # Round-robin across surveys: the oldest queued task of the survey served longest ago
+                # (never served first), so a survey with thousands of faces does not hold back one that
+                # arrived later, and every survey in flight makes progress.
+                row = self.db.execute(
+                    "SELECT h.task_id, h.survey_id FROM ("
+                    " SELECT survey_id, MIN(seq) AS seq, task_id FROM tasks WHERE stage=? AND state=?"
+                    " GROUP BY survey_id) h LEFT JOIN turns r ON r.stage=? AND r.survey_id=h.survey_id"
+                    " ORDER BY COALESCE(r.turn, -1), h.seq LIMIT 1", (stage, QUEUED, stage)).fetchone()
+                if row is None:
+                    break
+                task_id, survey_id = row
+                self._bump("turn")
+                turn = self.db.execute("SELECT value FROM counters WHERE name='turn'").fetchone()[0]
+                self.db.execute("INSERT INTO turns(stage, survey_id, turn) VALUES(?, ?, ?) ON CONFLICT(stage, survey_id)"
+                                " DO UPDATE SET turn=excluded.turn", (stage, survey_id, turn))
                 lease_id = uuid.uuid4().hex
                 self.db.execute(
                     "UPDATE tasks SET state=?, attempt=attempt+1, lease_id=?, worker_id=?, lease_expires=?"

@@ -1,4 +1,4 @@
-"""Run one service process: the router, the coordinator or a stage worker.
+"""Run one service process: the router, the coordinator, the portfolio service or a stage worker.
 
     firebim serve STAGE [--config FILE] [--set KEY=VALUE ...] [--validate-config]
 
@@ -70,7 +70,7 @@ def main(stage: str, config_path: str | None, sets: list[str], validate_only: bo
         overrides = parse_sets(sets)
         overrides.setdefault("name", stage)
         cfg = config_mod.load(config_path, overrides)
-        if stage not in ("router", "coordinator"):
+        if stage not in ("router", "coordinator", "portfolio"):
             spec = stage_spec(stage, handler)
     except (config_mod.ConfigError, ImportError, AttributeError) as exc:
         print(f"firebim serve {stage}: invalid configuration: {exc}", file=sys.stderr)
@@ -88,6 +88,9 @@ def main(stage: str, config_path: str | None, sets: list[str], validate_only: bo
     if stage == "coordinator":
         from services.coordinator.service import Coordinator, CoordinatorMetrics
         metrics = CoordinatorMetrics()
+    elif stage == "portfolio":
+        from services.portfolio.service import Portfolio, PortfolioMetrics
+        metrics = PortfolioMetrics()
     else:
         metrics = ServiceMetrics(stage)
     metrics.serve(cfg.metrics_port)
@@ -100,6 +103,17 @@ def main(stage: str, config_path: str | None, sets: list[str], validate_only: bo
                 coord.run(stop)
             finally:
                 coord.close()
+        elif stage == "portfolio":
+            from services.portfolio.store import PortfolioError
+            try:
+                svc = Portfolio(cfg, session, metrics=metrics)
+            except (PortfolioError, RuntimeError) as exc:
+                log.error("portfolio cannot start: %s", exc)
+                return 2
+            try:
+                svc.run(stop)
+            finally:
+                svc.close()
         else:
             from .store import BusBlobStore
             from .worker import Worker

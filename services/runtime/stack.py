@@ -72,7 +72,7 @@ def _spawn(name: str, stage: str, sets: list[str], logdir: pathlib.Path, config:
     return subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, env=env, start_new_session=True)
 
 
-def up(workers: dict[str, int], port: int = ROUTER_PORT, config: str | None = None) -> dict:
+def up(workers: dict[str, int], port: int = ROUTER_PORT, config: str | None = None, portfolio: bool = False) -> dict:
     """Start (or extend) the local stack. Idempotent: running processes are kept."""
     h = home()
     (h / "logs").mkdir(parents=True, exist_ok=True)
@@ -114,6 +114,14 @@ def up(workers: dict[str, int], port: int = ROUTER_PORT, config: str | None = No
             pr = _spawn(name, stage, common + [f"store.root={h}/cache/{name}", f"worker_id={name}",
                                                f"metrics_port={mp}"], h / "logs", config)
             state["procs"].append({"name": name, "stage": stage, "pid": pr.pid, "metrics_port": mp})
+    if portfolio and not have("portfolio"):
+        mp = next_port()
+        pr = _spawn("portfolio", "portfolio", common + [f"store.root={h}/cache/portfolio", f"metrics_port={mp}",
+                                                        f"portfolio.results={h}/portfolio/surveys"]
+                    + ([] if os.environ.get("FIREBIM__PORTFOLIO__DB") else [f"portfolio.db={h}/portfolio.sqlite"])
+                    + ([] if os.environ.get("FIREBIM__PORTFOLIO__INBOX") else [f"portfolio.inbox={h}/inbox"]),
+                    h / "logs", config)
+        state["procs"].append({"name": "portfolio", "stage": "portfolio", "pid": pr.pid, "metrics_port": mp})
     _state_path().write_text(json.dumps(state, indent=1))
     return state
 
@@ -161,6 +169,8 @@ def register(sub) -> None:
                    help="workers per stage, e.g. --workers segment=2 (default 1 each)")
     p.add_argument("--port", type=int, default=ROUTER_PORT, help="router TCP port (default 7447)")
     p.add_argument("--config", help="YAML config file passed to every service")
+    p.add_argument("--portfolio", action="store_true",
+                   help="also run the portfolio service (inbox intake, history, schedules; see firebim buildings)")
     p.set_defaults(func=_cmd_up)
 
     p = sub.add_parser("down", help="stop the local stack (SIGTERM, reverse start order)")
@@ -191,7 +201,7 @@ def register(sub) -> None:
 
 
 def _cmd_up(a) -> int:
-    state = up(parse_workers(a.workers), a.port, a.config)
+    state = up(parse_workers(a.workers), a.port, a.config, a.portfolio)
     time.sleep(1.0)
     for p in state["procs"]:
         print(f"{p['name']:<28} pid {p['pid']:<8} metrics :{p['metrics_port']}")

@@ -71,16 +71,22 @@ def progress_line(st: survey_pb2.SurveyStatus) -> str:
     return " | ".join(parts) or "queued"
 
 
-def fetch_outcome(session, outcome: survey_pb2.SurveyOutcome, out: str | pathlib.Path) -> list[pathlib.Path]:
-    store = BusBlobStore(session, pathlib.Path(".firebim/cache/client"), 60.0)
+def outcome_files(outcome: survey_pb2.SurveyOutcome) -> list:
+    """(blob ref, file name) of each artefact a finished survey has."""
+    refs = ((outcome.enriched_ifc, "enriched.ifc"), (outcome.inventory_json, "inventory.json"),
+            (outcome.report_html, "report.html"), (outcome.changes_json, "changes.json"))
+    return [(ref, name) for ref, name in refs if ref.sha256]
+
+
+def fetch_outcome(session, outcome: survey_pb2.SurveyOutcome, out: str | pathlib.Path,
+                  cache_root=None) -> list[pathlib.Path]:
+    store = BusBlobStore(session, pathlib.Path(cache_root or ".firebim/cache/client"), 60.0)
     d = pathlib.Path(out)
     d.mkdir(parents=True, exist_ok=True)
     written = []
-    for ref, name in ((outcome.enriched_ifc, "enriched.ifc"), (outcome.inventory_json, "inventory.json"),
-                      (outcome.report_html, "report.html")):
-        if ref.sha256:
-            (d / name).write_bytes(store.get(ref))
-            written.append(d / name)
+    for ref, name in outcome_files(outcome):
+        (d / name).write_bytes(store.get(ref))
+        written.append(d / name)
     return written
 
 

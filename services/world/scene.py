@@ -157,3 +157,30 @@ def parse_scene(raw: dict, where: str = "scene", base_dir: str = ".", name: str 
         distractors.append(spec)
     return Scene(building, survey, assets, int(top.get("seed", 0)), str(top.get("name", name)), base_dir, raw,
                  distractors)
+
+
+def resurvey(scene: Scene, remove=(), move=None, reclassify=None, add=(), path_m=None, seed=None) -> Scene:
+    """The same building surveyed again after changes: asset ids removed, moved by [dx, dy, dz] metres,
+    re-classified (same place, new class), AssetSpecs added; optionally another walk or seed.
+    Raises SceneError for an id the scene does not have."""
+    move, reclassify = dict(move or {}), dict(reclassify or {})
+    ids = {a.id for a in scene.assets}
+    for i in list(remove) + list(move) + list(reclassify):
+        if i not in ids:
+            raise SceneError(f"resurvey of {scene.name}: no asset {i!r}")
+    for cls in reclassify.values():
+        if cls not in CLASS_NAMES:
+            raise SceneError(f"resurvey of {scene.name}: unknown class {cls!r}")
+    assets = []
+    for a in scene.assets:
+        if a.id in remove:
+            continue
+        b = dataclasses.replace(a)
+        if a.id in move:
+            b.position_m = [float(p + d) for p, d in zip(a.position_m, move[a.id])]
+        if a.id in reclassify:
+            b.cls = reclassify[a.id]
+        assets.append(b)
+    assets += list(add)
+    survey = dataclasses.replace(scene.survey, path_m=path_m or scene.survey.path_m)
+    return dataclasses.replace(scene, assets=assets, survey=survey, seed=scene.seed if seed is None else seed)

@@ -1,0 +1,1 @@
+"""Portfolio operations: buildings, survey intake, history, schedules."""

@@ -1,0 +1,155 @@
+"""The portfolio's SQL database: an embedded SQLite file by default, PostgreSQL when configured.
+
+One small adapter instead of an ORM: the store issues a handful of portable statements written with
+`?` placeholders; for PostgreSQL (psycopg 3) they become `%s`, and the DDL's two non-portable types are
+mapped (BLOB -> BYTEA, REAL -> DOUBLE PRECISION). `url` is either a file path / `sqlite:///path` or a
+`postgresql://` URL (libpq syntax, e.g. `postgresql://firebim@db.internal/firebim`).
+"""
+from __future__ import annotations
+
+import contextlib
+import pathlib
+import sqlite3
+import threading
+
+SCHEMA = [
+    """CREATE TABLE IF NOT EXISTS buildings (
+        building_id TEXT PRIMARY KEY,
+        name TEXT NOT NULL,
+        interval_days REAL NOT NULL,
+        created REAL NOT NULL)""",
+    """CREATE TABLE IF NOT EXISTS models (
+        building_id TEXT NOT NULL,
+        version INTEGER NOT NULL,
+        file_name TEXT NOT NULL,
+        sha256 TEXT NOT NULL,
+        data BLOB NOT NULL,
+        storeys TEXT NOT NULL,
+        survey_id TEXT,
+        created REAL NOT NULL,
+        PRIMARY KEY (building_id, version))""",
+    """CREATE TABLE IF NOT EXISTS uploads (
+        building_id TEXT NOT NULL,
+        content_sha256 TEXT NOT NULL,
+        name TEXT NOT NULL,
+        path TEXT NOT NULL,
+        state TEXT NOT NULL,
+        reason TEXT,
+        survey_id TEXT,
+        arrived REAL NOT NULL,
+        PRIMARY KEY (building_id, content_sha256))""",
+    """CREATE TABLE IF NOT EXISTS surveys (
+        survey_id TEXT PRIMARY KEY,
+        building_id TEXT NOT NULL,
+        content_sha256 TEXT NOT NULL,
+        source_name TEXT NOT NULL,
+        state TEXT NOT NULL,
+        model_version_in INTEGER NOT NULL,
+        model_version_out INTEGER,
+        submitted REAL,
+        finished REAL,
+        failure TEXT,
+        stage_seconds TEXT,
+        inventory TEXT,
+        changes TEXT,
+        notes TEXT)""",
+    "CREATE INDEX IF NOT EXISTS surveys_by_building ON surveys (building_id, finished)",
+]
+
+
+class DatabaseError(RuntimeError):
+    """The portfolio database cannot be opened or used; the message names it."""
+
+
+def is_postgres(url: str) -> bool:
+    return url.startswith(("postgresql://", "postgres://"))
+
+
+class Database:
+    """A thread-safe connection with `execute`/`query` and a transaction context."""
+
+    def __init__(self, url: str):
+        self.url = url
+        self.postgres = is_postgres(url)
+        self._lock = threading.RLock()
+        if self.postgres:
+            try:
+                import psycopg
+            except ImportError:
+                raise DatabaseError("PostgreSQL configured but psycopg is not installed") from None
+            try:
+                self.conn = psycopg.connect(url, autocommit=True)
+            except psycopg.Error as exc:
+                raise DatabaseError(f"cannot connect to {redact(url)}: {exc}".strip()) from None
+        else:
+            path = pathlib.Path(url.removeprefix("sqlite:///") if url.startswith("sqlite:///") else url)
+            try:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                self.conn = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None, timeout=30)
+                self.conn.execute("PRAGMA journal_mode=WAL")
+                self.conn.execute("PRAGMA busy_timeout=30000")
+            except (OSError, sqlite3.Error) as exc:
+                raise DatabaseError(f"cannot open portfolio database {path}: {exc}") from None
+        self._depth = 0
+        with self.transaction():
+            for stmt in SCHEMA:
+                self.execute(stmt)
+
+    def _sql(self, sql: str) -> str:
+        if not self.postgres:
+            return sql
+        return sql.replace("?", "%s").replace(" BLOB", " BYTEA").replace(" REAL", " DOUBLE PRECISION")
+
+    def execute(self, sql: str, params: tuple = ()) -> int:
+        """Run one statement; returns the number of rows it changed."""
+        with self._lock:
+            cur = self.conn.execute(self._sql(sql), params)
+            return cur.rowcount
+
+    def query(self, sql: str, params: tuple = ()) -> list[tuple]:
+        with self._lock:
+            rows = self.conn.execute(self._sql(sql), params).fetchall()
+        return [tuple(bytes(v) if isinstance(v, memoryview) else v for v in r) for r in rows]
+
+    @contextlib.contextmanager
+    def transaction(self):
+        """All statements inside commit together (nested uses join the outer one)."""
+        with self._lock:
+            if self._depth:
+                self._depth += 1
+                try:
+                    yield self
+                finally:
+                    self._depth -= 1
+                return
+            self._depth = 1
+            if self.postgres:
+                try:
+                    with self.conn.transaction():
+                        yield self
+                finally:
+                    self._depth = 0
+                return
+            self.conn.execute("BEGIN IMMEDIATE")
+            try:
+                yield self
+            except BaseException:
+                self.conn.execute("ROLLBACK")
+                raise
+            else:
+                self.conn.execute("COMMIT")
+            finally:
+                self._depth = 0
+
+    def close(self) -> None:
+        with self._lock:
+            self.conn.close()
+
+
+def redact(url: str) -> str:
+    """A URL without its password, for messages."""
+    if "@" in url and "://" in url:
+        scheme, rest = url.split("://", 1)
+        cred, host = rest.rsplit("@", 1)
+        return f"{scheme}://{cred.split(':', 1)[0]}@{host}"
+    return url
