@@ -48,3 +48,30 @@ def test_paired_extinguishers_and_sprinkler_rows_stay_separate(pair_scene):
     avg = averages(rows)
     assert avg["f1"] == 1.0 and avg["distance_m"] < 0.1
     assert all(a.frames for a in inst)  # every asset names the frames that support it
+
+
+def test_surface_rays_put_a_wall_sign_on_the_wall(tmp_path):
+    """Rays from five camera positions to a sign on the corridor wall: the asset (triangulated 15 cm
+    in front of the wall) is moved onto the wall where the rays meet it; other classes stay."""
+    from services.bim_writer.align import Similarity
+    from services.bim_writer.stage import place_on_surfaces
+    from services.world.ifcgen import corridor_loop
+    from services.world.scene import Generate
+    ifc = tmp_path / "m.ifc"
+    corridor_loop(Generate(length_m=14.0, depth_m=8.0, rooms=2)).write(str(ifc))
+    target = np.array([5.0, 0.0, 1.7])            # on the south corridor wall's inner face (y = 0)
+    cams = np.array([[x, 1.1, 1.6] for x in (2.5, 3.5, 4.5, 5.5, 6.5)])
+    d = target - cams
+    rays = np.concatenate([cams, d / np.linalg.norm(d, axis=1, keepdims=True)], 1)
+    sign = {"class": "fire_door_sign", "position_m": (target + [0, 0.15, 0]).tolist(), "rays": rays,
+            "method": "triangulation"}
+    ext = {"class": "fire_extinguisher", "position_m": [3.0, 0.2, 0.7], "rays": rays, "method": "triangulation"}
+    ident = Similarity(1.0, np.eye(3), np.zeros(3))
+    assert place_on_surfaces(str(ifc), [sign, ext], ident, {"fire_door_sign"}) == 1
+    # the sign's centre: on the wall plus half its 5 mm depth, towards the corridor
+    assert np.linalg.norm(np.subtract(sign["position_m"], target + [0, 0.0025, 0])) < 0.005
+    assert sign["method"] == "surface-rays"
+    assert ext["position_m"] == [3.0, 0.2, 0.7] and ext["method"] == "triangulation"
+    # rays that meet no surface near the asset leave it where triangulation put it
+    far = {"class": "fire_door_sign", "position_m": [5.0, 1.1, 1.0], "rays": rays, "method": "triangulation"}
+    assert place_on_surfaces(str(ifc), [far], ident, {"fire_door_sign"}) == 0 and far["position_m"] == [5.0, 1.1, 1.0]

@@ -2,7 +2,7 @@
 table measures localisation alone (issue 10): the paper's projection + DBSCAN (radius and visibility
 modes) vs triangulation of detections.
 
-    python tools/eval_localisers.py case-one case-two
+    python tools/eval_localisers.py case-one case-two [--masks gt|model]
 
 Uses the SfM of tools/measure_sfm.py (run it first; same cache), aligns with the demo's control frames
 (4 frames, 2 cm error), and prints per-class tables and the time of each localiser.
@@ -20,6 +20,41 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
 
+def model_masks(d: pathlib.Path, names: list[str]) -> dict:
+    """Per frame (class map, instance map, {instance: label}) from the bundled model, as the pipeline
+    computes them (split -> segment with person suppression -> merge); cached beside the scene."""
+    import cv2
+    import numpy as np
+    from services.merge.stage import FaceLabels, merge_label_maps
+    from services.segment.service import load
+    from services.segment.stage import segment_face
+    from services.split.stage import Layout, split_panorama
+    import hashlib
+    from services.segment.service import DEFAULT_MODEL
+    cache = d / f"model-masks-{hashlib.sha256(pathlib.Path(DEFAULT_MODEL).read_bytes()).hexdigest()[:12]}"
+    cache.mkdir(exist_ok=True)
+    model, person = load({})
+    layout = Layout()
+    out = {}
+    t0 = time.perf_counter()
+    for k, name in enumerate(names):
+        npz = cache / (name + ".npz")
+        if not npz.exists():
+            img = cv2.imread(str(d / "frames" / name))
+            maps = []
+            for face, pix in split_panorama(img, layout):
+                r = segment_face(model, pix, face.pitch_deg, face.yaw_deg, face.fov_deg, person)
+                maps.append(FaceLabels(face.index, r.label_map, r.instance_map))
+            m = merge_label_maps(maps, img.shape[1], img.shape[0], layout)
+            np.savez_compressed(npz, classes=m.classes, instances=m.instances, instance_class=m.instance_class)
+            if k % 10 == 0:
+                print(f"  model masks {k + 1}/{len(names)} ({time.perf_counter() - t0:.0f} s)", flush=True)
+        z = np.load(npz)
+        out[name] = (z["classes"], z["instances"],
+                     {i: int(c) for i, c in enumerate(z["instance_class"]) if i > 0})
+    return out
+
+
 def main() -> int:
     from services.bim_writer.align import from_control_frames, read_control_frames
     from services.cluster.stage import ClusterParams, cluster_instances
@@ -29,21 +64,30 @@ def main() -> int:
     from services.project.stage import FrameView, ProjectParams, project_labels
     from services.world.evaluate import averages, format_table, match
     from services.world.oracle import gt_masks
+    from services.cluster.surface import rays_to_model, surface_position, surface_scene
+    from services.world.buildingmesh import open_model, tessellate
+    import argparse
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scenes", nargs="+")
+    ap.add_argument("--masks", choices=["gt", "model"], default="gt",
+                    help="ground-truth masks (localisation alone) or the bundled model's (recognition + localisation)")
+    args = ap.parse_args()
     summary = {}
-    for scene in sys.argv[1:]:
+    for scene in args.scenes:
         d, res, cam_h = scene_sfm(scene)
         poses = {f.name: f.world_from_camera for f in res.frames if f.registered}
         sim, _ = from_control_frames(read_control_frames(control_frames(d).read_text(), cam_h), res.centres())
-        masks = gt_masks(d)
+        masks = gt_masks(d) if args.masks == "gt" else model_masks(d, sorted(poses))
         views = [FrameView(n, poses[n], masks[n][0]) for n in sorted(poses)]
         gt = json.loads((d / "gt.json").read_text())["assets"]
 
-        def table(name, inst, dt):
-            pred = [{"id": f"{name}{i}", "class": a.class_name, "position_m": sim.apply(a.centroid_m[None])[0].tolist()}
+        def table(name, inst, dt, positions=None):
+            pred = [{"id": f"{name}{i}", "class": a.class_name,
+                     "position_m": (positions[i] if positions is not None else sim.apply(a.centroid_m[None])[0]).tolist()}
                     for i, a in enumerate(inst)]
             rows, _ = match(pred, gt)
             r = {"classes": [x.as_dict() for x in rows], "average": averages(rows)}
-            print(format_table(r, f"\n{scene} — {name} ({dt:.1f} s, {1000 * dt / len(views):.0f} ms/frame)"))
+            print(format_table(r, f"\n{scene} — {name}, {args.masks} masks ({dt:.1f} s, {1000 * dt / len(views):.0f} ms/frame)"))
             return r["average"] | {"seconds": dt}
 
         out = {}
@@ -56,10 +100,22 @@ def main() -> int:
         t0 = time.perf_counter()
         rays = [r for n in sorted(poses) for r in instance_rays(n, poses[n], masks[n][1], masks[n][2])]
         inst = triangulate(rays, views)
-        out["triangulation"] = table("triangulation", inst, time.perf_counter() - t0)
+        dt_tri = time.perf_counter() - t0
+        out["triangulation"] = table("triangulation", inst, dt_tri)
+        # BIM-surface rays: the triangulated assets' rays cast into the model's walls, ceilings, slabs
+        t0 = time.perf_counter()
+        scene3d = surface_scene(tessellate(open_model(str(d / "model.ifc"))))
+        positions, placed = [], 0
+        for a in inst:
+            prior = sim.apply(a.centroid_m[None])[0]
+            pos = surface_position(a.class_name, rays_to_model(a.rays, sim), scene3d, prior)
+            placed += pos is not None
+            positions.append(pos if pos is not None else prior)
+        print(f"surface rays placed {placed}/{len(inst)} assets; the others keep their triangulated position")
+        out["surface rays"] = table("surface rays", inst, dt_tri + time.perf_counter() - t0, positions)
         summary[scene] = out
     (ROOT / "build").mkdir(exist_ok=True)
-    (ROOT / "build" / "localisers_gt_masks.json").write_text(json.dumps(summary, indent=1))
+    (ROOT / "build" / f"localisers_{args.masks}_masks_{'_'.join(args.scenes)}.json").write_text(json.dumps(summary, indent=1))
     return 0
 
 

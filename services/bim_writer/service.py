@@ -12,13 +12,14 @@ from services.runtime.codec import decode_image, load_point_chunks, matrix_to_pr
 from services.runtime.stage import StageContext, StageInputError, StageSpec
 
 from .align import AlignmentError
-from .stage import align, write_outputs
+from .stage import SURFACE_CLASSES, align, place_on_surfaces, write_outputs
 from .writer import EnrichError
 
 
 def assets_from_inventory(inv: stages_pb2.AssetInventory) -> list[dict]:
     return [{"id": a.id, "class": a.class_name, "position_m": list(a.position_m), "confidence": float(a.confidence),
-             "frames": list(a.frames), "observations": len(a.frames), "method": a.method} for a in inv.assets]
+             "frames": list(a.frames), "observations": len(a.frames), "method": a.method,
+             "rays": np.asarray(a.rays, np.float64).reshape(-1, 6) if len(a.rays) else None} for a in inv.assets]
 
 
 def run(msg: stages_pb2.BimInput, ctx: StageContext) -> stages_pb2.BimResult:
@@ -34,6 +35,10 @@ def run(msg: stages_pb2.BimInput, ctx: StageContext) -> stages_pb2.BimResult:
         assets = assets_from_inventory(msg.inventory)
         for a in assets:
             a["position_m"] = sim.apply(np.array([a["position_m"]]))[0].tolist()
+        surface_classes = set(ctx.params.get("bim_writer", {}).get("surface_classes", SURFACE_CLASSES))
+        place_on_surfaces(str(ifc_path), assets, sim, surface_classes)
+        for a in assets:
+            a.pop("rays", None)
         poses_model = {n: sim.apply_pose(T) for n, T in poses.items()}
         frames = {f.name: f for f in msg.frames}
 

@@ -46,6 +46,36 @@ def align(ifc_path: str, poses: dict[str, np.ndarray], points_xyz: np.ndarray | 
     return auto.similarity, doc
 
 
+# Classes placed by BIM-surface rays (services/cluster/surface.py) instead of their triangulated
+# position: none by default. Measured with ground-truth masks (`make eval-localisers`), surface rays
+# were worse than triangulation for every class on case-two (mean 9.2 vs 6.0 cm) and better only for
+# fire door signs on case-one (0.8 vs 1.2 cm): a ray through a protruding asset meets the wall behind
+# it off-centre, by the asset's depth times the tangent of the viewing angle.
+# Config: stage.bim_writer.surface_classes: [fire_door_sign, ...].
+SURFACE_CLASSES: tuple = ()
+
+
+def place_on_surfaces(ifc_path: str, assets: list[dict], sim, classes) -> int:
+    """Move the assets of `classes` that carry detection rays to where their rays meet the model's
+    surfaces (model coordinates); records method "surface-rays". Returns how many moved."""
+    from services.cluster.surface import rays_to_model, surface_position, surface_scene
+    todo = [a for a in assets if a["class"] in classes and a.get("rays") is not None]
+    if not todo:
+        return 0
+    f = open_model(ifc_path)
+    _st, z0, z1 = choose_storey(f, None, ifc_path)
+    scene = surface_scene(tessellate(f, z_range=(z0, z1)))
+    moved = 0
+    for a in todo:
+        pos = surface_position(a["class"], rays_to_model(a["rays"], sim), scene, np.asarray(a["position_m"], np.float64))
+        if pos is not None:
+            a["position_m"] = pos.tolist()
+            a["method"] = "surface-rays"
+            moved += 1
+    log.info("surface rays placed %d of %d asset(s) of %s", moved, len(todo), ", ".join(sorted(classes)))
+    return moved
+
+
 def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list[dict], survey_id: str,
                   alignment_doc: dict, frame_images: dict | None = None, poses_model: dict | None = None,
                   detected_at: str | None = None) -> dict:

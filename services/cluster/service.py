@@ -77,7 +77,8 @@ def run(msg: stages_pb2.LocaliseInput, ctx: StageContext) -> stages_pb2.AssetInv
     for i, (method, a) in enumerate(order):
         out.assets.add(id=f"{msg.survey_id}-{i:04d}", class_name=a.class_name, position_m=a.centroid_m.tolist(),
                        extent_m=np.asarray(a.extent_m).tolist(), support=int(a.points), frames=a.frames,
-                       confidence=float(a.confidence), method=method)
+                       confidence=float(a.confidence), method=method,
+                       rays=a.rays.ravel().tolist() if a.rays is not None else [])
     return out
 
 

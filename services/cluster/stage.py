@@ -40,6 +40,8 @@ class Instance:
     points: int
     frames: list[str]
     confidence: float
+    # (n, 6) origins and unit directions of the detection rays that placed it (triangulation only)
+    rays: np.ndarray | None = None
 
 
 def dbscan(points: np.ndarray, eps_m: float, min_points: int) -> np.ndarray:

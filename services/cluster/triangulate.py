@@ -191,7 +191,8 @@ def triangulate(rays: list[Ray], frames, params: TriangulationParams = Triangula
                 hits, total, seen = _views(p, label, frames, P)
                 if hits >= P.min_views and hits >= P.min_view_ratio * max(total, 1):
                     rays_used = {(label, int(i)) for i in sel}
-                    cands.append((len(sel), label, p, rms, seen, hits / max(total, 1), rays_used))
+                    cands.append((len(sel), label, p, rms, seen, hits / max(total, 1), rays_used,
+                                  np.concatenate([O[sel], D[sel]], 1)))
     # Each ray belongs to one asset: accept candidates by support, each claiming its rays; a ghost
     # (where rays to different assets cross) loses the rays the real assets claimed before it.
     claimed: set = set()
@@ -208,8 +209,8 @@ def triangulate(rays: list[Ray], frames, params: TriangulationParams = Triangula
         kept.append(c)
         claimed |= c[6]
     out = []
-    for support, label, p, rms, seen, ratio, _rays in kept:
+    for support, label, p, rms, seen, ratio, _ids, ray_arr in kept:
         conf = float(ratio * min(1.0, support / 8.0))
-        inst = Instance(CLASS_NAMES[label - 1], p, np.full(3, rms), support, seen, conf)
+        inst = Instance(CLASS_NAMES[label - 1], p, np.full(3, rms), support, seen, conf, ray_arr)
         out.append(inst)
     return out
