@@ -60,9 +60,16 @@ model: setup
 clean:
 	rm -rf build .pytest_cache
 
-.PHONY: eval-localisers measure-sfm
+.PHONY: eval-localisers measure-sfm int8
 measure-sfm: setup
 	$(BIN)/python tools/measure_sfm.py case-one case-two --subsets 50 --stack-cache
+
+# INT8 variant (build/, not committed): speed and agreement vs fp32; mAP of both when the optional
+# training environment exists (make model creates it)
+int8: setup
+	$(BIN)/python tools/quantize.py
+	if [ -x .venv-train/bin/python ]; then .venv-train/bin/python tools/train/val_onnx.py --data $(FACES) \
+	  models/firebim-yolov8n-seg.onnx build/firebim-yolov8n-seg.int8.onnx; fi
 
 eval-localisers: setup
 	$(BIN)/python tools/eval_localisers.py case-one case-two
