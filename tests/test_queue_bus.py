@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import collections
+import os
 import signal
+import sys
 import time
 
 import pytest
@@ -13,7 +15,7 @@ from services.runtime import keys
 from services.runtime.bus import Client, RemoteError
 from services.runtime.queue import TaskQueue
 
-from .busutil import LocalBus, free_port, metric_value, scrape, wait_coordinator
+from .busutil import ROOT, LocalBus, Proc, free_port, metric_value, scrape, wait_coordinator
 
 HANDLER = "tests.queue_handlers:SPEC"
 
@@ -205,3 +207,17 @@ def test_two_workers_double_throughput_when_the_model_step_is_the_bottleneck(bus
     ratio = times[1] / times[2]
     print(f"scaling: 24 tasks of 0.25 s: 1 worker {times[1]:.2f}s, 2 workers {times[2]:.2f}s, ratio {ratio:.2f}")
     assert ratio >= 1.8, times
+
+
+def test_service_waiting_for_an_absent_router_stops_on_sigterm(tmp_path):
+    """A worker started before (or without) its router waits for it, says so, and still honours SIGTERM."""
+    port = free_port()
+    p = Proc("split", [sys.executable, "-m", "services.cli", "serve", "split", "--set",
+                       f'bus.connect=["tcp/127.0.0.1:{port}"]'], str(tmp_path / "split.log"),
+             dict(os.environ, PYTHONPATH=ROOT))
+    time.sleep(2.5)
+    assert p.alive(), p.output()
+    p.signal(signal.SIGTERM)
+    assert p.wait(10) == 0
+    assert f"stopped while waiting for the Zenoh router at tcp/127.0.0.1:{port}" in p.output()
+    p.stop()

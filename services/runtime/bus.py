@@ -58,9 +58,40 @@ def session_config(cfg: BusConfig) -> zenoh.Config:
     return zenoh.Config.from_json5(json.dumps(conf))
 
 
-def open_session(cfg: BusConfig) -> zenoh.Session:
-    """Open a Zenoh session; always close it (a process with an open session never exits)."""
-    return zenoh.open(session_config(cfg))
+def open_session(cfg: BusConfig, stop: threading.Event | None = None,
+                 report_every_s: float = 10.0) -> zenoh.Session | None:
+    """Open a Zenoh session; always close it (a process with an open session never exits).
+
+    A client waits for its router without limit (services may start before it), so with `stop` the
+    wait runs in a helper thread: it is logged every `report_every_s`, and a stop request (SIGTERM)
+    ends it; then None is returned."""
+    conf = session_config(cfg)
+    if stop is None:
+        return zenoh.open(conf)
+    box: dict = {}
+
+    def connect():
+        try:
+            box["session"] = zenoh.open(conf)
+        except Exception as exc:  # zenoh raises its own ZError
+            box["error"] = exc
+
+    t = threading.Thread(target=connect, daemon=True, name="zenoh-open")
+    t.start()
+    t0 = time.monotonic()
+    last = t0
+    while t.is_alive():
+        t.join(0.2)
+        if stop.is_set() and t.is_alive():
+            log.warning("stopped while waiting for the Zenoh router at %s", ", ".join(cfg.connect))
+            return None
+        if t.is_alive() and time.monotonic() - last >= report_every_s:
+            last = time.monotonic()
+            log.warning("waiting for the Zenoh router at %s (%.0f s)", ", ".join(cfg.connect), last - t0)
+    if "error" in box:
+        raise BusError(f"cannot open a Zenoh session ({cfg.mode}, {', '.join(cfg.connect or cfg.listen)}): "
+                       f"{box['error']}")
+    return box["session"]
 
 
 def decode(msg_type: type[Message], payload: bytes, max_bytes: int, what: str) -> Message:

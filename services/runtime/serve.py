@@ -94,7 +94,9 @@ def main(stage: str, config_path: str | None, sets: list[str], validate_only: bo
     else:
         metrics = ServiceMetrics(stage)
     metrics.serve(cfg.metrics_port)
-    session = open_session(cfg.bus)
+    session = open_session(cfg.bus, stop)
+    if session is None:
+        return 0
     t0 = time.monotonic()
     try:
         if stage == "coordinator":
