@@ -92,7 +92,13 @@ def run_scene(scene: str, out: pathlib.Path, in_process: bool = False, timeout_s
                 raise SystemExit(f"survey {sid} did not finish in {timeout_s:.0f}s")
             if st.outcome.inventory_json.sha256:
                 fetch_outcome(s, st.outcome, out)
-        write_timings(st, out)
+        timings = write_timings(st, out)
+        peaks = stack.peak_memory()
+        if peaks:
+            timings["peak_rss_mib"] = peaks
+            (out / "timings.json").write_text(json.dumps(timings, indent=1))
+            print("peak memory per service (MiB): " + ", ".join(f"{k} {v:.0f}" for k, v in sorted(peaks.items())),
+                  file=sys.stderr)
     wall = time.time() - t0
     from firebim.v1 import survey_pb2
     if st.state != survey_pb2.SURVEY_STATE_SUCCEEDED:

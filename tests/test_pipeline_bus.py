@@ -100,6 +100,8 @@ def test_survey_through_eight_services_matches_in_process(stack, survey, referen
     for name, port in stack.ports.items():
         text = scrape(port)
         assert "firebim_" in text, name
+        peak = [ln for ln in text.splitlines() if "_peak_rss_bytes " in ln and not ln.startswith("#")]
+        assert peak and float(peak[0].rsplit(" ", 1)[1]) > 20e6, (name, peak)  # every service reports its memory
     assert "firebim_segment_task_duration_seconds_count" in scrape(stack.ports["segment"])
 
 

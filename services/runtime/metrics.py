@@ -10,6 +10,18 @@ log = logging.getLogger(__name__)
 LATENCY_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 60, 120, 300, 900)
 
 
+def peak_rss_bytes() -> float:
+    """Peak resident set size of this process (VmHWM from /proc; 0 where there is no /proc)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return float(line.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0.0
+
+
 def prefix(service: str) -> str:
     return "firebim_" + service.replace("-", "_")
 
@@ -30,6 +42,9 @@ class ServiceMetrics:
                                       buckets=LATENCY_BUCKETS, registry=r)
         self.payload_bytes = Counter(f"{p}_payload_bytes_total", "Payload bytes received", registry=r)
         self.progress = Gauge(f"{p}_progress_ratio", "Progress of the long step in hand, 0-1", registry=r)
+        self.peak_rss = Gauge(f"{p}_peak_rss_bytes", "Peak resident memory of the process (Linux VmHWM)",
+                              registry=r)
+        self.peak_rss.set_function(peak_rss_bytes)
         self.up.set(1)
 
     def serve(self, port: int) -> int:

@@ -161,6 +161,22 @@ def _metrics_ok(port: int) -> bool:
         return False
 
 
+def peak_memory() -> dict[str, float]:
+    """Peak resident memory (MiB) of each running process of the local stack, from its /metrics."""
+    state = load_state() or {"procs": []}
+    out = {}
+    for p in state["procs"]:
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{p['metrics_port']}/metrics", timeout=2) as r:
+                text = r.read().decode()
+        except OSError:
+            continue
+        for line in text.splitlines():
+            if "_peak_rss_bytes " in line and not line.startswith("#"):
+                out[p["name"]] = round(float(line.rsplit(" ", 1)[1]) / 2 ** 20, 1)
+    return out
+
+
 def register(sub) -> None:
     p = sub.add_parser("up", help="start the local stack (router, coordinator, one worker per stage)",
                        description="Start the local stack on 127.0.0.1, or change its worker counts "
