@@ -168,3 +168,39 @@ def test_ids_requirements_pass(tmp_path, models):
     rep = reporter.Json(spec).report()
     assert rep["status"] is True, json.dumps([(s["name"], s["status"]) for s in rep["specifications"]])
     assert len(rep["specifications"]) >= 3
+
+
+def _box(x0, y0, x1, y1, h=2.8):
+    from services.world.buildingmesh import ElementMesh
+    v = np.array([[x, y, z] for z in (0.0, h) for y in (y0, y1) for x in (x0, x1)], float)
+    t = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]], np.int32)
+    return ElementMesh(f"w{x0}{y0}", "IfcWall", "wall", v, t)
+
+
+@pytest.mark.parametrize("stub", [True, False])
+def test_automatic_alignment_recovers_an_asymmetric_room_and_refuses_a_symmetric_one(stub):
+    """The reconstruction is the room's own walls seen from inside, turned by 30° and moved: with a wall
+    stub in one corner the placement is recovered; a plain rectangle fits equally well turned by 180°
+    and must be refused, not guessed."""
+    from services.bim_writer.align import Similarity, _sample_walls, auto_align
+    walls = [_box(0, 0, 10, 0.2), _box(0, 5.8, 10, 6), _box(0, 0, 0.2, 6), _box(9.8, 0, 10, 6)]
+    if stub:
+        walls.append(_box(7.0, 0.2, 7.2, 2.2))
+    rng = np.random.default_rng(0)
+    model_pts = _sample_walls(walls, 0.0, spacing_m=0.08)
+    inside = (model_pts[:, 0] > 0.19) & (model_pts[:, 0] < 9.81) & (model_pts[:, 1] > 0.19) & (model_pts[:, 1] < 5.81)
+    model_pts = model_pts[inside] + rng.normal(0, 0.005, (inside.sum(), 3))
+    cams_model = np.array([[x, 3.0, 1.6] for x in np.linspace(1.5, 8.5, 8)])
+    a = np.radians(30.0)
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    true = Similarity(1.0, R, np.array([3.0, -2.0, 0.0]))           # model_from_reconstruction
+    inv = Similarity(1.0, R.T, -R.T @ true.translation)
+    res = auto_align(inv.apply(model_pts), inv.apply(cams_model), walls, 0.0)
+    if stub:
+        assert res.accepted, res.reason
+        err = np.linalg.norm(res.similarity.apply(inv.apply(cams_model)) - cams_model, axis=1)
+        assert err.max() < 0.05, err
+        assert "unexplained" in res.reason
+    else:
+        assert not res.accepted and "ambiguous" in res.reason, res.reason

@@ -40,6 +40,11 @@ def main() -> int:
             # what the top candidate would have given: is the refusal right?
             top = auto.candidates[0]
             row["top_candidate"] = top
+        from services.bim_writer.align import Similarity
+        row["candidates"] = [{**{k: (round(v, 4) if isinstance(v, float) else v) for k, v in c.items() if k != "matrix"},
+                              "camera_rms_m": round(float(np.sqrt(np.mean(np.sum(
+                                  (Similarity.from_matrix(np.array(c["matrix"])).apply(C) - G) ** 2, 1)))), 4)}
+                             for c in auto.candidates]
         rows.append(row)
         print(json.dumps(row, default=float), flush=True)
     (ROOT / "build").mkdir(exist_ok=True)

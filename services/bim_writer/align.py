@@ -215,14 +215,20 @@ def _see_through(xyz: np.ndarray, centres: np.ndarray, T: np.ndarray, scene, n: 
 
 def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floor_z_m: float = 0.0,
                yaw_step_deg: float = 2.0, res_m: float = 0.1, inlier_m: float = 0.05,
-               min_fitness: float = 0.35, max_ambiguity: float = 0.85) -> AutoAlignment:
+               min_fitness: float = 0.35, min_misfit_ratio: float = 2.0, min_misfit_gap: float = 0.02) -> AutoAlignment:
     """Align a gravity-aligned metric reconstruction (floor at z = 0) to the model's walls.
 
     A search over yaw and xy translation scores how well the reconstruction's wall
     points fall on the model's walls (2-D, FFT correlation with a distance-based
     score); the best candidates are refined in 3-D by ICP with scale (Open3D).
     Refuses (accepted = False) when the best fit is poor or a clearly different
-    candidate fits almost as well (a symmetric building)."""
+    candidate fits almost as well (a symmetric building). "Almost as well" is judged on
+    what each placement leaves unexplained (1 - score: wall points off the model's
+    surfaces, points the model says were hidden): a corridor loop whose only asymmetry
+    is a row of doorways fits 95 % of its points either way round, but the wrong way
+    leaves several times more of them unexplained. The runner-up must leave at least
+    `min_misfit_ratio` times as many points unexplained as the best, and
+    `min_misfit_gap` (share of points) more."""
     import cv2
     import open3d as o3d
     from scipy.signal import fftconvolve
@@ -291,18 +297,25 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
 
     alt = max((r[0] for r in refined[1:] if differs(r[2])), default=0.0)
     ambiguity = alt / best[0] if best[0] > 0 else 1.0
+    best_miss, alt_miss = 1.0 - best[0], 1.0 - alt
+    misfit_ratio = alt_miss / max(best_miss, 1e-6)
     tilt = np.degrees(np.arccos(np.clip(sim.rotation[2, 2], -1, 1)))
     accepted, reason = True, "ok"
     if best[0] < min_fitness:
         accepted, reason = False, f"best fit too weak: {best[0]:.2f} of wall points within {inlier_m} m (< {min_fitness})"
-    elif ambiguity > max_ambiguity:
-        accepted, reason = False, (f"ambiguous: a different placement fits {ambiguity:.0%} as well "
-                                   "(symmetric layout); give control frames")
+    elif misfit_ratio < min_misfit_ratio or alt_miss - best_miss < min_misfit_gap:
+        accepted, reason = False, (f"ambiguous: a different placement leaves {alt_miss:.1%} of the points "
+                                   f"unexplained against the best's {best_miss:.1%} (fits {ambiguity:.0%} as well; "
+                                   "symmetric layout); give control frames")
     elif tilt > 3.0 or abs(np.log(sim.scale)) > 0.1:
         accepted, reason = False, f"implausible correction (tilt {tilt:.1f}°, scale {sim.scale:.3f})"
     cand_doc = [{"score": r[0], "wall_fitness": r[5], "visible_share": r[6], "rms_m": r[1],
                  "search_yaw_deg": float(r[3]),
                  "yaw_deg": float(np.degrees(np.arctan2(r[2][1, 0], r[2][0, 0]))),
-                 "translation_m": np.round(r[2][:3, 3], 3).tolist(), "different": bool(differs(r[2]))}
+                 "translation_m": np.round(r[2][:3, 3], 3).tolist(), "different": bool(differs(r[2])),
+                 "matrix": np.round(r[2], 6).tolist()}
                 for r in refined]
+    if accepted:
+        reason = (f"ok: {best[0]:.1%} of the points explained; the best different placement leaves "
+                  f"{misfit_ratio:.1f}× as many unexplained ({alt_miss:.1%} vs {best_miss:.1%})")
     return AutoAlignment(sim if accepted else None, best[0], best[1], ambiguity, accepted, reason, cand_doc)
