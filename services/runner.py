@@ -44,8 +44,9 @@ def build_request(store, survey_id: str, frames=None, video=None, ifc=None, came
 
 
 def run_in_process(req_builder, out_dir: str, params: dict | None = None, work_dir: str | None = None,
-                   progress=None) -> survey_pb2.SurveyStatus:
-    """Run a survey through the pipeline DAG in this process; returns its final status."""
+                   progress=None, handlers: dict | None = None) -> survey_pb2.SurveyStatus:
+    """Run a survey through the pipeline DAG in this process; returns its final status.
+    `handlers` replaces stages' StageSpecs (as `firebim serve --handler` does), e.g. for tests."""
     work = pathlib.Path(work_dir or tempfile.mkdtemp(prefix="firebim-run-"))
     queue = TaskQueue(str(work / "queue.sqlite"))
     store = LocalBlobStore(work / "store")
@@ -54,7 +55,7 @@ def run_in_process(req_builder, out_dir: str, params: dict | None = None, work_d
     reply = pipeline.submit(req)
     if not reply.accepted:
         raise StageInputError(reply.error.message)
-    specs = {s: stage_spec(s) for s in PIPELINE_STAGES}
+    specs = {s: stage_spec(s) for s in PIPELINE_STAGES} | dict(handlers or {})
     timings: dict[str, float] = {}
     while True:
         ran = False

@@ -165,16 +165,34 @@ def test_real_prometheus_scrapes_the_stack(stack, tmp_path):
         proc.wait(10)
 
 
-def test_video_and_frames_give_the_same_inventory(survey, reference, tmp_path):
+def test_video_and_frames_give_the_same_inventory(survey, tmp_path, monkeypatch):
+    """The same walk as video.mp4 and as its frames: same assets, positions within 5 cm. Recognition is
+    the ground truth here (services/world/oracle_segment.py): with the bundled weak model, detections
+    near its score threshold flip between the JPEG frames and their H.264-decoded copies, which would
+    test the model, not ingest; every other stage is the real one."""
     from services.runner import build_request, run_in_process
+    from services.world import oracle_segment
     from services.world.synth import write_video
+    frames = sorted((survey / "frames").glob("*.jpg"))
+    index = {}
+    for k, p in enumerate(frames):   # ingest names sampled video frames frame_00000.jpg, ...
+        entry = [str(survey / "instances" / (p.stem + ".png")), str(survey / "gt.json")]
+        index[p.name] = index[f"frame_{k:05d}.jpg"] = entry
+    (tmp_path / "oracle.json").write_text(json.dumps(index))
+    monkeypatch.setenv("FIREBIM_ORACLE_INDEX", str(tmp_path / "oracle.json"))
+    oracle = {"segment": oracle_segment.SPEC}
     video = tmp_path / "walk.mp4"
     write_video(survey / "frames", video, fps=3.0)
-    st = run_in_process(lambda store: build_request(store, "vid", None, video, survey / "model.ifc", 1.6,
-                                                    _renamed_control(survey, tmp_path)), str(tmp_path / "out"))
-    assert st.outcome.inventory_json.sha256, st.failure.message
-    inv = json.loads((tmp_path / "out" / "inventory.json").read_text())["assets"]
-    assert same_inventory(inv, reference, tol_m=0.05)
+    invs = {}
+    for name, src, ctl in (("frames", dict(frames=survey / "frames"), survey / "control_frames.csv"),
+                           ("video", dict(video=video), _renamed_control(survey, tmp_path))):
+        st = run_in_process(lambda store: build_request(store, name, src.get("frames"), src.get("video"),
+                                                        survey / "model.ifc", 1.6, ctl),
+                            str(tmp_path / name), handlers=oracle)
+        assert st.outcome.inventory_json.sha256, st.failure.message
+        invs[name] = json.loads((tmp_path / name / "inventory.json").read_text())["assets"]
+    assert len(invs["frames"]) >= 6
+    assert same_inventory(invs["video"], invs["frames"], tol_m=0.05), invs
 
 
 def _renamed_control(survey, tmp_path):
