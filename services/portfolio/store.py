@@ -80,6 +80,15 @@ SURVEY_COLS = ("survey_id, building_id, content_sha256, source_name, state, mode
                "submitted, finished, failure, stage_seconds, inventory, changes, notes")
 
 
+UPLOAD_COLS = "building_id, content_sha256, name, path, state, reason, survey_id, arrived"
+
+
+def _filter(building_id: str | None, state: str | None) -> tuple[str, tuple]:
+    """` WHERE ...` for the optional building and state filters, and its arguments."""
+    conds = [(c, v) for c, v in (("building_id=?", building_id), ("state=?", state)) if v]
+    return (" WHERE " + " AND ".join(c for c, _ in conds) if conds else ""), tuple(v for _, v in conds)
+
+
 def _survey(row) -> Survey:
     r = list(row)
     for i, empty in ((10, {}), (11, []), (12, {}), (13, [])):
@@ -151,13 +160,9 @@ class PortfolioStore:
 
     # --- uploads ------------------------------------------------------------------
     def upload(self, building_id: str, sha: str) -> dict | None:
-        rows = self.db.query("SELECT name, path, state, reason, survey_id, arrived FROM uploads "
-                             "WHERE building_id=? AND content_sha256=?", (building_id, sha))
-        if not rows:
-            return None
-        name, path, state, reason, sid, arrived = rows[0]
-        return {"building_id": building_id, "content_sha256": sha, "name": name, "path": path, "state": state,
-                "reason": reason, "survey_id": sid, "arrived": arrived}
+        rows = self.db.query(f"SELECT {UPLOAD_COLS} FROM uploads WHERE building_id=? AND content_sha256=?",
+                             (building_id, sha))
+        return dict(zip(UPLOAD_COLS.split(", "), rows[0])) if rows else None
 
     def record_upload(self, building_id: str, sha: str, name: str, path: str, state: str,
                       reason: str | None = None) -> bool:
@@ -168,14 +173,9 @@ class PortfolioStore:
         return n == 1
 
     def uploads(self, building_id: str | None = None, state: str | None = None) -> list[dict]:
-        q, args = "SELECT building_id, content_sha256 FROM uploads WHERE 1=1", []
-        if building_id:
-            q += " AND building_id=?"
-            args.append(building_id)
-        if state:
-            q += " AND state=?"
-            args.append(state)
-        return [self.upload(b, s) for b, s in self.db.query(q + " ORDER BY arrived, name", tuple(args))]
+        where, args = _filter(building_id, state)
+        return [dict(zip(UPLOAD_COLS.split(", "), r))
+                for r in self.db.query(f"SELECT {UPLOAD_COLS} FROM uploads{where} ORDER BY arrived, name", args)]
 
     # --- surveys -------------------------------------------------------------------
     def start_survey(self, survey_id: str, building_id: str, sha: str, source_name: str, model_version: int) -> None:
@@ -214,14 +214,9 @@ class PortfolioStore:
         return _survey(rows[0])
 
     def surveys(self, building_id: str | None = None, state: str | None = None) -> list[Survey]:
-        q, args = f"SELECT {SURVEY_COLS} FROM surveys WHERE 1=1", []
-        if building_id:
-            q += " AND building_id=?"
-            args.append(building_id)
-        if state:
-            q += " AND state=?"
-            args.append(state)
-        return [_survey(r) for r in self.db.query(q + " ORDER BY submitted, survey_id", tuple(args))]
+        where, args = _filter(building_id, state)
+        return [_survey(r) for r in self.db.query(
+            f"SELECT {SURVEY_COLS} FROM surveys{where} ORDER BY submitted, survey_id", args)]
 
     def last_success(self, building_id: str) -> Survey | None:
         rows = self.db.query(f"SELECT {SURVEY_COLS} FROM surveys WHERE building_id=? AND state=? "
