@@ -19,10 +19,18 @@ def _store(a):
 
     from .db import DatabaseError
     from .store import PortfolioStore
+    from services.runtime.config import PortfolioConfig
+    from services.runtime.stack import home
     try:
         cfg = load(a.config)
     except ConfigError as exc:
         raise SystemExit(f"firebim: invalid configuration: {exc}")
+    # unconfigured paths follow the local stack's home ($FIREBIM_HOME), as `firebim up --portfolio` does
+    default = PortfolioConfig()
+    if cfg.portfolio.db == default.db:
+        cfg.portfolio.db = str(home() / "portfolio.sqlite")
+    if cfg.portfolio.inbox == default.inbox:
+        cfg.portfolio.inbox = str(home() / "inbox")
     try:
         return PortfolioStore(a.db or cfg.portfolio.db), cfg
     except DatabaseError as exc:
