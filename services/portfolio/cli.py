@@ -59,14 +59,14 @@ def register(sub) -> None:
     p.add_argument("--name", default="", help="display name (default: the id)")
     p.add_argument("--interval-days", type=float, default=90.0, help="days between surveys (default 90)")
     _common(p)
-    p.set_defaults(func=_add)
+    p.set_defaults(func=_guard(_add))
     p = bs.add_parser("list", help="list the buildings")
     _common(p)
-    p.set_defaults(func=_list)
+    p.set_defaults(func=_guard(_list))
     p = bs.add_parser("show", help="one building: models, surveys, schedule")
     p.add_argument("building_id")
     _common(p)
-    p.set_defaults(func=_show)
+    p.set_defaults(func=_guard(_show))
 
     p = sub.add_parser("portfolio", help="portfolio status (per building: last survey, assets, changes, due date)",
                        description="`firebim portfolio status`: per building the last survey, its assets by class, "
@@ -76,7 +76,7 @@ def register(sub) -> None:
     ps = p.add_subparsers(dest="action", metavar="ACTION", required=True)
     q = ps.add_parser("status", help="per-building table; exit 1 when a building is overdue")
     _common(q)
-    q.set_defaults(func=_status)
+    q.set_defaults(func=_guard(_status))
 
     q = ps.add_parser("run", help="run the portfolio service in the foreground (= firebim serve portfolio)")
     q.add_argument("--config", help="YAML config file")
@@ -89,7 +89,7 @@ def register(sub) -> None:
     q = ss.add_parser("show", help="one survey: state, timings, assets by class, change list")
     q.add_argument("survey_id")
     _common(q)
-    q.set_defaults(func=_survey_show)
+    q.set_defaults(func=_guard(_survey_show))
 
 
 def _fail(exc) -> int:
@@ -97,16 +97,23 @@ def _fail(exc) -> int:
     return 2
 
 
+def _guard(fn):
+    """Run a command; a PortfolioError (unknown building or survey, bad model) is exit 2 with its message."""
+    def run(a) -> int:
+        from .store import PortfolioError
+        try:
+            return fn(a)
+        except PortfolioError as exc:
+            return _fail(exc)
+    return run
+
+
 def _add(a) -> int:
-    from .store import PortfolioError
     store, cfg = _store(a)
     path = pathlib.Path(a.ifc)
     if not path.is_file():
         return _fail(f"IFC model {path} does not exist")
-    try:
-        bld = store.add_building(a.building_id, a.name, path.read_bytes(), path.name, a.interval_days)
-    except PortfolioError as exc:
-        return _fail(exc)
+    bld = store.add_building(a.building_id, a.name, path.read_bytes(), path.name, a.interval_days)
     inbox = pathlib.Path(cfg.portfolio.inbox) / bld.building_id
     inbox.mkdir(parents=True, exist_ok=True)
     storeys = store.models(bld.building_id)[0]["storeys"]
@@ -132,16 +139,12 @@ def _list(a) -> int:
 
 
 def _show(a) -> int:
-    from .store import PortfolioError
     store, _ = _store(a)
-    try:
-        b = store.building(a.building_id)
-    except PortfolioError as exc:
-        return _fail(exc)
+    b = store.building(a.building_id)
     sched = next(r for r in store.schedule() if r["building_id"] == b.building_id)
+    surveys = store.surveys(b.building_id)
     doc = {"building": b.__dict__, "schedule": sched, "models": store.models(b.building_id),
-           "surveys": [{k: v for k, v in s.as_dict().items() if k not in ("inventory",)}
-                       for s in store.surveys(b.building_id)],
+           "surveys": [{k: v for k, v in s.as_dict().items() if k != "inventory"} for s in surveys],
            "uploads": store.uploads(b.building_id)}
     if a.json:
         print(json.dumps(doc, indent=1))
@@ -152,7 +155,7 @@ def _show(a) -> int:
         src = f"from survey {m['survey_id']}" if m["survey_id"] else "as added"
         print(f"  model v{m['version']}: {m['file_name']} {src}, {_date(m['created'])}, "
               f"storeys {', '.join(s['name'] for s in m['storeys'])}")
-    for s in store.surveys(b.building_id):
+    for s in surveys:
         print(f"  survey {s.survey_id}: {s.state}, {s.source_name}, finished {_date(s.finished)}, "
               f"{len(s.inventory)} assets, changes {summary(s.changes)}" + (f", {s.failure}" if s.failure else ""))
     for u in doc["uploads"]:
@@ -185,12 +188,8 @@ def _status(a) -> int:
 
 
 def _survey_show(a) -> int:
-    from .store import PortfolioError
     store, _ = _store(a)
-    try:
-        s = store.survey(a.survey_id)
-    except PortfolioError as exc:
-        return _fail(exc)
+    s = store.survey(a.survey_id)
     if a.json:
         print(json.dumps(s.as_dict(), indent=1))
         return 0

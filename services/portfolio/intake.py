@@ -195,16 +195,17 @@ class Intake:
         self.min_frames = min_frames
         self._warned: set[str] = set()
 
-    def ensure_folders(self) -> None:
-        """One inbox folder per known building (so surveyors know where to drop their walks)."""
-        for b in self.store.buildings():
-            (self.inbox / b.building_id).mkdir(parents=True, exist_ok=True)
+    def ensure_folders(self) -> set[str]:
+        """One inbox folder per known building (so surveyors know where to drop their walks); their ids."""
+        ids = {b.building_id for b in self.store.buildings()}
+        for bid in ids:
+            (self.inbox / bid).mkdir(parents=True, exist_ok=True)
+        return ids
 
     def scan(self, now: float | None = None) -> ScanResult:
         res = ScanResult()
         self.inbox.mkdir(parents=True, exist_ok=True)
-        self.ensure_folders()
-        known = {b.building_id for b in self.store.buildings()}
+        known = self.ensure_folders()
         for bdir in sorted(p for p in self.inbox.iterdir() if p.is_dir() and not p.name.startswith(".")):
             if bdir.name not in known:
                 res.unknown_buildings.append(bdir.name)

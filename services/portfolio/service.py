@@ -91,7 +91,7 @@ class Portfolio:
                 continue
             up = pending[0]
             sid = survey_id_for(b.building_id, up["content_sha256"])
-            version = self.store.latest_model(b.building_id)[0]
+            version = self.store.latest_version(b.building_id)
             self.store.start_survey(sid, b.building_id, up["content_sha256"], up["name"], version)
             log.info("survey %s: %s/%s on model v%d", sid, b.building_id, up["name"], version)
             self._submit(self.store.survey(sid), up)

@@ -144,6 +144,13 @@ class PortfolioStore:
         return [{"version": v, "file_name": fn, "sha256": sha, "storeys": json.loads(st), "survey_id": sid,
                  "created": c} for v, fn, sha, st, sid, c in rows]
 
+    def latest_version(self, building_id: str) -> int:
+        """The current model version (without reading the model)."""
+        (v,), = self.db.query("SELECT MAX(version) FROM models WHERE building_id=?", (building_id,))
+        if v is None:
+            raise PortfolioError(f"building {building_id!r}: no model")
+        return int(v)
+
     def latest_model(self, building_id: str) -> tuple[int, str, bytes]:
         """(version, file name, bytes) of the building's current model."""
         return self.model_version(building_id)
@@ -194,7 +201,7 @@ class PortfolioStore:
             s = self.survey(survey_id)
             if s.state == S_SUCCEEDED:
                 return s.model_version_out
-            version = self.latest_model(s.building_id)[0] + 1
+            version = self.latest_version(s.building_id) + 1
             storeys = read_storeys(enriched_ifc, f"survey {survey_id} enriched.ifc")
             self._add_model(s.building_id, version, "enriched.ifc", enriched_ifc, storeys, survey_id, self.clock())
             self.db.execute("UPDATE surveys SET state=?, finished=?, model_version_out=?, inventory=?, changes=?, "
