@@ -201,6 +201,6 @@ def test_automatic_alignment_recovers_an_asymmetric_room_and_refuses_a_symmetric
         assert res.accepted, res.reason
         err = np.linalg.norm(res.similarity.apply(inv.apply(cams_model)) - cams_model, axis=1)
         assert err.max() < 0.05, err
-        assert "unexplained" in res.reason
+        assert "favour" in res.reason
     else:
         assert not res.accepted and "ambiguous" in res.reason, res.reason

@@ -1,7 +1,12 @@
 """Automatic alignment on benchmark scenes (issue 6): does it accept, and how far are the cameras and
 assets from the truth when it does? Uses the SfM of tools/measure_sfm.py.
 
-    python tools/measure_alignment.py case-one case-two
+    python tools/measure_alignment.py case-one case-two [--trials N]
+
+With --trials N, each scene is also aligned N more times from a disturbed start: the
+reconstruction turned by a random yaw, moved, and thinned to a random 70 % of its points
+(the SfM's own frame is arbitrary, so none of this changes the right answer). The summary
+counts acceptances, refusals and wrong acceptances (camera RMS > 1 m).
 """
 from __future__ import annotations
 
@@ -17,11 +22,16 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 
 def main() -> int:
-    from services.bim_writer.align import auto_align, umeyama
+    import argparse
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scenes", nargs="+")
+    ap.add_argument("--trials", type=int, default=0, help="extra runs per scene from a disturbed start")
+    args = ap.parse_args()
+    from services.bim_writer.align import Similarity, auto_align, umeyama
     from sfmcache import scene_sfm
     from services.world.buildingmesh import choose_storey, open_model, tessellate
     rows = []
-    for scene in sys.argv[1:]:
+    for scene in args.scenes:
         d, res, cam_h = scene_sfm(scene)
         f = open_model(str(d / "model.ifc"))
         st, z0, z1 = choose_storey(f, None)
@@ -40,11 +50,30 @@ def main() -> int:
             # what the top candidate would have given: is the refusal right?
             top = auto.candidates[0]
             row["top_candidate"] = top
-        from services.bim_writer.align import Similarity
         row["candidates"] = [{**{k: (round(v, 4) if isinstance(v, float) else v) for k, v in c.items() if k != "matrix"},
                               "camera_rms_m": round(float(np.sqrt(np.mean(np.sum(
                                   (Similarity.from_matrix(np.array(c["matrix"])).apply(C) - G) ** 2, 1)))), 4)}
                              for c in auto.candidates]
+        rng = np.random.default_rng(0)
+        trials = []
+        for k in range(args.trials):
+            a = rng.uniform(0, 2 * np.pi)
+            R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+            D = Similarity(1.0, R, np.r_[rng.uniform(-20, 20, 2), 0.0])          # disturbed_from_sfm
+            keep = rng.random(len(res.xyz)) < 0.7
+            t = auto_align(D.apply(res.xyz[keep]), D.apply(C), tessellate(f, z_range=(z0, z1)), z0)
+            rms = (float(np.sqrt(np.mean(np.sum((t.similarity.apply(D.apply(C)) - G) ** 2, 1))))
+                   if t.similarity is not None else None)
+            trials.append({"yaw_deg": round(float(np.degrees(a)), 1), "accepted": t.accepted, "camera_rms_m": rms,
+                           "reason": t.reason})
+            print(f"  trial {k + 1}/{args.trials}: yaw {np.degrees(a):.0f}°, "
+                  + (f"accepted, camera RMS {rms:.3f} m" if t.accepted else f"refused: {t.reason}"), flush=True)
+        if trials:
+            ok = [t for t in trials if t["accepted"]]
+            row["trials"] = {"runs": len(trials), "accepted": len(ok),
+                             "wrong_accepted": sum(t["camera_rms_m"] > 1.0 for t in ok),
+                             "max_camera_rms_m_accepted": max((t["camera_rms_m"] for t in ok), default=None),
+                             "runs_detail": trials}
         rows.append(row)
         print(json.dumps(row, default=float), flush=True)
     (ROOT / "build").mkdir(exist_ok=True)

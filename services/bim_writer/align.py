@@ -192,10 +192,10 @@ def _occupancy(xy: np.ndarray, origin: np.ndarray, shape: tuple, res: float) -> 
 
 
 def _see_through(xyz: np.ndarray, centres: np.ndarray, T: np.ndarray, scene, n: int = 4000,
-                 margin_m: float = 0.15) -> float:
-    """Share of reconstructed points that the model says are hidden behind a surface from the
-    nearest camera: a wrong placement (e.g. a symmetric building turned 180°) puts points seen
-    through open doorways behind solid walls."""
+                 margin_m: float = 0.15) -> np.ndarray:
+    """Per point of a fixed sample of the reconstruction: does the model say it is hidden behind a
+    surface from the nearest camera? A wrong placement (e.g. a symmetric building turned 180°) puts
+    points seen through open doorways behind solid walls. The sample is the same for every T."""
     import open3d as o3d
     from scipy.spatial import cKDTree
 
@@ -208,30 +208,47 @@ def _see_through(xyz: np.ndarray, centres: np.ndarray, T: np.ndarray, scene, n: 
     d = P - C[k]
     L = np.linalg.norm(d, axis=1)
     ok = L > 0.3
-    rays = np.concatenate([C[k][ok], d[ok] / L[ok, None]], 1).astype(np.float32)
-    t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
-    return float((t < L[ok] - margin_m).mean()) if ok.any() else 0.0
+    hidden = np.zeros(len(P), bool)
+    if ok.any():
+        rays = np.concatenate([C[k][ok], d[ok] / L[ok, None]], 1).astype(np.float32)
+        t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+        hidden[ok] = t < L[ok] - margin_m
+    return hidden
+
+
+def _evidence(a_on_wall, a_hidden, b_on_wall, b_hidden) -> tuple[float, float]:
+    """Of the points on which placements A and B disagree, the share of all points that favour A and
+    the share that favour B: a wall point explained by one and not the other, a sample point hidden
+    behind a model surface under one and not the other. Points that neither explains (clutter the
+    model does not hold: furniture, the assets themselves) or both explain say nothing about which
+    placement is right, so they are left out."""
+    for_a = np.mean(a_on_wall & ~b_on_wall) + np.mean(b_hidden & ~a_hidden)
+    for_b = np.mean(b_on_wall & ~a_on_wall) + np.mean(a_hidden & ~b_hidden)
+    return float(for_a), float(for_b)
 
 
 def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floor_z_m: float = 0.0,
                yaw_step_deg: float = 2.0, res_m: float = 0.1, inlier_m: float = 0.05,
-               min_fitness: float = 0.35, min_misfit_ratio: float = 2.0, min_misfit_gap: float = 0.02) -> AutoAlignment:
+               min_fitness: float = 0.35, min_evidence_ratio: float = 3.0, min_evidence_gap: float = 0.02) -> AutoAlignment:
     """Align a gravity-aligned metric reconstruction (floor at z = 0) to the model's walls.
 
     A search over yaw and xy translation scores how well the reconstruction's wall
     points fall on the model's walls (2-D, FFT correlation with a distance-based
     score); the best candidates are refined in 3-D by ICP with scale (Open3D).
     Refuses (accepted = False) when the best fit is poor or a clearly different
-    candidate fits almost as well (a symmetric building). "Almost as well" is judged on
-    what each placement leaves unexplained (1 - score: wall points off the model's
-    surfaces, points the model says were hidden): a corridor loop whose only asymmetry
-    is a row of doorways fits 95 % of its points either way round, but the wrong way
-    leaves several times more of them unexplained. The runner-up must leave at least
-    `min_misfit_ratio` times as many points unexplained as the best, and
-    `min_misfit_gap` (share of points) more."""
+    candidate is not clearly worse (a symmetric building). "Clearly worse" is judged on
+    the points where the two placements disagree: a wall point that lies on the model's
+    surfaces under one placement and not under the other, a point that the model says is
+    hidden behind a wall under one and not the other. Points both explain, or neither does
+    (clutter the model does not hold), are no evidence either way. A corridor loop whose
+    only asymmetry is a row of doorways fits 95 % of its points either way round; of the
+    points that tell the two apart, most favour the right one. The best must be favoured
+    by at least `min_evidence_ratio` times as many points as the runner-up, and by at
+    least `min_evidence_gap` (share of all points) more."""
     import cv2
     import open3d as o3d
     from scipy.signal import fftconvolve
+    from scipy.spatial import cKDTree
 
     model = _sample_walls(elements, floor_z_m)
     band = (recon_xyz[:, 2] > 0.3) & (recon_xyz[:, 2] < 2.2)
@@ -269,6 +286,7 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
     for el in elements:
         scene.add_triangles(o3d.core.Tensor(el.verts.astype(np.float32)), o3d.core.Tensor(el.tris.astype(np.uint32)))
     rec_pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rec))
+    model_tree = cKDTree(model)
     refined = []
     for score, yaw, t in cands[:8]:
         a = np.radians(yaw)
@@ -282,12 +300,16 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
             reg = o3d.pipelines.registration.registration_icp(rec_pcd, model_pcd, thr, T, est,
                                                               o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=50))
             T = reg.transformation
-        ev = o3d.pipelines.registration.evaluate_registration(rec_pcd, model_pcd, inlier_m, T)
-        seen = 1.0 - _see_through(recon_xyz, camera_centres, T, scene)
-        refined.append((float(ev.fitness) * seen, float(ev.inlier_rmse), T, yaw, score, float(ev.fitness), seen))
-    refined.sort(key=lambda r: -r[0])
+        dist, _ = model_tree.query(Similarity.from_matrix(T).apply(rec), distance_upper_bound=inlier_m)
+        on_wall = dist < inlier_m
+        hidden = _see_through(recon_xyz, camera_centres, T, scene)
+        fit, seen = float(on_wall.mean()), 1.0 - float(hidden.mean())
+        rms = float(np.sqrt(np.mean(dist[on_wall] ** 2))) if on_wall.any() else 0.0
+        refined.append({"score": fit * seen, "rms": rms, "T": T, "yaw": yaw, "search": score, "fit": fit,
+                        "seen": seen, "on_wall": on_wall, "hidden": hidden})
+    refined.sort(key=lambda r: -r["score"])
     best = refined[0]
-    sim = Similarity.from_matrix(best[2])
+    sim = Similarity.from_matrix(best["T"])
 
     def differs(T):
         d = np.linalg.norm(sim.apply(rec[:1]) - Similarity.from_matrix(T).apply(rec[:1]))
@@ -295,27 +317,33 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
         ang = np.degrees(np.arccos(np.clip((np.trace(R_rel) - 1) / 2, -1, 1)))
         return d > 0.5 or ang > 5.0
 
-    alt = max((r[0] for r in refined[1:] if differs(r[2])), default=0.0)
-    ambiguity = alt / best[0] if best[0] > 0 else 1.0
-    best_miss, alt_miss = 1.0 - best[0], 1.0 - alt
-    misfit_ratio = alt_miss / max(best_miss, 1e-6)
+    runner = next((r for r in refined[1:] if differs(r["T"])), None)
+    alt = runner["score"] if runner else 0.0
+    ambiguity = alt / best["score"] if best["score"] > 0 else 1.0
+    for_best, for_alt = (_evidence(best["on_wall"], best["hidden"], runner["on_wall"], runner["hidden"])
+                         if runner else (1.0, 0.0))
+    evidence_ratio = for_best / max(for_alt, 1e-6)
     tilt = np.degrees(np.arccos(np.clip(sim.rotation[2, 2], -1, 1)))
     accepted, reason = True, "ok"
-    if best[0] < min_fitness:
-        accepted, reason = False, f"best fit too weak: {best[0]:.2f} of wall points within {inlier_m} m (< {min_fitness})"
-    elif misfit_ratio < min_misfit_ratio or alt_miss - best_miss < min_misfit_gap:
-        accepted, reason = False, (f"ambiguous: a different placement leaves {alt_miss:.1%} of the points "
-                                   f"unexplained against the best's {best_miss:.1%} (fits {ambiguity:.0%} as well; "
-                                   "symmetric layout); give control frames")
+    if best["score"] < min_fitness:
+        accepted, reason = False, (f"best fit too weak: {best['score']:.2f} of wall points within {inlier_m} m "
+                                   f"(< {min_fitness})")
+    elif evidence_ratio < min_evidence_ratio or for_best - for_alt < min_evidence_gap:
+        accepted, reason = False, (f"ambiguous: of the points that tell the best placement from a different one "
+                                   f"(fitting {ambiguity:.0%} as well), {for_best:.1%} of all points favour the best and "
+                                   f"{for_alt:.1%} the other ({evidence_ratio:.1f}:1, needs {min_evidence_ratio:.0f}:1 "
+                                   f"and a {min_evidence_gap:.0%} lead; symmetric layout?); give control frames")
     elif tilt > 3.0 or abs(np.log(sim.scale)) > 0.1:
         accepted, reason = False, f"implausible correction (tilt {tilt:.1f}°, scale {sim.scale:.3f})"
-    cand_doc = [{"score": r[0], "wall_fitness": r[5], "visible_share": r[6], "rms_m": r[1],
-                 "search_yaw_deg": float(r[3]),
-                 "yaw_deg": float(np.degrees(np.arctan2(r[2][1, 0], r[2][0, 0]))),
-                 "translation_m": np.round(r[2][:3, 3], 3).tolist(), "different": bool(differs(r[2])),
-                 "matrix": np.round(r[2], 6).tolist()}
+    cand_doc = [{"score": r["score"], "wall_fitness": r["fit"], "visible_share": r["seen"], "rms_m": r["rms"],
+                 "search_yaw_deg": float(r["yaw"]),
+                 "yaw_deg": float(np.degrees(np.arctan2(r["T"][1, 0], r["T"][0, 0]))),
+                 "translation_m": np.round(r["T"][:3, 3], 3).tolist(), "different": bool(differs(r["T"])),
+                 "evidence_vs_best": _evidence(best["on_wall"], best["hidden"], r["on_wall"], r["hidden"]),
+                 "matrix": np.round(r["T"], 6).tolist()}
                 for r in refined]
     if accepted:
-        reason = (f"ok: {best[0]:.1%} of the points explained; the best different placement leaves "
-                  f"{misfit_ratio:.1f}× as many unexplained ({alt_miss:.1%} vs {best_miss:.1%})")
-    return AutoAlignment(sim if accepted else None, best[0], best[1], ambiguity, accepted, reason, cand_doc)
+        reason = (f"ok: {best['score']:.1%} of the points explained; of the points that tell it from the best "
+                  f"different placement, {for_best:.1%} of all points favour it and {for_alt:.1%} the other "
+                  f"({evidence_ratio:.1f}:1)")
+    return AutoAlignment(sim if accepted else None, best["score"], best["rms"], ambiguity, accepted, reason, cand_doc)
