@@ -75,3 +75,41 @@ def test_surface_rays_put_a_wall_sign_on_the_wall(tmp_path):
     # rays that meet no surface near the asset leave it where triangulation put it
     far = {"class": "fire_door_sign", "position_m": [5.0, 1.1, 1.0], "rays": rays, "method": "triangulation"}
     assert place_on_surfaces(str(ifc), [far], ident, {"fire_door_sign"}) == 0 and far["position_m"] == [5.0, 1.1, 1.0]
+
+
+def test_exclusive_triangulation_drops_a_class_confusion_on_the_same_asset(pair_scene):
+    """A recogniser that calls one of the paired extinguishers a hose reel in every third frame: plain
+    triangulation reports a hose reel where there is none; with `exclusive` the better-seen class keeps
+    the place, and the neighbour 0.5 m away (same class) is untouched."""
+    from services.cluster.triangulate import TriangulationParams
+    from services.runtime.classes import CLASS_NAMES
+    d = pair_scene
+    poses = {f["name"]: np.array(f["world_from_camera"]) for f in json.loads((d / "poses.json").read_text())["frames"]}
+    masks = gt_masks(d)
+    ext, reel = CLASS_NAMES.index("fire_extinguisher") + 1, CLASS_NAMES.index("fire_hose_reel") + 1
+    target = np.array([4.0, 0.1, 0.7])
+    confused = 0
+    for k, n in enumerate(sorted(poses)):
+        classes, inst_map, labels = masks[n]
+        if k % 3:
+            continue
+        rays = instance_rays(n, poses[n], inst_map, labels)
+        best = min((r for r in rays if r.label == ext), default=None,
+                   key=lambda r: np.linalg.norm(np.cross(target - r.origin, r.direction)))
+        if best is None or np.linalg.norm(np.cross(target - best.origin, best.direction)) > 0.1:
+            continue
+        iid = best.instance
+        classes = classes.copy()
+        classes[inst_map == iid] = reel
+        masks[n] = (classes, inst_map, {**labels, iid: reel})
+        confused += 1
+    assert confused >= 5
+    views = [FrameView(n, poses[n], masks[n][0]) for n in sorted(poses)]
+    rays = [r for n in sorted(poses) for r in instance_rays(n, poses[n], masks[n][1], masks[n][2])]
+    plain = triangulate(rays, views)
+    excl = triangulate(rays, views, TriangulationParams(exclusive=True))
+    assert any(a.class_name == "fire_hose_reel" for a in plain)
+    assert not any(a.class_name == "fire_hose_reel" for a in excl)
+    ext_x = sorted(a.centroid_m[0] for a in excl if a.class_name == "fire_extinguisher")
+    assert len(ext_x) == 2 and abs(ext_x[1] - ext_x[0] - 0.5) < 0.1
+    assert len(excl) == len(plain) - sum(a.class_name == "fire_hose_reel" for a in plain)

@@ -58,7 +58,7 @@ def model_masks(d: pathlib.Path, names: list[str]) -> dict:
 def main() -> int:
     from services.bim_writer.align import from_control_frames, read_control_frames
     from services.cluster.stage import ClusterParams, cluster_instances
-    from services.cluster.triangulate import instance_rays, triangulate
+    from services.cluster.triangulate import TriangulationParams, instance_rays, triangulate
     from services.demo import control_frames
     from sfmcache import scene_sfm
     from services.project.stage import FrameView, ProjectParams, project_labels
@@ -102,6 +102,10 @@ def main() -> int:
         inst = triangulate(rays, views)
         dt_tri = time.perf_counter() - t0
         out["triangulation"] = table("triangulation", inst, dt_tri)
+        t0 = time.perf_counter()
+        out["triangulation exclusive"] = table("triangulation exclusive",
+                                               triangulate(rays, views, TriangulationParams(exclusive=True)),
+                                               time.perf_counter() - t0)
         # BIM-surface rays: the triangulated assets' rays cast into the model's walls, ceilings, slabs
         t0 = time.perf_counter()
         scene3d = surface_scene(tessellate(open_model(str(d / "model.ifc"))))

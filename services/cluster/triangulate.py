@@ -10,6 +10,14 @@ is kept only if it reprojects onto a mask of its class in at least
 `min_views` frames and in at least `min_view_ratio` of the frames within
 `verify_radius_m`. Duplicates closer than `nms_m` are suppressed (the one with
 more support wins), so paired extinguishers 0.5 m apart stay two.
+
+Two assets of different classes cannot occupy the same space. A recogniser that
+calls one sign now an exit sign and now a door release, in different frames, gives
+two candidates at one place, each verified by its own frames; where the typical
+bodies of two kept candidates of different classes would overlap (DESIGN §3.8
+sizes, vertical and horizontal extents, orientation unknown), the one whose class
+more frames show there wins, as the paper's weighted voting decides a point's class
+(`exclusive`; ties: more rays, then the lower class id).
 """
 from __future__ import annotations
 
@@ -41,6 +49,8 @@ class TriangulationParams:
     min_rays: int = 3
     min_free_share: float = 0.6
     min_mask_px: int = 6
+    # different classes may not overlap (their typical bodies); the better-seen one is kept
+    exclusive: bool = False
 
 
 @dataclasses.dataclass
@@ -50,6 +60,7 @@ class Ray:
     direction: np.ndarray
     label: int
     area_px: int
+    instance: int = 0        # the frame-level instance id it comes from
 
 
 def instance_rays(name: str, world_from_camera: np.ndarray, instance_map: np.ndarray, instance_label: dict,
@@ -72,7 +83,7 @@ def instance_rays(name: str, world_from_camera: np.ndarray, instance_map: np.nda
         if not lab:
             continue
         dc = sums[iid] / np.linalg.norm(sums[iid])
-        out.append(Ray(name, c, R @ dc, lab, int(counts[iid])))
+        out.append(Ray(name, c, R @ dc, lab, int(counts[iid]), int(iid)))
     return out
 
 
@@ -166,6 +177,22 @@ def _refine(p, rs, O, D, P):
     return p, sel, float(np.sqrt(np.mean(dist ** 2)))
 
 
+def _overlap(a, b) -> bool:
+    from services.bim_writer.mapping import half_extents_m
+    (ha, va), (hb, vb) = half_extents_m(CLASS_NAMES[a[1] - 1]), half_extents_m(CLASS_NAMES[b[1] - 1])
+    d = a[2] - b[2]
+    return bool(np.hypot(d[0], d[1]) < ha + hb and abs(d[2]) < va + vb)
+
+
+def _exclusive(kept: list) -> list:
+    """Drop a candidate whose body overlaps one of another class that more frames show as its class."""
+    out: list = []
+    for c in sorted(kept, key=lambda c: (-len(c[4]), -c[0], c[1])):
+        if not any(k[1] != c[1] and _overlap(c, k) for k in out):
+            out.append(c)
+    return out
+
+
 def triangulate(rays: list[Ray], frames, params: TriangulationParams = TriangulationParams()) -> list[Instance]:
     """Assets from detection rays; `frames` (FrameView: pose + class mask) verify them."""
     P = params
@@ -208,6 +235,8 @@ def triangulate(rays: list[Ray], frames, params: TriangulationParams = Triangula
             continue
         kept.append(c)
         claimed |= c[6]
+    if P.exclusive:
+        kept = _exclusive(kept)
     out = []
     for support, label, p, rms, seen, ratio, _ids, ray_arr in kept:
         conf = float(ratio * min(1.0, support / 8.0))

@@ -46,7 +46,7 @@ def model_card_markdown(card: dict) -> str:
   {ds.get('val_scenes', '?')} held out for validation; {ds.get('images', {})} native-scale {ds.get('crop_px', '?')}² crops
   of 640² faces). Not trained on Fire-ART: on real photographs expect far worse results; train on Fire-ART with
   `tools/train/train.py --data FIRE_ART_DIR` for real use.
-- Training: {card['epochs']} epochs, batch {card['batch']}, imgsz {card['train_imgsz']}, seed {card['seed']}, CPU (2 cores),
+- Training: {card['epochs']} epochs (stages {card.get('stages', [card['epochs']])}, each continuing the last), batch {card['batch']}, imgsz {card['train_imgsz']}, seed {card['seed']}, CPU (2 cores),
   {card['train_seconds'] / 60:.0f} min, no pretrained weights, offline (`make model` reproduces it).
 - Validation (held-out scenes, {card['train_imgsz']}² crops, Ultralytics val): mask mAP50 {card['val_mask_map50']:.3f},
   mask mAP50-95 {card['val_mask_map50_95']:.3f}, box mAP50 {card['val_box_map50']:.3f}.
@@ -68,6 +68,9 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default="models", help="folder for the .onnx and the model card")
     ap.add_argument("--name", default="firebim-yolov8n-seg")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--init", help="continue from these weights (.pt of an earlier run) instead of from scratch")
+    ap.add_argument("--prior-card", help="model card of the --init run: its epochs and time are added to this card's")
+    ap.add_argument("--keep", help="also copy the run's best.pt here (to continue from it later)")
     a = ap.parse_args(argv)
     data = pathlib.Path(a.data).resolve() / "data.yaml"
     if not data.is_file():
@@ -78,12 +81,18 @@ def main(argv=None) -> int:
     from ultralytics import YOLO
 
     t0 = time.time()
-    model = YOLO("yolov8n-seg.yaml")
+    if a.init and not pathlib.Path(a.init).is_file():
+        print(f"train: --init {a.init} not found", file=sys.stderr)
+        return 2
+    model = YOLO(a.init or "yolov8n-seg.yaml")
     model.train(data=str(data), epochs=a.epochs, imgsz=a.imgsz, batch=a.batch, device="cpu", workers=a.workers,
-                pretrained=False, plots=False, amp=False, project=str(work), name="run", exist_ok=True,
+                pretrained=bool(a.init), plots=False, amp=False, project=str(work), name="run", exist_ok=True,
                 seed=a.seed, deterministic=True, verbose=False, patience=1000)
     train_s = time.time() - t0
     best = work / "run" / "weights" / "best.pt"
+    if a.keep:
+        pathlib.Path(a.keep).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(best, a.keep)
     model = YOLO(str(best))
     metrics = model.val(data=str(data), imgsz=a.imgsz, batch=a.batch, device="cpu", plots=False, split="val",
                         verbose=False)
@@ -99,9 +108,13 @@ def main(argv=None) -> int:
     dst = out / f"{a.name}.onnx"
     shutil.copyfile(onnx_path, dst)
     counts = pathlib.Path(a.data) / "counts.json"
+    prior = json.loads(pathlib.Path(a.prior_card).read_text()) if a.prior_card else {}
+    if prior and not prior.get("stages"):
+        prior["stages"] = [prior.get("epochs", 0)]
     card = {"model": dst.name, "architecture": "yolov8n-seg (from yolov8n-seg.yaml, no pretrained weights)",
             "classes": [names[i] for i in sorted(names)], "train_imgsz": a.imgsz, "export_imgsz": a.export_imgsz,
-            "epochs": a.epochs, "batch": a.batch, "seed": a.seed, "train_seconds": round(train_s, 1),
+            "epochs": a.epochs + prior.get("epochs", 0), "stages": prior.get("stages", []) + [a.epochs],
+            "batch": a.batch, "seed": a.seed, "train_seconds": round(train_s + prior.get("train_seconds", 0), 1),
             "val_mask_map50": float(seg.map50), "val_mask_map50_95": float(seg.map),
             "val_box_map50": float(metrics.box.map50), "per_class": per_class,
             "dataset": json.loads(counts.read_text()) if counts.exists() else str(a.data)}
