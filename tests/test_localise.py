@@ -77,11 +77,12 @@ def test_surface_rays_put_a_wall_sign_on_the_wall(tmp_path):
     assert place_on_surfaces(str(ifc), [far], ident, {"fire_door_sign"}) == 0 and far["position_m"] == [5.0, 1.1, 1.0]
 
 
-def test_exclusive_triangulation_drops_a_class_confusion_on_the_same_asset(pair_scene):
-    """A recogniser that calls one of the paired extinguishers a hose reel in every third frame: plain
-    triangulation reports a hose reel where there is none; with `exclusive` the better-seen class keeps
-    the place, and the neighbour 0.5 m away (same class) is untouched."""
-    from services.cluster.triangulate import TriangulationParams
+def test_point_vote_arbitrates_a_class_confusion_on_one_asset(pair_scene):
+    """A recogniser that calls one of the paired extinguishers a hose reel in every third frame:
+    triangulation alone reports a hose reel where there is none; with the project stage's point
+    labels arbitrating, the hose reel goes, and the neighbour 0.5 m away (same class) stays."""
+    from services.cluster.triangulate import arbitrate
+    from services.project.stage import project_labels
     from services.runtime.classes import CLASS_NAMES
     d = pair_scene
     poses = {f["name"]: np.array(f["world_from_camera"]) for f in json.loads((d / "poses.json").read_text())["frames"]}
@@ -90,15 +91,14 @@ def test_exclusive_triangulation_drops_a_class_confusion_on_the_same_asset(pair_
     target = np.array([4.0, 0.1, 0.7])
     confused = 0
     for k, n in enumerate(sorted(poses)):
-        classes, inst_map, labels = masks[n]
         if k % 3:
             continue
-        rays = instance_rays(n, poses[n], inst_map, labels)
-        best = min((r for r in rays if r.label == ext), default=None,
-                   key=lambda r: np.linalg.norm(np.cross(target - r.origin, r.direction)))
-        if best is None or np.linalg.norm(np.cross(target - best.origin, best.direction)) > 0.1:
+        classes, inst_map, labels = masks[n]
+        to_target = [r for r in instance_rays(n, poses[n], inst_map, labels)
+                     if r.label == ext and np.linalg.norm(np.cross(target - r.origin, r.direction)) < 0.1]
+        if not to_target:
             continue
-        iid = best.instance
+        iid = to_target[0].instance
         classes = classes.copy()
         classes[inst_map == iid] = reel
         masks[n] = (classes, inst_map, {**labels, iid: reel})
@@ -107,9 +107,19 @@ def test_exclusive_triangulation_drops_a_class_confusion_on_the_same_asset(pair_
     views = [FrameView(n, poses[n], masks[n][0]) for n in sorted(poses)]
     rays = [r for n in sorted(poses) for r in instance_rays(n, poses[n], masks[n][1], masks[n][2])]
     plain = triangulate(rays, views)
-    excl = triangulate(rays, views, TriangulationParams(exclusive=True))
     assert any(a.class_name == "fire_hose_reel" for a in plain)
-    assert not any(a.class_name == "fire_hose_reel" for a in excl)
-    ext_x = sorted(a.centroid_m[0] for a in excl if a.class_name == "fire_extinguisher")
+    # the points an SfM finds on the assets' textured fronts, labelled by the (real) weighted vote
+    gt = json.loads((d / "gt.json").read_text())["assets"]
+    rng = np.random.default_rng(0)
+    xyz = np.concatenate([np.array(a["position_m"]) + rng.normal(0, 0.03, (40, 3)) for a in gt])
+    labels, _ = project_labels(xyz, views)
+    kept, dropped = arbitrate(plain, xyz, labels)
+    assert [a.class_name for a in dropped] == ["fire_hose_reel"] * len(dropped) and dropped
+    assert not any(a.class_name == "fire_hose_reel" for a in kept)
+    ext_x = sorted(a.centroid_m[0] for a in kept if a.class_name == "fire_extinguisher")
     assert len(ext_x) == 2 and abs(ext_x[1] - ext_x[0] - 0.5) < 0.1
-    assert len(excl) == len(plain) - sum(a.class_name == "fire_hose_reel" for a in plain)
+    # the ceiling assets have no labelled point near them in a sparse cloud: they stand
+    far = [i for i, a in enumerate(gt) if a["class"] in ("sprinkler", "smoke_detector")]
+    keep_idx = np.concatenate([np.arange(40 * i, 40 * i + 40) for i in range(len(gt)) if i not in far])
+    kept2, _ = arbitrate(plain, xyz[keep_idx], labels[keep_idx])
+    assert sum(a.class_name in ("sprinkler", "smoke_detector") for a in kept2) == 3

@@ -34,14 +34,14 @@ def test_point_at_known_direction_lands_on_expected_pixel():
     v = (lat + math.pi / 2) / math.pi * H - 0.5
     mask = np.zeros((H, W), np.uint8)
     mask[int(round(v)), int(round(u))] = 4
-    labels, votes = project_labels(p, [FrameView("f", T, mask)], ProjectParams(radius_m=0))
+    labels, votes = project_labels(p, [FrameView("f", T, mask)], ProjectParams(radius_m=0, visibility=False))
     assert labels[0] == 4 and votes[0, 4] == 1
     # behind the camera wraps across the ±pi seam
     q = np.array([[-3.0, 0.0, 1.6]])
     mask2 = np.zeros((H, W), np.uint8)
     mask2[H // 2, 0] = 2
     mask2[H // 2, W - 1] = 2
-    assert project_labels(q, [FrameView("f", T, mask2)], ProjectParams(radius_m=0))[0][0] == 2
+    assert project_labels(q, [FrameView("f", T, mask2)], ProjectParams(radius_m=0, visibility=False))[0][0] == 2
 
 
 def two_rooms(rng):
@@ -57,7 +57,7 @@ def test_radius_mode_penetrates_walls_visibility_mode_does_not():
     pts = np.concatenate([wall, room_b])
     mask = np.full((H, W), 3, np.uint8)  # the camera "sees" class 3 everywhere
     frames = [FrameView(f"f{i}", camera_at([-1.5, y, 1.6]), mask) for i, y in enumerate((-1.0, 0.0, 1.0))]
-    radius = project_labels(pts, frames, ProjectParams(radius_m=5.0))[0]
+    radius = project_labels(pts, frames, ProjectParams(radius_m=5.0, visibility=False))[0]
     vis = project_labels(pts, frames, ProjectParams(radius_m=5.0, visibility=True))[0]
     b = slice(len(wall), None)
     n_radius = int((radius[b] == 3).sum())
@@ -74,8 +74,8 @@ def test_weighted_vote_favours_assets():
     bg = np.zeros((H, W), np.uint8)
     frames = [FrameView("a", camera_at([0, 0, 1.6]), asset)] + [FrameView(f"b{i}", camera_at([0, 0, 1.6]), bg)
                                                              for i in range(2)]
-    assert project_labels(pts, frames, ProjectParams(asset_weight=1.0))[0][0] == 0
-    assert project_labels(pts, frames, ProjectParams(asset_weight=3.0))[0][0] == 1
+    assert project_labels(pts, frames, ProjectParams(asset_weight=1.0, visibility=False))[0][0] == 0
+    assert project_labels(pts, frames, ProjectParams(asset_weight=3.0, visibility=False))[0][0] == 1
 
 
 def test_cluster_instances_separate_neighbours_and_match_sklearn():

@@ -99,7 +99,7 @@ def bench_project(out):
             views.append(FrameView(f"f{j}", T, masks))
         tracemalloc.start()
         t0 = time.perf_counter()
-        project_labels(pts, views, ProjectParams(radius_m=5.0))
+        project_labels(pts, views, ProjectParams(radius_m=5.0, visibility=False))
         dt = time.perf_counter() - t0
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()

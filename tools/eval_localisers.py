@@ -1,6 +1,7 @@
 """Localisers side by side with the benchmark world's ground-truth masks (perfect recognition), so the
 table measures localisation alone (issue 10): the paper's projection + DBSCAN (radius and visibility
-modes) vs triangulation of detections.
+modes) vs triangulation of detections, alone and with the visibility projection's point
+labels arbitrating the class (the default), and BIM-surface rays.
 
     python tools/eval_localisers.py case-one case-two [--masks gt|model]
 
@@ -58,7 +59,7 @@ def model_masks(d: pathlib.Path, names: list[str]) -> dict:
 def main() -> int:
     from services.bim_writer.align import from_control_frames, read_control_frames
     from services.cluster.stage import ClusterParams, cluster_instances
-    from services.cluster.triangulate import TriangulationParams, instance_rays, triangulate
+    from services.cluster.triangulate import arbitrate, instance_rays, triangulate
     from services.demo import control_frames
     from sfmcache import scene_sfm
     from services.project.stage import FrameView, ProjectParams, project_labels
@@ -90,11 +91,12 @@ def main() -> int:
             print(format_table(r, f"\n{scene} — {name}, {args.masks} masks ({dt:.1f} s, {1000 * dt / len(views):.0f} ms/frame)"))
             return r["average"] | {"seconds": dt}
 
-        out = {}
-        for mode, params in (("projection r=5m", ProjectParams(radius_m=5.0)),
+        out, point_labels = {}, {}
+        for mode, params in (("projection r=5m", ProjectParams(radius_m=5.0, visibility=False)),
                              ("projection visibility", ProjectParams(radius_m=8.0, visibility=True))):
             t0 = time.perf_counter()
             labels, votes = project_labels(res.xyz, views, params)
+            point_labels[mode] = labels
             inst = cluster_instances(res.xyz, labels, votes, [], ClusterParams())
             out[mode] = table(mode, inst, time.perf_counter() - t0)
         t0 = time.perf_counter()
@@ -103,10 +105,10 @@ def main() -> int:
         dt_tri = time.perf_counter() - t0
         out["triangulation"] = table("triangulation", inst, dt_tri)
         t0 = time.perf_counter()
-        out["triangulation exclusive"] = table("triangulation exclusive",
-                                               triangulate(rays, views, TriangulationParams(exclusive=True)),
-                                               time.perf_counter() - t0)
-        # BIM-surface rays: the triangulated assets' rays cast into the model's walls, ceilings, slabs
+        inst, _dropped = arbitrate(inst, res.xyz, point_labels["projection visibility"])
+        dt_tri += out["projection visibility"]["seconds"] + time.perf_counter() - t0
+        out["triangulation + point vote (default)"] = table("triangulation + point vote (default)", inst, dt_tri)
+        # BIM-surface rays: the default's assets' rays cast into the model's walls, ceilings, slabs
         t0 = time.perf_counter()
         scene3d = surface_scene(tessellate(open_model(str(d / "model.ifc"))))
         positions, placed = [], 0

@@ -53,13 +53,12 @@ MAPPING = {
                                         "HIDDENFIREEQUIPMENT", "box", (0.65, 0.8, 0.03), "IfcBuildingElementProxy"),
 }
 
-def half_extents_m(cls: str) -> tuple[float, float]:
-    """(horizontal, vertical) half-extent of the class's typical body, orientation unknown: the
-    horizontal one is half the larger of width and depth (a cylinder's radius)."""
+def half_size_m(cls: str) -> float:
+    """Half the largest dimension of the class's typical body (a cylinder: its radius or half height)."""
     m = MAPPING[cls]
     if m.body == "cylinder":
-        return m.size_m[0], m.size_m[1] / 2
-    return max(m.size_m[0], m.size_m[2]) / 2, m.size_m[1] / 2
+        return max(m.size_m[0], m.size_m[1] / 2)
+    return max(m.size_m) / 2
 
 
 TOGGLE_SWITCH_TYPE = {"emergency_door_release": "BREAKGLASS", "firefighting_lift_switch": "KEYOPERATED"}

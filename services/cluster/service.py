@@ -3,11 +3,14 @@
 The localiser is chosen by `stage.cluster.localiser`: "triangulation" (default:
 measured best, see README), "projection" (the paper's labelled points + DBSCAN)
 or "both" (triangulated assets, plus projected ones with no triangulated asset
-of their class within `merge_m`). Every asset records the method that placed it.
+of their class within `merge_m`). With `arbitrate` (default) the project stage's
+point labels decide the class where triangulation found two at one place
+(`triangulate.arbitrate`). Every asset records the method that placed it.
 """
 from __future__ import annotations
 
 import dataclasses
+import logging
 
 import numpy as np
 
@@ -21,7 +24,10 @@ from services.runtime.config import build
 from services.runtime.stage import StageContext, StageInputError, StageSpec
 
 from .stage import ClusterParams, cluster_instances
-from .triangulate import TriangulationParams, instance_rays, triangulate
+from .triangulate import TriangulationParams, arbitrate, instance_rays, triangulate
+
+
+log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass
@@ -30,6 +36,10 @@ class LocaliseParams:
     localiser: str = "triangulation"
     # In "both": a projected asset within this distance of a triangulated one of its class is a duplicate.
     merge_m: float = 0.5
+    # Drop a triangulated asset where the labelled points on its body mostly carry another class
+    # (body: half the class's typical size, at least `arbitrate_min_m`).
+    arbitrate: bool = True
+    arbitrate_min_m: float = 0.0
     dbscan: dict = dataclasses.field(default_factory=dict)
     triangulation: dict = dataclasses.field(default_factory=dict)
 
@@ -54,13 +64,21 @@ def localise(msg: stages_pb2.LocaliseInput, store, params: dict):
     if not views:
         raise StageInputError(f"survey {msg.survey_id}: no registered frame has a mask")
     found: list[tuple[str, object]] = []
-    if p.localiser != "projection":
-        tparams = build(TriangulationParams, p.triangulation, "stage.cluster.triangulation")
-        found += [("triangulation", a) for a in triangulate(rays, views, tparams)]
-    if p.localiser != "triangulation":
+    xyz = labels = None
+    if p.localiser != "triangulation" or p.arbitrate:
         xyz, _rgb, _track, labels = load_points(msg.reconstruction, store)
         if labels is None:
             raise StageInputError(f"survey {msg.survey_id}: the point cloud carries no labels (run project first)")
+    if p.localiser != "projection":
+        tparams = build(TriangulationParams, p.triangulation, "stage.cluster.triangulation")
+        tri = triangulate(rays, views, tparams)
+        if p.arbitrate:
+            tri, dropped = arbitrate(tri, xyz, labels, p.arbitrate_min_m)
+            if dropped:
+                log.info("survey %s: %d triangulated asset(s) dropped where the point labels vote for another "
+                         "class: %s", msg.survey_id, len(dropped), ", ".join(sorted(a.class_name for a in dropped)))
+        found += [("triangulation", a) for a in tri]
+    if p.localiser != "triangulation":
         cparams = build(ClusterParams, p.dbscan, "stage.cluster.dbscan")
         for a in cluster_instances(xyz, labels, None, views, cparams):
             dup = any(m == "triangulation" and b.class_name == a.class_name and

@@ -11,13 +11,8 @@ is kept only if it reprojects onto a mask of its class in at least
 `verify_radius_m`. Duplicates closer than `nms_m` are suppressed (the one with
 more support wins), so paired extinguishers 0.5 m apart stay two.
 
-Two assets of different classes cannot occupy the same space. A recogniser that
-calls one sign now an exit sign and now a door release, in different frames, gives
-two candidates at one place, each verified by its own frames; where the typical
-bodies of two kept candidates of different classes would overlap (DESIGN §3.8
-sizes, vertical and horizontal extents, orientation unknown), the one whose class
-more frames show there wins, as the paper's weighted voting decides a point's class
-(`exclusive`; ties: more rays, then the lower class id).
+Classes are triangulated independently; where a recogniser confuses two classes on
+one asset, `arbitrate` lets the project stage's point labels decide.
 """
 from __future__ import annotations
 
@@ -49,8 +44,6 @@ class TriangulationParams:
     min_rays: int = 3
     min_free_share: float = 0.6
     min_mask_px: int = 6
-    # different classes may not overlap (their typical bodies); the better-seen one is kept
-    exclusive: bool = False
 
 
 @dataclasses.dataclass
@@ -177,20 +170,37 @@ def _refine(p, rs, O, D, P):
     return p, sel, float(np.sqrt(np.mean(dist ** 2)))
 
 
-def _overlap(a, b) -> bool:
-    from services.bim_writer.mapping import half_extents_m
-    (ha, va), (hb, vb) = half_extents_m(CLASS_NAMES[a[1] - 1]), half_extents_m(CLASS_NAMES[b[1] - 1])
-    d = a[2] - b[2]
-    return bool(np.hypot(d[0], d[1]) < ha + hb and abs(d[2]) < va + vb)
+def arbitrate(instances: list[Instance], xyz: np.ndarray, labels: np.ndarray,
+              min_radius_m: float = 0.0) -> tuple[list[Instance], list[Instance]]:
+    """(kept, dropped): triangulation places, the projected point labels decide the class.
 
+    Triangulation treats each class on its own, so a recogniser that calls one sign an exit
+    sign in some frames and a door release in others yields two assets at one place. The
+    project stage's per-point weighted vote (the paper's Eq. 2-3) integrates the class
+    evidence of every frame at each point. A triangulated asset is dropped when more of the
+    labelled points on its own body (within half its class's typical size, DESIGN §3.8, or
+    `min_radius_m`) carry another class than its own. Where no labelled point lies on it (small
+    ceiling assets have no points on them) it stands: a neighbour's points are no evidence, which
+    is why the radius is the asset's size and not a fixed distance (0.3 m dropped 8 of case-two's
+    ceiling assets next to emergency lights and pipes even with perfect masks)."""
+    from scipy.spatial import cKDTree
 
-def _exclusive(kept: list) -> list:
-    """Drop a candidate whose body overlaps one of another class that more frames show as its class."""
-    out: list = []
-    for c in sorted(kept, key=lambda c: (-len(c[4]), -c[0], c[1])):
-        if not any(k[1] != c[1] and _overlap(c, k) for k in out):
-            out.append(c)
-    return out
+    from services.bim_writer.mapping import half_size_m
+    lab = np.asarray(labels)
+    sel = lab > 0
+    if not sel.any():
+        return list(instances), []
+    tree, cls = cKDTree(np.asarray(xyz)[sel]), lab[sel]
+    kept, dropped = [], []
+    for a in instances:
+        near = cls[tree.query_ball_point(a.centroid_m, max(half_size_m(a.class_name), min_radius_m))]
+        if len(near):
+            counts = np.bincount(near, minlength=len(CLASS_NAMES) + 1)
+            if counts[CLASS_NAMES.index(a.class_name) + 1] < counts.max():
+                dropped.append(a)
+                continue
+        kept.append(a)
+    return kept, dropped
 
 
 def triangulate(rays: list[Ray], frames, params: TriangulationParams = TriangulationParams()) -> list[Instance]:
@@ -235,8 +245,6 @@ def triangulate(rays: list[Ray], frames, params: TriangulationParams = Triangula
             continue
         kept.append(c)
         claimed |= c[6]
-    if P.exclusive:
-        kept = _exclusive(kept)
     out = []
     for support, label, p, rms, seen, ratio, _ids, ray_arr in kept:
         conf = float(ratio * min(1.0, support / 8.0))

@@ -31,8 +31,9 @@ UNSEEN = -1
 
 @dataclasses.dataclass
 class ProjectParams:
-    # Eq. (1) radius, metres; 0 = unlimited.
-    radius_m: float = 5.0
+    # Eq. (1) radius, metres; 0 = unlimited. (The paper: 5 m and no depth test; the defaults, 8 m with
+    # the depth test, were measured better as the class arbiter of triangulation: README, Results.)
+    radius_m: float = 8.0
     # Weight of a background vote (label 0).
     background_weight: float = 1.0
     # Weight of an asset vote; per-class overrides in `class_weights`.
@@ -40,7 +41,7 @@ class ProjectParams:
     # {class name: weight} overrides.
     class_weights: dict = dataclasses.field(default_factory=dict)
     # Per-frame depth test instead of the radius alone.
-    visibility: bool = False
+    visibility: bool = True
     # Width of the range buffer of the depth test (height = width / 2).
     depth_width_px: int = 512
     # A point is visible if its range <= nearest range * (1 + rel) + abs.
