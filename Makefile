@@ -45,6 +45,7 @@ bench: setup
 
 eval: setup
 	$(BIN)/firebim eval
+	$(MAKE) eval-localisers
 
 lint: setup
 	$(BIN)/python tools/gen_proto.py --lint
@@ -72,4 +73,5 @@ int8: setup
 	  models/firebim-yolov8n-seg.onnx build/firebim-yolov8n-seg.int8.onnx; fi
 
 eval-localisers: setup
-	$(BIN)/python tools/eval_localisers.py case-one case-two
+	$(BIN)/python tools/eval_localisers.py case-one case-two --masks gt
+	$(BIN)/python tools/eval_localisers.py case-one case-two --masks model
