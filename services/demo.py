@@ -68,11 +68,15 @@ def camera_height(d: pathlib.Path) -> float:
     return float(yaml.safe_load((d / "scene.yaml").read_text())["survey"].get("camera_height_m", 1.6))
 
 
-def run_scene(scene: str, out: pathlib.Path, in_process: bool = False, timeout_s: float = 7200) -> dict:
+def run_scene(scene: str, out: pathlib.Path, in_process: bool = False, timeout_s: float = 7200,
+              auto_align: bool = False) -> dict:
+    """One benchmark scene through the pipeline and the paper's evaluator. The survey is aligned by
+    the scene's control frames (4 frames, 2 cm error), or with `auto_align` by the bim-writer's
+    automatic alignment with no control input."""
     from services.world.evaluate import evaluate_files, format_table
     scene_path = ROOT / "scenes" / f"{scene}.yaml"
     d = ensure_scene(scene_path)
-    ctl = control_frames(d)
+    ctl = None if auto_align else control_frames(d)
     out.mkdir(parents=True, exist_ok=True)
     sid = f"{scene}-{time.strftime('%Y%m%d-%H%M%S')}"
     t0 = time.time()
@@ -142,7 +146,7 @@ def eval_main(a) -> int:
     try:
         rows = []
         for scene in a.scenes:
-            r = run_scene(scene, pathlib.Path(a.out) / scene, a.in_process)
+            r = run_scene(scene, pathlib.Path(a.out) / scene, a.in_process, auto_align=a.auto_align)
             rows.append((scene, r["result"]["average"], PAPER.get(scene)))
         print(f"\n{'scene':<10}{'':>6}{'P':>7}{'R':>7}{'F1':>7}{'d (m)':>9}")
         for scene, ours, paper in rows:
@@ -165,9 +169,15 @@ def register(sub) -> None:
     p.add_argument("--in-process", action="store_true", help="run the stages in this process instead of the stack")
     p.add_argument("--keep", action="store_true", help="leave the stack running afterwards")
     p.set_defaults(func=demo_main)
-    p = sub.add_parser("eval", help="case-one and case-two beside the paper's Tables 5 and 6")
-    p.add_argument("--scenes", nargs="*", default=["case-one", "case-two"])
-    p.add_argument("--out", default="out/eval")
-    p.add_argument("--workers", nargs="*", default=["segment=2"], metavar="STAGE=N")
-    p.add_argument("--in-process", action="store_true")
+    p = sub.add_parser("eval", help="case-one and case-two beside the paper's Tables 5 and 6",
+                       description="Render (once, cached) each benchmark scene, run it through the local stack "
+                                   "(started if not running, stopped afterwards), score its inventory with the "
+                                   "paper's Eqs. (4)-(7) and print it beside the paper's Table 5 / 6.")
+    p.add_argument("--scenes", nargs="*", default=["case-one", "case-two"], help="scenes under scenes/")
+    p.add_argument("--out", default="out/eval", help="output folder, one sub-folder per scene (default out/eval)")
+    p.add_argument("--workers", nargs="*", default=["segment=2"], metavar="STAGE=N",
+                   help="workers per stage when the stack is started here (default segment=2)")
+    p.add_argument("--in-process", action="store_true", help="run the stages in this process instead of the stack")
+    p.add_argument("--auto-align", action="store_true",
+                   help="no control frames: the bim-writer aligns the survey to the model by itself")
     p.set_defaults(func=eval_main)

@@ -178,11 +178,12 @@ def _box(x0, y0, x1, y1, h=2.8):
     return ElementMesh(f"w{x0}{y0}", "IfcWall", "wall", v, t)
 
 
-@pytest.mark.parametrize("stub", [True, False])
-def test_automatic_alignment_recovers_an_asymmetric_room_and_refuses_a_symmetric_one(stub):
+@pytest.mark.parametrize("stub,clutter", [(True, False), (True, True), (False, False), (False, True)])
+def test_automatic_alignment_recovers_an_asymmetric_room_and_refuses_a_symmetric_one(stub, clutter):
     """The reconstruction is the room's own walls seen from inside, turned by 30° and moved: with a wall
     stub in one corner the placement is recovered; a plain rectangle fits equally well turned by 180°
-    and must be refused, not guessed."""
+    and must be refused, not guessed. Clutter the model does not hold (a fifth of the points on
+    free-standing furniture) must not change either answer: it is unexplained under every placement."""
     from services.bim_writer.align import Similarity, _sample_walls, auto_align
     walls = [_box(0, 0, 10, 0.2), _box(0, 5.8, 10, 6), _box(0, 0, 0.2, 6), _box(9.8, 0, 10, 6)]
     if stub:
@@ -191,6 +192,10 @@ def test_automatic_alignment_recovers_an_asymmetric_room_and_refuses_a_symmetric
     model_pts = _sample_walls(walls, 0.0, spacing_m=0.08)
     inside = (model_pts[:, 0] > 0.19) & (model_pts[:, 0] < 9.81) & (model_pts[:, 1] > 0.19) & (model_pts[:, 1] < 5.81)
     model_pts = model_pts[inside] + rng.normal(0, 0.005, (inside.sum(), 3))
+    if clutter:  # free-standing shelves and desks in the room
+        n = len(model_pts) // 4
+        model_pts = np.concatenate([model_pts, np.c_[rng.uniform(2.5, 6.0, n), rng.choice([2.0, 2.6, 3.9], n),
+                                                     rng.uniform(0.4, 1.8, n)]])
     cams_model = np.array([[x, 3.0, 1.6] for x in np.linspace(1.5, 8.5, 8)])
     a = np.radians(30.0)
     R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])

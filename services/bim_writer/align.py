@@ -192,10 +192,12 @@ def _occupancy(xy: np.ndarray, origin: np.ndarray, shape: tuple, res: float) -> 
 
 
 def _see_through(xyz: np.ndarray, centres: np.ndarray, T: np.ndarray, scene, n: int = 4000,
-                 margin_m: float = 0.15) -> np.ndarray:
+                 margin_m: float = 0.15, k: int = 4) -> np.ndarray:
     """Per point of a fixed sample of the reconstruction: does the model say it is hidden behind a
-    surface from the nearest camera? A wrong placement (e.g. a symmetric building turned 180°) puts
-    points seen through open doorways behind solid walls. The sample is the same for every T."""
+    surface from each of its `k` nearest cameras? A wrong placement (e.g. a symmetric building turned
+    180°) puts points seen through open doorways behind solid walls. One camera is not enough: the
+    nearest one may stand on the far side of a partition from the point the others saw. The sample
+    is the same for every T."""
     import open3d as o3d
     from scipy.spatial import cKDTree
 
@@ -204,15 +206,20 @@ def _see_through(xyz: np.ndarray, centres: np.ndarray, T: np.ndarray, scene, n: 
     sim = Similarity.from_matrix(T)
     P = sim.apply(pts)
     C = sim.apply(centres)
-    _, k = cKDTree(C).query(P)
-    d = P - C[k]
-    L = np.linalg.norm(d, axis=1)
-    ok = L > 0.3
-    hidden = np.zeros(len(P), bool)
-    if ok.any():
-        rays = np.concatenate([C[k][ok], d[ok] / L[ok, None]], 1).astype(np.float32)
-        t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
-        hidden[ok] = t < L[ok] - margin_m
+    k = min(k, len(C))
+    _, nn = cKDTree(C).query(P, k=k)
+    nn = nn.reshape(len(P), k)
+    hidden = np.ones(len(P), bool)
+    for j in range(k):
+        d = P - C[nn[:, j]]
+        L = np.linalg.norm(d, axis=1)
+        ok = L > 0.3
+        h = np.zeros(len(P), bool)
+        if ok.any():
+            rays = np.concatenate([C[nn[ok, j]], d[ok] / L[ok, None]], 1).astype(np.float32)
+            t = scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy()
+            h[ok] = t < L[ok] - margin_m
+        hidden &= h
     return hidden
 
 
