@@ -236,7 +236,8 @@ def _evidence(a_on_wall, a_hidden, b_on_wall, b_hidden) -> tuple[float, float]:
 
 def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floor_z_m: float = 0.0,
                yaw_step_deg: float = 2.0, res_m: float = 0.1, inlier_m: float = 0.05,
-               min_fitness: float = 0.35, min_evidence_ratio: float = 3.0, min_evidence_gap: float = 0.02) -> AutoAlignment:
+               min_fitness: float = 0.35, min_evidence_ratio: float = 3.0, min_evidence_gap: float = 0.02,
+               max_candidates: int = 4) -> AutoAlignment:
     """Align a gravity-aligned metric reconstruction (floor at z = 0) to the model's walls.
 
     A search over yaw and xy translation scores how well the reconstruction's wall
@@ -255,7 +256,6 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
     import cv2
     import open3d as o3d
     from scipy.signal import fftconvolve
-    from scipy.spatial import cKDTree
 
     model = _sample_walls(elements, floor_z_m)
     band = (recon_xyz[:, 2] > 0.3) & (recon_xyz[:, 2] < 2.2)
@@ -289,13 +289,29 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
         cands.append((float(corr[iy, ix] / r_img.sum()), yaw, t))
     cands.sort(key=lambda c: -c[0])
     model_pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(model))
-    scene = o3d.t.geometry.RaycastingScene()
+    scene = o3d.t.geometry.RaycastingScene()          # every surface: what hides what
+    walls_scene = o3d.t.geometry.RaycastingScene()    # what the points are fitted to (as _sample_walls)
     for el in elements:
-        scene.add_triangles(o3d.core.Tensor(el.verts.astype(np.float32)), o3d.core.Tensor(el.tris.astype(np.uint32)))
+        v, tri = o3d.core.Tensor(el.verts.astype(np.float32)), o3d.core.Tensor(el.tris.astype(np.uint32))
+        scene.add_triangles(v, tri)
+        if el.kind in ("wall", "other"):
+            walls_scene.add_triangles(v, tri)
     rec_pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rec))
-    model_tree = cKDTree(model)
-    refined = []
-    for score, yaw, t in cands[:8]:
+    # ICP's target is the walls on 5 cm voxels (a third of the 3 cm sample: Open3D builds the target's
+    # KD-tree on every call); the coarse levels use 15 000 of the reconstruction's points. Whether a point lies on
+    # the model is then judged against the triangles themselves (exact distance), not the samples.
+    target = model_pcd.voxel_down_sample(0.05)
+    pick = np.random.default_rng(0).choice(len(rec), min(len(rec), 15_000), replace=False)
+    coarse = (o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rec[pick])), target)
+    refined, seeds = [], []
+    for score, yaw, t in cands:
+        if len(seeds) >= max_candidates:
+            break
+        # the search returns the same placement at neighbouring yaws: refine each placement once
+        if any(abs((yaw - y + 180.0) % 360.0 - 180.0) <= 3 * yaw_step_deg and np.linalg.norm(t - u) < 0.5
+               for y, u in seeds):
+            continue
+        seeds.append((yaw, t))
         a = np.radians(yaw)
         T0 = np.eye(4)
         T0[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
@@ -303,11 +319,12 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
         T0[2, 3] = floor_z_m
         est = o3d.pipelines.registration.TransformationEstimationPointToPoint(with_scaling=True)
         T = T0
-        for thr in (0.3, 0.1, inlier_m):
-            reg = o3d.pipelines.registration.registration_icp(rec_pcd, model_pcd, thr, T, est,
+        for thr, (src, dst) in ((0.3, coarse), (0.1, coarse), (inlier_m, (rec_pcd, target))):
+            reg = o3d.pipelines.registration.registration_icp(src, dst, thr, T, est,
                                                               o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=50))
             T = reg.transformation
-        dist, _ = model_tree.query(Similarity.from_matrix(T).apply(rec), distance_upper_bound=inlier_m)
+        dist = walls_scene.compute_distance(
+            o3d.core.Tensor(Similarity.from_matrix(T).apply(rec).astype(np.float32))).numpy()
         on_wall = dist < inlier_m
         hidden = _see_through(recon_xyz, camera_centres, T, scene)
         fit, seen = float(on_wall.mean()), 1.0 - float(hidden.mean())
