@@ -21,6 +21,7 @@ import time
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tools"))
 
 NOT_COUNTED = ("segment", "reconstruct")
 
@@ -55,12 +56,12 @@ def main() -> int:
     from services.demo import camera_height, control_frames, ensure_scene
     from services.runner import build_request, run_in_process, write_timings
     from services.world.oracle_segment import SPEC, write_index
+    from sfmcache import STACK_SFM_CACHE
     d = ensure_scene(ROOT / "scenes" / f"{a.scene}.yaml")
     work = pathlib.Path(tempfile.mkdtemp(prefix="firebim-cost-"))
     (work / "work").mkdir()
-    sfm_cache = ROOT / ".firebim" / "cache" / "work" / "reconstruct"
-    sfm_cache.mkdir(parents=True, exist_ok=True)
-    os.symlink(sfm_cache, work / "work" / "reconstruct")     # resume the cached SfM
+    STACK_SFM_CACHE.mkdir(parents=True, exist_ok=True)
+    os.symlink(STACK_SFM_CACHE, work / "work" / "reconstruct")     # resume the cached SfM
     index = work / "oracle.json"
     write_index(index, [(d, "")])
     os.environ["FIREBIM_ORACLE_INDEX"] = str(index)

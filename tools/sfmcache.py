@@ -10,12 +10,13 @@ import hashlib
 import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
+STACK_SFM_CACHE = ROOT / ".firebim" / "cache" / "work" / "reconstruct"   # the local stack's reconstruct work dir
 
 
 def scene_sfm_dir(frames: list[pathlib.Path], stack_cache: bool = True) -> pathlib.Path:
     from services.reconstruct.service import frames_digest
     digest = frames_digest([(p.name, hashlib.sha256(p.read_bytes()).hexdigest()) for p in frames])
-    base = ROOT / ".firebim" / "cache" / "work" / "reconstruct" if stack_cache else pathlib.Path("/tmp") / "firebim-sfm"
+    base = STACK_SFM_CACHE if stack_cache else pathlib.Path("/tmp") / "firebim-sfm"
     return base / digest
 
 
