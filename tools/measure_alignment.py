@@ -35,11 +35,12 @@ def main() -> int:
         d, res, cam_h = scene_sfm(scene)
         f = open_model(str(d / "model.ifc"))
         st, z0, z1 = choose_storey(f, None)
+        elements = tessellate(f, z_range=(z0, z1))   # once per scene: every trial aligns to the same model
         C = np.array([fr.world_from_camera[:3, 3] for fr in res.frames if fr.registered])
         names = [fr.name for fr in res.frames if fr.registered]
         gt = {fr["name"]: np.array(fr["world_from_camera"])[:3, 3] for fr in json.loads((d / "poses.json").read_text())["frames"]}
         G = np.array([gt[n] for n in names])
-        auto = auto_align(res.xyz, C, tessellate(f, z_range=(z0, z1)), z0)
+        auto = auto_align(res.xyz, C, elements, z0)
         row = {"scene": scene, "accepted": auto.accepted, "reason": auto.reason, "fitness": auto.fitness,
                "ambiguity": auto.ambiguity}
         best = umeyama(C, G)
@@ -61,7 +62,7 @@ def main() -> int:
             R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
             D = Similarity(1.0, R, np.r_[rng.uniform(-20, 20, 2), 0.0])          # disturbed_from_sfm
             keep = rng.random(len(res.xyz)) < 0.7
-            t = auto_align(D.apply(res.xyz[keep]), D.apply(C), tessellate(f, z_range=(z0, z1)), z0)
+            t = auto_align(D.apply(res.xyz[keep]), D.apply(C), elements, z0)
             rms = (float(np.sqrt(np.mean(np.sum((t.similarity.apply(D.apply(C)) - G) ** 2, 1))))
                    if t.similarity is not None else None)
             trials.append({"yaw_deg": round(float(np.degrees(a)), 1), "accepted": t.accepted, "camera_rms_m": rms,

@@ -76,14 +76,19 @@ def main(argv=None) -> int:
     if not data.is_file():
         print(f"train: {data} not found", file=sys.stderr)
         return 2
+    # checked before hours of training, not after
+    for flag, path in (("--init", a.init), ("--prior-card", a.prior_card)):
+        if path and not pathlib.Path(path).is_file():
+            print(f"train: {flag} {path} not found", file=sys.stderr)
+            return 2
+    prior = json.loads(pathlib.Path(a.prior_card).read_text()) if a.prior_card else {}
+    if prior and not prior.get("stages"):
+        prior["stages"] = [prior.get("epochs", 0)]
     work = pathlib.Path(tempfile.mkdtemp(prefix="firebim-train-"))
     offline_env(work / "cfg")
     from ultralytics import YOLO
 
     t0 = time.time()
-    if a.init and not pathlib.Path(a.init).is_file():
-        print(f"train: --init {a.init} not found", file=sys.stderr)
-        return 2
     model = YOLO(a.init or "yolov8n-seg.yaml")
     model.train(data=str(data), epochs=a.epochs, imgsz=a.imgsz, batch=a.batch, device="cpu", workers=a.workers,
                 pretrained=bool(a.init), plots=False, amp=False, project=str(work), name="run", exist_ok=True,
@@ -108,9 +113,6 @@ def main(argv=None) -> int:
     dst = out / f"{a.name}.onnx"
     shutil.copyfile(onnx_path, dst)
     counts = pathlib.Path(a.data) / "counts.json"
-    prior = json.loads(pathlib.Path(a.prior_card).read_text()) if a.prior_card else {}
-    if prior and not prior.get("stages"):
-        prior["stages"] = [prior.get("epochs", 0)]
     card = {"model": dst.name, "architecture": "yolov8n-seg (from yolov8n-seg.yaml, no pretrained weights)",
             "classes": [names[i] for i in sorted(names)], "train_imgsz": a.imgsz, "export_imgsz": a.export_imgsz,
             "epochs": a.epochs + prior.get("epochs", 0), "stages": prior.get("stages", []) + [a.epochs],
