@@ -51,8 +51,8 @@ def reference(survey, tmp_path_factory):
 def stack(tmp_path_factory):
     bus = LocalBus(tmp_path_factory.mktemp("bus"))
     ports = {"coordinator": free_port()}
-    bus.start("coordinator", ["queue.lease_s=20", "queue.liveliness_grace_s=2"], name="coordinator",
-              metrics_port=ports["coordinator"])
+    bus.coordinator = bus.start("coordinator", ["queue.lease_s=20", "queue.liveliness_grace_s=2"],
+                                name="coordinator", metrics_port=ports["coordinator"])
     procs = {}
     for s in STAGES:
         ports[s] = free_port()
@@ -88,9 +88,27 @@ def run_survey(bus, survey, sid, out, during=None, timeout=600):
             if st.state in (survey_pb2.SURVEY_STATE_SUCCEEDED, survey_pb2.SURVEY_STATE_FAILED):
                 break
             time.sleep(0.5)
-        assert st.state == survey_pb2.SURVEY_STATE_SUCCEEDED, (st.failure.message, [p.output()[-1500:] for p in bus.procs])
+        assert st.state == survey_pb2.SURVEY_STATE_SUCCEEDED, diagnose(bus, st)
         fetch_outcome(s, st.outcome, out)
     return json.loads((out / "inventory.json").read_text())["assets"], st
+
+
+def diagnose(bus, st) -> str:
+    """Why a survey did not succeed: its failure, and for each stage that has not finished its tasks,
+    whether the service is alive and (SIGUSR1: every thread's stack) the end of its log."""
+    lines = [f"survey {st.survey_id} state {st.state}: {st.failure.message!r}"]
+    stuck = [p.stage for p in st.stages if p.tasks_done < p.tasks_total]
+    for stage in stuck:
+        proc = bus.stage_procs.get(stage)
+        if proc is None:
+            continue
+        if proc.alive():
+            proc.signal(signal.SIGUSR1)
+            time.sleep(1.0)
+        lines.append(f"--- {stage} ({proc.name}) {'alive' if proc.alive() else f'exited {proc.p.returncode}'}:")
+        lines.append(proc.output()[-6000:])
+    lines.append("--- coordinator:\n" + bus.coordinator.output()[-3000:])
+    return "\n".join(lines)
 
 
 def test_survey_through_eight_services_matches_in_process(stack, survey, reference, tmp_path):

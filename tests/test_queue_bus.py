@@ -210,13 +210,17 @@ def test_two_workers_double_throughput_when_the_model_step_is_the_bottleneck(bus
 
 
 def test_service_waiting_for_an_absent_router_stops_on_sigterm(tmp_path):
-    """A worker started before (or without) its router waits for it, says so, and still honours SIGTERM."""
+    """A worker started before (or without) its router waits for it, says so, shows its stacks on
+    SIGUSR1, and still honours SIGTERM."""
     port = free_port()
     p = Proc("split", [sys.executable, "-m", "services.cli", "serve", "split", "--set",
                        f'bus.connect=["tcp/127.0.0.1:{port}"]'], str(tmp_path / "split.log"),
              dict(os.environ, PYTHONPATH=ROOT))
     time.sleep(2.5)
     assert p.alive(), p.output()
+    p.signal(signal.SIGUSR1)   # an operator asks where it is waiting: every thread's stack, and it goes on
+    time.sleep(0.5)
+    assert p.alive() and "open_session" in p.output() and "Thread 0x" in p.output(), p.output()
     p.signal(signal.SIGTERM)
     assert p.wait(10) == 0
     assert f"stopped while waiting for the Zenoh router at tcp/127.0.0.1:{port}" in p.output()

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import dataclasses
 import logging
-import multiprocessing
 
 import ifcopenshell
 import ifcopenshell.geom
@@ -85,7 +84,14 @@ def choose_storey(f: ifcopenshell.file, name: str | None, path: str = "model"):
     return levels[idx][1], z0, z1
 
 
-def tessellate(f: ifcopenshell.file, classes=RENDERED, z_range: tuple | None = None) -> list[ElementMesh]:
+def tessellate(f: ifcopenshell.file, classes=RENDERED, z_range: tuple | None = None,
+               threads: int = 1) -> list[ElementMesh]:
+    """Triangle meshes of the elements of `classes` in world coordinates (model units).
+
+    One geometry thread by default: ifcopenshell's multi-threaded iterator has a record of native
+    crashes and freezes (IfcOpenShell issues #867, #894, #5490), it runs here inside services'
+    worker threads next to Zenoh's, and on the benchmark and sample models it is no faster
+    (case-two 0.09 s with 1 thread vs 0.10-0.13 s with 2; duplex, FZK-Haus 7 s either way)."""
     import ifcopenshell.util.unit  # noqa: F401  (used by storeys)
     settings = ifcopenshell.geom.settings()
     settings.set("use-world-coords", True)
@@ -93,7 +99,7 @@ def tessellate(f: ifcopenshell.file, classes=RENDERED, z_range: tuple | None = N
     elements = [e for c in classes for e in f.by_type(c, include_subtypes=False)] if classes else None
     if not elements:
         return []
-    it = ifcopenshell.geom.iterator(settings, f, max(1, multiprocessing.cpu_count()), include=elements)
+    it = ifcopenshell.geom.iterator(settings, f, max(1, threads), include=elements)
     out: list[ElementMesh] = []
     if not it.initialize():
         return out
