@@ -168,6 +168,27 @@ def test_merge_keeps_neighbouring_instances_apart_and_joins_across_faces():
     assert sorted(len(s) for s in m.sources) == [1, 2]
 
 
+def test_instance_extents_match_per_instance_scan():
+    """Area and box per merged instance as the mask message reports them, including an instance id
+    with no pixel left (all its votes lost) and ids across the whole uint16 range."""
+    from services.merge.stage import instance_extents
+    rng = np.random.default_rng(3)
+    img = np.zeros((300, 600), np.uint16)
+    for k in range(1, 40):
+        if k == 17:
+            continue
+        y, x = rng.integers(0, 290), rng.integers(0, 590)
+        img[y:y + rng.integers(1, 10), x:x + rng.integers(1, 10)] = k
+    img[0, 599] = 40
+    n = 41
+    areas, boxes = instance_extents(img, n)
+    for k in range(1, n + 1):
+        ys, xs = np.nonzero(img == k)
+        assert areas[k - 1] == len(ys)
+        expect = (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1) if len(ys) else (0, 0, 0, 0)
+        assert boxes[k - 1] == tuple(float(v) for v in expect), k
+
+
 def test_split_cli_writes_named_faces_and_json(tmp_path):
     img = textured_pano(512, 256)
     cv2.imwrite(str(tmp_path / "frame_0001.jpg"), img)

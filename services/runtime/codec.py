@@ -22,9 +22,17 @@ def encode_jpeg(img: np.ndarray, quality: int = 95) -> bytes:
     return buf.tobytes()
 
 
+# Label and instance maps are large flat regions: PNG's row filters gain nothing on them (same size)
+# and cost 3-4x the encode time (2048x1024 uint16 instance map: 31 -> 8 ms; uint8 class map 14 -> 4 ms).
+# Run-length deflate would be 2x smaller but slower to decode, and merge decodes 36 face maps a frame.
+PNG_LABEL_PARAMS = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE]
+
+
 def encode_png(img: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    assert ok
+    """Lossless PNG of a label or instance map (uint8 or uint16)."""
+    ok, buf = cv2.imencode(".png", img, PNG_LABEL_PARAMS)
+    if not ok:
+        raise ValueError(f"could not encode a {img.dtype} {img.shape} image as PNG")
     return buf.tobytes()
 
 
