@@ -91,7 +91,7 @@ def run_scene(scene: str, out: pathlib.Path, in_process: bool = False, timeout_s
         with stack.client_session() as s:
             submit(s, frames=d / "frames", ifc=d / "model.ifc", survey_id=sid, camera_height_m=camera_height(d),
                    control_frames=ctl)
-            st = wait(s, sid, None, timeout_s)
+            st = wait(s, sid, None, timeout_s, on_poll=stack.heal)
             if st is None:
                 raise SystemExit(f"survey {sid} did not finish in {timeout_s:.0f}s")
             if st.outcome.inventory_json.sha256:

@@ -128,7 +128,7 @@ def main_cli(a) -> int:
             with stack.client_session() as s:
                 submit(s, frames=a.frames, video=a.video, ifc=a.ifc, survey_id=sid,
                        camera_height_m=a.camera_height_m, control_frames=a.control_frames, sample_fps=a.sample_fps)
-                st = wait(s, sid, None, a.timeout_s)
+                st = wait(s, sid, None, a.timeout_s, on_poll=stack.heal)
                 if st is None:
                     return 1
                 if st.state == survey_pb2.SURVEY_STATE_SUCCEEDED:

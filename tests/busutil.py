@@ -99,8 +99,23 @@ class LocalBus:
         if handler:
             args += ["--handler", handler]
         proc = Proc(name, args, str(self.tmp / f"{name}.log"), self.env)
+        proc.restart_args = (stage, sets, handler, name, metrics_port)
         self.procs.append(proc)
         return proc
+
+    def restart_stuck(self) -> list[Proc]:
+        """Start again (same stage, settings and port; log name + "-r") every process that exited
+        because it was stuck in a task (worker.EXIT_STUCK): the restart policy of the deployment.
+        Any other exit is left alone: tests that kill a service restart it themselves."""
+        from services.runtime.worker import EXIT_STUCK
+        out = []
+        for proc in list(self.procs):
+            if not proc.alive() and proc.p.returncode == EXIT_STUCK and not getattr(proc, "restarted", False):
+                proc.restarted = True
+                stage, sets, handler, name, port = proc.restart_args
+                out.append(self.start(stage, sets, handler, f"{name}-r", port))
+                out[-1].replaces = proc
+        return out
 
     def session(self):
         from services.runtime.bus import open_session

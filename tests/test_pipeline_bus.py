@@ -20,6 +20,10 @@ from .busutil import LocalBus, free_port, scrape
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 STAGES = ["ingest", "split", "segment", "merge", "reconstruct", "project", "cluster", "bim-writer"]
 pytestmark = pytest.mark.skipif(not pathlib.Path(DEFAULT_MODEL).exists(), reason="no bundled model")
+# A task here takes seconds (SfM of 11 frames ~30 s): a worker still in one after 240 s is stuck;
+# it exits and is restarted (LocalBus.restart_stuck, the deployments' restart policy), and the
+# survey must still finish with the same inventory. A restart is printed, never hidden.
+STUCK_AFTER = "worker.task_timeout_s=240"
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +60,7 @@ def stack(tmp_path_factory):
     procs = {}
     for s in STAGES:
         ports[s] = free_port()
-        procs[s] = bus.start(s, [], name=f"{s}-0", metrics_port=ports[s])
+        procs[s] = bus.start(s, [STUCK_AFTER], name=f"{s}-0", metrics_port=ports[s])
     bus.ports, bus.stage_procs = ports, procs
     time.sleep(4)
     yield bus
@@ -85,6 +89,12 @@ def run_survey(bus, survey, sid, out, during=None, timeout=600):
             st = status(s, sid).surveys[0]
             if during and not fired and during(st):
                 fired = True
+            for new in bus.restart_stuck():
+                stage = next((k for k, v in bus.stage_procs.items() if v is new.replaces), None)
+                if stage:
+                    bus.stage_procs[stage] = new
+                print(f"WARNING: {new.replaces.name} was stuck in a task and exited; restarted as {new.name}:\n"
+                      f"{new.replaces.output()[-4000:]}")
             if st.state in (survey_pb2.SURVEY_STATE_SUCCEEDED, survey_pb2.SURVEY_STATE_FAILED):
                 break
             time.sleep(0.5)
@@ -132,12 +142,12 @@ def test_sigkill_segment_and_reconstruct_mid_survey_same_inventory(stack, survey
         if "segment" not in killed and seg.tasks_done > 20:
             stack.stage_procs["segment"].signal(signal.SIGKILL)
             killed["segment"] = time.time()
-            stack.stage_procs["segment"] = stack.start("segment", [], name="segment-1",
+            stack.stage_procs["segment"] = stack.start("segment", [STUCK_AFTER], name="segment-1",
                                                        metrics_port=stack.ports["segment"])
             rec = stack.stage_procs["reconstruct"]
             rec.signal(signal.SIGKILL)
             killed["reconstruct"] = time.time()
-            stack.stage_procs["reconstruct"] = stack.start("reconstruct", [], name="reconstruct-1",
+            stack.stage_procs["reconstruct"] = stack.start("reconstruct", [STUCK_AFTER], name="reconstruct-1",
                                                            metrics_port=stack.ports["reconstruct"])
             return True
         return False

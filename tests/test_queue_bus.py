@@ -119,6 +119,27 @@ def test_sigstop_worker_tasks_redelivered_after_lease(bus):
     assert elapsed >= 1.0  # waited for the lease, not instantly stolen
 
 
+def test_worker_stuck_in_a_task_exits_for_restart_and_the_task_is_redone(bus):
+    """A task whose call never returns (a native deadlock looks the same: the loop keeps renewing the
+    lease): past worker.task_timeout_s the worker logs every stack and exits 75 unconfirmed; the task
+    is redelivered as a counted attempt and another worker finishes it."""
+    from services.runtime.worker import EXIT_STUCK
+    start_coordinator(bus, lease_s=2.0)
+    stuck = bus.start("echo", ["stage={sleep_s: 3600}", "worker.task_timeout_s=2"], HANDLER, name="stuck")
+    with bus.session() as s:
+        time.sleep(1.5)
+        enqueue(s, 3)
+        time.sleep(0.5)
+        healthy = bus.start("echo", [], HANDLER, name="healthy")
+        q = wait_done(f"{bus.tmp}/coordinator/queue.sqlite", 3, 60, [stuck, healthy])
+    assert stuck.wait(10) == EXIT_STUCK
+    out = stuck.output()
+    assert "stuck; every thread's stack follows" in out and "_echo" in out, out[-3000:]
+    recs = {r.task_id: r for r in q.survey_tasks("raw")}
+    assert all(r.worker_id == "healthy" for r in recs.values()), recs
+    assert max(r.attempt for r in recs.values()) == 2   # the stuck delivery counted
+
+
 def test_coordinator_restart_mid_run_resumes(bus):
     coord = start_coordinator(bus, lease_s=2.0)
     workers = [bus.start("echo", ["stage={sleep_s: 0.02}"], HANDLER, name=f"w{i}") for i in range(2)]
@@ -225,3 +246,23 @@ def test_service_waiting_for_an_absent_router_stops_on_sigterm(tmp_path):
     assert p.wait(10) == 0
     assert f"stopped while waiting for the Zenoh router at tcp/127.0.0.1:{port}" in p.output()
     p.stop()
+
+
+def test_local_stack_heal_restarts_an_exited_worker(tmp_path, monkeypatch):
+    """`firebim run`/`demo`/`wait` keep the local stack up while they wait: a worker that exited
+    (killed, or stuck and gave up) is started again with the stack's own worker counts."""
+    from services.runtime import stack
+    monkeypatch.setenv("FIREBIM_HOME", str(tmp_path / "home"))
+    workers = {s: 0 for s in stack.STAGES} | {"split": 1}
+    state = stack.up(workers, port=free_port())
+    try:
+        split = next(p for p in state["procs"] if p["stage"] == "split")
+        assert stack.heal() == []          # nothing to do while all run
+        os.kill(split["pid"], signal.SIGKILL)
+        time.sleep(0.3)
+        assert stack.heal() == [split["name"]]
+        now = [p for p in stack.load_state()["procs"] if p["stage"] == "split"]
+        assert len(now) == 1 and now[0]["pid"] != split["pid"] and stack._alive(now[0]["pid"])
+        assert stack.load_state()["workers"] == workers
+    finally:
+        stack.down()

@@ -62,6 +62,12 @@ class WorkerConfig:
     shutdown_grace_s: float = 7.0
     # Seconds a worker keeps retrying an ack before leaving the task to lease expiry.
     ack_retry_s: float = 60.0
+    # Seconds one task may run before the worker is judged stuck (a native call that never returns
+    # keeps renewing its lease from the loop): it logs every thread's stack and exits with
+    # EXIT_STUCK without confirming, so the task is redelivered as a counted attempt and the
+    # process's supervisor (compose restart policy, Kubernetes, `firebim up`'s heal) starts a
+    # fresh one. 0 = no limit. The longest stage here is SfM: ~20 min for case-two's 197 frames.
+    task_timeout_s: float = 3600.0
 
 
 @dataclass

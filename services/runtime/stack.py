@@ -122,8 +122,25 @@ def up(workers: dict[str, int], port: int = ROUTER_PORT, config: str | None = No
                     + ([] if os.environ.get("FIREBIM__PORTFOLIO__INBOX") else [f"portfolio.inbox={h}/inbox"]),
                     h / "logs", config)
         state["procs"].append({"name": "portfolio", "stage": "portfolio", "pid": pr.pid, "metrics_port": mp})
+    state.update(workers=workers, config=config, portfolio=bool(portfolio or state.get("portfolio")))
     _state_path().write_text(json.dumps(state, indent=1))
     return state
+
+
+def heal(stream=sys.stderr) -> list[str]:
+    """Start again every process of the local stack that has exited (the restart policy compose and
+    Kubernetes give the deployed services; a worker stuck in a task exits on purpose, see
+    worker.task_timeout_s). Returns the names restarted. Called while `firebim run`/`demo`/`wait` poll."""
+    state = load_state()
+    if not state:
+        return []
+    dead = [p["name"] for p in state["procs"] if not _alive(p["pid"])]
+    if not dead:
+        return []
+    workers = state.get("workers") or {s: sum(p["stage"] == s for p in state["procs"]) for s in STAGES}
+    up(workers, state["port"], state.get("config"), state.get("portfolio", False))
+    print(f"local stack: restarted {', '.join(dead)} (exited; logs in {home() / 'logs'})", file=stream, flush=True)
+    return dead
 
 
 def down(timeout_s: float = 15.0) -> int:
@@ -268,5 +285,5 @@ def _cmd_submit(a) -> int:
 def _cmd_wait(a) -> int:
     from .surveys import wait
     with client_session() as s:
-        st = wait(s, a.survey_id, a.out, a.timeout_s)
+        st = wait(s, a.survey_id, a.out, a.timeout_s, on_poll=heal)
     return 0 if st is not None and _state_name(st.state) == "succeeded" else 1

@@ -7,9 +7,11 @@ task is never lost, only redelivered.
 """
 from __future__ import annotations
 
+import faulthandler
 import logging
 import os
 import socket
+import sys
 import threading
 import time
 
@@ -22,6 +24,9 @@ from .metrics import ServiceMetrics
 from .stage import StageContext, StageInputError, StageSpec
 
 log = logging.getLogger(__name__)
+
+# Exit status of a worker that gave up on a stuck task (EX_TEMPFAIL): restart me.
+EXIT_STUCK = 75
 
 
 def default_worker_id(stage: str) -> str:
@@ -99,9 +104,12 @@ class Worker:
         renew_every = max(task.lease_seconds / 3.0, 0.2)
         next_renew = time.monotonic() + renew_every
         stop_since = None
+        limit = self.cfg.worker.task_timeout_s
         while th.is_alive():
             th.join(0.1)
             now = time.monotonic()
+            if limit and now - t0 > limit:
+                self._give_up_stuck(env.task_id, now - t0)
             if now >= next_renew and th.is_alive():
                 next_renew = now + renew_every
                 try:
@@ -135,6 +143,19 @@ class Worker:
             self._confirm(task, queue_pb2.TASK_OUTCOME_FAILED, duration=dt, error=common_pb2.Error(
                 code=common_pb2.ERROR_CODE_STAGE_FAILED, message=f"{type(err).__name__}: {err}",
                 input_name=env.task_id))
+
+    def _give_up_stuck(self, task_id: str, seconds: float) -> None:
+        """The task's thread has run past worker.task_timeout_s: Python cannot stop it, so the
+        process goes. Not confirmed, so the queue redelivers it (counted: a task that hangs every
+        time fails its survey after queue.max_attempts instead of hanging it)."""
+        log.error("task %s still running after %.0f s (worker.task_timeout_s=%.0f): stuck; every thread's "
+                  "stack follows; exiting with %d for a restart, the task will be redelivered",
+                  task_id, seconds, self.cfg.worker.task_timeout_s, EXIT_STUCK)
+        for h in logging.getLogger().handlers:
+            h.flush()
+        faulthandler.dump_traceback(sys.stderr, all_threads=True)
+        sys.stderr.flush()
+        os._exit(EXIT_STUCK)
 
     def _confirm(self, task, outcome, result: bytes = b"", result_type: str = "", duration: float = 0.0,
                  error: common_pb2.Error | None = None) -> bool:
