@@ -184,11 +184,11 @@ def _sample_walls(elements, z0: float, band=(0.3, 2.2), spacing_m: float = 0.03)
 
 
 def _occupancy(xy: np.ndarray, origin: np.ndarray, shape: tuple, res: float) -> np.ndarray:
-    img = np.zeros(shape, np.float32)
+    """Points per cell of a (rows = y, cols = x) grid."""
     ij = np.floor((xy - origin) / res).astype(np.int64)
     ok = (ij[:, 0] >= 0) & (ij[:, 1] >= 0) & (ij[:, 0] < shape[1]) & (ij[:, 1] < shape[0])
-    np.add.at(img, (ij[ok, 1], ij[ok, 0]), 1.0)
-    return img
+    flat = np.bincount(ij[ok, 1] * shape[1] + ij[ok, 0], minlength=shape[0] * shape[1])
+    return flat.reshape(shape).astype(np.float32)
 
 
 def _see_through(xyz: np.ndarray, centres: np.ndarray, T: np.ndarray, scene, n: int = 4000,
@@ -234,6 +234,11 @@ def _evidence(a_on_wall, a_hidden, b_on_wall, b_hidden) -> tuple[float, float]:
     return float(for_a), float(for_b)
 
 
+# Reconstruction points the last ICP level fits (a random subset): 7 parameters need far fewer than
+# the ~10^5 wall points of a large survey, and each point costs every iteration.
+FINE_POINTS = 40_000
+
+
 def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floor_z_m: float = 0.0,
                yaw_step_deg: float = 2.0, res_m: float = 0.1, inlier_m: float = 0.05,
                min_fitness: float = 0.35, min_evidence_ratio: float = 3.0, min_evidence_gap: float = 0.02,
@@ -255,7 +260,7 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
     least `min_evidence_gap` (share of all points) more."""
     import cv2
     import open3d as o3d
-    from scipy.signal import fftconvolve
+    from scipy import fft as sfft
 
     model = _sample_walls(elements, floor_z_m)
     band = (recon_xyz[:, 2] > 0.3) & (recon_xyz[:, 2] < 2.2)
@@ -271,6 +276,11 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
     occ = _occupancy(model[:, :2], lo, shape, res_m) > 0
     dist = cv2.distanceTransform((~occ).astype(np.uint8), cv2.DIST_L2, 5) * res_m
     score_img = np.exp(-(dist / 0.15) ** 2).astype(np.float32)
+    # Correlation by FFT with the model's transform computed once for every yaw (scipy's fftconvolve
+    # would redo it 180 times): one padded size that fits any rotation of the cloud.
+    rmax = int(np.ceil(2 * (reach - 1.0) / res_m)) + 3
+    fshape = tuple(sfft.next_fast_len(n + rmax - 1, real=True) for n in shape)
+    score_f = sfft.rfft2(score_img, fshape)
     cands = []
     for yaw in np.arange(0.0, 360.0, yaw_step_deg):
         a = np.radians(yaw)
@@ -282,7 +292,8 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
             continue
         r_img = _occupancy(xy, rlo, rshape, res_m)
         r_img = np.minimum(r_img, 3.0)
-        corr = fftconvolve(score_img, r_img[::-1, ::-1], mode="valid")
+        full = sfft.irfft2(score_f * sfft.rfft2(r_img[::-1, ::-1].astype(np.float32), fshape), fshape)
+        corr = full[rshape[0] - 1:shape[0], rshape[1] - 1:shape[1]]   # the "valid" part
         k = int(np.argmax(corr))
         iy, ix = np.unravel_index(k, corr.shape)
         t = lo + np.array([ix, iy]) * res_m - rlo  # xy offset after rotation about rc
@@ -296,13 +307,24 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
         scene.add_triangles(v, tri)
         if el.kind in ("wall", "other"):
             walls_scene.add_triangles(v, tri)
-    rec_pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rec))
     # ICP's target is the walls on 5 cm voxels (a third of the 3 cm sample: Open3D builds the target's
     # KD-tree on every call); the coarse levels use 15 000 of the reconstruction's points. Whether a point lies on
     # the model is then judged against the triangles themselves (exact distance), not the samples.
+    # Open3D also rebuilds the target's KD-tree on every call, and a large building's walls are ~10^6
+    # samples: each placement fits against the walls within 1 m of where it puts the reconstruction
+    # (case-two: 792 000 -> ~10^5 points), the coarse levels against 10 cm voxels.
     target = model_pcd.voxel_down_sample(0.05)
-    pick = np.random.default_rng(0).choice(len(rec), min(len(rec), 15_000), replace=False)
-    coarse = (o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rec[pick])), target)
+    target_coarse = model_pcd.voxel_down_sample(0.10)
+    rng = np.random.default_rng(0)
+    rec_coarse = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
+        rec[rng.choice(len(rec), min(len(rec), 15_000), replace=False)]))
+    rec_fine = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
+        rec[rng.choice(len(rec), min(len(rec), FINE_POINTS), replace=False)]))
+
+    def near(pcd, T, margin_m=1.0):
+        moved = rec @ T[:3, :3].T + T[:3, 3]
+        box = o3d.geometry.AxisAlignedBoundingBox(moved.min(0) - margin_m, moved.max(0) + margin_m)
+        return pcd.crop(box)
     refined, seeds = [], []
     for score, yaw, t in cands:
         if len(seeds) >= max_candidates:
@@ -319,7 +341,9 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
         T0[2, 3] = floor_z_m
         est = o3d.pipelines.registration.TransformationEstimationPointToPoint(with_scaling=True)
         T = T0
-        for thr, (src, dst) in ((0.3, coarse), (0.1, coarse), (inlier_m, (rec_pcd, target))):
+        coarse_target = near(target_coarse, T0)
+        for thr in (0.3, 0.1, inlier_m):
+            src, dst = (rec_coarse, coarse_target) if thr > inlier_m else (rec_fine, near(target, T))
             reg = o3d.pipelines.registration.registration_icp(src, dst, thr, T, est,
                                                               o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=50))
             T = reg.transformation
