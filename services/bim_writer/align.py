@@ -237,10 +237,13 @@ def _evidence(a_on_wall, a_hidden, b_on_wall, b_hidden) -> tuple[float, float]:
 # Reconstruction points the last ICP level fits (a random subset): 7 parameters need far fewer than
 # the ~10^5 wall points of a large survey, and each point costs every iteration.
 FINE_POINTS = 40_000
+# Each ICP level stops after 50 iterations or once fitness and RMSE change by less than 1e-4
+# (relative): Open3D's 1e-6 default spends iterations on sub-millimetre moves.
+ICP_STOP = dict(max_iteration=50, relative_fitness=1e-4, relative_rmse=1e-4)
 
 
 def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floor_z_m: float = 0.0,
-               yaw_step_deg: float = 2.0, res_m: float = 0.1, inlier_m: float = 0.05,
+               yaw_step_deg: float = 2.0, res_m: float = 0.2, inlier_m: float = 0.05,
                min_fitness: float = 0.35, min_evidence_ratio: float = 3.0, min_evidence_gap: float = 0.02,
                max_candidates: int = 4) -> AutoAlignment:
     """Align a gravity-aligned metric reconstruction (floor at z = 0) to the model's walls.
@@ -345,7 +348,7 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
         for thr in (0.3, 0.1, inlier_m):
             src, dst = (rec_coarse, coarse_target) if thr > inlier_m else (rec_fine, near(target, T))
             reg = o3d.pipelines.registration.registration_icp(src, dst, thr, T, est,
-                                                              o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=50))
+                                                              o3d.pipelines.registration.ICPConvergenceCriteria(**ICP_STOP))
             T = reg.transformation
         dist = walls_scene.compute_distance(
             o3d.core.Tensor(Similarity.from_matrix(T).apply(rec).astype(np.float32))).numpy()
