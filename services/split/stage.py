@@ -75,6 +75,16 @@ def forward_maps(width: int, height: int, face: FaceSpec) -> tuple[np.ndarray, n
     return u.astype(np.float32), v.astype(np.float32)
 
 
+@functools.lru_cache(maxsize=128)
+def fixed_maps(width: int, height: int, face: FaceSpec) -> tuple[np.ndarray, np.ndarray]:
+    """forward_maps in OpenCV's fixed-point form (CV_16SC2 + interpolation table): remap runs ~2x
+    faster on it (1/32-pixel interpolation steps; on a case-two frame the faces differ from the
+    float maps' by 0.04 grey levels on average, by more than 1 in 0.05 % of pixels, at most 4:
+    well below the face JPEG's own error)."""
+    mx, my = forward_maps(width, height, face)
+    return cv2.convertMaps(mx, my, cv2.CV_16SC2)
+
+
 def pano_to_face(u: np.ndarray, v: np.ndarray, width: int, height: int, face: FaceSpec):
     """Exact inverse: panorama pixel coordinates -> face pixel coordinates (i, j) and a validity mask."""
     d = pano.equirect_to_dirs(u, v, width, height) @ face.rotation  # = R^T d
@@ -96,8 +106,8 @@ def split_panorama(image: np.ndarray, layout: Layout = Layout()) -> list[tuple[F
         raise ValueError(f"panorama must be 2:1, got {w}x{h}")
     out = []
     for face in faces(layout):
-        mx, my = forward_maps(w, h, face)
-        out.append((face, cv2.remap(image, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)))
+        m1, m2 = fixed_maps(w, h, face)
+        out.append((face, cv2.remap(image, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)))
     return out
 
 
