@@ -168,25 +168,29 @@ def test_merge_keeps_neighbouring_instances_apart_and_joins_across_faces():
     assert sorted(len(s) for s in m.sources) == [1, 2]
 
 
-def test_instance_extents_match_per_instance_scan():
-    """Area and box per merged instance as the mask message reports them, including an instance id
-    with no pixel left (all its votes lost) and ids across the whole uint16 range."""
-    from services.merge.stage import instance_extents
-    rng = np.random.default_rng(3)
-    img = np.zeros((300, 600), np.uint16)
-    for k in range(1, 40):
-        if k == 17:
-            continue
-        y, x = rng.integers(0, 290), rng.integers(0, 590)
-        img[y:y + rng.integers(1, 10), x:x + rng.integers(1, 10)] = k
-    img[0, 599] = 40
-    n = 41
-    areas, boxes = instance_extents(img, n)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_merged_instance_areas_and_boxes_match_a_scan_of_the_mask(seed):
+    """Area and box per frame-level instance, as the mask message reports them, equal a scan of the
+    merged instance map (instances spread over several faces and across the panorama's seam)."""
+    rng = np.random.default_rng(seed)
+    layout = Layout(face_res_px=64)
+    w, h = 256, 128
+    maps = []
+    for f in faces(layout):
+        lab = np.zeros((64, 64), np.uint8)
+        inst = np.zeros((64, 64), np.uint16)
+        for k in range(rng.integers(0, 5)):
+            y0, x0 = rng.integers(0, 56, 2)
+            sl = np.s_[y0:y0 + rng.integers(2, 20), x0:x0 + rng.integers(2, 20)]
+            lab[sl], inst[sl] = rng.integers(1, 6), k + 1
+        maps.append(FaceLabels(f.index, lab, inst))
+    m = merge_label_maps(maps, w, h, layout)
+    n = int(m.instances.max())
+    assert n >= 5 and len(m.areas) == len(m.boxes) == len(m.sources) == n
     for k in range(1, n + 1):
-        ys, xs = np.nonzero(img == k)
-        assert areas[k - 1] == len(ys)
-        expect = (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1) if len(ys) else (0, 0, 0, 0)
-        assert boxes[k - 1] == tuple(float(v) for v in expect), k
+        ys, xs = np.nonzero(m.instances == k)
+        assert m.areas[k - 1] == len(ys) > 0
+        assert tuple(m.boxes[k - 1]) == (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1), k
 
 
 def test_split_cli_writes_named_faces_and_json(tmp_path):

@@ -10,7 +10,7 @@ from services.runtime.codec import decode_png, encode_png
 from services.runtime.stage import StageContext, StageInputError, StageSpec
 from services.split.stage import Layout
 
-from .stage import FaceLabels, instance_extents, merge_label_maps
+from .stage import FaceLabels, merge_label_maps
 
 
 def run(msg: stages_pb2.MergeInput, ctx: StageContext) -> stages_pb2.EquirectMask:
@@ -33,13 +33,12 @@ def run(msg: stages_pb2.MergeInput, ctx: StageContext) -> stages_pb2.EquirectMas
     out = stages_pb2.EquirectMask(frame_name=msg.frame.name, width_px=w, height_px=h,
                                   class_map_png=encode_png(merged.classes),
                                   instance_map_png=encode_png(merged.instances))
-    areas, boxes = instance_extents(merged.instances, len(merged.sources))
     for k, src in enumerate(merged.sources):
         label = int(merged.instance_class[k + 1])
         dets = [scores[s] for s in src if s in scores]
-        x0, y0, x1, y1 = boxes[k]
+        x0, y0, x1, y1 = (float(v) for v in merged.boxes[k])
         out.detections.add(instance_id=k + 1, class_name=CLASS_NAMES[label - 1],
-                           score=max((d.score for d in dets), default=0.0), area_px=int(areas[k]),
+                           score=max((d.score for d in dets), default=0.0), area_px=int(merged.areas[k]),
                            x0_px=x0, y0_px=y0, x1_px=x1, y1_px=y1)
     return out
 

@@ -20,7 +20,6 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
-from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
@@ -42,6 +41,8 @@ class MergedMask:
     instances: np.ndarray   # (H, W) uint16, 0 = none, 1..n frame-level instances
     instance_class: np.ndarray  # (n+1,) label of each frame-level instance (index 0 unused)
     sources: list[list[tuple[int, int]]]  # per frame-level instance: (face_index, local id) merged into it
+    areas: np.ndarray | None = None     # (n,) pixels of instance k + 1
+    boxes: np.ndarray | None = None     # (n, 4) x0, y0, x1, y1 (exclusive ends) of instance k + 1
 
 
 def merge_label_maps(face_maps: list[FaceLabels], width: int, height: int,
@@ -72,7 +73,8 @@ def merge_label_maps(face_maps: list[FaceLabels], width: int, height: int,
     classes = np.zeros(height * width, np.uint8)
     instances = np.zeros(height * width, np.uint16)
     if not pix_parts:
-        return MergedMask(classes.reshape(height, width), instances.reshape(height, width), np.zeros(1, np.uint8), [])
+        return MergedMask(classes.reshape(height, width), instances.reshape(height, width), np.zeros(1, np.uint8), [],
+                          np.zeros(0, np.int64), np.zeros((0, 4)))
     pix = np.concatenate(pix_parts).astype(np.int64)
     cls = np.concatenate(cls_parts).astype(np.int64)
     gid = np.concatenate(gid_parts).astype(np.int64)
@@ -107,16 +109,19 @@ def merge_label_maps(face_maps: list[FaceLabels], width: int, height: int,
     for g, c in enumerate(comp):
         if c in pos:
             sources[pos[c]].append(gid_src[g])
-    return MergedMask(classes.reshape(height, width), instances.reshape(height, width), inst_class, sources)
+    areas, boxes = _extents(upix[win], compact, len(used), width)
+    return MergedMask(classes.reshape(height, width), instances.reshape(height, width), inst_class, sources,
+                      areas, boxes)
 
 
-def instance_extents(instances: np.ndarray, n: int) -> tuple[np.ndarray, list[tuple[float, float, float, float]]]:
-    """Pixel area and box (x0, y0, x1, y1; exclusive ends) of instances 1..n of a label image, in two
-    passes over it (bincount, scipy's find_objects) instead of two per instance: on a 2048x1024
-    panorama with 20 instances that is 0.2 s per frame less. Absent instances: area 0, box zeros."""
-    areas = np.bincount(instances.ravel(), minlength=n + 1)[1:n + 1]
-    boxes = []
-    for sl in ndimage.find_objects(instances, max_label=n) if n else []:
-        boxes.append((0.0, 0.0, 0.0, 0.0) if sl is None else
-                     (float(sl[1].start), float(sl[0].start), float(sl[1].stop), float(sl[0].stop)))
-    return areas, boxes
+def _extents(pixels: np.ndarray, ids: np.ndarray, n: int, width: int) -> tuple[np.ndarray, np.ndarray]:
+    """Area and box of each instance from its foreground pixels (flat indices, instance 0..n-1):
+    work on the asset pixels only, not two passes over the panorama per instance."""
+    areas = np.bincount(ids, minlength=n)
+    order = np.argsort(ids, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(areas)[:-1]])
+    ys, xs = pixels[order] // width, pixels[order] % width
+    boxes = np.stack([np.minimum.reduceat(xs, starts), np.minimum.reduceat(ys, starts),
+                      np.maximum.reduceat(xs, starts) + 1, np.maximum.reduceat(ys, starts) + 1], 1)
+    return areas, boxes.astype(np.float64)
+
