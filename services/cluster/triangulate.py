@@ -17,6 +17,7 @@ one asset, `arbitrate` lets the project stage's point labels decide.
 from __future__ import annotations
 
 import dataclasses
+import heapq
 
 import numpy as np
 
@@ -102,12 +103,9 @@ def _pair_points(O, D, P: TriangulationParams):
 
 
 def _intersect(O, D) -> np.ndarray:
-    A = np.zeros((3, 3))
-    bvec = np.zeros(3)
-    for o, d in zip(O, D):
-        M = np.eye(3) - np.outer(d, d)
-        A += M
-        bvec += M @ o
+    """Least-squares point nearest to the rays (unit directions D): sum of (I - d d^T)."""
+    A = len(D) * np.eye(3) - D.T @ D
+    bvec = O.sum(0) - D.T @ np.einsum("ij,ij->i", D, O)
     return np.linalg.lstsq(A, bvec, rcond=None)[0]
 
 
@@ -117,24 +115,44 @@ def _ray_dist(p, O, D):
     return np.linalg.norm(v - along[:, None] * D, axis=1), along
 
 
-def _views(p, label, frames, P: TriangulationParams) -> tuple[int, int, list[str]]:
-    hits, total, names = 0, 0, []
+@dataclasses.dataclass
+class _Frames:
+    """The verifying frames' poses stacked once per triangulation (each candidate asks all of them)."""
+    names: list
+    masks: list
+    C: np.ndarray        # (n, 3) camera centres
+    R: np.ndarray        # (n, 3, 3) world_from_camera rotations
+    W: np.ndarray        # (n,) mask widths
+    H: np.ndarray        # (n,) mask heights
+
+    @classmethod
+    def of(cls, frames) -> "_Frames":
+        T = np.array([fr.world_from_camera for fr in frames]).reshape(-1, 4, 4)
+        return cls([fr.name for fr in frames], [fr.mask for fr in frames], T[:, :3, 3], T[:, :3, :3],
+                   np.array([fr.mask.shape[1] for fr in frames]), np.array([fr.mask.shape[0] for fr in frames]))
+
+
+def _views(p, label, fs: _Frames, P: TriangulationParams) -> tuple[int, int, list[str]]:
+    """(frames whose mask holds `label` within verify_window_px of p's projection, frames within
+    verify_radius_m of p, the names of the former)."""
+    rel = p - fs.C
+    near = np.flatnonzero(np.linalg.norm(rel, axis=1) <= P.verify_radius_m)
+    if not len(near):
+        return 0, 0, []
+    cam = np.einsum("nj,nji->ni", rel[near], fs.R[near])          # rel @ R, per frame
+    u, v = pano.dirs_to_equirect(cam, fs.W[near], fs.H[near])
+    iu, iv = np.floor(u + 0.5).astype(np.int64), np.floor(v + 0.5).astype(np.int64)
     k = P.verify_window_px
-    for fr in frames:
-        R, c = fr.world_from_camera[:3, :3], fr.world_from_camera[:3, 3]
-        rel = p - c
-        if np.linalg.norm(rel) > P.verify_radius_m:
-            continue
-        total += 1
-        h, w = fr.mask.shape
-        u, v = pano.dirs_to_equirect((rel @ R)[None], w, h)
-        iu, iv = int(np.floor(u[0] + 0.5)), int(np.floor(v[0] + 0.5))
-        rows = np.clip(np.arange(iv - k, iv + k + 1), 0, h - 1)
-        cols = np.arange(iu - k, iu + k + 1) % w
-        if (fr.mask[np.ix_(rows, cols)] == label).any():
-            hits += 1
-            names.append(fr.name)
-    return hits, total, names
+    names = []
+    for f, x, y in zip(near, iu, iv):
+        mask = fs.masks[f]
+        h, w = mask.shape
+        r0 = min(max(y - k, 0), h - 1)
+        rows = mask[r0:max(min(y + k + 1, h), r0 + 1)]
+        win = rows[:, x - k:x + k + 1] if x - k >= 0 and x + k < w else rows[:, np.arange(x - k, x + k + 1) % w]
+        if (win == label).any():
+            names.append(fs.names[f])
+    return len(names), len(near), names
 
 
 def _seeds(pts: np.ndarray, separation_m: float, max_seeds: int = 24) -> list[np.ndarray]:
@@ -207,6 +225,7 @@ def triangulate(rays: list[Ray], frames, params: TriangulationParams = Triangula
     """Assets from detection rays; `frames` (FrameView: pose + class mask) verify them."""
     P = params
     cands = []
+    fs = _Frames.of(frames)
     for label in sorted({r.label for r in rays}):
         rs = [r for r in rays if r.label == label]
         if len(rs) < 2:
@@ -225,20 +244,26 @@ def triangulate(rays: list[Ray], frames, params: TriangulationParams = Triangula
                 if c is None:
                     continue
                 p, sel, rms = c
-                hits, total, seen = _views(p, label, frames, P)
+                hits, total, seen = _views(p, label, fs, P)
                 if hits >= P.min_views and hits >= P.min_view_ratio * max(total, 1):
                     rays_used = {(label, int(i)) for i in sel}
                     cands.append((len(sel), label, p, rms, seen, hits / max(total, 1), rays_used,
                                   np.concatenate([O[sel], D[sel]], 1)))
     # Each ray belongs to one asset: accept candidates by support, each claiming its rays; a ghost
     # (where rays to different assets cross) loses the rays the real assets claimed before it.
+    # Lazy greedy (a heap keyed on the free rays when last counted): a candidate's free rays only
+    # fall as others claim theirs, so the top is taken once its recount still puts it first.
     claimed: set = set()
     kept: list = []
-    pending = sorted(cands, key=lambda c: (-c[0], c[3]))
-    while pending:
-        pending.sort(key=lambda c: (-len(c[6] - claimed), c[3]))
-        c = pending.pop(0)
+    heap = [(-c[0], c[3], i) for i, c in enumerate(cands)]
+    heapq.heapify(heap)
+    while heap:
+        _neg, rms_i, i = heapq.heappop(heap)
+        c = cands[i]
         free = c[6] - claimed
+        if heap and (-len(free), rms_i, i) > heap[0]:
+            heapq.heappush(heap, (-len(free), rms_i, i))
+            continue
         if len(free) < P.min_rays or len(free) < P.min_free_share * len(c[6]):
             continue
         if any(k[1] == c[1] and np.linalg.norm(k[2] - c[2]) < P.nms_m for k in kept):
