@@ -7,7 +7,8 @@ or blame anyone): every stage real except segmentation, which answers with the b
 ground truth (services/world/oracle_segment.py) so that its time can be left out; the SfM is
 resumed from the cache of tools/measure_sfm.py / the local stack. The model's time is then
 measured on its own: the bundled model through the segment stage function on `--faces` faces of
-the same scene (median), times the survey's face count. Alignment is automatic unless --control-frames.
+the same scene, half before the stages and half after (median of all), times the survey's face
+count. Alignment is automatic unless --control-frames.
 """
 from __future__ import annotations
 
@@ -19,6 +20,8 @@ import sys
 import tempfile
 import time
 
+import numpy as np
+
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
@@ -26,7 +29,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 NOT_COUNTED = ("segment", "reconstruct")
 
 
-def model_seconds_per_face(d: pathlib.Path, n_faces: int) -> float:
+def model_times(d: pathlib.Path, n_faces: int) -> list[float]:
     import cv2
     from services.segment.service import load
     from services.segment.stage import segment_face
@@ -44,7 +47,7 @@ def model_seconds_per_face(d: pathlib.Path, n_faces: int) -> float:
             times.append(time.perf_counter() - t0)
         if len(times) >= n_faces:
             break
-    return float(sorted(times)[len(times) // 2])   # median: this machine's speed drifts by 2x
+    return times
 
 
 def main() -> int:
@@ -68,6 +71,9 @@ def main() -> int:
     out = work / "out"
     out.mkdir()
     ctl = control_frames(d) if a.control_frames else None
+    # the model is timed before and after the stages (half the faces each): this machine's speed
+    # drifts by up to 2x over minutes, and the two medians show by how much it did this time
+    before = model_times(d, a.faces // 2)
     st = run_in_process(lambda store: build_request(store, f"cost-{a.scene}", d / "frames", None, d / "model.ifc",
                                                     camera_height(d), ctl),
                         str(out), work_dir=str(work), handlers={"segment": SPEC})
@@ -76,8 +82,10 @@ def main() -> int:
         print(f"survey failed: {doc.get('failure')}", file=sys.stderr)
         return 1
     faces = doc["stages"]["segment"]["tasks"]
-    per_face = model_seconds_per_face(d, a.faces)
+    after = model_times(d, a.faces - a.faces // 2)
+    per_face = float(np.median(before + after))
     model_s = per_face * faces
+    print(f"model: median {np.median(before) * 1000:.0f} ms/face before the stages, {np.median(after) * 1000:.0f} after")
     others = {k: v["busy_seconds"] for k, v in doc["stages"].items() if k not in NOT_COUNTED}
     print(f"\n{a.scene}: {faces} faces; model {per_face * 1000:.0f} ms/face -> {model_s:.0f} s "
           f"({'control frames' if a.control_frames else 'automatic alignment'})")
@@ -88,6 +96,7 @@ def main() -> int:
     (ROOT / "build").mkdir(exist_ok=True)
     (ROOT / "build" / f"stage_cost_{a.scene}.json").write_text(json.dumps(
         {"scene": a.scene, "faces": faces, "model_s_per_face": per_face, "model_s": model_s, "stages_s": others,
+         "model_s_per_face_before": float(np.median(before)), "model_s_per_face_after": float(np.median(after)),
          "share_of_model": total / model_s, "control_frames": a.control_frames}, indent=1))
     return 0
 
