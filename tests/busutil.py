@@ -24,6 +24,9 @@ class Proc:
         self.log_path = log_path
         self.log = open(log_path, "ab")
         self.p = subprocess.Popen(args, stdout=self.log, stderr=subprocess.STDOUT, env=env, cwd=ROOT)
+        self.restart_args: tuple | None = None   # (stage, sets, handler, name, metrics_port) for LocalBus
+        self.restarted = False                   # LocalBus.restart_stuck started a successor
+        self.replaces: "Proc | None" = None      # the stuck process this one succeeded
 
     def signal(self, sig) -> None:
         self.p.send_signal(sig)
@@ -110,7 +113,7 @@ class LocalBus:
         from services.runtime.worker import EXIT_STUCK
         out = []
         for proc in list(self.procs):
-            if not proc.alive() and proc.p.returncode == EXIT_STUCK and not getattr(proc, "restarted", False):
+            if not proc.alive() and proc.p.returncode == EXIT_STUCK and not proc.restarted:
                 proc.restarted = True
                 stage, sets, handler, name, port = proc.restart_args
                 out.append(self.start(stage, sets, handler, f"{name}-r", port))

@@ -124,18 +124,31 @@ def reference_fig12(face_maps, w, h, layout):
     return out
 
 
+def random_face_maps(rng, layout: Layout, max_blobs: int, corner_hi: int, side_hi: int, n_classes: int,
+                     instances: bool = False) -> list[FaceLabels]:
+    """Each face with up to max_blobs - 1 rectangles of random class (and, with `instances`, their own
+    instance id)."""
+    res = layout.face_res_px
+    out = []
+    for f in faces(layout):
+        lab = np.zeros((res, res), np.uint8)
+        inst = np.zeros((res, res), np.uint16) if instances else None
+        for k in range(rng.integers(0, max_blobs)):
+            y0, x0 = rng.integers(0, corner_hi, 2)
+            cls = rng.integers(1, n_classes + 1)
+            sl = np.s_[y0:y0 + rng.integers(2, side_hi), x0:x0 + rng.integers(2, side_hi)]
+            lab[sl] = cls
+            if inst is not None:
+                inst[sl] = k + 1
+        out.append(FaceLabels(f.index, lab, inst))
+    return out
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_merge_equals_reference_fig12(seed):
-    rng = np.random.default_rng(seed)
     layout = Layout(face_res_px=24)
     w, h = 96, 48
-    maps = []
-    for f in faces(layout):
-        lab = np.zeros((24, 24), np.uint8)
-        for _ in range(rng.integers(0, 4)):
-            y0, x0 = rng.integers(0, 20, 2)
-            lab[y0:y0 + rng.integers(2, 12), x0:x0 + rng.integers(2, 12)] = rng.integers(1, 4)  # few classes: ties
-        maps.append(FaceLabels(f.index, lab))
+    maps = random_face_maps(np.random.default_rng(seed), layout, 4, 20, 12, 3)   # few classes: ties
     ours = merge_label_maps(maps, w, h, layout).classes
     ref = reference_fig12(maps, w, h, layout)
     assert np.array_equal(ours, ref)
@@ -172,18 +185,9 @@ def test_merge_keeps_neighbouring_instances_apart_and_joins_across_faces():
 def test_merged_instance_areas_and_boxes_match_a_scan_of_the_mask(seed):
     """Area and box per frame-level instance, as the mask message reports them, equal a scan of the
     merged instance map (instances spread over several faces and across the panorama's seam)."""
-    rng = np.random.default_rng(seed)
     layout = Layout(face_res_px=64)
     w, h = 256, 128
-    maps = []
-    for f in faces(layout):
-        lab = np.zeros((64, 64), np.uint8)
-        inst = np.zeros((64, 64), np.uint16)
-        for k in range(rng.integers(0, 5)):
-            y0, x0 = rng.integers(0, 56, 2)
-            sl = np.s_[y0:y0 + rng.integers(2, 20), x0:x0 + rng.integers(2, 20)]
-            lab[sl], inst[sl] = rng.integers(1, 6), k + 1
-        maps.append(FaceLabels(f.index, lab, inst))
+    maps = random_face_maps(np.random.default_rng(seed), layout, 5, 56, 20, 5, instances=True)
     m = merge_label_maps(maps, w, h, layout)
     n = int(m.instances.max())
     assert n >= 5 and len(m.areas) == len(m.boxes) == len(m.sources) == n

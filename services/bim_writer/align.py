@@ -310,12 +310,11 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
         scene.add_triangles(v, tri)
         if el.kind in ("wall", "other"):
             walls_scene.add_triangles(v, tri)
-    # ICP's target is the walls on 5 cm voxels (a third of the 3 cm sample: Open3D builds the target's
-    # KD-tree on every call); the coarse levels use 15 000 of the reconstruction's points. Whether a point lies on
-    # the model is then judged against the triangles themselves (exact distance), not the samples.
-    # Open3D also rebuilds the target's KD-tree on every call, and a large building's walls are ~10^6
-    # samples: each placement fits against the walls within 1 m of where it puts the reconstruction
-    # (case-two: 792 000 -> ~10^5 points), the coarse levels against 10 cm voxels.
+    # Open3D builds the target's KD-tree on every ICP call, and a large building's walls are ~10^6
+    # samples even on 5 cm voxels (case-two: 792 000): the coarse levels fit 15 000 of the
+    # reconstruction's points to 10 cm voxels of the walls within 1 m of the placement, the fine level
+    # FINE_POINTS of them to the 5 cm voxels there. Whether a point lies on the model is then judged
+    # against the triangles themselves (exact distance), not the samples.
     target = model_pcd.voxel_down_sample(0.05)
     target_coarse = model_pcd.voxel_down_sample(0.10)
     rng = np.random.default_rng(0)

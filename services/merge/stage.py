@@ -41,8 +41,8 @@ class MergedMask:
     instances: np.ndarray   # (H, W) uint16, 0 = none, 1..n frame-level instances
     instance_class: np.ndarray  # (n+1,) label of each frame-level instance (index 0 unused)
     sources: list[list[tuple[int, int]]]  # per frame-level instance: (face_index, local id) merged into it
-    areas: np.ndarray | None = None     # (n,) pixels of instance k + 1
-    boxes: np.ndarray | None = None     # (n, 4) x0, y0, x1, y1 (exclusive ends) of instance k + 1
+    areas: np.ndarray       # (n,) pixels of instance k + 1
+    boxes: np.ndarray       # (n, 4) x0, y0, x1, y1 (exclusive ends) of instance k + 1
 
 
 def merge_label_maps(face_maps: list[FaceLabels], width: int, height: int,
@@ -124,4 +124,3 @@ def _extents(pixels: np.ndarray, ids: np.ndarray, n: int, width: int) -> tuple[n
     boxes = np.stack([np.minimum.reduceat(xs, starts), np.minimum.reduceat(ys, starts),
                       np.maximum.reduceat(xs, starts) + 1, np.maximum.reduceat(ys, starts) + 1], 1)
     return areas, boxes.astype(np.float64)
-

@@ -65,8 +65,8 @@ class WorkerConfig:
     # Seconds one task may run before the worker is judged stuck (a native call that never returns
     # keeps renewing its lease from the loop): it logs every thread's stack and exits with
     # EXIT_STUCK without confirming, so the task is redelivered as a counted attempt and the
-    # process's supervisor (compose restart policy, Kubernetes, `firebim up`'s heal) starts a
-    # fresh one. 0 = no limit. The longest stage here is SfM: ~20 min for case-two's 197 frames.
+    # process's supervisor (compose restart policy, Kubernetes, or the local stack's heal while
+    # `firebim run`/`demo`/`wait` poll) starts a fresh one. 0 = no limit. The longest stage here is SfM: ~20 min for case-two's 197 frames.
     task_timeout_s: float = 3600.0
 
 

@@ -77,11 +77,11 @@ def forward_maps(width: int, height: int, face: FaceSpec) -> tuple[np.ndarray, n
 
 @functools.lru_cache(maxsize=128)
 def fixed_maps(width: int, height: int, face: FaceSpec) -> tuple[np.ndarray, np.ndarray]:
-    """forward_maps in OpenCV's fixed-point form (CV_16SC2 + interpolation table): remap runs ~2x
+    """forward_maps in OpenCV's fixed-point form (CV_16SC2 + interpolation table): remap runs ~1.5x
     faster on it (1/32-pixel interpolation steps; on a case-two frame the faces differ from the
     float maps' by 0.04 grey levels on average, by more than 1 in 0.05 % of pixels, at most 4:
-    well below the face JPEG's own error)."""
-    mx, my = forward_maps(width, height, face)
+    well below the face JPEG's own error). The float maps are not kept for this."""
+    mx, my = forward_maps.__wrapped__(width, height, face)
     return cv2.convertMaps(mx, my, cv2.CV_16SC2)
 
 
