@@ -13,3 +13,5 @@ def _echo(msg: stages_pb2.SkippedInput, ctx) -> stages_pb2.SkippedInput:
 
 
 SPEC = StageSpec("echo", stages_pb2.SkippedInput, stages_pb2.SkippedInput, _echo)
+# The same stage declaring that a task of it taking over 2 s is stuck (StageSpec.task_timeout_s).
+IMPATIENT_SPEC = StageSpec("echo", stages_pb2.SkippedInput, stages_pb2.SkippedInput, _echo, task_timeout_s=2.0)

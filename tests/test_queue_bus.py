@@ -121,11 +121,11 @@ def test_sigstop_worker_tasks_redelivered_after_lease(bus):
 
 def test_worker_stuck_in_a_task_exits_for_restart_and_the_task_is_redone(bus):
     """A task whose call never returns (a native deadlock looks the same: the loop keeps renewing the
-    lease): past worker.task_timeout_s the worker logs every stack and exits 75 unconfirmed; the task
-    is redelivered as a counted attempt and another worker finishes it."""
+    lease): past the stage's task_timeout_s the worker logs every stack and exits 75 unconfirmed; the
+    task is redelivered as a counted attempt and another worker finishes it."""
     from services.runtime.worker import EXIT_STUCK
     start_coordinator(bus, lease_s=2.0)
-    stuck = bus.start("echo", ["stage={sleep_s: 3600}", "worker.task_timeout_s=2"], HANDLER, name="stuck")
+    stuck = bus.start("echo", ["stage={sleep_s: 3600}"], "tests.queue_handlers:IMPATIENT_SPEC", name="stuck")
     with bus.session() as s:
         time.sleep(1.5)
         enqueue(s, 3)

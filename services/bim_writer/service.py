@@ -9,7 +9,7 @@ import numpy as np
 from firebim.v1 import stages_pb2
 
 from services.runtime.codec import decode_image, load_point_chunks, matrix_to_proto, proto_to_matrix
-from services.runtime.stage import StageContext, StageInputError, StageSpec
+from services.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
 
 from .align import AlignmentError
 from .stage import SURFACE_CLASSES, align, place_on_surfaces, write_outputs
@@ -62,4 +62,4 @@ def run(msg: stages_pb2.BimInput, ctx: StageContext) -> stages_pb2.BimResult:
     return out
 
 
-SPEC = StageSpec("bim-writer", stages_pb2.BimInput, stages_pb2.BimResult, run)
+SPEC = StageSpec("bim-writer", stages_pb2.BimInput, stages_pb2.BimResult, run, task_timeout_s=SURVEY_TASK_S)

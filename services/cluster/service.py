@@ -21,7 +21,7 @@ from services.project.stage import FrameView
 from services.runtime.classes import CLASS_NAMES
 from services.runtime.codec import decode_png, proto_to_matrix
 from services.runtime.config import build
-from services.runtime.stage import StageContext, StageInputError, StageSpec
+from services.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
 
 from .stage import ClusterParams, cluster_instances
 from .triangulate import TriangulationParams, arbitrate, instance_rays, triangulate
@@ -100,4 +100,4 @@ def run(msg: stages_pb2.LocaliseInput, ctx: StageContext) -> stages_pb2.AssetInv
     return out
 
 
-SPEC = StageSpec("cluster", stages_pb2.LocaliseInput, stages_pb2.AssetInventory, run)
+SPEC = StageSpec("cluster", stages_pb2.LocaliseInput, stages_pb2.AssetInventory, run, task_timeout_s=SURVEY_TASK_S)

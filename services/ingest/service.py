@@ -5,7 +5,7 @@ from firebim.v1 import stages_pb2
 
 from services.runtime.codec import encode_jpeg
 from services.runtime.config import build
-from services.runtime.stage import StageContext, StageInputError, StageSpec
+from services.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
 
 from .stage import IngestParams, ingest_images, ingest_video_bytes
 
@@ -39,4 +39,4 @@ def run(msg: stages_pb2.IngestInput, ctx: StageContext) -> stages_pb2.IngestOutp
     return out
 
 
-SPEC = StageSpec("ingest", stages_pb2.IngestInput, stages_pb2.IngestOutput, run)
+SPEC = StageSpec("ingest", stages_pb2.IngestInput, stages_pb2.IngestOutput, run, task_timeout_s=SURVEY_TASK_S)

@@ -7,7 +7,7 @@ from firebim.v1 import stages_pb2
 
 from services.runtime.codec import decode_png, load_point_chunks, points_to_chunks, proto_to_matrix
 from services.runtime.config import build
-from services.runtime.stage import StageContext, StageInputError, StageSpec
+from services.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
 
 from .stage import FrameView, ProjectParams, project_labels
 
@@ -50,4 +50,4 @@ def run(msg: stages_pb2.LocaliseInput, ctx: StageContext) -> stages_pb2.Reconstr
     return out
 
 
-SPEC = StageSpec("project", stages_pb2.LocaliseInput, stages_pb2.Reconstruction, run)
+SPEC = StageSpec("project", stages_pb2.LocaliseInput, stages_pb2.Reconstruction, run, task_timeout_s=SURVEY_TASK_S)

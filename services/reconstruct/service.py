@@ -8,7 +8,7 @@ from firebim.v1 import stages_pb2
 
 from services.runtime.codec import matrix_to_proto, points_to_chunks
 from services.runtime.config import build
-from services.runtime.stage import StageContext, StageInputError, StageSpec
+from services.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
 
 from .stage import ReconstructionError, ReconstructParams, Result, reconstruct
 
@@ -58,4 +58,4 @@ def run(msg: stages_pb2.ReconstructInput, ctx: StageContext) -> stages_pb2.Recon
     return to_proto(res, ctx.store)
 
 
-SPEC = StageSpec("reconstruct", stages_pb2.ReconstructInput, stages_pb2.Reconstruction, run)
+SPEC = StageSpec("reconstruct", stages_pb2.ReconstructInput, stages_pb2.Reconstruction, run, task_timeout_s=SURVEY_TASK_S)

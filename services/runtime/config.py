@@ -66,8 +66,9 @@ class WorkerConfig:
     # keeps renewing its lease from the loop): it logs every thread's stack and exits with
     # EXIT_STUCK without confirming, so the task is redelivered as a counted attempt and the
     # process's supervisor (compose restart policy, Kubernetes, or the local stack's heal while
-    # `firebim run`/`demo`/`wait` poll) starts a fresh one. 0 = no limit. The longest stage here is SfM: ~20 min for case-two's 197 frames.
-    task_timeout_s: float = 3600.0
+    # `firebim run`/`demo`/`wait` poll) starts a fresh one. -1 = the stage's own limit
+    # (StageSpec.task_timeout_s: 1 h for a frame's or a face's task, 12 h for a survey's), 0 = none.
+    task_timeout_s: float = -1.0
 
 
 @dataclass

@@ -31,3 +31,10 @@ class StageSpec:
     input_type: type[Message]
     output_type: type[Message]
     run: Callable[[Message, StageContext], Message]
+    # Seconds one task may run before its worker is judged stuck (worker.task_timeout_s overrides).
+    # A task of a frame or a face takes seconds; a task of a whole survey grows with it (SfM ~7 s
+    # per frame here: a 20-minute walk at 3 fps is ~7 h), so those stages declare SURVEY_TASK_S.
+    task_timeout_s: float = 3600.0
+
+
+SURVEY_TASK_S = 12 * 3600.0

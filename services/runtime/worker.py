@@ -105,6 +105,7 @@ class Worker:
         next_renew = time.monotonic() + renew_every
         stop_since = None
         limit = self.cfg.worker.task_timeout_s
+        limit = self.spec.task_timeout_s if limit < 0 else limit
         while th.is_alive():
             th.join(0.1)
             now = time.monotonic()
@@ -148,9 +149,9 @@ class Worker:
         """The task's thread has run past worker.task_timeout_s: Python cannot stop it, so the
         process goes. Not confirmed, so the queue redelivers it (counted: a task that hangs every
         time fails its survey after queue.max_attempts instead of hanging it)."""
-        log.error("task %s still running after %.0f s (worker.task_timeout_s=%.0f): stuck; every thread's "
+        log.error("task %s still running after %.0f s (past worker.task_timeout_s): stuck; every thread's "
                   "stack follows; exiting with %d for a restart, the task will be redelivered",
-                  task_id, seconds, self.cfg.worker.task_timeout_s, EXIT_STUCK)
+                  task_id, seconds, EXIT_STUCK)
         for h in logging.getLogger().handlers:
             h.flush()
         faulthandler.dump_traceback(sys.stderr, all_threads=True)
