@@ -324,7 +324,7 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
         rec[rng.choice(len(rec), min(len(rec), FINE_POINTS), replace=False)]))
 
     def near(pcd, T, margin_m=1.0):
-        moved = rec @ T[:3, :3].T + T[:3, 3]
+        moved = Similarity.from_matrix(T).apply(rec)
         box = o3d.geometry.AxisAlignedBoundingBox(moved.min(0) - margin_m, moved.max(0) + margin_m)
         return pcd.crop(box)
     refined, seeds = [], []
