@@ -8,7 +8,7 @@ GEN := build/gen
 PROTOS := $(wildcard proto/firebim/v1/*.proto)
 PROTO_STAMP := $(GEN)/.stamp
 
-.PHONY: setup proto test test-all demo bench eval lint model clean help
+.PHONY: setup proto test test-all demo bench eval lint model model-bg faces train-setup eval-real clean help
 
 help:
 	@echo "make demo   - set up if needed, synthesise the demo scene, run it through the local stack, print results"
@@ -17,7 +17,9 @@ help:
 	@echo "make eval   - case-one and case-two against the paper's Tables 5 and 6"
 	@echo "make lint   - proto lint and byte-compile"
 	@echo "make proto  - regenerate protobuf code into $(GEN)"
-	@echo "make model  - retrain the bundled segmentation model (optional deps, long)"
+	@echo "make model  - continue the bundled model's training campaign for HOURS (default 10; optional deps)"
+	@echo "make model-bg - the same in the background, niced (tools/train/ctl.sh status|pause|resume|stop)"
+	@echo "make eval-real - the bundled model on real photos in ../shared/data (as photographed, survey scale)"
 
 setup: $(STAMP) $(PROTO_STAMP)
 
@@ -52,11 +54,30 @@ lint: setup
 	$(BIN)/python -m compileall -q services tools tests
 	$(BIN)/python -m pyflakes services tools tests
 
-FACES := $(HOME)/.cache/firebim/faces-v1
-model: setup
+# The bundled model's training campaign (issue 15): `make model` continues it from the committed checkpoint
+# for HOURS (default 10) in the foreground; `make model-bg` in the background (tools/train/ctl.sh pauses it).
+FACES ?= $(HOME)/.cache/firebim/faces-v2
+HOURS ?= 10
+faces: setup
+	@if [ ! -f $(FACES)/counts.json ]; then \
+	  rm -rf $(FACES); mkdir -p $(FACES); \
+	  $(BIN)/firebim synth-faces --out $(FACES) --part 0/2 & p0=$$!; \
+	  $(BIN)/firebim synth-faces --out $(FACES) --part 1/2 & p1=$$!; \
+	  wait $$p0 && wait $$p1 && $(BIN)/firebim synth-faces --out $(FACES) --merge; \
+	else echo "faces: $(FACES) exists"; fi
+
+train-setup:
 	bash tools/train/setup.sh
-	$(BIN)/firebim synth-faces --out $(FACES)
-	.venv-train/bin/python tools/train/train.py --data $(FACES) --epochs 14 --out models
+
+model: setup train-setup faces
+	nice -n 15 .venv-train/bin/python tools/train/train.py --data $(FACES) $$([ -f models/firebim-yolov8n-seg.pt ] && echo --resume) --hours $(HOURS)
+
+model-bg: setup train-setup faces
+	HOURS=$(HOURS) FACES=$(FACES) bash tools/train/campaign.sh
+
+# real photographs (../shared/data, when present): recall and precision as photographed and at survey scale
+eval-real: setup
+	$(BIN)/python tools/eval_real.py
 
 clean:
 	rm -rf build .pytest_cache

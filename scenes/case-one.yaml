@@ -125,10 +125,10 @@ assets:
   facing_deg: 0.0
 - class: fire_exit_sign
   position_m:
-  - 2.15
+  - 0.05
   - 1.481
   - 2.285
-  facing_deg: 180.0
+  facing_deg: 0.0
 - class: fire_door_sign
   position_m:
   - 9.234
@@ -143,10 +143,10 @@ assets:
   facing_deg: 90.0
 - class: fire_door_sign
   position_m:
-  - 21.85
+  - 23.95
   - 1.936
   - 1.617
-  facing_deg: 0.0
+  facing_deg: 180.0
 - class: fire_door_sign
   position_m:
   - 23.95
@@ -246,9 +246,9 @@ assets:
 - class: fire_call_point
   position_m:
   - 1.943
-  - 9.33
+  - 11.43
   - 1.382
-  facing_deg: 90.0
+  facing_deg: -90.0
 - class: fire_call_point
   position_m:
   - 12.468
@@ -281,10 +281,10 @@ distractors:
   - 2.6999999999999997
 - kind: toilet_sign
   position_m:
-  - 21.85
+  - 23.95
   - 9.477
   - 1.5
-  facing_deg: 0.0
+  facing_deg: 180.0
 - kind: room_sign
   position_m:
   - 15.972

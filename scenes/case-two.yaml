@@ -485,10 +485,10 @@ assets:
   facing_deg: -90.0
 - class: fire_hose_reel
   position_m:
-  - 2.45
+  - 0.05
   - 30.169
   - 1.205
-  facing_deg: 180.0
+  facing_deg: 0.0
 - class: fire_hose_reel
   position_m:
   - 0.05

@@ -108,16 +108,25 @@ def register_stage_commands(sub) -> None:
     p.set_defaults(func=_align)
 
     p = sub.add_parser("synth-faces", help="a YOLO-seg training set of cube-map faces from random scenes",
-                       description="Random benchmark scenes -> faces of the modified cube-map -> native-scale crops "
-                                   "with YOLO-seg polygons (15 classes + person); the last 2/9 of scenes are "
-                                   "validation. Defaults reproduce the bundled model's data.")
+                       description="Random benchmark scenes -> faces of the modified cube-map. Train: native-scale "
+                                   "crops with YOLO-seg polygons (15 classes + person), centred on the classes seen "
+                                   "least so far, plus hard negatives (crops on distractors) and background. "
+                                   "Validation: whole 640x640 faces of the last --val-fraction of scenes. Several "
+                                   "processes can write one dataset (--part K/N), then --merge sums their counts.")
     p.add_argument("--out", required=True)
-    p.add_argument("--scenes", type=int, default=9)
-    p.add_argument("--seed", type=int, default=100)
+    p.add_argument("--scenes", type=int, default=44)
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--val-fraction", type=float, default=4 / 44)
+    p.add_argument("--look", choices=["mix", "real", "classic"], default="mix",
+                   help="render look of the scenes; mix: each scene real with probability --real-share")
+    p.add_argument("--real-share", type=float, default=0.75)
+    p.add_argument("--assets", type=int, default=36, help="assets per scene (every class at least once)")
     p.add_argument("--crop-px", type=int, default=320)
-    p.add_argument("--crops-per-face", type=int, default=1)
+    p.add_argument("--crops-per-face", type=int, default=2)
     p.add_argument("--background-keep", type=float, default=0.04, help="share of faces without assets kept")
     p.add_argument("--spacing-m", type=float, default=2.0, help="frame spacing of the random walks")
+    p.add_argument("--part", help="K/N: write only scenes with index %% N == K (run N processes, then --merge)")
+    p.add_argument("--merge", action="store_true", help="sum the parts' counts into counts.json and write data.yaml")
     p.set_defaults(func=_synth_faces)
 
 
@@ -210,9 +219,27 @@ def _align(a) -> int:
 
 
 def _synth_faces(a) -> int:
-    from services.world.faces import write_dataset
-    doc = write_dataset(a.out, a.scenes, a.seed, val_fraction=2 / 9, crop_px=a.crop_px,
+    from services.world.faces import merge_counts, write_dataset
+    if a.merge:
+        try:
+            doc = merge_counts(a.out)
+        except FileNotFoundError as exc:
+            print(f"firebim synth-faces: {exc}", file=sys.stderr)
+            return 2
+        print(json.dumps(doc["images"]))
+        return 0
+    ids = None
+    if a.part:
+        try:
+            k, n = (int(v) for v in a.part.split("/"))
+            assert 0 <= k < n
+        except (ValueError, AssertionError):
+            print(f"firebim synth-faces: --part {a.part!r}: expected K/N with 0 <= K < N", file=sys.stderr)
+            return 2
+        ids = [i for i in range(a.scenes) if i % n == k]
+    doc = write_dataset(a.out, a.scenes, a.seed, val_fraction=a.val_fraction, crop_px=a.crop_px,
                         crops_per_face=a.crops_per_face, background_keep=a.background_keep, spacing_m=a.spacing_m,
+                        look=a.look, real_share=a.real_share, n_assets=a.assets, scene_ids=ids,
                         progress=lambda m: print(m, file=sys.stderr, flush=True))
     print(json.dumps(doc["images"]))
     return 0

@@ -42,9 +42,14 @@ def ring_points(L, D, w, n, rng, offset=0.0, inset=0.8):
     return out
 
 
-def wall_pos(x, y, side, w, outer: bool):
-    """A point just off the outer (or inner) wall of a corridor side, with the facing into the corridor."""
+def wall_pos(x, y, side, w, outer: bool, L=None, D=None):
+    """A point just off the outer (or inner) wall of a corridor side, with the facing into the corridor.
+    In a corner square of the loop there is no inner wall (only the far side of the loop behind it):
+    there the outer wall is used."""
     half = w / 2
+    if not outer and L is not None:
+        along = x if side in ("S", "N") else y
+        outer = not (w <= along <= (L if side in ("S", "N") else D) - w)
     d = half - 0.05
     if side == "S":
         return [x, y - d, None, 90.0] if outer else [x, y + d, None, -90.0]
@@ -55,8 +60,8 @@ def wall_pos(x, y, side, w, outer: bool):
     return [x - d, y, None, 0.0] if outer else [x + d, y, None, 180.0]
 
 
-def wall_asset(cls, x, y, side, w, z, outer, rng):
-    px, py, _, facing = wall_pos(x, y, side, w, outer)
+def wall_asset(cls, x, y, side, w, z, outer, rng, L=None, D=None):
+    px, py, _, facing = wall_pos(x, y, side, w, outer, L, D)
     return {"class": cls, "position_m": [round(px, 3), round(py, 3), round(z, 3)], "facing_deg": facing}
 
 
@@ -83,12 +88,12 @@ def scene(name, L, D, w, H, cam_h, counts, seed, spacing, resolution, rooms, cei
             for i, (x, y, side) in enumerate(ring_points(L, D, w, (n + 1) // 2, rng, offset=0.37)):
                 for j in range(min(2, n - 2 * i)):
                     dx, dy = (0.5 * j, 0) if side in ("S", "N") else (0, 0.5 * j)
-                    assets.append(wall_asset(cls, x + dx, y + dy, side, w, 0.7, True, rng))
+                    assets.append(wall_asset(cls, x + dx, y + dy, side, w, 0.7, True, rng, L, D))
             continue
         z = {"fire_exit_sign": 2.3, "fire_door_sign": 1.6, "fire_call_point": 1.4, "emergency_door_release": 1.2,
              "fire_alarm": 2.2, "fire_hose_reel": 1.2}[cls]
         for i, (x, y, side) in enumerate(ring_points(L, D, w, n, rng, offset=0.21 * k)):
-            assets.append(wall_asset(cls, x, y, side, w, z + rng.uniform(-0.05, 0.05), bool(i % 2), rng))
+            assets.append(wall_asset(cls, x, y, side, w, z + rng.uniform(-0.05, 0.05), bool(i % 2), rng, L, D))
     ring = [[half, half], [L - half, half], [L - half, D - half], [half, D - half], [half, half + 0.6]]
     doc = {
         "name": name,
@@ -105,7 +110,7 @@ def scene(name, L, D, w, H, cam_h, counts, seed, spacing, resolution, rooms, cei
         if kind == "ceiling_light":
             doc["distractors"].append({"kind": kind, "position_m": [round(x, 3), round(y, 3), H - 0.1]})
         else:
-            px, py, _, facing = wall_pos(x, y, side, w, bool(len(doc["distractors"]) % 2))
+            px, py, _, facing = wall_pos(x, y, side, w, bool(len(doc["distractors"]) % 2), L, D)
             doc["distractors"].append({"kind": kind, "position_m": [round(px, 3), round(py, 3), 1.5],
                                        "facing_deg": facing})
     return doc

@@ -34,7 +34,9 @@ BLACK = (25, 25, 25)
 
 @dataclasses.dataclass
 class Part:
-    shape: str                 # "box" (size = w, h, d) or "cylinder" (radius, length, axis "y" or "z" or "x")
+    shape: str                 # "box" (size = w, h, d), "cylinder" (radius, length, axis "y"/"z"/"x"),
+    #                            "frustum" (radius at -axis end, length, radius at +axis end; axis as a cylinder's)
+    #                            or "sphere" (an ellipsoid: radii x, y, z)
     size: tuple
     offset: tuple              # local position of the part's centre
     colour: tuple              # BGR of faces without an image
@@ -42,6 +44,8 @@ class Part:
     cap: np.ndarray | None = None
     side: np.ndarray | None = None
     axis: str = "z"
+    gloss: float = 0.0         # specular strength under the "real" look's lights (0 matte, 1 glossy paint/metal)
+    emissive: float = 0.0      # a lit sign's panel: its image is shown at this brightness, unshaded
 
 
 @dataclasses.dataclass

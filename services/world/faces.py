@@ -24,7 +24,7 @@ from services.split.stage import Layout, faces as face_specs, forward_maps
 from .randomscene import random_scene
 from .render import SURVEYOR_ID
 from .scene import parse_scene
-from .synth import synth
+from .synth import DISTRACTOR_ID0, synth
 
 NAMES = list(CLASS_NAMES) + [PERSON]
 MIN_AREA_PX = 20
@@ -55,24 +55,68 @@ def polygons(inst_face: np.ndarray, cls_of: dict[int, int], x0: int, y0: int, si
     return lines
 
 
+# Small and rarely-seen classes are drawn more often into training scenes (sprinklers are ~5 cm and
+# cover a few dozen pixels of a face; a 3 m pipe shows up in many crops).
+CLASS_WEIGHTS = {"sprinkler": 5.0, "smoke_detector": 3.0, "fire_alarm": 1.5, "fire_call_point": 1.5,
+                 "fire_extinguisher": 2.0, "firefighting_lift_switch": 1.5, "emergency_door_release": 1.2,
+                 "piping_system": 0.4, "fire_blanket": 0.7, "fire_hose_reel": 0.7}
+DATA_VERSION = "v2-real"  # v1: classic look, one crop per face around a random instance
+
+
+def _pick_targets(has: list[int], cls_of: dict[int, int], seen: np.ndarray, k: int,
+                  rng: np.random.Generator) -> list[int]:
+    """Up to k instances to centre crops on, the classes seen least so far first (class-balanced)."""
+    k = min(k, len(has))
+    if k == 0:
+        return []
+    w = np.array([1.0 / (1.0 + seen[cls_of[i]]) for i in has])
+    return [has[j] for j in rng.choice(len(has), size=k, replace=False, p=w / w.sum())]
+
+
+def _crop_origin(mask: np.ndarray, crop_px: int, res: int, rng) -> tuple[int, int]:
+    ys, xs = np.nonzero(mask)
+    cy, cx = int(ys.mean()), int(xs.mean())
+    x0 = int(np.clip(cx - rng.integers(crop_px // 4, 3 * crop_px // 4), 0, res - crop_px))
+    y0 = int(np.clip(cy - rng.integers(crop_px // 4, 3 * crop_px // 4), 0, res - crop_px))
+    return x0, y0
+
+
 def write_dataset(out_dir: str | pathlib.Path, n_scenes: int, seed: int = 100, val_fraction: float = 0.2,
                   crop_px: int = 320, crops_per_face: int = 2, background_keep: float = 0.08,
-                  resolution=(2048, 1024), spacing_m: float = 1.2, progress=print) -> dict:
+                  resolution=(2048, 1024), spacing_m: float = 1.2, progress=print, look: str = "mix",
+                  real_share: float = 0.75, hard_negative_keep: float = 0.35, val_background_keep: float = 0.1,
+                  n_assets: int = 30, scene_ids: list[int] | None = None) -> dict:
+    """Training crops and validation faces from random scenes.
+
+    Train: native-scale `crop_px` crops of the faces, centred on the instances of the classes seen least
+    so far (class-balanced), plus hard negatives (crops centred on a distractor: ceiling lights, motion
+    sensors, posters, room signs) and a share of plain background. Validation: whole 640² faces of the
+    last scenes (what the model sees in a survey), every face with an asset and a share of the others.
+    `look`: "classic", "real" or "mix" (each scene real with probability `real_share`).
+    `scene_ids` writes only those scene indices (0..n_scenes-1), so that several processes can share
+    one dataset; `merge_counts` then sums their counts.
+    """
     out = pathlib.Path(out_dir)
     layout = Layout()
-    rng = np.random.default_rng(seed)
     counts = {split: {n: 0 for n in NAMES} for split in ("train", "val")}
     n_images = {"train": 0, "val": 0}
+    kinds = {"asset": 0, "hard_negative": 0, "background": 0}
     n_val = max(1, int(round(n_scenes * val_fraction))) if n_scenes > 1 else 0
+    seen = np.zeros(len(NAMES), np.int64)
+    looks = {}
     for split in ("train", "val"):
         (out / "images" / split).mkdir(parents=True, exist_ok=True)
         (out / "labels" / split).mkdir(parents=True, exist_ok=True)
-    for k in range(n_scenes):
+    for k in (range(n_scenes) if scene_ids is None else scene_ids):
         split = "val" if k >= n_scenes - n_val else "train"
-        raw = random_scene(seed + k, resolution=resolution, spacing_m=spacing_m)
+        rng = np.random.default_rng([seed, k])
+        scene_look = look if look != "mix" else ("real" if rng.random() < real_share else "classic")
+        looks[seed + k] = scene_look
+        raw = random_scene(seed + k, resolution=resolution, spacing_m=spacing_m, look=scene_look, n_assets=n_assets,
+                           class_weights=CLASS_WEIGHTS)
         scene = parse_scene(raw, raw["name"])
         with tempfile.TemporaryDirectory() as tmp:
-            synth(scene, tmp)
+            synth(scene, tmp, skip_unmounted=True, distractor_ids=True)
             gt = json.loads((pathlib.Path(tmp) / "gt.json").read_text())
             cls_of = {a["instance_id"]: CLASS_NAMES.index(a["class"]) for a in gt["assets"]}
             cls_of[SURVEYOR_ID] = NAMES.index(PERSON)
@@ -84,30 +128,71 @@ def write_dataset(out_dir: str | pathlib.Path, n_scenes: int, seed: int = 100, v
                 for face, inst_face in split_instance_map(inst, layout):
                     mx, my = forward_maps(w, h, face)
                     face_img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_WRAP)
-                    has = [i for i in np.unique(inst_face) if i in cls_of and i != SURVEYOR_ID]
-                    n_crops = crops_per_face if has else (1 if rng.random() < background_keep else 0)
-                    for c in range(n_crops):
-                        res = face.res_px
-                        if has and c == 0:
-                            ys, xs = np.nonzero(inst_face == has[int(rng.integers(len(has)))])
-                            cy, cx = int(ys.mean()), int(xs.mean())
-                            x0 = int(np.clip(cx - rng.integers(crop_px // 4, 3 * crop_px // 4), 0, res - crop_px))
-                            y0 = int(np.clip(cy - rng.integers(crop_px // 4, 3 * crop_px // 4), 0, res - crop_px))
-                        else:
+                    ids = np.unique(inst_face)
+                    has = [int(i) for i in ids if i in cls_of and i != SURVEYOR_ID
+                           and (inst_face == i).sum() >= MIN_AREA_PX]
+                    negatives = [int(i) for i in ids if DISTRACTOR_ID0 <= i < SURVEYOR_ID]
+                    raw_face = inst_face
+                    inst_face = np.where((inst_face >= DISTRACTOR_ID0) & (inst_face != SURVEYOR_ID), 0, inst_face)
+                    res = face.res_px
+                    stem = f"s{seed + k}_{fp.stem}_f{face.index:02d}"
+                    if split == "val":
+                        if not has and rng.random() >= val_background_keep:
+                            continue
+                        crops = [("face", 0, 0, res)]
+                    else:
+                        crops = []
+                        for target in _pick_targets(has, cls_of, seen, crops_per_face, rng):
+                            crops.append(("asset",) + _crop_origin(inst_face == target, crop_px, res, rng) + (crop_px,))
+                        if not has and negatives and rng.random() < hard_negative_keep:
+                            target = negatives[int(rng.integers(len(negatives)))]
+                            x0, y0 = _crop_origin(raw_face == target, crop_px, res, rng)
+                            crops.append(("hard_negative", x0, y0, crop_px))
+                        elif not has and rng.random() < background_keep:
                             x0, y0 = (int(v) for v in rng.integers(0, res - crop_px + 1, 2))
-                        lines = polygons(inst_face, cls_of, x0, y0, crop_px)
-                        name = f"s{seed + k}_{fp.stem}_f{face.index:02d}_c{c}"
+                            crops.append(("background", x0, y0, crop_px))
+                    for c, (kind, x0, y0, size) in enumerate(crops):
+                        lines = polygons(inst_face, cls_of, x0, y0, size)
+                        name = f"{stem}_c{c}"
                         cv2.imwrite(str(out / "images" / split / f"{name}.jpg"),
-                                    face_img[y0:y0 + crop_px, x0:x0 + crop_px], [cv2.IMWRITE_JPEG_QUALITY, 92])
+                                    face_img[y0:y0 + size, x0:x0 + size], [cv2.IMWRITE_JPEG_QUALITY, 92])
                         (out / "labels" / split / f"{name}.txt").write_text("\n".join(lines) + ("\n" if lines else ""))
                         n_images[split] += 1
+                        if kind != "face":
+                            kinds[kind] += 1
                         for ln in lines:
-                            counts[split][NAMES[int(ln.split()[0])]] += 1
-        progress(f"scene {k + 1}/{n_scenes} ({split}): {n_images['train']} train / {n_images['val']} val images")
+                            cid = int(ln.split()[0])
+                            counts[split][NAMES[cid]] += 1
+                            if split == "train":
+                                seen[cid] += 1
+        progress(f"scene {k + 1}/{n_scenes} ({split}, {scene_look}): {n_images['train']} train / "
+                 f"{n_images['val']} val images")
+    write_data_yaml(out)
+    doc = {"data_version": DATA_VERSION, "scenes": n_scenes, "val_scenes": n_val, "images": n_images,
+           "instances": counts, "crop_px": crop_px, "val_image": "whole 640 faces", "train_kinds": kinds,
+           "looks": looks, "seed": seed}
+    name = "counts.json" if scene_ids is None else f"counts.part-{min(scene_ids)}.json"
+    (out / name).write_text(json.dumps(doc, indent=1))
+    return doc
+
+
+def write_data_yaml(out: pathlib.Path) -> None:
     (out / "data.yaml").write_text(
         f"path: {out.resolve()}\ntrain: images/train\nval: images/val\n"
         f"names:\n" + "".join(f"  {i}: {n}\n" for i, n in enumerate(NAMES)))
-    doc = {"scenes": n_scenes, "val_scenes": n_val, "images": n_images, "instances": counts, "crop_px": crop_px,
-           "seed": seed}
+
+
+def merge_counts(out_dir: str | pathlib.Path) -> dict:
+    """Sum the counts.part-*.json of processes that wrote one dataset into counts.json."""
+    out = pathlib.Path(out_dir)
+    parts = [json.loads(p.read_text()) for p in sorted(out.glob("counts.part-*.json"))]
+    if not parts:
+        raise FileNotFoundError(f"{out}: no counts.part-*.json to merge")
+    doc = dict(parts[0])
+    for key in ("images", "train_kinds"):
+        doc[key] = {k: sum(p[key][k] for p in parts) for k in parts[0][key]}
+    doc["instances"] = {s: {n: sum(p["instances"][s][n] for p in parts) for n in NAMES} for s in ("train", "val")}
+    doc["looks"] = {k: v for p in parts for k, v in p["looks"].items()}
+    write_data_yaml(out)
     (out / "counts.json").write_text(json.dumps(doc, indent=1))
     return doc

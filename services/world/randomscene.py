@@ -18,7 +18,8 @@ CEILING_CLASSES = ("smoke_detector", "sprinkler", "piping_system")
 
 
 def random_scene(seed: int, n_assets: int = 30, n_distractors: int = 12, resolution=(2048, 1024),
-                 spacing_m: float = 1.2) -> dict:
+                 spacing_m: float = 1.2, look: str = "classic", class_weights: dict | None = None) -> dict:
+    """A random corridor loop; `look: real` also draws the paint (plain to textured) and the light spacing."""
     rng = np.random.default_rng(seed)
     L = float(rng.uniform(14, 26))
     D = float(rng.uniform(8, 14))
@@ -40,7 +41,12 @@ def random_scene(seed: int, n_assets: int = 30, n_distractors: int = 12, resolut
         return np.array([x, y]), off
 
     assets = []
-    classes = list(CLASS_NAMES) + [CLASS_NAMES[int(i)] for i in rng.integers(0, len(CLASS_NAMES), n_assets)]
+    if class_weights:
+        pw = np.array([float(class_weights.get(c, 1.0)) for c in CLASS_NAMES])
+        draws = np.random.default_rng([seed, 6]).choice(len(CLASS_NAMES), n_assets, p=pw / pw.sum())
+    else:
+        draws = rng.integers(0, len(CLASS_NAMES), n_assets)
+    classes = list(CLASS_NAMES) + [CLASS_NAMES[int(i)] for i in draws]
     for cls in classes[:max(n_assets, len(CLASS_NAMES))]:
         c, off = point_on_ring()
         if cls in CEILING_CLASSES or (cls == "emergency_light" and rng.random() < 0.5):
@@ -60,8 +66,14 @@ def random_scene(seed: int, n_assets: int = 30, n_distractors: int = 12, resolut
         else:
             p = c + off
             distractors.append({"kind": kind, "position_m": [float(p[0]), float(p[1]), float(rng.uniform(1.0, 1.9))]})
+    render = {"look": look}
+    if look == "real":
+        lr = np.random.default_rng([seed, 5])
+        render.update(wall_texture=float(lr.choice([0.0, 0.1, 0.25, 0.5, 1.0])),
+                      light_spacing_m=float(lr.uniform(2.2, 4.5)))
     return {
         "name": f"random-{seed}",
+        "render": render,
         "building": {"generate": {"kind": "corridor-loop", "length_m": L, "depth_m": D, "width_m": w, "height_m": H,
                                   "rooms": int(rng.integers(2, 7))}},
         "survey": {"path_m": path, "camera_height_m": float(rng.uniform(1.5, 1.8)), "spacing_m": spacing_m,

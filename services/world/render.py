@@ -21,6 +21,7 @@ from services.runtime import panorama as pano
 
 from .assets import AssetModel, Part
 from .buildingmesh import ElementMesh
+from .scene import LOOKS
 
 SURVEYOR_ID = 65535
 TEX_SIZE = 4096
@@ -72,7 +73,7 @@ def _part_rotation(axis: str) -> np.ndarray:
 
 def part_transform(part: Part) -> np.ndarray:
     T = np.eye(4)
-    T[:3, :3] = _part_rotation(part.axis) if part.shape == "cylinder" else np.eye(3)
+    T[:3, :3] = _part_rotation(part.axis) if part.shape in ("cylinder", "frustum") else np.eye(3)
     T[:3, 3] = part.offset
     return T
 
@@ -82,6 +83,16 @@ def part_mesh(part: Part) -> o3d.geometry.TriangleMesh:
         w, h, d = part.size
         m = o3d.geometry.TriangleMesh.create_box(w, h, d)
         m.translate((-w / 2, -h / 2, -d / 2))
+    elif part.shape == "sphere":
+        m = o3d.geometry.TriangleMesh.create_sphere(1.0, resolution=12)
+        v = np.asarray(m.vertices) * np.asarray(part.size, np.float64)[None, :]
+        m.vertices = o3d.utility.Vector3dVector(v)
+    elif part.shape == "frustum":
+        r0, length, r1 = part.size
+        m = o3d.geometry.TriangleMesh.create_cylinder(1.0, length, resolution=24, split=1)
+        v = np.asarray(m.vertices).copy()
+        v[:, :2] *= (r0 + (r1 - r0) * (v[:, 2:] / length + 0.5))
+        m.vertices = o3d.utility.Vector3dVector(v)
     else:
         r, length = part.size
         m = o3d.geometry.TriangleMesh.create_cylinder(r, length, resolution=24, split=1)
@@ -91,7 +102,13 @@ def part_mesh(part: Part) -> o3d.geometry.TriangleMesh:
 class World:
     """A building, its assets and the textures; renders panoramas."""
 
-    def __init__(self, elements: list[ElementMesh], assets: list[PlacedAsset], seed: int = 0):
+    def __init__(self, elements: list[ElementMesh], assets: list[PlacedAsset], seed: int = 0, look: str = "classic",
+                 wall_texture: float = 1.0, lights: np.ndarray | None = None):
+        if look not in LOOKS:
+            raise ValueError(f"unknown look {look!r} (one of {', '.join(LOOKS)})")
+        self.look = look
+        self.wall_texture = float(wall_texture)
+        self.lights = np.zeros((0, 4), np.float32) if lights is None else np.asarray(lights, np.float32).reshape(-1, 4)
         rng = np.random.default_rng(seed)
         self.textures = [noise_texture(rng) for _ in range(3)]
         self.fine = noise_texture(np.random.default_rng(seed + 1), 1024)
@@ -141,6 +158,9 @@ class World:
         else:
             sv = np.zeros(n_rays, bool)
         p = o + d * np.where(hit, t, 0)[:, None]
+        real = self.look == "real"
+        gloss = np.zeros(n_rays, np.float32) if real else None
+        emissive = np.zeros(n_rays, np.float32) if real else None
         for gid in np.unique(gids[hit & ~sv]):
             sel = np.flatnonzero((gids == gid) & hit & ~sv)
             info = self.geom[int(gid)]
@@ -151,6 +171,10 @@ class World:
                 colour[sel] = _asset_colour(part, part_from_world, p[sel], normals[sel])
                 colour[sel] *= (0.92 + 0.16 * self._fine(p[sel]))[:, None]
                 inst[sel] = a.index
+                if real:
+                    normals[sel] = smooth_normals(part, part_from_world, p[sel], normals[sel])
+                    gloss[sel] = part.gloss
+                    emissive[sel] = part.emissive
         if sv.any():
             idx = np.flatnonzero(sv)
             colour[idx] = np.array(surveyor.get("colour", (70, 60, 50)), np.float32) * \
@@ -160,14 +184,44 @@ class World:
             normals[idx] = -d[idx]
         miss = ~np.isfinite(t)
         colour[miss] = (235, 225, 215)
-        # soft headlight shading and distance fall-off
-        cosang = np.abs(np.einsum("ij,ij->i", normals, d))
         tt = np.where(miss, 0, t)
-        shade = (0.45 + 0.55 * cosang) / (1.0 + 0.02 * tt)
-        shade[miss] = 1.0
-        img = np.clip(colour * shade[:, None], 0, 255).astype(np.uint8).reshape(height, width, 3)
+        if real:
+            lit = self._lit(colour, o + d * tt[:, None], normals, d, c, gloss, emissive, miss)
+            img = np.clip(lit, 0, 255).astype(np.uint8).reshape(height, width, 3)
+        else:
+            # soft headlight shading and distance fall-off
+            cosang = np.abs(np.einsum("ij,ij->i", normals, d))
+            shade = (0.45 + 0.55 * cosang) / (1.0 + 0.02 * tt)
+            shade[miss] = 1.0
+            img = np.clip(colour * shade[:, None], 0, 255).astype(np.uint8).reshape(height, width, 3)
         rng_m = np.where(miss, 0, t).astype(np.float32).reshape(height, width)
         return img, inst.reshape(height, width), rng_m
+
+    def _lit(self, colour, p, n, d, cam, gloss, emissive, miss) -> np.ndarray:
+        """The "real" look: ambient fill, the scene's point lights (inverse-square fall-off, Lambert and
+        Blinn-Phong highlights on glossy parts) and unshaded lit panels. No shadows (one cast per light
+        and frame would cost more than the whole render)."""
+        n = n * np.where(np.einsum("ij,ij->i", n, d) > 0, -1.0, 1.0)[:, None].astype(np.float32)
+        v = -d
+        cosv = np.abs(np.einsum("ij,ij->i", n, v))
+        shade = 0.30 + 0.12 * cosv
+        spec = np.zeros(len(p), np.float32)
+        if len(self.lights):
+            near = self.lights[np.argsort(np.linalg.norm(self.lights[:, :3] - cam[None, :], axis=1))[:8]]
+            for lx, ly, lz, power in near:
+                lv = np.array([lx, ly, lz], np.float32)[None, :] - p
+                dist = np.maximum(np.linalg.norm(lv, axis=1), 0.05)
+                lv /= dist[:, None]
+                fall = power / (1.0 + np.square(dist / 2.2))
+                shade += 0.55 * fall * np.maximum(np.einsum("ij,ij->i", n, lv), 0)
+                h = lv + v
+                h /= np.maximum(np.linalg.norm(h, axis=1, keepdims=True), 1e-6)
+                spec += fall * np.power(np.maximum(np.einsum("ij,ij->i", n, h), 0), 60)
+        out = colour * shade[:, None] + (200.0 * gloss * spec)[:, None]
+        lit = emissive > 0
+        out[lit] = colour[lit] * emissive[lit, None]
+        out[miss] = colour[miss]
+        return out
 
     def _lookup(self, tex: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
         n = len(a)
@@ -194,7 +248,11 @@ class World:
             u_ax, v_ax = [(1, 2), (0, 2), (0, 1)][ax]
             val[sel] = self._lookup(self.textures[ax], p[sel, u_ax] * s + offset[0], p[sel, v_ax] * s + offset[1])
         fine = self._fine(p)
-        tone = 0.55 + 0.7 * val * (0.8 + 0.4 * fine)
+        a = self.wall_texture  # 1: the multi-octave noise walls; towards 0: plain paint with a faint grain
+        if a == 1.0:
+            tone = 0.55 + 0.7 * val * (0.8 + 0.4 * fine)
+        else:
+            tone = 1.0 - 0.45 * a + 0.7 * a * val * (0.8 + 0.4 * fine) + (1 - a) * 0.06 * (fine - 0.5)
         return base[None, :] * tone[:, None]
 
 
@@ -209,8 +267,13 @@ def _asset_colour(part: Part, part_from_world: np.ndarray, p: np.ndarray, n: np.
             s = np.clip(q[front, 0] / w + 0.5, 0, 1)
             t = np.clip(0.5 - q[front, 1] / h, 0, 1)
             out[front] = _sample(part.front, s, t)
+    elif part.shape == "sphere":
+        rz = part.size[2]
+        if part.side is not None:
+            ang = (np.arctan2(q[:, 1], q[:, 0]) + np.pi) / (2 * np.pi)
+            out[:] = _sample(part.side, ang, np.clip(0.5 - q[:, 2] / (2 * rz), 0, 1))
     else:
-        r, length = part.size
+        r, length = (max(part.size[0], part.size[2]), part.size[1]) if part.shape == "frustum" else part.size
         capm = np.abs(nq[:, 2]) > 0.7
         if part.cap is not None and capm.any():
             out[capm] = _sample(part.cap, np.clip(0.5 + q[capm, 0] / (2 * r), 0, 1),
@@ -220,6 +283,23 @@ def _asset_colour(part: Part, part_from_world: np.ndarray, p: np.ndarray, n: np.
             ang = (np.arctan2(q[side, 1], q[side, 0]) + np.pi) / (2 * np.pi)
             out[side] = _sample(part.side, ang, np.clip(0.5 - q[side, 2] / length, 0, 1))
     return out
+
+
+def smooth_normals(part: Part, part_from_world: np.ndarray, p: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Normals of the ideal surface (not of its facets) at hit points p: curved parts shade smoothly."""
+    if part.shape == "box":
+        return n
+    R = part_from_world[:3, :3]
+    q = p @ R.T + part_from_world[:3, 3]
+    if part.shape == "sphere":
+        nl = q / np.square(np.asarray(part.size, np.float64))[None, :]
+    else:
+        nl = np.concatenate([q[:, :2], np.zeros((len(q), 1))], 1)
+        nq = n @ R.T
+        cap = np.abs(nq[:, 2]) > 0.7
+        nl[cap] = nq[cap]
+    nl /= np.maximum(np.linalg.norm(nl, axis=1, keepdims=True), 1e-9)
+    return (nl @ R).astype(np.float32)
 
 
 def _sample(img: np.ndarray, s: np.ndarray, t: np.ndarray) -> np.ndarray:

@@ -9,6 +9,11 @@ import yaml
 from services.runtime.classes import CLASS_NAMES, UnknownClassError, normalise
 
 
+# "classic": flat colours under a soft headlight (the reference scenes' look, kept byte-identical);
+# "real": point lights with fall-off and highlights, smooth curved parts, lit signs, paint from plain to textured
+LOOKS = ("classic", "real")
+
+
 class SceneError(ValueError):
     """A scene file that cannot be used; the message names the file and key."""
 
@@ -66,6 +71,18 @@ class DistractorSpec:
 
 
 @dataclasses.dataclass
+class Render:
+    """How the world looks. "classic": flat colours, soft headlight, noise walls (the reference scenes, byte-
+    identical to earlier versions). "real": the assets of `assets_real.py`, ceiling lights with fall-off and
+    highlights, lit signs, paint from plain (wall_texture 0) to the noise walls (1), and a consumer camera
+    (exposure, white balance, glow, vignetting, motion blur, noise, JPEG quality; `camera: false` turns it off)."""
+    look: str = "classic"
+    wall_texture: float = 1.0
+    camera: bool | None = None     # default: on for "real", off for "classic"
+    light_spacing_m: float = 3.0   # "real": a ceiling light every this many metres along the walk
+
+
+@dataclasses.dataclass
 class Scene:
     building: Building
     survey: Survey
@@ -75,6 +92,7 @@ class Scene:
     base_dir: str = "."
     raw: dict = dataclasses.field(default_factory=dict)
     distractors: list = dataclasses.field(default_factory=list)
+    render: Render = dataclasses.field(default_factory=Render)
 
 
 def _strict(cls, data, where: str, rename: dict | None = None):
@@ -111,8 +129,17 @@ def parse_scene(raw: dict, where: str = "scene", base_dir: str = ".", name: str 
         raise SceneError(f"{where}: expected a mapping at the top level")
     top = {k: v for k, v in raw.items()}
     for k in top:
-        if k not in ("building", "survey", "assets", "seed", "name", "distractors"):
-            raise SceneError(f"{where}: unknown key {k!r} (allowed: assets, building, distractors, name, seed, survey)")
+        if k not in ("building", "survey", "assets", "seed", "name", "distractors", "render"):
+            raise SceneError(f"{where}: unknown key {k!r} "
+                             f"(allowed: assets, building, distractors, name, render, seed, survey)")
+    render = _strict(Render, top.get("render") or {}, f"{where}: render")
+    if render.look not in LOOKS:
+        raise SceneError(f"{where}: render.look {render.look!r} unknown (one of {', '.join(LOOKS)})")
+    if not (isinstance(render.wall_texture, (int, float)) and 0.0 <= render.wall_texture <= 1.0):
+        raise SceneError(f"{where}: render.wall_texture must be a number from 0 (plain paint) to 1 (noise walls)")
+    if not (isinstance(render.light_spacing_m, (int, float)) and render.light_spacing_m > 0.5):
+        raise SceneError(f"{where}: render.light_spacing_m must be a number above 0.5")
+    render.wall_texture = float(render.wall_texture)
     b = dict(top.get("building") or {})
     gen = b.get("generate")
     if gen is not None:
@@ -156,7 +183,7 @@ def parse_scene(raw: dict, where: str = "scene", base_dir: str = ".", name: str 
         spec.id = spec.id or f"d{i:03d}"
         distractors.append(spec)
     return Scene(building, survey, assets, int(top.get("seed", 0)), str(top.get("name", name)), base_dir, raw,
-                 distractors)
+                 distractors, render)
 
 
 def resurvey(scene: Scene, remove=(), move=None, reclassify=None, add=(), path_m=None, seed=None) -> Scene:

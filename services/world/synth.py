@@ -21,6 +21,8 @@ import open3d as o3d
 import yaml
 
 from . import assets as asset_lib
+from . import assets_real
+from . import camera as camera_lib
 from .buildingmesh import choose_storey, open_model, tessellate
 from .ifcgen import corridor_loop
 from .render import SURVEYOR_ID, PlacedAsset, World
@@ -30,6 +32,16 @@ log = logging.getLogger(__name__)
 ASSET_SCHEMA = "firebim.assets/v1"
 # Bump when a change alters rendered output: cached scenes are keyed by it.
 RENDER_VERSION = "1"
+
+
+# How far a scene's asset position may be from the surface it mounts on. An asset further away is an
+# error that names it (earlier versions moved it silently to whatever wall a ray found, up to 20 m away).
+MOUNT_TOLERANCE_M = 0.3
+CEILING_TOLERANCE_M = 0.6
+
+
+class UnmountedAsset(SceneError):
+    """A scene asset or distractor that is not on a surface."""
 
 
 class _Probe:
@@ -63,6 +75,10 @@ def mount_asset(probe: _Probe, spec, model: asset_lib.AssetModel, where: str) ->
             t, n = probe.cast(p, -f)
             if not np.isfinite(t[0]):
                 raise SceneError(f"{where}: no wall behind {spec.id} facing {spec.facing_deg}°")
+            if t[0] > MOUNT_TOLERANCE_M:
+                raise UnmountedAsset(f"{where}: {spec.id} at {np.round(p, 3).tolist()} is not on a wall: the wall "
+                                     f"behind it (facing {spec.facing_deg}°) is {t[0]:.2f} m away (at most "
+                                     f"{MOUNT_TOLERANCE_M} m)")
             wall_pt, normal = p - f * t[0], n[0].astype(np.float64)
         else:
             angles = np.linspace(0, 2 * np.pi, 32, endpoint=False)
@@ -71,6 +87,10 @@ def mount_asset(probe: _Probe, spec, model: asset_lib.AssetModel, where: str) ->
             k = int(np.argmin(t))
             if not np.isfinite(t[k]):
                 raise SceneError(f"{where}: no wall near {spec.id} at {p.tolist()}")
+            if t[k] > MOUNT_TOLERANCE_M:
+                raise UnmountedAsset(f"{where}: {spec.id} at {np.round(p, 3).tolist()} is not on a wall: the "
+                                     f"nearest wall is {t[k]:.2f} m away (at most {MOUNT_TOLERANCE_M} m; "
+                                     f"an opening such as a door has no wall to mount on)")
             wall_pt, normal = p + dirs[k] * t[k], n[k].astype(np.float64)
         normal[2] = 0.0
         normal /= np.linalg.norm(normal)
@@ -87,6 +107,9 @@ def mount_asset(probe: _Probe, spec, model: asset_lib.AssetModel, where: str) ->
         t, _ = probe.cast(p, up)
         if not np.isfinite(t[0]):
             raise SceneError(f"{where}: no ceiling above {spec.id} at {p.tolist()}")
+        if t[0] > CEILING_TOLERANCE_M:
+            raise UnmountedAsset(f"{where}: {spec.id} at {np.round(p, 3).tolist()} is not on the ceiling: it is "
+                                 f"{t[0]:.2f} m below it (at most {CEILING_TOLERANCE_M} m)")
         origin = p + up * t[0]
         z = -up
         ang = math.radians(spec.facing_deg or 0.0)
@@ -129,8 +152,13 @@ def walk_poses(path_m, spacing_m: float, floor_z: float, camera_height_m: float,
     return poses
 
 
-def build_world(scene: Scene, out: pathlib.Path | None = None):
-    """Model, storey, building meshes and placed assets of a scene."""
+DISTRACTOR_ID0 = 60000  # with `distractor_ids`, distractor j is instance DISTRACTOR_ID0 + j (training sets only)
+
+
+def build_world(scene: Scene, out: pathlib.Path | None = None, skip_unmounted: bool = False,
+                distractor_ids: bool = False):
+    """Model, storey, building meshes and placed assets of a scene. An asset that is not on a surface
+    raises UnmountedAsset, or is left out with `skip_unmounted` (random training scenes)."""
     if scene.building.generate is not None:
         f = corridor_loop(scene.building.generate, scene.seed)
         model_path = None
@@ -143,31 +171,74 @@ def build_world(scene: Scene, out: pathlib.Path | None = None):
         raise SceneError(f"{model_path or 'generated model'}: no renderable elements on storey {storey.Name!r}")
     probe = _Probe(elements)
     rng = np.random.default_rng(scene.seed + 1000)
+    real = scene.render.look == "real"
+    build = assets_real.build_real if real else asset_lib.build
+    build_distractor = assets_real.build_distractor_real if real else asset_lib.build_distractor
     placed = []
     for i, spec in enumerate(scene.assets):
-        model = asset_lib.build(spec.cls, np.random.default_rng([scene.seed, i, spec.variant or 0]))
-        T = mount_asset(probe, spec, model, f"scene {scene.name}")
-        placed.append(PlacedAsset(i + 1, spec.id, spec.cls, model, T))
+        model = build(spec.cls, np.random.default_rng([scene.seed, i, spec.variant or 0]))
+        try:
+            T = mount_asset(probe, spec, model, f"scene {scene.name}")
+        except UnmountedAsset:
+            if skip_unmounted:
+                continue
+            raise
+        placed.append(PlacedAsset(len(placed) + 1, spec.id, spec.cls, model, T))
     del rng
     others = []
     for i, spec in enumerate(scene.distractors):
-        model = asset_lib.build_distractor(spec.kind, np.random.default_rng([scene.seed, 10_000 + i]))
-        T = mount_asset(probe, spec, model, f"scene {scene.name}")
-        others.append(PlacedAsset(0, spec.id, spec.kind, model, T))  # instance 0: background
+        model = build_distractor(spec.kind, np.random.default_rng([scene.seed, 10_000 + i]))
+        try:
+            T = mount_asset(probe, spec, model, f"scene {scene.name}")
+        except UnmountedAsset:
+            if skip_unmounted:
+                continue
+            raise
+        # instance 0: background (or its own id, for a training set's hard negatives)
+        others.append(PlacedAsset(DISTRACTOR_ID0 + len(others) if distractor_ids else 0, spec.id, spec.kind, model, T))
     return f, model_path, storey, z0, elements, placed, others
 
 
-def synth(scene: Scene, out_dir: str | pathlib.Path, video: bool = False, progress=None) -> dict:
+def ceiling_lights(probe: _Probe, path_m, floor_z: float, spacing_m: float, others, rng) -> np.ndarray:
+    """Point lights (x, y, z, power): one under the ceiling every `spacing_m` along the walk, jittered, and one
+    in each ceiling-light distractor."""
+    pts = np.asarray(path_m, np.float64)
+    lights = []
+    for a, b in zip(pts[:-1], pts[1:]):
+        n = max(int(np.linalg.norm(b - a) // spacing_m), 1)
+        for s in (np.arange(n) + rng.uniform(0.2, 0.8, n)) / n:
+            xy = a + (b - a) * s + rng.normal(0, 0.15, 2)
+            o = np.array([xy[0], xy[1], floor_z + 1.0])
+            t, _ = probe.cast(o, np.array([0.0, 0.0, 1.0]))
+            if np.isfinite(t[0]):
+                lights.append([xy[0], xy[1], o[2] + t[0] - 0.08, rng.uniform(0.6, 1.4)])
+    for d in others:
+        if d.cls == "ceiling_light":
+            c = d.position_m
+            lights.append([c[0], c[1], c[2] - 0.05, rng.uniform(0.8, 1.4)])
+    return np.asarray(lights, np.float32).reshape(-1, 4)
+
+
+def synth(scene: Scene, out_dir: str | pathlib.Path, video: bool = False, progress=None,
+          skip_unmounted: bool = False, distractor_ids: bool = False) -> dict:
     out = pathlib.Path(out_dir)
     (out / "frames").mkdir(parents=True, exist_ok=True)
     (out / "instances").mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    f, model_path, storey, z0, elements, placed, others = build_world(scene, out)
+    f, model_path, storey, z0, elements, placed, others = build_world(scene, out, skip_unmounted, distractor_ids)
     if model_path is None:
         f.write(str(out / "model.ifc"))
     else:
         shutil.copyfile(model_path, out / "model.ifc")
-    world = World(elements, placed + others, scene.seed)
+    look = scene.render
+    lights = None
+    if look.look == "real":
+        lights = ceiling_lights(_Probe(elements), scene.survey.path_m, z0, look.light_spacing_m, others,
+                                np.random.default_rng([scene.seed, 77]))
+    world = World(elements, placed + others, scene.seed, look=look.look, wall_texture=look.wall_texture,
+                  lights=lights)
+    camera_on = look.camera if look.camera is not None else look.look == "real"
+    cam_rng = np.random.default_rng([scene.seed, 78])
     rng = np.random.default_rng(scene.seed)
     sv = scene.survey
     poses = walk_poses(sv.path_m, sv.spacing_m, z0, sv.camera_height_m, sv.sway_deg, sv.sway_height_m, rng)
@@ -180,11 +251,15 @@ def synth(scene: Scene, out_dir: str | pathlib.Path, video: bool = False, progre
         tr = time.perf_counter()
         sv_geo = {"forward": T[:3, 2], "floor_z": z0} if sv.surveyor else None
         img, inst, _ = world.render(T, w, h, sv_geo)
+        quality = sv.jpeg_quality
+        if camera_on:
+            cam = camera_lib.draw(cam_rng)
+            img, quality = camera_lib.apply(img, cam, cam_rng), min(quality, cam.jpeg_quality)
         t_render += time.perf_counter() - tr
-        cv2.imwrite(str(out / "frames" / name), img, [cv2.IMWRITE_JPEG_QUALITY, sv.jpeg_quality])
+        cv2.imwrite(str(out / "frames" / name), img, [cv2.IMWRITE_JPEG_QUALITY, quality])
         cv2.imwrite(str(out / "instances" / name.replace(".jpg", ".png")), inst)
         ids, counts = np.unique(inst[inst != SURVEYOR_ID], return_counts=True)
-        seen[ids[ids <= len(placed)]] += 1
+        seen[ids[(ids > 0) & (ids <= len(placed))]] += 1
         frames_doc.append({"name": name, "world_from_camera": np.round(T, 9).tolist()})
         if progress:
             progress(i + 1, len(poses))

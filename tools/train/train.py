@@ -1,23 +1,49 @@
-"""Train a YOLOv8n-seg model from scratch, offline, and export it to ONNX with its metadata.
+"""The bundled model's training campaign: short resumable chunks, a learning curve in the repo, export on improvement.
 
-    .venv-train/bin/python tools/train/train.py --data DATASET [--epochs 30] [--imgsz 320] [--out models/]
+    .venv-train/bin/python tools/train/train.py --data DATASET [--resume] [--hours 2] [--chunks N]
 
-DATASET is a `firebim synth-faces` folder or any YOLO-seg dataset with a data.yaml
-(e.g. Fire-ART). No download happens: YOLO_OFFLINE=1, the model is built from
-`yolov8n-seg.yaml` (pretrained=False), plots are off, AMP is off (its check
-downloads weights), and a local TTF font is placed where Ultralytics looks for
-Arial.ttf. This tool is optional: nothing in services/ imports it or Ultralytics.
+A chunk is one Ultralytics epoch over a fresh class-balanced sample (`--chunk-images`, sized so a chunk
+takes about `--chunk-minutes`) of DATASET's training images, starting from the last checkpoint. After
+each chunk:
+  1. the weights are validated on a fixed subset of DATASET's validation images (whole 640² faces at
+     imgsz 640: what the model sees in a survey) -> mask mAP50 overall and per class;
+  2. the checkpoint (`models/NAME.pt`: weights only, fp16, a few MB) is replaced atomically, and a row
+     goes to the learning curve (`models/training/curve.csv`: image-iterations, wall and CPU time,
+     learning rate, data version, mAP50 overall and per class);
+  3. if the mask mAP50 beats the best so far on this data version, the ONNX and the model card are
+     exported (`models/NAME.onnx`, `.card.json`, `.md`). On a new data version, the bar is first set by
+     validating the bundled ONNX on the new validation set.
+So a run stopped at any moment loses at most one chunk, and `--resume` continues where the last
+checkpoint left off, onto new data if DATASET changed (its counts.json names the data version).
+The learning rate follows the campaign, not the chunk: a linear warm-up over the first
+`--warmup-images`, then a cosine from `--lr0` to `--lr-final` over `--planned-images`.
+
+Runs niced beside other work; `tools/train/ctl.sh pause|resume|status` stops and continues it (and its
+data-loader processes) with SIGSTOP/SIGCONT while the tests or a benchmark run.
+
+No download happens: YOLO_OFFLINE=1, the model is built from the architecture yaml (no pretrained
+weights), plots are off, AMP is off (its check downloads weights), and a local TTF font is placed where
+Ultralytics looks for Arial.ttf. This tool is optional: nothing in services/ imports it or Ultralytics.
 """
 from __future__ import annotations
 
 import argparse
+import csv
+import datetime
 import json
+import math
 import os
 import pathlib
 import shutil
+import signal
 import sys
 import tempfile
 import time
+
+import numpy as np
+
+REPO = pathlib.Path(__file__).resolve().parents[2]
+CLASS_COUNT = 16
 
 
 def offline_env(cfg_dir: pathlib.Path) -> None:
@@ -32,97 +58,292 @@ def offline_env(cfg_dir: pathlib.Path) -> None:
             shutil.copyfile(ttf, font_dir / name)
 
 
-def model_card_markdown(card: dict) -> str:
-    ds = card["dataset"] if isinstance(card["dataset"], dict) else {}
-    rows = "\n".join(f"| {c} | {ds.get('instances', {}).get('train', {}).get(c, '-')} | "
-                     f"{ds.get('instances', {}).get('val', {}).get(c, '-')} | "
-                     f"{card['per_class'].get(c, {}).get('mask_map50', float('nan')):.3f} | "
-                     f"{card['per_class'].get(c, {}).get('mask_map50_95', float('nan')):.3f} |"
-                     for c in card["classes"])
+# --- the dataset ---------------------------------------------------------------------------------------
+def read_names(data_yaml: pathlib.Path) -> list[str]:
+    import yaml
+    doc = yaml.safe_load(data_yaml.read_text())
+    names = doc["names"]
+    return [names[i] for i in sorted(names)] if isinstance(names, dict) else list(names)
+
+
+def data_version(data_dir: pathlib.Path) -> str:
+    counts = data_dir / "counts.json"
+    if counts.is_file():
+        doc = json.loads(counts.read_text())
+        return f"{doc.get('data_version', 'v1')}:{doc.get('seed', '?')}:{doc.get('scenes', '?')}"
+    return f"external:{data_dir.name}"
+
+
+def image_classes(images_dir: pathlib.Path) -> list[tuple[str, set[int]]]:
+    rows = []
+    for img in sorted(images_dir.iterdir()):
+        if img.suffix.lower() not in (".jpg", ".jpeg", ".png"):
+            continue
+        lbl = pathlib.Path(str(img.parent).replace(f"{os.sep}images", f"{os.sep}labels", 1)) / (img.stem + ".txt")
+        cls = set()
+        if lbl.is_file():
+            for line in lbl.read_text().splitlines():
+                if line.strip():
+                    cls.add(int(line.split()[0]))
+        rows.append((str(img), cls))
+    return rows
+
+
+def balanced_sample(rows, n: int, rng: np.random.Generator) -> list[str]:
+    """n images without replacement, each weighted by its rarest class (background: like the median class)."""
+    freq = np.zeros(CLASS_COUNT + 64)
+    for _, cls in rows:
+        for c in cls:
+            freq[c] += 1
+    present = freq[freq > 0]
+    median_w = 1.0 / np.median(present) if len(present) else 1.0
+    w = np.array([max((1.0 / freq[c] for c in cls), default=median_w) for _, cls in rows])
+    n = min(n, len(rows))
+    pick = rng.choice(len(rows), size=n, replace=False, p=w / w.sum())
+    return [rows[i][0] for i in sorted(pick)]
+
+
+def fixed_subset(rows, n: int) -> list[str]:
+    """Every k-th validation image: the same subset on every call."""
+    if n <= 0 or n >= len(rows):
+        return [r[0] for r in rows]
+    idx = np.linspace(0, len(rows) - 1, n).round().astype(int)
+    return [rows[i][0] for i in sorted(set(idx.tolist()))]
+
+
+def write_yaml(path: pathlib.Path, train_list: pathlib.Path, val_list: pathlib.Path, names: list[str]) -> None:
+    path.write_text(f"train: {train_list}\nval: {val_list}\nnames:\n" +
+                    "".join(f"  {i}: {n}\n" for i, n in enumerate(names)))
+
+
+# --- the campaign state --------------------------------------------------------------------------------
+def lr_at(images: float, a) -> float:
+    if images < a.warmup_images:
+        return a.lr0 * (0.1 + 0.9 * images / a.warmup_images)
+    x = min(1.0, (images - a.warmup_images) / max(a.planned_images - a.warmup_images, 1))
+    return a.lr_final + 0.5 * (a.lr0 - a.lr_final) * (1 + math.cos(math.pi * x))
+
+
+def load_state(path: pathlib.Path) -> dict:
+    if path.is_file():
+        return json.loads(path.read_text())
+    return {"image_iterations": 0, "train_seconds": 0.0, "chunks": 0, "best": {}}
+
+
+def atomic_write(path: pathlib.Path, data: bytes | str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(data.encode() if isinstance(data, str) else data)
+    os.replace(tmp, path)
+
+
+def append_curve(path: pathlib.Path, row: dict, names: list[str]) -> None:
+    cols = ["chunk", "utc", "data_version", "arch", "imgsz", "image_iterations", "train_hours",
+            "chunk_images", "lr", "val_images", "mask_map50", "mask_map50_95", "box_map50", "exported"] + \
+        [f"map50_{n}" for n in names]
+    new = not path.is_file()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=cols, extrasaction="ignore")
+        if new:
+            w.writeheader()
+        w.writerow(row)
+
+
+def validate(weights: str, data_yaml: pathlib.Path, names: list[str]) -> dict:
+    from ultralytics import YOLO
+    m = YOLO(weights, task="segment").val(data=str(data_yaml), imgsz=640, batch=8, device="cpu", plots=False,
+                                          split="val", verbose=False, workers=0)
+    per = {n: float("nan") for n in names}
+    for i, c in enumerate(m.seg.ap_class_index):
+        per[names[int(c)]] = float(m.seg.ap50[i])
+    return {"mask_map50": float(m.seg.map50), "mask_map50_95": float(m.seg.map), "box_map50": float(m.box.map50),
+            "per_class": per}
+
+
+def export(weights: str, out: pathlib.Path, name: str) -> pathlib.Path:
+    from ultralytics import YOLO
+    onnx = pathlib.Path(YOLO(weights).export(format="onnx", imgsz=640, opset=17, simplify=True, dynamic=False,
+                                             device="cpu"))
+    dst = out / f"{name}.onnx"
+    atomic_write(dst, onnx.read_bytes())
+    return dst
+
+
+def model_card_markdown(card: dict, names: list[str]) -> str:
+    ds = card.get("dataset") or {}
+    inst = ds.get("instances", {})
+    rows = "\n".join(f"| {c} | {inst.get('train', {}).get(c, '-')} | {inst.get('val', {}).get(c, '-')} | "
+                     f"{card['per_class'].get(c, float('nan')):.3f} |" for c in names)
     return f"""# Model card: {card['model']}
 
-- Architecture: {card['architecture']}; ONNX input {card['export_imgsz']}² (whole cube-map faces).
-- Data: `firebim synth-faces` (benchmark world, random corridor scenes; {ds.get('scenes', '?')} scenes, of which
-  {ds.get('val_scenes', '?')} held out for validation; {ds.get('images', {})} native-scale {ds.get('crop_px', '?')}² crops
-  of 640² faces). Not trained on Fire-ART: on real photographs expect far worse results; train on Fire-ART with
-  `tools/train/train.py --data FIRE_ART_DIR` for real use.
-- Training: {card['epochs']} epochs (stages {card.get('stages', [card['epochs']])}, each continuing the last), batch {card['batch']}, imgsz {card['train_imgsz']}, seed {card['seed']}, CPU (2 cores),
-  {card['train_seconds'] / 60:.0f} min, no pretrained weights, offline (`make model` reproduces it).
-- Validation (held-out scenes, {card['train_imgsz']}² crops, Ultralytics val): mask mAP50 {card['val_mask_map50']:.3f},
-  mask mAP50-95 {card['val_mask_map50_95']:.3f}, box mAP50 {card['val_box_map50']:.3f}.
+- Architecture: {card['architecture']} (no pretrained weights); ONNX input 640² (whole cube-map faces),
+  opset 17. Checkpoint to continue from: `{card['checkpoint']}` (weights only, fp16).
+- Data: `firebim synth-faces`, data version `{card['data_version']}` (benchmark world, random corridor
+  scenes, {ds.get('scenes', '?')} scenes of which {ds.get('val_scenes', '?')} held out for validation;
+  looks: {card.get('looks', '?')}). Train: {ds.get('images', {}).get('train', '?')} native-scale
+  {ds.get('crop_px', '?')}² crops of 640² faces (class-balanced, hard negatives); validation:
+  {card['val_images']} whole 640² faces of the held-out scenes. Not trained on real photographs or Fire-ART:
+  see the README's real-photo check; `firebim train --data YOUR_DATASET` trains on your own data.
+- Training: a campaign of {card['chunks']} resumable chunks, {card['image_iterations']:,} image-iterations
+  at imgsz {card['imgsz']}, {card['train_hours']:.2f} h wall on {card.get('machine', 'a CPU')} (niced beside other work),
+  SGD, learning rate {card['lr']:.4g} at the last chunk; curve in `models/training/curve.csv`.
+  `make model` continues it.
+- Validation (Ultralytics val, imgsz 640, whole faces): mask mAP50 **{card['mask_map50']:.3f}**,
+  mask mAP50-95 {card['mask_map50_95']:.3f}, box mAP50 {card['box_map50']:.3f}.
 
-| class | train instances | val instances | mask mAP50 | mask mAP50-95 |
-|---|---|---|---|---|
+| class | train instances | val instances | mask mAP50 |
+|---|---|---|---|
 {rows}
 """
 
 
+def chunk_train(init: str, yaml_path: pathlib.Path, work: pathlib.Path, a, lr: float, seed: int) -> pathlib.Path:
+    from ultralytics import YOLO
+    model = YOLO(init)
+    model.train(data=str(yaml_path), epochs=1, imgsz=a.imgsz, batch=a.batch, device="cpu", workers=a.workers,
+                pretrained=init.endswith(".pt"), plots=False, amp=False, project=str(work), name="run", exist_ok=True,
+                seed=seed, deterministic=False, verbose=False, val=False, optimizer="SGD", lr0=lr, lrf=1.0,
+                momentum=0.937, weight_decay=5e-4, warmup_epochs=0, close_mosaic=0, cos_lr=False, patience=1000,
+                cache=False)
+    return work / "run" / "weights" / "last.pt"
+
+
+def strip_to(src: pathlib.Path, dst: pathlib.Path) -> None:
+    from ultralytics.utils.torch_utils import strip_optimizer
+    tmp = dst.with_name(dst.name + ".tmp.pt")
+    strip_optimizer(str(src), s=str(tmp))
+    os.replace(tmp, dst)
+
+
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", required=True, help="dataset folder with data.yaml")
-    ap.add_argument("--epochs", type=int, default=30)
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    ap.add_argument("--data", required=True, help="dataset folder with data.yaml (images/train, images/val)")
+    ap.add_argument("--resume", action="store_true", help="continue from the checkpoint (else: from scratch)")
+    ap.add_argument("--hours", type=float, default=None, help="stop after the chunk that passes this wall time")
+    ap.add_argument("--chunks", type=int, default=None, help="stop after this many chunks")
+    ap.add_argument("--chunk-minutes", type=float, default=10.0, help="target length of a chunk (<= 15)")
+    ap.add_argument("--chunk-images", type=int, default=0, help="images per chunk (0: from --chunk-minutes)")
+    ap.add_argument("--val-images", type=int, default=400, help="fixed validation subset (0: all)")
+    ap.add_argument("--arch", default="yolov8n-seg.yaml", help="architecture when starting from scratch")
     ap.add_argument("--imgsz", type=int, default=320, help="training size (native-scale crops)")
-    ap.add_argument("--export-imgsz", type=int, default=640, help="ONNX input size (whole faces)")
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--out", default="models", help="folder for the .onnx and the model card")
+    ap.add_argument("--lr0", type=float, default=0.01)
+    ap.add_argument("--lr-final", type=float, default=0.0005)
+    ap.add_argument("--warmup-images", type=int, default=8000)
+    ap.add_argument("--planned-images", type=int, default=1_500_000,
+                    help="image-iterations over which the learning rate decays (the campaign's planned length)")
+    ap.add_argument("--out", default=str(REPO / "models"), help="folder of the checkpoint, ONNX and card")
     ap.add_argument("--name", default="firebim-yolov8n-seg")
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--init", help="continue from these weights (.pt of an earlier run) instead of from scratch")
-    ap.add_argument("--prior-card", help="model card of the --init run: its epochs and time are added to this card's")
-    ap.add_argument("--keep", help="also copy the run's best.pt here (to continue from it later)")
+    ap.add_argument("--curve", default=None, help="learning curve (default OUT/training/curve.csv)")
+    ap.add_argument("--no-export", action="store_true", help="never export the ONNX (dry runs)")
     a = ap.parse_args(argv)
-    data = pathlib.Path(a.data).resolve() / "data.yaml"
-    if not data.is_file():
-        print(f"train: {data} not found", file=sys.stderr)
+    data_dir = pathlib.Path(a.data).resolve()
+    data_yaml = data_dir / "data.yaml"
+    if not data_yaml.is_file():
+        print(f"train: {data_yaml} not found (make one with `firebim synth-faces --out {a.data}`)", file=sys.stderr)
         return 2
-    # checked before hours of training, not after
-    for flag, path in (("--init", a.init), ("--prior-card", a.prior_card)):
-        if path and not pathlib.Path(path).is_file():
-            print(f"train: {flag} {path} not found", file=sys.stderr)
-            return 2
-    prior = json.loads(pathlib.Path(a.prior_card).read_text()) if a.prior_card else {}
-    if prior and not prior.get("stages"):
-        prior["stages"] = [prior.get("epochs", 0)]
+    if a.chunk_minutes > 15:
+        print("train: --chunk-minutes above 15 would checkpoint less often than every 15 minutes", file=sys.stderr)
+        return 2
+    out = pathlib.Path(a.out)
+    ckpt = out / f"{a.name}.pt"
+    state_path = out / "training" / "campaign.json"
+    curve = pathlib.Path(a.curve) if a.curve else out / "training" / "curve.csv"
+    if a.resume and not ckpt.is_file():
+        print(f"train: --resume: no checkpoint {ckpt}; start without --resume", file=sys.stderr)
+        return 2
+    state = load_state(state_path) if a.resume else load_state(pathlib.Path("/nonexistent"))
+    names = read_names(data_yaml)
+    version = data_version(data_dir)
+    train_rows = image_classes(data_dir / "images" / "train")
+    val_rows = image_classes(data_dir / "images" / "val")
+    if not train_rows or not val_rows:
+        print(f"train: {data_dir}: needs images/train and images/val", file=sys.stderr)
+        return 2
     work = pathlib.Path(tempfile.mkdtemp(prefix="firebim-train-"))
     offline_env(work / "cfg")
-    from ultralytics import YOLO
-
-    t0 = time.time()
-    model = YOLO(a.init or "yolov8n-seg.yaml")
-    model.train(data=str(data), epochs=a.epochs, imgsz=a.imgsz, batch=a.batch, device="cpu", workers=a.workers,
-                pretrained=bool(a.init), plots=False, amp=False, project=str(work), name="run", exist_ok=True,
-                seed=a.seed, deterministic=True, verbose=False, patience=1000)
-    train_s = time.time() - t0
-    best = work / "run" / "weights" / "best.pt"
-    if a.keep:
-        pathlib.Path(a.keep).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(best, a.keep)
-    model = YOLO(str(best))
-    metrics = model.val(data=str(data), imgsz=a.imgsz, batch=a.batch, device="cpu", plots=False, split="val",
-                        verbose=False)
-    names = model.names
-    per_class = {}
-    seg = metrics.seg
-    for i, c in enumerate(seg.ap_class_index):
-        per_class[names[int(c)]] = {"mask_map50": float(seg.ap50[i]), "mask_map50_95": float(seg.ap[i])}
-    onnx_path = pathlib.Path(model.export(format="onnx", imgsz=a.export_imgsz, opset=17, simplify=True,
-                                          dynamic=False, device="cpu"))
-    out = pathlib.Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    dst = out / f"{a.name}.onnx"
-    shutil.copyfile(onnx_path, dst)
-    counts = pathlib.Path(a.data) / "counts.json"
-    card = {"model": dst.name, "architecture": "yolov8n-seg (from yolov8n-seg.yaml, no pretrained weights)",
-            "classes": [names[i] for i in sorted(names)], "train_imgsz": a.imgsz, "export_imgsz": a.export_imgsz,
-            "epochs": a.epochs + prior.get("epochs", 0), "stages": prior.get("stages", []) + [a.epochs],
-            "batch": a.batch, "seed": a.seed, "train_seconds": round(train_s + prior.get("train_seconds", 0), 1),
-            "val_mask_map50": float(seg.map50), "val_mask_map50_95": float(seg.map),
-            "val_box_map50": float(metrics.box.map50), "per_class": per_class,
-            "dataset": json.loads(counts.read_text()) if counts.exists() else str(a.data)}
-    (out / f"{a.name}.card.json").write_text(json.dumps(card, indent=1))
-    (out / f"{a.name}.md").write_text(model_card_markdown(card))
-    print(json.dumps({k: card[k] for k in ("model", "train_seconds", "val_mask_map50", "val_mask_map50_95")}))
+    val_list = work / "val.txt"
+    val_list.write_text("\n".join(fixed_subset(val_rows, a.val_images)) + "\n")
+    n_val = len(val_list.read_text().split())
+    stop = {"now": False}
+    signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
+    t_start = time.time()
+    init = str(ckpt) if a.resume else a.arch
+    arch = state.get("arch", a.arch) if a.resume else a.arch
+    counts = json.loads((data_dir / "counts.json").read_text()) if (data_dir / "counts.json").is_file() else {}
+    best = state["best"].get(version)
+    onnx_path = out / f"{a.name}.onnx"
+    if best is None and onnx_path.is_file() and not a.no_export:
+        # a new data version: the bar is the bundled model on the new validation set
+        vy = work / "bar.yaml"
+        write_yaml(vy, val_list, val_list, names)
+        bar = validate(str(onnx_path), vy, names)
+        best = {"mask_map50": bar["mask_map50"], "source": "bundled ONNX before this data version"}
+        state["best"][version] = best
+        print(f"train: bar on {version}: bundled ONNX mask mAP50 {bar['mask_map50']:.3f}", flush=True)
+    s_per_image = state.get("s_per_image", 0.2)
+    done = 0
+    while not stop["now"]:
+        n_img = a.chunk_images or max(200, int(a.chunk_minutes * 60 / s_per_image))
+        chunk = state["chunks"] + 1
+        rng = np.random.default_rng([chunk, 17])
+        shard = work / f"train-{chunk}.txt"
+        shard.write_text("\n".join(balanced_sample(train_rows, n_img, rng)) + "\n")
+        yaml_path = work / f"chunk-{chunk}.yaml"
+        write_yaml(yaml_path, shard, val_list, names)
+        lr = lr_at(state["image_iterations"], a)
+        print(f"train: chunk {chunk}: {n_img} images, lr {lr:.5f}, from {init}", flush=True)
+        t0 = time.time()
+        last = chunk_train(init, yaml_path, work / f"c{chunk}", a, lr, seed=chunk)
+        dt_train = time.time() - t0
+        s_per_image = dt_train / n_img
+        strip_to(last, ckpt)
+        init = str(ckpt)
+        vy = work / "val.yaml"
+        write_yaml(vy, val_list, val_list, names)
+        m = validate(str(ckpt), vy, names)
+        state["image_iterations"] += n_img
+        state["train_seconds"] += time.time() - t0
+        state["chunks"] = chunk
+        state["arch"] = arch
+        state["s_per_image"] = s_per_image
+        improved = best is None or m["mask_map50"] > best["mask_map50"]
+        exported = improved and not a.no_export
+        row = {"chunk": chunk, "utc": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+               "data_version": version, "arch": arch, "imgsz": a.imgsz, "image_iterations": state["image_iterations"],
+               "train_hours": round(state["train_seconds"] / 3600, 3),
+               "chunk_images": n_img, "lr": round(lr, 6), "val_images": n_val,
+               "mask_map50": round(m["mask_map50"], 4), "mask_map50_95": round(m["mask_map50_95"], 4),
+               "box_map50": round(m["box_map50"], 4), "exported": int(exported)}
+        row.update({f"map50_{n}": ("" if math.isnan(v) else round(v, 4)) for n, v in m["per_class"].items()})
+        if exported:
+            export(str(ckpt), out, a.name)
+            best = {"mask_map50": m["mask_map50"], "chunk": chunk}
+            state["best"][version] = best
+            card = {"model": f"{a.name}.onnx", "checkpoint": f"models/{ckpt.name}", "architecture": arch.replace(".yaml", ""),
+                    "classes": names, "data_version": version, "dataset": counts,
+                    "looks": dict(sorted(__import__("collections").Counter(counts.get("looks", {}).values()).items())),
+                    "imgsz": a.imgsz, "export_imgsz": 640, "chunks": chunk,
+                    "image_iterations": state["image_iterations"], "train_hours": state["train_seconds"] / 3600,
+                    "machine": f"{os.cpu_count()} CPU cores, no GPU", "lr": lr, "val_images": n_val,
+                    "mask_map50": m["mask_map50"], "mask_map50_95": m["mask_map50_95"], "box_map50": m["box_map50"],
+                    "per_class": m["per_class"]}
+            atomic_write(out / f"{a.name}.card.json", json.dumps(card, indent=1))
+            atomic_write(out / f"{a.name}.md", model_card_markdown(card, names))
+        append_curve(curve, row, names)
+        atomic_write(state_path, json.dumps(state, indent=1))
+        print(f"train: chunk {chunk}: mask mAP50 {m['mask_map50']:.3f} (best {best['mask_map50']:.3f}), "
+              f"{s_per_image:.3f} s/image{', exported' if exported else ''}", flush=True)
+        shutil.rmtree(work / f"c{chunk}", ignore_errors=True)
+        done += 1
+        if a.chunks and done >= a.chunks:
+            break
+        if a.hours and time.time() - t_start > a.hours * 3600:
+            break
+    shutil.rmtree(work, ignore_errors=True)
     return 0
 
 

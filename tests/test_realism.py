@@ -1,0 +1,174 @@
+"""The benchmark world's "real" look, the training set built from it, the training campaign's bookkeeping
+and the real-photo check (issues 15 and 16)."""
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import json
+import pathlib
+
+import cv2
+import numpy as np
+import pytest
+
+from services.runtime.classes import CLASS_NAMES
+from services.world.scene import SceneError, load_scene, parse_scene
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+def _module(path: pathlib.Path, name: str):
+    spec = importlib.util.spec_from_file_location(name, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def tiny(look="real", **render):
+    sc = load_scene(ROOT / "scenes" / "smoke.yaml")
+    sc.survey.resolution = (512, 256)
+    sc.survey.path_m = [[1.0, 1.1], [5.0, 1.1]]
+    sc.survey.spacing_m = 1.0
+    sc.render.look = look
+    for k, v in render.items():
+        setattr(sc.render, k, v)
+    return sc
+
+
+def test_render_section_is_strict():
+    base = {"building": {"generate": {"kind": "corridor-loop"}}, "survey": {"path_m": [[1, 1], [2, 1]]}}
+    assert parse_scene({**base, "render": {"look": "real", "wall_texture": 0.2}}).render.look == "real"
+    with pytest.raises(SceneError, match="render.look 'photoreal' unknown"):
+        parse_scene({**base, "render": {"look": "photoreal"}})
+    with pytest.raises(SceneError, match="wall_texture must be a number from 0"):
+        parse_scene({**base, "render": {"look": "real", "wall_texture": 3}})
+    with pytest.raises(SceneError, match="unknown key 'gloss'"):
+        parse_scene({**base, "render": {"gloss": 1}})
+
+
+def test_an_asset_off_every_surface_is_an_error_that_names_it():
+    from services.world.synth import UnmountedAsset, build_world
+    sc = tiny("classic")
+    sc.assets[1].position_m = [3.0, 1.1, 1.2]  # the middle of the corridor, a metre from either wall
+    with pytest.raises(UnmountedAsset, match=rf"{sc.assets[1].id} at \[3.0, 1.1, 1.2\] is not on a wall: the wall behind it"):
+        build_world(sc)
+    sc.assets[3].position_m = [2.0, 1.1, 1.0]  # a ceiling class 1.8 m below the ceiling
+    placed = build_world(sc, skip_unmounted=True)[5]
+    assert len(placed) == len(sc.assets) - 2 and [a.index for a in placed] == list(range(1, len(placed) + 1))
+
+
+@pytest.mark.parametrize("cls", CLASS_NAMES)
+def test_real_assets_stand_on_their_surface_and_vary(cls):
+    from services.world.assets_real import build_real
+    from services.world.render import part_mesh, part_transform
+    looks = set()
+    for seed in range(12):
+        m = build_real(cls, np.random.default_rng(seed))
+        assert m.cls == cls and min(m.extent) > 0
+        lo = np.full(3, np.inf)
+        hi = -lo
+        for p in m.parts:
+            mesh = part_mesh(p)
+            mesh.transform(part_transform(p))
+            v = np.asarray(mesh.vertices)
+            lo, hi = np.minimum(lo, v.min(0)), np.maximum(hi, v.max(0))
+        assert lo[2] > -1e-6, f"{cls} seed {seed}: a part is behind its mounting surface ({lo[2]:.4f} m)"
+        assert np.allclose((lo[:2] + hi[:2]) / 2, 0, atol=0.01) and abs(hi[2] - m.extent[2]) < 0.01
+        looks.add((len(m.parts), round(m.extent[0], 3)))
+    assert len(looks) >= 6  # shapes and sizes vary with the seed
+
+
+def test_real_look_is_lit_glossy_through_a_camera_and_deterministic(tmp_path):
+    from services.world.synth import synth
+    digests = []
+    for run in ("a", "b"):
+        synth(tiny("real", wall_texture=0.1), tmp_path / run)
+        digests.append({p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+                        for p in sorted((tmp_path / run / "frames").glob("*.jpg"))})
+    assert digests[0] == digests[1] and len(digests[0]) == 5
+    synth(tiny("classic"), tmp_path / "classic")
+    gt = json.loads((tmp_path / "a" / "gt.json").read_text())
+    classic_gt = json.loads((tmp_path / "classic" / "gt.json").read_text())
+    assert [a["frames_visible"] > 0 for a in gt["assets"]] == [a["frames_visible"] > 0 for a in classic_gt["assets"]]
+    assert sum(a["frames_visible"] > 0 for a in gt["assets"]) >= 8
+    real = cv2.imread(str(tmp_path / "a" / "frames" / "frame_0002.jpg")).astype(np.float32)
+    classic = cv2.imread(str(tmp_path / "classic" / "frames" / "frame_0002.jpg")).astype(np.float32)
+    inst = cv2.imread(str(tmp_path / "a" / "instances" / "frame_0002.png"), cv2.IMREAD_UNCHANGED)
+    wall = inst == 0
+    # plain paint: far less texture on the walls than the noise walls; the lights make it uneven
+    assert cv2.Laplacian(real, cv2.CV_32F)[wall].std() < 0.6 * cv2.Laplacian(classic, cv2.CV_32F)[wall].std()
+    assert np.abs(real - classic).mean() > 5
+
+
+def test_camera_effects_are_seeded_and_visible():
+    from services.world import camera
+    img = np.full((128, 256, 3), 120, np.uint8)
+    img[40:60, 100:140] = 255  # a lit panel
+    a = camera.apply(img, camera.draw(np.random.default_rng(3)), np.random.default_rng(4))
+    b = camera.apply(img, camera.draw(np.random.default_rng(3)), np.random.default_rng(4))
+    assert np.array_equal(a, b)
+    assert a[70:80, 110:130].mean() > a[110:120, 10:30].mean() - 40  # glow bleeds below the panel
+    assert a[100:120, 10:60].std() > 0.5  # sensor noise on a flat grey
+
+
+def test_training_set_balances_classes_and_validates_on_whole_faces(tmp_path):
+    from services.world.faces import write_dataset
+    doc = write_dataset(tmp_path, 2, seed=5, val_fraction=0.5, crop_px=256, resolution=(1024, 512),
+                        spacing_m=5.0, look="real", progress=lambda m: None)
+    assert doc["data_version"].startswith("v2") and doc["images"]["train"] > 20 and doc["images"]["val"] > 5
+    for split, size in (("train", 256), ("val", 640)):
+        imgs = sorted((tmp_path / "images" / split).glob("*.jpg"))
+        assert {cv2.imread(str(p)).shape[:2] for p in imgs[:20]} == {(size, size)}
+        n = 0
+        for lbl in (tmp_path / "labels" / split).glob("*.txt"):
+            for line in lbl.read_text().splitlines():
+                v = line.split()
+                assert 0 <= int(v[0]) < 16 and len(v) >= 7 and len(v) % 2 == 1
+                assert all(0.0 <= float(x) <= 1.0 for x in v[1:])
+                n += 1
+        assert n == sum(doc["instances"][split].values())
+    assert doc["train_kinds"]["asset"] > 0 and set(doc["looks"].values()) == {"real"}
+
+
+def test_crops_go_to_the_classes_seen_least():
+    from services.world.faces import _pick_targets
+    seen = np.zeros(16)
+    seen[0] = 1000  # extinguishers seen 1000 times, sprinklers (8) never
+    cls_of = {1: 0, 2: 0, 3: 0, 4: 8}
+    picks = [_pick_targets([1, 2, 3, 4], cls_of, seen, 1, np.random.default_rng(i))[0] for i in range(200)]
+    assert picks.count(4) > 190
+    assert _pick_targets([], cls_of, seen, 2, np.random.default_rng(0)) == []
+    assert sorted(_pick_targets([1, 4], cls_of, seen, 5, np.random.default_rng(0))) == [1, 4]
+
+
+def test_campaign_schedule_and_sampling():
+    tr = _module(ROOT / "tools" / "train" / "train.py", "firebim_train")
+
+    class A:
+        lr0, lr_final, warmup_images, planned_images = 0.01, 0.0005, 1000, 11000
+    lrs = [tr.lr_at(i, A) for i in (0, 500, 1000, 6000, 11000, 20000)]
+    assert lrs[0] == pytest.approx(0.001) and lrs[1] < lrs[2] == pytest.approx(0.01)
+    assert lrs[2] > lrs[3] > lrs[4] == pytest.approx(0.0005) == lrs[5]
+    rows = [(f"common{i}.jpg", {0}) for i in range(900)] + [(f"rare{i}.jpg", {8}) for i in range(50)] + \
+        [(f"bg{i}.jpg", set()) for i in range(50)]
+    pick = tr.balanced_sample(rows, 200, np.random.default_rng(0))
+    assert len(pick) == len(set(pick)) == 200
+    assert sum(p.startswith("rare") for p in pick) >= 40  # 5 % of the images, about half of the sample
+    assert tr.fixed_subset(rows, 10) == tr.fixed_subset(rows, 10) and len(tr.fixed_subset(rows, 10)) == 10
+
+
+def test_real_photo_check_scores_signs_and_leaves_out_exit_doors(tmp_path):
+    ev = _module(ROOT / "tools" / "eval_real.py", "firebim_eval_real")
+    (tmp_path / "test" / "images").mkdir(parents=True)
+    (tmp_path / "test" / "labels").mkdir(parents=True)
+    (tmp_path / "data.yaml").write_text("names: ['exit', 'lit_exit_sign', 'unlit_exit_sign']\n")
+    cv2.imwrite(str(tmp_path / "test" / "images" / "a.jpg"), np.zeros((100, 200, 3), np.uint8))
+    (tmp_path / "test" / "labels" / "a.txt").write_text(
+        "0 0.1 0.5 0.4 0.5 0.4 1.0 0.1 1.0\n1 0.5 0.1 0.7 0.1 0.7 0.2 0.5 0.2\n2 0.8 0.1 0.9 0.1 0.9 0.2 0.8 0.2\n")
+    items = ev.load_set(tmp_path, ev.DEFAULT_MAP)
+    assert [c for c, _ in items[0][2]] == ["fire_exit_sign", "fire_exit_sign"]  # the door (class exit) is out
+    gts = items[0][2]
+    dets = [("fire_exit_sign", 0.9, gts[0][1] + 1.0), ("fire_exit_sign", 0.8, np.array([0, 0, 5, 5.0])),
+            ("fire_extinguisher", 0.7, np.array([0, 0, 50, 50.0]))]
+    r = ev.score([(gts, dets)])
+    assert r == {"fire_exit_sign": {"tp": 1, "fp": 1, "fn": 1, "recall": 0.5, "precision": 0.5}}

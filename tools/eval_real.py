@@ -1,0 +1,188 @@
+"""Recall and precision of a segmentation model on real labelled photographs (`make eval-real`).
+
+    .venv/bin/python tools/eval_real.py [--data ../shared/data/real/exit-signs-ccby] [--model M.onnx] [--json OUT]
+
+The photos are scored two ways, with the project's own decoder (services/segment):
+  - as photographed: the whole photo letterboxed into the model's 640² input;
+  - at survey scale: the photo scaled so that its median labelled asset is `--survey-px` (100) pixels
+    across, as in a cube-map face 2-3 m from it, then covered by 640² windows (overlap 200 px) whose
+    detections are merged by class-wise NMS.
+A detection matches a labelled asset of its class at box IoU >= 0.5 (one-to-one, by score). Only the
+classes the dataset labels are scored: a photo's unlabelled extinguishers or detectors found by the model
+are neither true nor false positives. The default set is "Exit-Sign v1" by Roboflow user kcw-xuoju
+(CC BY 4.0, https://universe.roboflow.com/kcw-xuoju/exit-sign-niflv-xfgxm): its classes lit_exit_sign and
+unlit_exit_sign are our fire_exit_sign; its class `exit` marks the exit door itself (not an asset) and is
+left out. The data lives outside the project (../shared/data) and is never copied into it; without it
+the tool says so and exits 0 (`--require` makes that an error).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+import cv2
+import numpy as np
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from services.runtime.classes import CLASS_NAMES, normalise  # noqa: E402
+from services.segment.stage import SegmentModel, SegmentParams, nms  # noqa: E402
+
+DEFAULT_DATA = REPO.parent / "shared" / "data" / "real" / "exit-signs-ccby"
+# the dataset's class names -> ours (None: not an asset, left out)
+DEFAULT_MAP = {"lit_exit_sign": "fire_exit_sign", "unlit_exit_sign": "fire_exit_sign", "exit": None}
+CREDIT = ('"Exit-Sign v1" by Roboflow user kcw-xuoju, CC BY 4.0, '
+          "https://universe.roboflow.com/kcw-xuoju/exit-sign-niflv-xfgxm")
+
+
+def map_name(name: str, table: dict) -> str | None:
+    if name in table:
+        return table[name]
+    key = normalise(name)
+    return key if key in CLASS_NAMES else None
+
+
+def load_set(data: pathlib.Path, table: dict):
+    import yaml
+    doc = yaml.safe_load((data / "data.yaml").read_text())
+    names = doc["names"]
+    names = [names[i] for i in sorted(names)] if isinstance(names, dict) else list(names)
+    items = []
+    for img in sorted(data.glob("*/images/*")):
+        if img.suffix.lower() not in (".jpg", ".jpeg", ".png"):
+            continue
+        lbl = img.parent.parent / "labels" / (img.stem + ".txt")
+        im = cv2.imread(str(img))
+        if im is None:
+            print(f"eval-real: {img}: not a readable image, skipped", file=sys.stderr)
+            continue
+        h, w = im.shape[:2]
+        gts = []
+        for line in (lbl.read_text().splitlines() if lbl.is_file() else []):
+            v = line.split()
+            if len(v) < 5:
+                continue
+            ours = map_name(names[int(v[0])], table)
+            if ours is None:
+                continue
+            xy = np.array(v[1:], np.float64).reshape(-1, 2) * [w, h]
+            gts.append((ours, np.array([*xy.min(0), *xy.max(0)])))
+        items.append((img, im, gts))
+    return items
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = ix * iy
+    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    return inter / union if union > 0 else 0.0
+
+
+def detections(model: SegmentModel, img: np.ndarray, windows: bool) -> list[tuple[str, float, np.ndarray]]:
+    """(our class, score, box) of one image, whole or by 640² windows."""
+    S = model.size
+    h, w = img.shape[:2]
+    tiles = [(0, 0, img)]
+    if windows and (h > S or w > S):
+        step = S - 200
+        xs = list(range(0, max(w - S, 0) + 1, step)) + ([w - S] if w > S and (w - S) % step else [])
+        ys = list(range(0, max(h - S, 0) + 1, step)) + ([h - S] if h > S and (h - S) % step else [])
+        tiles = [(x, y, img[y:y + S, x:x + S]) for y in ys for x in xs]
+    out = []
+    for x0, y0, tile in tiles:
+        if windows and (tile.shape[0] < S or tile.shape[1] < S):  # pad, never upscale, a small photo
+            pad = np.full((S, S, 3), 114, np.uint8)
+            pad[:tile.shape[0], :tile.shape[1]] = tile
+            tile = pad
+        for c, score, box, _ in model.detect(tile):
+            lab = int(model.label_of[c])
+            if lab > 0:
+                out.append((CLASS_NAMES[lab - 1], score, box + [x0, y0, x0, y0]))
+    if len(tiles) > 1 and out:
+        boxes = np.array([b for _, _, b in out])
+        scores = np.array([s for _, s, _ in out])
+        cls = np.array([CLASS_NAMES.index(c) for c, _, _ in out])
+        keep = nms(boxes + (cls * 10000.0)[:, None], scores, 0.5)
+        out = [out[k] for k in keep]
+    return out
+
+
+def score(results) -> dict:
+    """Per class: TP, FP, FN, recall, precision (IoU 0.5, one-to-one by score)."""
+    rows = {}
+    for gts, dets in results:
+        for c in {g[0] for g in gts}:
+            rows.setdefault(c, {"tp": 0, "fp": 0, "fn": 0})
+        for c in rows:
+            g = [b for k, b in gts if k == c]
+            d = sorted([(s, b) for k, s, b in dets if k == c], key=lambda t: -t[0])
+            used = set()
+            for s, b in d:
+                best, bi = 0.0, -1
+                for i, gb in enumerate(g):
+                    if i not in used and iou(b, gb) > best:
+                        best, bi = iou(b, gb), i
+                if best >= 0.5:
+                    used.add(bi)
+                    rows[c]["tp"] += 1
+                else:
+                    rows[c]["fp"] += 1
+            rows[c]["fn"] += len(g) - len(used)
+    for r in rows.values():
+        r["recall"] = r["tp"] / max(r["tp"] + r["fn"], 1)
+        r["precision"] = r["tp"] / max(r["tp"] + r["fp"], 1)
+    return rows
+
+
+def evaluate(model_path: str, data: pathlib.Path, survey_px: int, table: dict, threshold: float | None = None):
+    params = SegmentParams(nadir_cone_deg=0.0, person_suppression=False)
+    if threshold is not None:
+        params.score_threshold = threshold
+    model = SegmentModel(model_path, params)
+    items = load_set(data, table)
+    photographed, survey = [], []
+    for _, im, gts in items:
+        photographed.append((gts, detections(model, im, windows=False)))
+        if gts:
+            size = np.median([max(b[2] - b[0], b[3] - b[1]) for _, b in gts])
+            s = survey_px / max(size, 1.0)
+            scaled = cv2.resize(im, None, fx=s, fy=s, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+            sg = [(c, b * s) for c, b in gts]
+            survey.append((sg, detections(model, scaled, windows=True)))
+    return {"model": str(model_path), "data": str(data), "photos": len(items),
+            "assets": sum(len(g) for _, _, g in items), "survey_px": survey_px,
+            "as_photographed": score(photographed), "survey_scale": score(survey), "credit": CREDIT}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    ap.add_argument("--data", default=str(DEFAULT_DATA), help="a YOLO dataset folder (data.yaml, */images, */labels)")
+    ap.add_argument("--model", default=str(REPO / "models" / "firebim-yolov8n-seg.onnx"))
+    ap.add_argument("--survey-px", type=int, default=100)
+    ap.add_argument("--threshold", type=float, default=None, help="score threshold (default: the stage's 0.25)")
+    ap.add_argument("--json", help="write the figures here")
+    ap.add_argument("--require", action="store_true", help="fail when the data is absent")
+    a = ap.parse_args(argv)
+    data = pathlib.Path(a.data)
+    if not (data / "data.yaml").is_file():
+        print(f"eval-real: no dataset at {data} (data.yaml missing); nothing to score", file=sys.stderr)
+        return 2 if a.require else 0
+    res = evaluate(a.model, data, a.survey_px, DEFAULT_MAP, a.threshold)
+    print(f"{res['photos']} photos, {res['assets']} labelled assets; model {pathlib.Path(a.model).name}")
+    for mode in ("as_photographed", "survey_scale"):
+        for c, r in sorted(res[mode].items()):
+            print(f"  {mode:16s} {c:22s} recall {r['recall']:.2f}  precision {r['precision']:.2f}  "
+                  f"(TP {r['tp']}, FP {r['fp']}, FN {r['fn']})")
+    print(f"Photos: {CREDIT}")
+    if a.json:
+        pathlib.Path(a.json).write_text(json.dumps(res, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

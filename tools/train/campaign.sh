@@ -1,0 +1,17 @@
+#!/usr/bin/env bash
+# Continue the bundled model's training campaign in the background, niced, in its own process group
+# (so tools/train/ctl.sh can pause it with its data loaders). HOURS (default 10) bounds this run;
+# FACES is the dataset (default ~/.cache/firebim/faces-v2, made by `make faces` if missing).
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+HOURS=${HOURS:-10}
+FACES=${FACES:-$HOME/.cache/firebim/faces-v2}
+mkdir -p build
+if [ -f build/train.pid ] && kill -0 "$(cat build/train.pid)" 2>/dev/null; then
+  echo "a campaign is already running (pid $(cat build/train.pid)); tools/train/ctl.sh status"; exit 0
+fi
+RESUME=""; [ -f models/firebim-yolov8n-seg.pt ] && RESUME=--resume
+setsid nice -n 15 .venv-train/bin/python tools/train/train.py --data "$FACES" $RESUME --hours "$HOURS" \
+  > build/train.log 2>&1 < /dev/null &
+echo $! > build/train.pid
+echo "training in the background (pid $!, log build/train.log); tools/train/ctl.sh status|pause|resume|stop"
