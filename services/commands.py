@@ -15,6 +15,8 @@ def register(sub) -> None:
     register_stage_commands(sub)
     from services.portfolio import cli as portfolio_cli
     portfolio_cli.register(sub)
+    from services import usertrain
+    usertrain.register(sub)
 
     p = sub.add_parser("synth", help="render a synthetic 360° survey with ground truth from a scene file",
                        description="Render a benchmark-world survey: frames/, instances/, poses.json, gt.json, "
@@ -106,6 +108,18 @@ def register_stage_commands(sub) -> None:
     p.add_argument("--camera-height-m", type=float, default=1.6)
     p.add_argument("--out", required=True)
     p.set_defaults(func=_align)
+
+    p = sub.add_parser("model", help="inspect a segmentation model (firebim model check M.onnx)",
+                       description="firebim model check M.onnx: whether a YOLO-seg ONNX export can be used, what "
+                                   "its classes map to among the 15 Fire-ART ids, its input size and sha256.")
+    msub = p.add_subparsers(dest="model_command", metavar="ACTION", required=True)
+    c = msub.add_parser("check", help="can this model be used, and what do its classes map to",
+                        description="Load the model as the segment stage would; print its identity (file name, "
+                                    "sha256, input size) and each class with the Fire-ART id it maps to (or that "
+                                    "it is ignored). Exit 0 when usable, 2 when not (the reason is printed).")
+    c.add_argument("model")
+    c.add_argument("--json", action="store_true", help="print the report as JSON")
+    c.set_defaults(func=_model_check)
 
     p = sub.add_parser("synth-faces", help="a YOLO-seg training set of cube-map faces from random scenes",
                        description="Random benchmark scenes -> faces of the modified cube-map. Train: native-scale "
@@ -242,4 +256,36 @@ def _synth_faces(a) -> int:
                         look=a.look, real_share=a.real_share, n_assets=a.assets, scene_ids=ids,
                         progress=lambda m: print(m, file=sys.stderr, flush=True))
     print(json.dumps(doc["images"]))
+    return 0
+
+
+def _model_check(a) -> int:
+    import hashlib
+    import pathlib
+    from services.runtime.classes import CLASS_NAMES, PERSON
+    from services.segment.stage import ModelError, SegmentModel, SegmentParams
+    path = pathlib.Path(a.model)
+    if not path.is_file():
+        print(f"firebim model check: {path}: no such file", file=sys.stderr)
+        return 2
+    try:
+        model = SegmentModel(str(path), SegmentParams())
+    except ModelError as exc:
+        print(f"firebim model check: cannot be used: {exc}", file=sys.stderr)
+        return 2
+    mapping = {}
+    for i, name in sorted(model.names.items()):
+        lab = int(model.label_of[i])
+        mapping[name] = CLASS_NAMES[lab - 1] if lab > 0 else (PERSON if lab < 0 else None)
+    doc = {"model": path.name, "sha256": hashlib.sha256(path.read_bytes()).hexdigest(), "input_px": model.size,
+           "classes": mapping, "fire_art_classes": sorted({v for v in mapping.values() if v and v != PERSON}),
+           "missing": [c for c in CLASS_NAMES if c not in mapping.values()], "usable": True}
+    if a.json:
+        print(json.dumps(doc, indent=1))
+        return 0
+    print(f"{path.name}: usable; input {model.size}x{model.size}; sha256 {doc['sha256']}")
+    for name, ours in mapping.items():
+        print(f"  {name:28s} -> {ours or 'ignored (not a Fire-ART id)'}")
+    if doc["missing"]:
+        print(f"  not detected by this model: {', '.join(doc['missing'])}")
     return 0

@@ -117,10 +117,23 @@ def main_cli(a) -> int:
 
             def progress(stage, task_id):
                 print(f"[{sid}] done {task_id}", file=sys.stderr, flush=True)
-            st = run_in_process(builder, a.out, progress=progress)
+            params = None
+            if a.model:
+                from services.segment.stage import ModelError, SegmentModel, SegmentParams
+                try:  # checked before any work
+                    SegmentModel(a.model, SegmentParams())
+                except ModelError as exc:
+                    print(f"firebim run: --model: {exc}", file=sys.stderr)
+                    return 2
+                params = {"segment": {"model": str(pathlib.Path(a.model).resolve())}}
+            st = run_in_process(builder, a.out, params=params, progress=progress)
         else:
             from services.runtime import stack
             from services.runtime.surveys import fetch_outcome, submit, wait
+            if a.model:
+                print("firebim run: --model needs --in-process; the local stack takes its model from its config: "
+                      "firebim up --config C.yaml, with stage: {segment: {model: M.onnx}} in C.yaml", file=sys.stderr)
+                return 2
             if stack.load_state() is None:
                 print("starting the local stack (firebim up)", file=sys.stderr)
                 stack.up(stack.parse_workers([]))
@@ -159,5 +172,7 @@ def register(sub) -> None:
     p.add_argument("--sample-fps", type=float, default=3.0)
     p.add_argument("--survey-id")
     p.add_argument("--in-process", action="store_true", help="run the stage functions in this process")
+    p.add_argument("--model", help="segmentation model (ONNX; default: the bundled one). With the local stack, "
+                                   "give it in the stack's config instead: stage: {segment: {model: M.onnx}}")
     p.add_argument("--timeout-s", type=float, default=7200)
     p.set_defaults(func=main_cli)

@@ -172,3 +172,19 @@ def test_real_photo_check_scores_signs_and_leaves_out_exit_doors(tmp_path):
             ("fire_extinguisher", 0.7, np.array([0, 0, 50, 50.0]))]
     r = ev.score([(gts, dets)])
     assert r == {"fire_exit_sign": {"tp": 1, "fp": 1, "fn": 1, "recall": 0.5, "precision": 0.5}}
+
+
+def test_model_check_names_the_class_mapping_and_refuses_a_model_without_names(tmp_path, capsys):
+    import onnx
+    from services.cli import main
+    bundled = ROOT / "models" / "firebim-yolov8n-seg.onnx"
+    assert main(["model", "check", str(bundled), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["classes"]["sprinkler"] == "sprinkler" and doc["classes"]["person"] == "person"
+    assert len(doc["sha256"]) == 64 and doc["missing"] == [] and doc["input_px"] == 640
+    m = onnx.load(str(bundled))
+    del m.metadata_props[:]
+    onnx.save(m, str(tmp_path / "nameless.onnx"))
+    assert main(["model", "check", str(tmp_path / "nameless.onnx")]) == 2
+    err = capsys.readouterr().err
+    assert "cannot be used" in err and "no class names in the model metadata" in err

@@ -150,9 +150,9 @@ def append_curve(path: pathlib.Path, row: dict, names: list[str]) -> None:
         w.writerow(row)
 
 
-def validate(weights: str, data_yaml: pathlib.Path, names: list[str]) -> dict:
+def validate(weights: str, data_yaml: pathlib.Path, names: list[str], imgsz: int = 640) -> dict:
     from ultralytics import YOLO
-    m = YOLO(weights, task="segment").val(data=str(data_yaml), imgsz=640, batch=8, device="cpu", plots=False,
+    m = YOLO(weights, task="segment").val(data=str(data_yaml), imgsz=imgsz, batch=8, device="cpu", plots=False,
                                           split="val", verbose=False, workers=0)
     per = {n: float("nan") for n in names}
     for i, c in enumerate(m.seg.ap_class_index):
@@ -221,11 +221,15 @@ def main(argv=None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("--data", required=True, help="dataset folder with data.yaml (images/train, images/val)")
     ap.add_argument("--resume", action="store_true", help="continue from the checkpoint (else: from scratch)")
+    ap.add_argument("--init", help="start a new campaign from these weights (e.g. the bundled models/*.pt: "
+                                   "fine-tuning) instead of from scratch")
     ap.add_argument("--hours", type=float, default=None, help="stop after the chunk that passes this wall time")
     ap.add_argument("--chunks", type=int, default=None, help="stop after this many chunks")
     ap.add_argument("--chunk-minutes", type=float, default=10.0, help="target length of a chunk (<= 15)")
     ap.add_argument("--chunk-images", type=int, default=0, help="images per chunk (0: from --chunk-minutes)")
     ap.add_argument("--val-images", type=int, default=400, help="fixed validation subset (0: all)")
+    ap.add_argument("--val-imgsz", type=int, default=640,
+                    help="validation size (640: whole cube-map faces; a photo dataset: its training size)")
     ap.add_argument("--arch", default="yolov8n-seg.yaml", help="architecture when starting from scratch")
     ap.add_argument("--imgsz", type=int, default=320, help="training size (native-scale crops)")
     ap.add_argument("--batch", type=int, default=16)
@@ -255,6 +259,9 @@ def main(argv=None) -> int:
     if a.resume and not ckpt.is_file():
         print(f"train: --resume: no checkpoint {ckpt}; start without --resume", file=sys.stderr)
         return 2
+    if a.init and (a.resume or not pathlib.Path(a.init).is_file()):
+        print(f"train: --init {a.init}: " + ("not with --resume" if a.resume else "no such file"), file=sys.stderr)
+        return 2
     state = load_state(state_path) if a.resume else load_state(pathlib.Path("/nonexistent"))
     names = read_names(data_yaml)
     version = data_version(data_dir)
@@ -271,7 +278,7 @@ def main(argv=None) -> int:
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
     t_start = time.time()
-    init = str(ckpt) if a.resume else a.arch
+    init = str(ckpt) if a.resume else (str(pathlib.Path(a.init).resolve()) if a.init else a.arch)
     arch = state.get("arch", a.arch) if a.resume else a.arch
     counts = json.loads((data_dir / "counts.json").read_text()) if (data_dir / "counts.json").is_file() else {}
     best = state["best"].get(version)
@@ -304,7 +311,7 @@ def main(argv=None) -> int:
         init = str(ckpt)
         vy = work / "val.yaml"
         write_yaml(vy, val_list, val_list, names)
-        m = validate(str(ckpt), vy, names)
+        m = validate(str(ckpt), vy, names, a.val_imgsz)
         state["image_iterations"] += n_img
         state["train_seconds"] += time.time() - t0
         state["chunks"] = chunk

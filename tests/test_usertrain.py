@@ -1,0 +1,62 @@
+"""`firebim train`: a user's YOLO dataset (e.g. a Roboflow export) becomes a training set with our classes."""
+from __future__ import annotations
+
+import json
+import pathlib
+
+import cv2
+import numpy as np
+import pytest
+
+from services.usertrain import TrainDataError, build_dataset, map_classes
+
+SHARED = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "exit-signs-ccby"
+
+
+def roboflow_export(root: pathlib.Path) -> pathlib.Path:
+    """A detection export laid out as Roboflow writes it (data.yaml paths '../train/images')."""
+    for split in ("train", "valid"):
+        (root / split / "images").mkdir(parents=True)
+        (root / split / "labels").mkdir(parents=True)
+        for i in range(3):
+            cv2.imwrite(str(root / split / "images" / f"{split}{i}.jpg"), np.full((64, 96, 3), 80 * i, np.uint8))
+            (root / split / "labels" / f"{split}{i}.txt").write_text("0 0.5 0.5 0.2 0.4\n1 0.2 0.2 0.1 0.1\n3 0.7 0.7 0.1 0.1\n")
+    (root / "data.yaml").write_text("train: ../train/images\nval: ../valid/images\nnc: 4\n"
+                                    "names: ['Fire_Extinguisher', 'exit', 'person', 'Sprinkler Head']\n")
+    return root
+
+
+def test_roboflow_detection_export_becomes_our_classes_as_polygons(tmp_path):
+    doc = build_dataset(roboflow_export(tmp_path / "rf"), tmp_path / "ds")
+    assert doc["class_map"] == {"Fire_Extinguisher": "fire_extinguisher", "person": "person",
+                                "Sprinkler Head": "sprinkler"}
+    assert doc["left_out"] == ["exit"] and doc["images"] == {"train": 3, "val": 3}
+    lines = (tmp_path / "ds" / "labels" / "train" / "u00000_train0.txt").read_text().splitlines()
+    assert [ln.split()[0] for ln in lines] == ["0", "8"]  # extinguisher, sprinkler; the exit door is out
+    box = np.array(lines[0].split()[1:], float).reshape(-1, 2)
+    assert box.min(0).tolist() == pytest.approx([0.4, 0.3]) and box.max(0).tolist() == pytest.approx([0.6, 0.7])
+    img = tmp_path / "ds" / "images" / "train" / "u00000_train0.jpg"
+    assert img.is_symlink() and cv2.imread(str(img)).shape == (64, 96, 3)
+    assert "names:\n  0: fire_extinguisher" in (tmp_path / "ds" / "data.yaml").read_text()
+    assert json.loads((tmp_path / "ds" / "counts.json").read_text())["instances"]["val"]["sprinkler"] == 3
+
+
+def test_a_map_table_keeps_or_drops_classes_and_bad_targets_are_named(tmp_path):
+    mapping, dropped = map_classes(["exit", "Fire_Extinguisher"], {"exit": "fire_exit_sign", "Fire_Extinguisher": None})
+    assert mapping == {0: 1} and dropped == ["Fire_Extinguisher"]
+    with pytest.raises(TrainDataError, match="'exit' -> 'door': not one of"):
+        map_classes(["exit"], {"exit": "door"})
+    (tmp_path / "bad").mkdir()
+    (tmp_path / "bad" / "data.yaml").write_text("train: images\nnames: ['chair', 'table']\n")
+    with pytest.raises(TrainDataError, match=r"none of its classes \(chair, table\) maps to a Fire-ART id"):
+        build_dataset(tmp_path / "bad", tmp_path / "out")
+    with pytest.raises(TrainDataError, match="no data.yaml"):
+        build_dataset(tmp_path / "nothing", tmp_path / "out")
+
+
+@pytest.mark.skipif(not SHARED.exists(), reason="../shared/data is absent")
+def test_the_licensed_exit_sign_photos_convert(tmp_path):
+    doc = build_dataset(SHARED, tmp_path / "ds")
+    assert doc["left_out"] == ["exit"]  # that set's 'exit' is the exit door
+    assert doc["images"]["train"] + doc["images"]["val"] == 57
+    assert doc["instances"]["train"]["fire_exit_sign"] + doc["instances"]["val"]["fire_exit_sign"] == 56
