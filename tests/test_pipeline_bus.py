@@ -123,8 +123,20 @@ def diagnose(bus, st) -> str:
 
 def test_survey_through_eight_services_matches_in_process(stack, survey, reference, tmp_path):
     inv, st = run_survey(stack, survey, "bus-1", tmp_path)
-    assert same_inventory(inv, reference)
+    assert reference and same_inventory(inv, reference)
     assert (tmp_path / "enriched.ifc").stat().st_size > 10_000 and (tmp_path / "report.html").exists()
+    # the recognition model's identity travels with the survey into every deliverable
+    import hashlib
+    import ifcopenshell
+    import ifcopenshell.util.element
+    from services.segment.service import DEFAULT_MODEL
+    sha = hashlib.sha256(pathlib.Path(DEFAULT_MODEL).read_bytes()).hexdigest()
+    doc = json.loads((tmp_path / "inventory.json").read_text())
+    assert [(m["name"], m["sha256"]) for m in doc["models"]] == [("firebim-yolov8n-seg.onnx", sha)]
+    assert "sprinkler" in doc["models"][0]["classes"] and sha in (tmp_path / "report.html").read_text()
+    f = ifcopenshell.open(str(tmp_path / "enriched.ifc"))
+    psets = [ifcopenshell.util.element.get_pset(e, "Pset_FirebimDetection") for e in f.by_type("IfcElement")]
+    assert {p["Model"] for p in psets if p} == {f"firebim-yolov8n-seg.onnx sha256:{sha}"}
     for name, port in stack.ports.items():
         text = scrape(port)
         assert "firebim_" in text, name

@@ -80,7 +80,7 @@ def wall_footprints(elements, z0: float, z1: float) -> list[np.ndarray]:
 
 
 def render_report(title: str, storeys: list[dict], inventory: list[dict], changes: list[dict], crops: dict,
-                  alignment: dict) -> str:
+                  alignment: dict, models: list[dict] | None = None) -> str:
     counts = {c: sum(1 for a in inventory if a["class"] == c) for c in CLASS_NAMES}
     rows = "".join(f"<tr><td><span style='color:{COLOURS[i % 15]}'>&#9679;</span> {c}</td><td>{n}</td></tr>"
                    for i, (c, n) in enumerate(counts.items()) if n)
@@ -100,10 +100,13 @@ def render_report(title: str, storeys: list[dict], inventory: list[dict], change
                      f"({pos}) m<br>confidence {0 if conf is None else conf:.2f}<br>"
                      f"{html.escape(str(a.get('space') or ''))}</div></div>")
     align = html.escape(", ".join(f"{k}: {v}" for k, v in alignment.items()))
+    model_line = "; ".join(f"{html.escape(m['name'])} (sha256 <code>{html.escape(m['sha256'])}</code>)"
+                           for m in (models or [])) or "not recorded"
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
 <style>body{{font-family:sans-serif;margin:20px}} table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:3px 8px}}
 .card{{display:inline-flex;gap:8px;margin:6px;padding:6px;border:1px solid #ddd;width:330px;font-size:12px}} .noimg{{width:160px;height:160px;background:#eee}}</style>
 </head><body><h1>{html.escape(title)}</h1><p>{len(inventory)} assets. Alignment: {align}</p>
+<p class='model'>Recognition model: {model_line}</p>
 {plans}<h2>Assets by class</h2><table><tr><th>class</th><th>count</th></tr>{rows}</table>
 <h2>Changes since the previous survey</h2><table><tr><th>change</th><th>asset</th><th>class</th><th>distance</th></tr>{ch_rows or '<tr><td colspan=4>none</td></tr>'}</table>
 <h2>Evidence</h2>{''.join(cards)}</body></html>"""

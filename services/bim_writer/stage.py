@@ -78,13 +78,20 @@ def place_on_surfaces(ifc_path: str, assets: list[dict], sim, classes) -> int:
 
 def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list[dict], survey_id: str,
                   alignment_doc: dict, frame_images: dict | None = None, poses_model: dict | None = None,
-                  detected_at: str | None = None) -> dict:
+                  detected_at: str | None = None, models: list[dict] | None = None) -> dict:
+    """`models`: the segmentation models' identities ({name, sha256, classes}); they go into
+    inventory.json, the report and each element's Pset_FirebimDetection.Model."""
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    models = list(models or [])
+    label = "; ".join(f"{m['name']} sha256:{m['sha256']}" for m in models)
+    if label:
+        assets_model = [dict(a, model=label) for a in assets_model]
     res = enrich(ifc_path, str(out / "enriched.ifc"), assets_model, survey_id, detected_at)
     inv = res["inventory"]
     (out / "inventory.json").write_text(json.dumps({"schema": "firebim.assets/v1", "units": "m",
-                                                    "survey_id": survey_id, "assets": inv}, indent=1))
+                                                    "survey_id": survey_id, "models": models, "assets": inv},
+                                                   indent=1))
     buf = io.StringIO()
     wr = csv.writer(buf)
     wr.writerow(["id", "class", "x_m", "y_m", "z_m", "confidence", "storey", "space", "global_id", "method"])
@@ -116,7 +123,7 @@ def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list
         if not on:
             continue
         plans.append({"name": st.Name, "svg": floor_plan_svg(wall_footprints(elements, z0, z1), on)})
-    html = render_report(f"firebim survey {survey_id}", plans, inv, res["changes"], crops, alignment_doc)
+    html = render_report(f"firebim survey {survey_id}", plans, inv, res["changes"], crops, alignment_doc, models)
     (out / "report.html").write_text(html)
     return {"inventory": inv, "changes": res["changes"]}
 

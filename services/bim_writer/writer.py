@@ -233,6 +233,8 @@ class _Writer:
                  "SurveyId": survey_id, "Observations": int(asset.get("observations", len(asset.get("frames", [])))),
                  "DetectedAt": detected_at, "Method": str(asset.get("method", "")), "AssetId": str(asset["id"]),
                  "Status": status}
+        if asset.get("model"):
+            props["Model"] = str(asset["model"])  # the recognition model: file name and sha256
         _run(self.f, "pset.edit_pset", pset=pset, properties=props)
 
 

@@ -265,7 +265,15 @@ class Pipeline:
         inv = _parse(stages_pb2.AssetInventory, rec.result)
         loc = _parse(stages_pb2.LocaliseInput, rec.payload)
         ingest = _parse(stages_pb2.IngestOutput, self.q._get_locked(f"ingest:{sid}").result)
-        return [_task("bim-writer", sid, stages_pb2.BimInput(
+        models = {}
+        for r in self._done(sid, "segment"):
+            m = _parse(stages_pb2.FaceLabelMap, r.result).model
+            if m.sha256:
+                models.setdefault(m.sha256, m)
+        if len(models) > 1:
+            self._note(sid, f"faces were labelled by {len(models)} different models: "
+                            f"{', '.join(m.name + ' ' + m.sha256[:12] for m in models.values())}")
+        return [_task("bim-writer", sid, stages_pb2.BimInput(models=list(models.values()),
             survey_id=sid, ifc=req.ifc, inventory=inv, poses=loc.reconstruction.poses,
             control_frames_csv=req.options.control_frames_csv,
             camera_height_m=req.options.camera_height_m or 1.6,

@@ -30,10 +30,18 @@ def load(params: dict):
     return _model(path, person, json.dumps(p, sort_keys=True))
 
 
-def face_label_map(face: stages_pb2.Face, res, frame_name: str) -> stages_pb2.FaceLabelMap:
+def identity(model: SegmentModel) -> stages_pb2.ModelIdentity:
+    return stages_pb2.ModelIdentity(name=pathlib.Path(model.path).name, sha256=model.sha256,
+                                    class_names=[model.names[i] for i in sorted(model.names)])
+
+
+def face_label_map(face: stages_pb2.Face, res, frame_name: str, model: SegmentModel | None = None
+                   ) -> stages_pb2.FaceLabelMap:
     out = stages_pb2.FaceLabelMap(frame_name=frame_name, face_index=face.face_index, res_px=face.res_px,
                                   label_map_png=encode_png(res.label_map), instance_map_png=encode_png(res.instance_map),
                                   suppressed_px=res.suppressed_px)
+    if model is not None:
+        out.model.CopyFrom(identity(model))
     for i, d in enumerate(res.detections):
         out.detections.add(instance_id=i + 1, class_name=d.class_name, score=d.score, x0_px=float(d.box[0]),
                            y0_px=float(d.box[1]), x1_px=float(d.box[2]), y1_px=float(d.box[3]),
@@ -46,7 +54,7 @@ def run(msg: stages_pb2.SegmentInput, ctx: StageContext) -> stages_pb2.FaceLabel
     face = msg.face
     img = decode_image(face.jpeg, f"{face.frame_name} face {face.face_index}")
     res = segment_face(model, img, face.pitch_deg, face.yaw_deg, face.fov_deg or 90.0, person)
-    return face_label_map(face, res, face.frame_name)
+    return face_label_map(face, res, face.frame_name, model)
 
 
 SPEC = StageSpec("segment", stages_pb2.SegmentInput, stages_pb2.FaceLabelMap, run)

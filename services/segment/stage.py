@@ -20,8 +20,10 @@ from __future__ import annotations
 import ast
 import dataclasses
 import functools
+import hashlib
 import logging
 import math
+import pathlib
 
 import cv2
 import numpy as np
@@ -118,6 +120,10 @@ class SegmentModel:
     def __init__(self, path: str, params: SegmentParams = SegmentParams()):
         self.path = path
         self.params = params
+        try:
+            self.sha256 = hashlib.sha256(pathlib.Path(path).read_bytes()).hexdigest()
+        except OSError as exc:
+            raise ModelError(f"{path}: cannot read the model: {exc.strerror}") from None
         so = ort.SessionOptions()
         so.intra_op_num_threads = params.intra_op_threads
         so.inter_op_num_threads = 1
