@@ -209,3 +209,17 @@ def test_automatic_alignment_recovers_an_asymmetric_room_and_refuses_a_symmetric
         assert "favour" in res.reason
     else:
         assert not res.accepted and "ambiguous" in res.reason, res.reason
+
+
+def test_report_reads_as_a_manager_expects():
+    import numpy as np
+    from services.bim_writer.report import alignment_summary, floor_plan_svg, scale_bar_m
+    assert [scale_bar_m(w) for w in (3.0, 12.0, 30.0, 130.0)] == [0.5, 2, 5, 20]
+    svg = floor_plan_svg([np.array([[0, 0], [24, 0], [24, 0.2], [0, 0.2]])],
+                         [{"id": "A7", "class": "sprinkler", "position_m": [3.0, 1.0, 2.7]}])
+    assert ">A7</text>" in svg and "scale-bar" in svg and ">5 m</text>" in svg
+    auto = alignment_summary({"method": "automatic", "fitness": 0.41, "rms_m": 0.0123, "ambiguity": 0.95,
+                              "accepted": True, "reason": "ok"})
+    assert "automatically" in auto and "41 %" in auto and "1.2 cm RMS" in auto and "fits 95 % as well" in auto
+    cf = alignment_summary({"method": "control frames", "frames": 5, "rms_m": 0.034, "scale": 1.0012})
+    assert cf.startswith("Placed in the model by 5 control frames") and "3.4 cm (RMS)" in cf

@@ -60,9 +60,37 @@ def floor_plan_svg(walls_xy: list[np.ndarray], assets: list[dict], width_px: int
         x, y = tx(a["position_m"])
         col = COLOURS[CLASS_NAMES.index(a["class"]) % len(COLOURS)]
         parts.append(f'<circle cx="{x:.1f}" cy="{y:.1f}" r="5" fill="{col}" stroke="#000" stroke-width="0.5">'
-                     f'<title>{html.escape(a["id"])}: {a["class"]}</title></circle>')
+                     f'<title>{html.escape(a["id"])}: {a["class"]}</title></circle>'
+                     f'<text x="{x + 6:.1f}" y="{y - 4:.1f}" font-size="9" fill="#222">{html.escape(a["id"])}</text>')
+    bar_m = scale_bar_m(width_px / s)
+    bx, by = 12.0, hpx - 12.0
+    parts.append(f'<g class="scale-bar"><rect x="{bx:.1f}" y="{by - 5:.1f}" width="{bar_m * s:.1f}" height="5" '
+                 f'fill="#000"/><text x="{bx:.1f}" y="{by - 9:.1f}" font-size="11">{bar_m:g} m</text></g>')
     parts.append("</svg>")
     return "".join(parts)
+
+
+def scale_bar_m(view_width_m: float) -> float:
+    """A round length (1, 2 or 5 x 10^k m) about a sixth of the plan's width."""
+    target = max(view_width_m / 6.0, 1e-3)
+    k = math.floor(math.log10(target))
+    return min((m * 10 ** k for m in (1, 2, 5, 10)), key=lambda v: abs(math.log(v / target)))
+
+
+def alignment_summary(doc: dict) -> str:
+    """How the survey was placed in the model, in words and centimetres."""
+    if doc.get("method") == "control frames":
+        return (f"Placed in the model by {doc.get('frames', '?')} control frames: the cameras are within "
+                f"{100 * float(doc.get('rms_m', 0)):.1f} cm (RMS) of where they were surveyed; scale "
+                f"{float(doc.get('scale', 1)):.4f}.")
+    if doc.get("method") == "automatic":
+        amb = doc.get("ambiguity")
+        tail = (f" The best clearly different placement fits {100 * float(amb):.0f} % as well; the points that tell "
+                f"them apart favour this one." if amb is not None else "")
+        return (f"Placed in the model automatically, by fitting the reconstruction to the model's walls: "
+                f"{100 * float(doc.get('fitness', 0)):.0f} % of its points lie on the model's surfaces, "
+                f"{100 * float(doc.get('rms_m', 0)):.1f} cm RMS from them.{tail}")
+    return "Alignment: " + ", ".join(f"{k}: {v}" for k, v in doc.items())
 
 
 def wall_footprints(elements, z0: float, z1: float) -> list[np.ndarray]:
@@ -99,13 +127,13 @@ def render_report(title: str, storeys: list[dict], inventory: list[dict], change
         cards.append(f"<div class='card'>{pic}<div><b>{html.escape(a['id'])}</b><br>{a['class']}<br>"
                      f"({pos}) m<br>confidence {0 if conf is None else conf:.2f}<br>"
                      f"{html.escape(str(a.get('space') or ''))}</div></div>")
-    align = html.escape(", ".join(f"{k}: {v}" for k, v in alignment.items()))
+    align = html.escape(alignment_summary(alignment))
     model_line = "; ".join(f"{html.escape(m['name'])} (sha256 <code>{html.escape(m['sha256'])}</code>)"
                            for m in (models or [])) or "not recorded"
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
 <style>body{{font-family:sans-serif;margin:20px}} table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:3px 8px}}
 .card{{display:inline-flex;gap:8px;margin:6px;padding:6px;border:1px solid #ddd;width:330px;font-size:12px}} .noimg{{width:160px;height:160px;background:#eee}}</style>
-</head><body><h1>{html.escape(title)}</h1><p>{len(inventory)} assets. Alignment: {align}</p>
+</head><body><h1>{html.escape(title)}</h1><p>{len(inventory)} assets.</p><p class='alignment'>{align}</p>
 <p class='model'>Recognition model: {model_line}</p>
 {plans}<h2>Assets by class</h2><table><tr><th>class</th><th>count</th></tr>{rows}</table>
 <h2>Changes since the previous survey</h2><table><tr><th>change</th><th>asset</th><th>class</th><th>distance</th></tr>{ch_rows or '<tr><td colspan=4>none</td></tr>'}</table>

@@ -150,9 +150,9 @@ def append_curve(path: pathlib.Path, row: dict, names: list[str]) -> None:
         w.writerow(row)
 
 
-def validate(weights: str, data_yaml: pathlib.Path, names: list[str], imgsz: int = 640) -> dict:
+def validate(weights: str, data_yaml: pathlib.Path, names: list[str], imgsz: int = 640, device: str = "cpu") -> dict:
     from ultralytics import YOLO
-    m = YOLO(weights, task="segment").val(data=str(data_yaml), imgsz=imgsz, batch=8, device="cpu", plots=False,
+    m = YOLO(weights, task="segment").val(data=str(data_yaml), imgsz=imgsz, batch=8, device=device, plots=False,
                                           split="val", verbose=False, workers=0)
     per = {n: float("nan") for n in names}
     for i, c in enumerate(m.seg.ap_class_index):
@@ -170,7 +170,21 @@ def export(weights: str, out: pathlib.Path, name: str) -> pathlib.Path:
     return dst
 
 
-def model_card_markdown(card: dict, names: list[str]) -> str:
+def curve_table(curve: pathlib.Path, max_rows: int = 40) -> str:
+    """The learning curve as a markdown table (image-iterations -> mask mAP50), thinned to max_rows."""
+    if not curve.is_file():
+        return "(no curve yet)"
+    with curve.open() as fh:
+        rows = list(csv.DictReader(fh))
+    if len(rows) > max_rows:
+        idx = sorted(set(np.linspace(0, len(rows) - 1, max_rows).round().astype(int).tolist()))
+        rows = [rows[i] for i in idx]
+    body = "\n".join(f"| {r['chunk']} | {int(r['image_iterations']):,} | {float(r['train_hours']):.2f} | {r['data_version']} | "
+                     f"{float(r['lr']):.4f} | {float(r['mask_map50']):.3f} |" for r in rows)
+    return ("| chunk | image-iterations | hours | data | lr | mask mAP50 |\n|---|---|---|---|---|---|\n" + body)
+
+
+def model_card_markdown(card: dict, names: list[str], curve: pathlib.Path | None = None) -> str:
     ds = card.get("dataset") or {}
     inst = ds.get("instances", {})
     rows = "\n".join(f"| {c} | {inst.get('train', {}).get(c, '-')} | {inst.get('val', {}).get(c, '-')} | "
@@ -195,13 +209,17 @@ def model_card_markdown(card: dict, names: list[str]) -> str:
 | class | train instances | val instances | mask mAP50 |
 |---|---|---|---|
 {rows}
+
+## Learning curve (`models/training/curve.csv`)
+
+{curve_table(curve) if curve else "(not recorded)"}
 """
 
 
 def chunk_train(init: str, yaml_path: pathlib.Path, work: pathlib.Path, a, lr: float, seed: int) -> pathlib.Path:
     from ultralytics import YOLO
     model = YOLO(init)
-    model.train(data=str(yaml_path), epochs=1, imgsz=a.imgsz, batch=a.batch, device="cpu", workers=a.workers,
+    model.train(data=str(yaml_path), epochs=1, imgsz=a.imgsz, batch=a.batch, device=a.device, workers=a.workers,
                 pretrained=init.endswith(".pt"), plots=False, amp=False, project=str(work), name="run", exist_ok=True,
                 seed=seed, deterministic=False, verbose=False, val=False, optimizer="SGD", lr0=lr, lrf=1.0,
                 momentum=0.937, weight_decay=5e-4, warmup_epochs=0, close_mosaic=0, cos_lr=False, patience=1000,
@@ -227,7 +245,7 @@ def main(argv=None) -> int:
     ap.add_argument("--chunks", type=int, default=None, help="stop after this many chunks")
     ap.add_argument("--chunk-minutes", type=float, default=10.0, help="target length of a chunk (<= 15)")
     ap.add_argument("--chunk-images", type=int, default=0, help="images per chunk (0: from --chunk-minutes)")
-    ap.add_argument("--val-images", type=int, default=400, help="fixed validation subset (0: all)")
+    ap.add_argument("--val-images", type=int, default=0, help="a fixed validation subset of this many (0: all)")
     ap.add_argument("--val-imgsz", type=int, default=640,
                     help="validation size (640: whole cube-map faces; a photo dataset: its training size)")
     ap.add_argument("--arch", default="yolov8n-seg.yaml", help="architecture when starting from scratch")
@@ -242,7 +260,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(REPO / "models"), help="folder of the checkpoint, ONNX and card")
     ap.add_argument("--name", default="firebim-yolov8n-seg")
     ap.add_argument("--curve", default=None, help="learning curve (default OUT/training/curve.csv)")
-    ap.add_argument("--no-export", action="store_true", help="never export the ONNX (dry runs)")
+    ap.add_argument("--no-export", action="store_true", help="never export the ONNX (dry runs, a GPU machine)")
+    ap.add_argument("--export-only", action="store_true",
+                    help="train nothing: validate the checkpoint (e.g. one brought back from a GPU run) and export "
+                         "it if it beats the best on this data version")
+    ap.add_argument("--device", default="cpu", help="cpu, or a CUDA device index (0) on a GPU machine")
     a = ap.parse_args(argv)
     data_dir = pathlib.Path(a.data).resolve()
     data_yaml = data_dir / "data.yaml"
@@ -293,6 +315,9 @@ def main(argv=None) -> int:
         print(f"train: bar on {version}: bundled ONNX mask mAP50 {bar['mask_map50']:.3f}", flush=True)
     s_per_image = state.get("s_per_image", 0.2)
     done = 0
+    if a.export_only and not a.resume:
+        print("train: --export-only needs --resume (the checkpoint to judge)", file=sys.stderr)
+        return 2
     while not stop["now"]:
         n_img = a.chunk_images or max(200, int(a.chunk_minutes * 60 / s_per_image))
         chunk = state["chunks"] + 1
@@ -302,16 +327,19 @@ def main(argv=None) -> int:
         yaml_path = work / f"chunk-{chunk}.yaml"
         write_yaml(yaml_path, shard, val_list, names)
         lr = lr_at(state["image_iterations"], a)
-        print(f"train: chunk {chunk}: {n_img} images, lr {lr:.5f}, from {init}", flush=True)
         t0 = time.time()
-        last = chunk_train(init, yaml_path, work / f"c{chunk}", a, lr, seed=chunk)
-        dt_train = time.time() - t0
-        s_per_image = dt_train / n_img
-        strip_to(last, ckpt)
+        if a.export_only:  # judge the checkpoint as it is: no images trained, no new curve row's worth of work
+            chunk, n_img = state["chunks"], 0
+            state["chunks"] -= 1
+        else:
+            print(f"train: chunk {chunk}: {n_img} images, lr {lr:.5f}, from {init}", flush=True)
+            last = chunk_train(init, yaml_path, work / f"c{chunk}", a, lr, seed=chunk)
+            s_per_image = (time.time() - t0) / n_img
+            strip_to(last, ckpt)
         init = str(ckpt)
         vy = work / "val.yaml"
         write_yaml(vy, val_list, val_list, names)
-        m = validate(str(ckpt), vy, names, a.val_imgsz)
+        m = validate(str(ckpt), vy, names, a.val_imgsz, a.device)
         state["image_iterations"] += n_img
         state["train_seconds"] += time.time() - t0
         state["chunks"] = chunk
@@ -339,14 +367,16 @@ def main(argv=None) -> int:
                     "mask_map50": m["mask_map50"], "mask_map50_95": m["mask_map50_95"], "box_map50": m["box_map50"],
                     "per_class": m["per_class"]}
             atomic_write(out / f"{a.name}.card.json", json.dumps(card, indent=1))
-            atomic_write(out / f"{a.name}.md", model_card_markdown(card, names))
-        append_curve(curve, row, names)
+            append_curve(curve, row, names)
+            atomic_write(out / f"{a.name}.md", model_card_markdown(card, names, curve))
+        else:
+            append_curve(curve, row, names)
         atomic_write(state_path, json.dumps(state, indent=1))
         print(f"train: chunk {chunk}: mask mAP50 {m['mask_map50']:.3f} (best {best['mask_map50']:.3f}), "
               f"{s_per_image:.3f} s/image{', exported' if exported else ''}", flush=True)
         shutil.rmtree(work / f"c{chunk}", ignore_errors=True)
         done += 1
-        if a.chunks and done >= a.chunks:
+        if a.export_only or (a.chunks and done >= a.chunks):
             break
         if a.hours and time.time() - t_start > a.hours * 3600:
             break
