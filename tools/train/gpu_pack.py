@@ -3,8 +3,9 @@
     .venv/bin/python tools/train/gpu_pack.py [--faces ~/.cache/firebim/faces-v2] [--budget-mib 36]
 
 A lent machine (the `device` tool: an H100 or H200 with PyTorch, no network, a 64 MiB working tree, 10
-minutes a command) gets: the validation faces (all of them, so the score is the one the CPU campaign
-records) and a class-balanced sample of the training crops, re-encoded as JPEG to fit the budget; the
+minutes a command) gets: a fixed subset of the validation faces (the checkpoint brought back is judged on all
+of them here, by `train.py --resume --export-only`) and a class-balanced sample of the training crops,
+re-encoded as JPEG to fit the budget; the
 counts.json of the dataset (its data version); the checkpoint and campaign state to continue from; and
 the Ultralytics wheels (--wheels DIR, made with `pip download --no-deps ultralytics==8.4.190
 ultralytics-thop ultralytics-platform` for Python 3.12). tools/train/gpu_train.sh runs there.
@@ -33,14 +34,16 @@ def _add(tar: tarfile.TarFile, name: str, data: bytes) -> None:
 
 
 def main(argv=None) -> int:
-    from train import balanced_sample, image_classes
+    from train import balanced_sample, fixed_subset, image_classes
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("--faces", default=str(pathlib.Path.home() / ".cache" / "firebim" / "faces-v2"))
     ap.add_argument("--out", default=str(REPO / "build" / "gpu"))
     ap.add_argument("--budget-mib", type=float, default=36.0, help="size of the dataset archive")
-    ap.add_argument("--train-quality", type=int, default=75)
-    ap.add_argument("--val-quality", type=int, default=80)
+    ap.add_argument("--train-quality", type=int, default=60)
+    ap.add_argument("--val-quality", type=int, default=75)
+    ap.add_argument("--val-images", type=int, default=160,
+                    help="a fixed subset of the validation faces (the checkpoint is judged on all of them back here)")
     ap.add_argument("--wheels", help="folder of the Ultralytics wheels to carry")
     a = ap.parse_args(argv)
     faces, out = pathlib.Path(a.faces), pathlib.Path(a.out)
@@ -63,7 +66,7 @@ def main(argv=None) -> int:
                 rng_order = np.random.default_rng(1).permutation(len(order))
                 paths = [order[i] for i in rng_order]
             else:
-                paths = [r[0] for r in rows]
+                paths = fixed_subset(rows, a.val_images)
             n = 0
             for p in paths:
                 p = pathlib.Path(p)

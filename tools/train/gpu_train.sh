@@ -35,6 +35,6 @@ WORKERS=$([ "$DEVICE" = cpu ] && echo 2 || echo 12)
 BATCH=$([ "$DEVICE" = cpu ] && echo 16 || echo 64)
 CHUNK=$([ "$DEVICE" = cpu ] && echo 1 || echo 2)
 PYTHONUNBUFFERED=1 $PY tools/train/train.py --data "$DATA" --out "$OUT/models" $RESUME --no-export \
-  --device "$DEVICE" --batch "$BATCH" --workers "$WORKERS" --chunk-minutes "$CHUNK" --hours "$(echo "$MINUTES/60" | bc -l)" \
+  --device "$DEVICE" --batch "$BATCH" --workers "$WORKERS" --chunk-minutes "$CHUNK" --hours "$($PY -c "print($MINUTES / 60)")" \
   2>&1 | grep -E "^train:|Error|error" || true
 ls -la "$OUT/models" "$OUT/models/training"

@@ -372,7 +372,8 @@ def main(argv=None) -> int:
         else:
             append_curve(curve, row, names)
         atomic_write(state_path, json.dumps(state, indent=1))
-        print(f"train: chunk {chunk}: mask mAP50 {m['mask_map50']:.3f} (best {best['mask_map50']:.3f}), "
+        best_txt = f"{best['mask_map50']:.3f}" if best else "none yet"
+        print(f"train: chunk {chunk}: mask mAP50 {m['mask_map50']:.3f} (best {best_txt}), "
               f"{s_per_image:.3f} s/image{', exported' if exported else ''}", flush=True)
         shutil.rmtree(work / f"c{chunk}", ignore_errors=True)
         done += 1
