@@ -15,8 +15,9 @@ def register(sub) -> None:
     register_stage_commands(sub)
     from services.portfolio import cli as portfolio_cli
     portfolio_cli.register(sub)
-    from services import usertrain
+    from services import review, usertrain
     usertrain.register(sub)
+    review.register(sub)
 
     p = sub.add_parser("synth", help="render a synthetic 360° survey with ground truth from a scene file",
                        description="Render a benchmark-world survey: frames/, instances/, poses.json, gt.json, "

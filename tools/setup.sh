@@ -4,7 +4,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 
 need=()
-for pkg in libusb-1.0-0 ffmpeg libgomp1 prometheus postgresql; do
+for pkg in libusb-1.0-0 ffmpeg libgomp1 prometheus postgresql chromium chromium-driver; do
   dpkg -s "$pkg" >/dev/null 2>&1 || need+=("$pkg")
 done
 if [ ${#need[@]} -gt 0 ]; then

@@ -108,7 +108,10 @@ def wall_footprints(elements, z0: float, z1: float) -> list[np.ndarray]:
 
 
 def render_report(title: str, storeys: list[dict], inventory: list[dict], changes: list[dict], crops: dict,
-                  alignment: dict, models: list[dict] | None = None) -> str:
+                  alignment: dict, models: list[dict] | None = None, review: dict | None = None) -> str:
+    """The page; with `review` (services.review.review_data) each asset gets a confirm / reject / re-label
+    control and the page saves the reviewer's verdicts as a review file, offline."""
+    from services.review import REVIEW_JS, review_controls, review_panel
     counts = {c: sum(1 for a in inventory if a["class"] == c) for c in CLASS_NAMES}
     rows = "".join(f"<tr><td><span style='color:{COLOURS[i % 15]}'>&#9679;</span> {c}</td><td>{n}</td></tr>"
                    for i, (c, n) in enumerate(counts.items()) if n)
@@ -124,9 +127,10 @@ def render_report(title: str, storeys: list[dict], inventory: list[dict], change
         pic = f"<img src='data:image/jpeg;base64,{_b64(img)}'/>" if img is not None else "<div class='noimg'>no view</div>"
         pos = ", ".join(f"{v:.2f}" for v in a["position_m"])
         conf = a.get("confidence")
+        ctl = f"<br>{review_controls(a)}" if review else ""
         cards.append(f"<div class='card'>{pic}<div><b>{html.escape(a['id'])}</b><br>{a['class']}<br>"
                      f"({pos}) m<br>confidence {0 if conf is None else conf:.2f}<br>"
-                     f"{html.escape(str(a.get('space') or ''))}</div></div>")
+                     f"{html.escape(str(a.get('space') or ''))}{ctl}</div></div>")
     align = html.escape(alignment_summary(alignment))
     model_line = "; ".join(f"{html.escape(m['name'])} (sha256 <code>{html.escape(m['sha256'])}</code>)"
                            for m in (models or [])) or "not recorded"
@@ -137,4 +141,5 @@ def render_report(title: str, storeys: list[dict], inventory: list[dict], change
 <p class='model'>Recognition model: {model_line}</p>
 {plans}<h2>Assets by class</h2><table><tr><th>class</th><th>count</th></tr>{rows}</table>
 <h2>Changes since the previous survey</h2><table><tr><th>change</th><th>asset</th><th>class</th><th>distance</th></tr>{ch_rows or '<tr><td colspan=4>none</td></tr>'}</table>
-<h2>Evidence</h2>{''.join(cards)}</body></html>"""
+{review_panel(review) if review else ''}
+<h2>Evidence</h2>{''.join(cards)}{f"<script>{REVIEW_JS}</script>" if review else ''}</body></html>"""

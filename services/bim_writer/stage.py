@@ -123,7 +123,12 @@ def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list
         if not on:
             continue
         plans.append({"name": st.Name, "svg": floor_plan_svg(wall_footprints(elements, z0, z1), on)})
-    html = render_report(f"firebim survey {survey_id}", plans, inv, res["changes"], crops, alignment_doc, models)
+    from services.review import review_data
+    by_id = {a["id"]: a for a in assets_model}
+    review = review_data(survey_id, inv, {a["id"]: list(by_id.get(a["id"], {}).get("frames", [])) for a in inv},
+                         poses_model or {}, models)
+    html = render_report(f"firebim survey {survey_id}", plans, inv, res["changes"], crops, alignment_doc, models,
+                         review)
     (out / "report.html").write_text(html)
     return {"inventory": inv, "changes": res["changes"]}
 

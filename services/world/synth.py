@@ -174,28 +174,30 @@ def build_world(scene: Scene, out: pathlib.Path | None = None, skip_unmounted: b
     real = scene.render.look == "real"
     build = assets_real.build_real if real else asset_lib.build
     build_distractor = assets_real.build_distractor_real if real else asset_lib.build_distractor
+
+    def mounted(spec, model):
+        """world_from_local, or None for an unmounted one that `skip_unmounted` leaves out."""
+        try:
+            return mount_asset(probe, spec, model, f"scene {scene.name}")
+        except UnmountedAsset:
+            if skip_unmounted:
+                return None
+            raise
+
     placed = []
     for i, spec in enumerate(scene.assets):
         model = build(spec.cls, np.random.default_rng([scene.seed, i, spec.variant or 0]))
-        try:
-            T = mount_asset(probe, spec, model, f"scene {scene.name}")
-        except UnmountedAsset:
-            if skip_unmounted:
-                continue
-            raise
-        placed.append(PlacedAsset(len(placed) + 1, spec.id, spec.cls, model, T))
+        T = mounted(spec, model)
+        if T is not None:
+            placed.append(PlacedAsset(len(placed) + 1, spec.id, spec.cls, model, T))
     del rng
     others = []
     for i, spec in enumerate(scene.distractors):
         model = build_distractor(spec.kind, np.random.default_rng([scene.seed, 10_000 + i]))
-        try:
-            T = mount_asset(probe, spec, model, f"scene {scene.name}")
-        except UnmountedAsset:
-            if skip_unmounted:
-                continue
-            raise
-        # instance 0: background (or its own id, for a training set's hard negatives)
-        others.append(PlacedAsset(DISTRACTOR_ID0 + len(others) if distractor_ids else 0, spec.id, spec.kind, model, T))
+        T = mounted(spec, model)
+        if T is not None:  # instance 0: background (or its own id, for a training set's hard negatives)
+            others.append(PlacedAsset(DISTRACTOR_ID0 + len(others) if distractor_ids else 0, spec.id, spec.kind,
+                                      model, T))
     return f, model_path, storey, z0, elements, placed, others
 
 
