@@ -59,8 +59,18 @@ def _evaluate(a) -> int:
     return 0
 
 
+SPLIT_RES_RANGE = (64, 4096)
+
+
 def _split(a) -> int:
     from services.split.stage import Layout, split_files
+    lo, hi = SPLIT_RES_RANGE
+    if not lo <= a.res <= hi:
+        print(f"firebim split: --res {a.res}: a face side from {lo} to {hi} px", file=sys.stderr)
+        return 2
+    if not 30.0 <= a.fov_deg <= 150.0:
+        print(f"firebim split: --fov-deg {a.fov_deg}: a field of view from 30 to 150 degrees", file=sys.stderr)
+        return 2
     doc = split_files(a.panoramas, a.out, Layout(face_res_px=a.res, fov_deg=a.fov_deg))
     for e in doc["errors"]:
         print(f"skipped {e['input']}: {e['error']}", file=sys.stderr)
@@ -149,6 +159,11 @@ def _reconstruct(a) -> int:
     from services.reconstruct.stage import (ReconstructionError, ReconstructParams, import_colmap_model,
                                             reconstruct, write_outputs)
     import pathlib
+    from services.runtime.surveys import option_problems
+    problems = option_problems(a.camera_height_m)
+    if problems:
+        print(f"firebim reconstruct: --camera-height-m: {'; '.join(problems)}", file=sys.stderr)
+        return 2
     try:
         if a.import_model:
             res = import_colmap_model(a.frames_dir, a.camera_height_m)

@@ -21,9 +21,9 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tools"))
 
 
-def model_masks(d: pathlib.Path, names: list[str]) -> dict:
-    """Per frame (class map, instance map, {instance: label}) from the bundled model, as the pipeline
-    computes them (split -> segment with person suppression -> merge); cached beside the scene."""
+def model_masks(d: pathlib.Path, names: list[str], model_path: str | None = None) -> dict:
+    """Per frame (class map, instance map, {instance: label}) from a model (default the bundled one), as the
+    pipeline computes them (split -> segment with person suppression -> merge); cached beside the scene."""
     import cv2
     import numpy as np
     from services.merge.stage import FaceLabels, merge_label_maps
@@ -32,9 +32,10 @@ def model_masks(d: pathlib.Path, names: list[str]) -> dict:
     from services.split.stage import Layout, split_panorama
     import hashlib
     from services.segment.service import DEFAULT_MODEL
-    cache = d / f"model-masks-{hashlib.sha256(pathlib.Path(DEFAULT_MODEL).read_bytes()).hexdigest()[:12]}"
+    model_path = model_path or DEFAULT_MODEL
+    cache = d / f"model-masks-{hashlib.sha256(pathlib.Path(model_path).read_bytes()).hexdigest()[:12]}"
     cache.mkdir(exist_ok=True)
-    model, person = load({})
+    model, person = load({"segment": {"model": str(model_path)}})
     layout = Layout()
     out = {}
     t0 = time.perf_counter()
@@ -72,13 +73,14 @@ def main() -> int:
     ap.add_argument("scenes", nargs="+")
     ap.add_argument("--masks", choices=["gt", "model"], default="gt",
                     help="ground-truth masks (localisation alone) or the bundled model's (recognition + localisation)")
+    ap.add_argument("--model", help="with --masks model: this ONNX instead of the bundled one")
     args = ap.parse_args()
     summary = {}
     for scene in args.scenes:
         d, res, cam_h = scene_sfm(scene)
         poses = {f.name: f.world_from_camera for f in res.frames if f.registered}
         sim, _ = from_control_frames(read_control_frames(control_frames(d).read_text(), cam_h), res.centres())
-        masks = gt_masks(d) if args.masks == "gt" else model_masks(d, sorted(poses))
+        masks = gt_masks(d) if args.masks == "gt" else model_masks(d, sorted(poses), args.model)
         views = [FrameView(n, poses[n], masks[n][0]) for n in sorted(poses)]
         gt = json.loads((d / "gt.json").read_text())["assets"]
 

@@ -31,6 +31,7 @@ from ifcopenshell.util.shape_builder import ShapeBuilder
 from scipy.optimize import linear_sum_assignment
 
 from services.runtime.classes import CLASS_NAMES
+from services.runtime.ifcfile import IfcFileError, check_complete
 
 from .ifc_io import canonical_order, owner_settings
 from .mapping import MAPPING, TOGGLE_SWITCH_TYPE, resolve
@@ -250,8 +251,11 @@ def enrich(in_path: str, out_path: str, assets: list[dict], survey_id: str, dete
     if dst.resolve() == src.resolve():
         raise EnrichError(f"{in_path}: refusing to overwrite the input model; give another --out")
     try:
+        check_complete(src)
         f = ifcopenshell.open(str(src))
-    except (OSError, RuntimeError) as exc:
+    except IfcFileError as exc:
+        raise EnrichError(str(exc)) from None
+    except (OSError, RuntimeError, ifcopenshell.Error) as exc:
         raise EnrichError(f"{in_path}: not a readable IFC model ({exc})") from None
     for a in assets:
         if a["class"] not in CLASS_NAMES:

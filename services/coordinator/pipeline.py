@@ -77,6 +77,10 @@ class Pipeline:
             if ref.sha256 and not self.store.has(ref.sha256):
                 return refuse(f"artefact {ref.name or ref.sha256} was not uploaded to the store", ref.name)
         opts = req.options
+        from services.runtime.surveys import option_problems
+        problems = option_problems(opts.camera_height_m or None, opts.sample_fps or None)
+        if problems:
+            return refuse("; ".join(problems))
         ingest = stages_pb2.IngestInput(survey_id=req.survey_id, images=req.images, video=req.video,
                                         sample_fps=opts.sample_fps or 3.0,
                                         min_sharpness=float(self.params.get("min_sharpness", 0.0)),

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 import subprocess
 import tempfile
 
@@ -108,6 +109,8 @@ def ingest_video(path: str, params: IngestParams = IngestParams(), name: str = "
     n_total = int(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
     flt = FrameFilter(params)
     kept, skipped, warnings = [], [], []
+    if not (math.isfinite(params.sample_fps) and params.sample_fps > 0):
+        raise ValueError(f"{name}: sample_fps {params.sample_fps!r} must be a positive number of frames per second")
     step = 1.0 / params.sample_fps
     next_t = 0.0
     idx = 0

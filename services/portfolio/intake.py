@@ -138,8 +138,10 @@ def check(building_id: str, entry: pathlib.Path, sha: str, min_frames: int = 3,
         raise UploadError(f"{OPTIONS_NAME}: {exc}") from None
     if face_res and not 128 <= face_res <= 2048:
         raise UploadError(f"{OPTIONS_NAME}: face_res_px {face_res} outside 128-2048")
-    if not 0.3 <= cam_h <= 3.0:
-        raise UploadError(f"{OPTIONS_NAME}: camera_height_m {cam_h} is not a hand-held height (0.3-3 m)")
+    from services.runtime.surveys import option_problems
+    problems = option_problems(cam_h, fps)
+    if problems:
+        raise UploadError(f"{OPTIONS_NAME}: " + "; ".join(problems))
     if not decode:
         pass
     elif frames:

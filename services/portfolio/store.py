@@ -32,12 +32,16 @@ def read_storeys(ifc_bytes: bytes, name: str) -> list[dict]:
     """Storeys (name, elevation in metres) of an IFC model; a model without storeys is refused."""
     import ifcopenshell
     import ifcopenshell.util.unit
+    from services.runtime.ifcfile import IfcFileError, check_complete
     with tempfile.NamedTemporaryFile(suffix=".ifc") as tmp:
         tmp.write(ifc_bytes)
         tmp.flush()
         try:
+            check_complete(tmp.name, name)
             f = ifcopenshell.open(tmp.name)
-        except (OSError, RuntimeError) as exc:
+        except IfcFileError as exc:
+            raise PortfolioError(str(exc)) from None
+        except (OSError, RuntimeError, ifcopenshell.Error) as exc:
             raise PortfolioError(f"{name}: not a readable IFC model ({exc})") from None
         scale = ifcopenshell.util.unit.calculate_unit_scale(f)
         storeys = [{"name": s.Name or f"#{s.id()}", "elevation_m": round(float(s.Elevation or 0.0) * scale, 4)}

@@ -1,6 +1,7 @@
 """Client side of surveys: upload, submit, status, wait with progress, fetch results."""
 from __future__ import annotations
 
+import math
 import pathlib
 import sys
 import time
@@ -29,9 +30,29 @@ def list_frames(folder: str | pathlib.Path) -> list[pathlib.Path]:
     return frames
 
 
+CAMERA_HEIGHT_RANGE_M = (0.3, 3.0)
+SAMPLE_FPS_RANGE = (0.05, 60.0)
+
+
+def option_problems(camera_height_m: float | None = None, sample_fps: float | None = None) -> list[str]:
+    """What is wrong with a survey's options (empty: nothing). NaN, infinities and out-of-range values
+    are refused up front: a NaN camera height gave NaN poses, sample_fps -1 sampled a video forever."""
+    out = []
+    lo, hi = CAMERA_HEIGHT_RANGE_M
+    if camera_height_m is not None and not (math.isfinite(camera_height_m) and lo <= camera_height_m <= hi):
+        out.append(f"camera height {camera_height_m!r} m is not a hand-held height ({lo}-{hi} m)")
+    lo, hi = SAMPLE_FPS_RANGE
+    if sample_fps is not None and not (math.isfinite(sample_fps) and lo <= sample_fps <= hi):
+        out.append(f"sample_fps {sample_fps!r} is outside {lo}-{hi:g} frames per second of video")
+    return out
+
+
 def submit(session, *, frames=None, video=None, ifc, survey_id=None, camera_height_m=1.6,
            control_frames=None, sample_fps=3.0, face_res_px=0, building_id="", cache_root=None) -> str:
     """Upload the survey's artefacts to the stack's store and queue the survey."""
+    problems = option_problems(camera_height_m, sample_fps)
+    if problems:
+        raise SurveyError("; ".join(problems))
     store = BusBlobStore(session, cache_root or pathlib.Path(".firebim/cache/client"), 60.0)
     ifc_path = pathlib.Path(ifc)
     if not ifc_path.is_file():

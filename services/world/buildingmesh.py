@@ -11,6 +11,8 @@ import ifcopenshell.util.placement
 import ifcopenshell.util.unit
 import numpy as np
 
+from services.runtime.ifcfile import IfcFileError, check_complete
+
 log = logging.getLogger(__name__)
 
 # What a camera in the corridor sees. IfcDoor is left out on purpose: doors on the
@@ -48,8 +50,12 @@ class ElementMesh:
 
 def open_model(path: str) -> ifcopenshell.file:
     try:
+        check_complete(path)
+    except IfcFileError as exc:
+        raise ModelError(str(exc)) from None
+    try:
         return ifcopenshell.open(path)
-    except (OSError, RuntimeError) as exc:
+    except (OSError, RuntimeError, ifcopenshell.Error) as exc:
         raise ModelError(f"IFC model {path}: cannot be read ({exc})") from None
 
 

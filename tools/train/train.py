@@ -234,6 +234,24 @@ def strip_to(src: pathlib.Path, dst: pathlib.Path) -> None:
     os.replace(tmp, dst)
 
 
+class ActiveClock:
+    """Wall time while the process runs, not while it is paused (SIGSTOP stops this thread too: a tick that
+    took far longer than its second is a pause and is not counted)."""
+
+    def __init__(self):
+        import threading
+        self.active = 0.0
+        threading.Thread(target=self._tick, daemon=True).start()
+
+    def _tick(self):
+        while True:
+            t0 = time.monotonic()
+            time.sleep(1.0)
+            dt = time.monotonic() - t0
+            if dt < 5.0:
+                self.active += dt
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
@@ -241,7 +259,8 @@ def main(argv=None) -> int:
     ap.add_argument("--resume", action="store_true", help="continue from the checkpoint (else: from scratch)")
     ap.add_argument("--init", help="start a new campaign from these weights (e.g. the bundled models/*.pt: "
                                    "fine-tuning) instead of from scratch")
-    ap.add_argument("--hours", type=float, default=None, help="stop after the chunk that passes this wall time")
+    ap.add_argument("--hours", type=float, default=None,
+                    help="stop after the chunk that passes this many hours of running (paused time not counted)")
     ap.add_argument("--chunks", type=int, default=None, help="stop after this many chunks")
     ap.add_argument("--chunk-minutes", type=float, default=10.0, help="target length of a chunk (<= 15)")
     ap.add_argument("--chunk-images", type=int, default=0, help="images per chunk (0: from --chunk-minutes)")
@@ -297,9 +316,9 @@ def main(argv=None) -> int:
     val_list = work / "val.txt"
     val_list.write_text("\n".join(fixed_subset(val_rows, a.val_images)) + "\n")
     n_val = len(val_list.read_text().split())
+    clock = ActiveClock()
     stop = {"now": False}
     signal.signal(signal.SIGTERM, lambda *_: stop.update(now=True))
-    t_start = time.time()
     init = str(ckpt) if a.resume else (str(pathlib.Path(a.init).resolve()) if a.init else a.arch)
     arch = state.get("arch", a.arch) if a.resume else a.arch
     counts = json.loads((data_dir / "counts.json").read_text()) if (data_dir / "counts.json").is_file() else {}
@@ -327,21 +346,21 @@ def main(argv=None) -> int:
         yaml_path = work / f"chunk-{chunk}.yaml"
         write_yaml(yaml_path, shard, val_list, names)
         lr = lr_at(state["image_iterations"], a)
-        t0 = time.time()
+        t0 = clock.active
         if a.export_only:  # judge the checkpoint as it is: no images trained, no new curve row's worth of work
             chunk, n_img = state["chunks"], 0
             state["chunks"] -= 1
         else:
             print(f"train: chunk {chunk}: {n_img} images, lr {lr:.5f}, from {init}", flush=True)
             last = chunk_train(init, yaml_path, work / f"c{chunk}", a, lr, seed=chunk)
-            s_per_image = (time.time() - t0) / n_img
+            s_per_image = (clock.active - t0) / n_img
             strip_to(last, ckpt)
         init = str(ckpt)
         vy = work / "val.yaml"
         write_yaml(vy, val_list, val_list, names)
         m = validate(str(ckpt), vy, names, a.val_imgsz, a.device)
         state["image_iterations"] += n_img
-        state["train_seconds"] += time.time() - t0
+        state["train_seconds"] += clock.active - t0
         state["chunks"] = chunk
         state["arch"] = arch
         state["s_per_image"] = s_per_image
@@ -379,7 +398,7 @@ def main(argv=None) -> int:
         done += 1
         if a.export_only or (a.chunks and done >= a.chunks):
             break
-        if a.hours and time.time() - t_start > a.hours * 3600:
+        if a.hours and clock.active > a.hours * 3600:
             break
     shutil.rmtree(work, ignore_errors=True)
     return 0

@@ -1,0 +1,95 @@
+"""Careless and hostile input refused up front, with the input named (issue 20, first part)."""
+from __future__ import annotations
+
+import pathlib
+
+import cv2
+import numpy as np
+import pytest
+
+from services.cli import main
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+
+@pytest.fixture(scope="module")
+def model_ifc(tmp_path_factory):
+    from services.world.ifcgen import corridor_loop
+    from services.world.scene import load_scene
+    d = tmp_path_factory.mktemp("ifc")
+    corridor_loop(load_scene(ROOT / "scenes" / "smoke.yaml").building.generate, 0).write(str(d / "model.ifc"))
+    data = (d / "model.ifc").read_bytes()
+    (d / "half.ifc").write_bytes(data[:len(data) // 2])
+    (d / "notes.ifc").write_text("meeting notes, not a model\n")
+    return d
+
+
+@pytest.fixture(scope="module")
+def frames(tmp_path_factory):
+    d = tmp_path_factory.mktemp("frames")
+    for i in range(3):
+        cv2.imwrite(str(d / f"f{i}.jpg"), np.random.default_rng(i).integers(0, 255, (256, 512, 3), np.uint8))
+    return d
+
+
+def test_a_truncated_ifc_is_refused_everywhere_it_enters(model_ifc, tmp_path, capsys):
+    from services.bim_writer.writer import EnrichError, enrich
+    from services.portfolio.store import PortfolioError, read_storeys
+    from services.world.buildingmesh import ModelError, open_model
+    half = model_ifc / "half.ifc"
+    with pytest.raises(ModelError, match="half.ifc: the file is cut short"):
+        open_model(str(half))
+    with pytest.raises(EnrichError, match="cut short"):
+        enrich(str(half), str(tmp_path / "out.ifc"), [], "s1")
+    assert not (tmp_path / "out.ifc").exists()
+    with pytest.raises(PortfolioError, match="hq.ifc: the file is cut short"):
+        read_storeys(half.read_bytes(), "hq.ifc")
+    with pytest.raises(ModelError, match="notes.ifc: not an IFC file"):
+        open_model(str(model_ifc / "notes.ifc"))
+    open_model(str(model_ifc / "model.ifc"))  # the whole file still opens
+    (tmp_path / "a.json").write_text('{"schema": "firebim.assets/v1", "units": "m", "assets": []}')
+    assert main(["enrich", "--ifc", str(half), "--assets", str(tmp_path / "a.json"), "--out",
+                 str(tmp_path / "o.ifc")]) == 2
+    assert "half.ifc: the file is cut short" in capsys.readouterr().err and not (tmp_path / "o.ifc").exists()
+
+
+def test_nonsense_survey_options_are_refused_before_any_work(model_ifc, frames, tmp_path, capsys):
+    from services.runtime.surveys import option_problems
+    assert option_problems(1.6, 3.0) == []
+    assert "sample_fps -1.0" in option_problems(sample_fps=-1.0)[0]
+    assert "camera height nan m" in option_problems(camera_height_m=float("nan"))[0]
+    rc = main(["run", "--in-process", "--frames", str(frames), "--ifc", str(model_ifc / "model.ifc"),
+               "--out", str(tmp_path / "o"), "--sample-fps", "-1"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "sample_fps -1.0 is outside 0.05-60 frames per second" in err
+    rc = main(["run", "--in-process", "--frames", str(frames), "--ifc", str(model_ifc / "model.ifc"),
+               "--out", str(tmp_path / "o"), "--camera-height-m", "nan"])
+    assert rc == 2 and "camera height nan m is not a hand-held height" in capsys.readouterr().err
+
+
+def test_video_sampling_refuses_a_rate_that_never_advances(tmp_path):
+    from services.ingest.stage import IngestParams, ingest_video
+    from services.world.synth import write_video
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / f"frame_{i:04d}.jpg"), np.full((128, 256, 3), 60 * i, np.uint8))
+    write_video(tmp_path, tmp_path / "v.mp4")
+    with pytest.raises(ValueError, match="walk.mp4: sample_fps -1 must be a positive number"):
+        ingest_video(str(tmp_path / "v.mp4"), IngestParams(sample_fps=-1), "walk.mp4")
+
+
+def test_stage_commands_bound_their_numbers(frames, tmp_path, capsys):
+    assert main(["split", str(frames / "f0.jpg"), "--out", str(tmp_path / "faces"), "--res", "30000"]) == 2
+    assert "--res 30000: a face side from 64 to 4096 px" in capsys.readouterr().err
+    assert not (tmp_path / "faces").exists()
+    assert main(["reconstruct", str(frames), "--out", str(tmp_path / "r"), "--camera-height-m", "nan"]) == 2
+    assert "camera height nan m" in capsys.readouterr().err
+
+
+def test_inbox_refuses_a_sampling_rate_that_would_hang_ingest(frames, tmp_path):
+    import shutil
+    from services.portfolio.intake import UploadError, check
+    up = tmp_path / "walk"
+    shutil.copytree(frames, up)
+    (up / "survey.yaml").write_text("sample_fps: -1\n")
+    with pytest.raises(UploadError, match="survey.yaml: sample_fps -1.0 is outside"):
+        check("hq", up, "x", decode=False)
