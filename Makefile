@@ -57,8 +57,11 @@ lint: setup
 # The bundled model's training campaign (issue 15): `make model` continues it from the committed checkpoint
 # for HOURS (default 10) in the foreground; `make model-bg` in the background (tools/train/ctl.sh pauses it).
 FACES ?= $(HOME)/.cache/firebim/faces-v2
+GUARD ?= $(HOME)/.cache/firebim/faces-classic-val
 HOURS ?= 10
 faces: setup
+	@if [ ! -f $(GUARD)/counts.json ]; then \
+	  $(BIN)/firebim synth-faces --out $(GUARD) --scenes 2 --seed 5000 --val-fraction 1.0 --look classic; fi
 	@if [ ! -f $(FACES)/counts.json ]; then \
 	  rm -rf $(FACES); mkdir -p $(FACES); \
 	  $(BIN)/firebim synth-faces --out $(FACES) --part 0/2 & p0=$$!; \
@@ -70,10 +73,11 @@ train-setup:
 	bash tools/train/setup.sh
 
 model: setup train-setup faces
-	nice -n 15 .venv-train/bin/python tools/train/train.py --data $(FACES) $$([ -f models/firebim-yolov8n-seg.pt ] && echo --resume) --hours $(HOURS)
+	nice -n 15 .venv-train/bin/python tools/train/train.py --data $(FACES) --guard-data $(GUARD) \
+	  $$([ -f models/firebim-yolov8n-seg.pt ] && echo --resume) --hours $(HOURS)
 
 model-bg: setup train-setup faces
-	HOURS=$(HOURS) FACES=$(FACES) bash tools/train/campaign.sh
+	HOURS=$(HOURS) FACES=$(FACES) GUARD=$(GUARD) bash tools/train/campaign.sh
 
 # real photographs (../shared/data, when present): recall and precision as photographed and at survey scale
 eval-real: setup

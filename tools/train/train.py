@@ -189,16 +189,23 @@ def model_card_markdown(card: dict, names: list[str], curve: pathlib.Path | None
     inst = ds.get("instances", {})
     rows = "\n".join(f"| {c} | {inst.get('train', {}).get(c, '-')} | {inst.get('val', {}).get(c, '-')} | "
                      f"{card['per_class'].get(c, float('nan')):.3f} |" for c in names)
-    return f"""# Model card: {card['model']}
-
-- Architecture: {card['architecture']} (no pretrained weights); ONNX input 640² (whole cube-map faces),
-  opset 17. Checkpoint to continue from: `{card['checkpoint']}` (weights only, fp16).
-- Data: `firebim synth-faces`, data version `{card['data_version']}` (benchmark world, random corridor
+    if ds.get("source"):  # a user's dataset (firebim train)
+        data = (f"- Data: `{ds['source']}` (data version `{card['data_version']}`), classes mapped "
+                f"{ds.get('class_map')}, left out {ds.get('left_out') or 'none'}; "
+                f"{ds.get('images', {}).get('train', '?')} training images (+{ds.get('synthetic_images', 0)} "
+                f"synthetic faces), {card['val_images']} validation images.")
+    else:
+        data = f"""- Data: `firebim synth-faces`, data version `{card['data_version']}` (benchmark world, random corridor
   scenes, {ds.get('scenes', '?')} scenes of which {ds.get('val_scenes', '?')} held out for validation;
   looks: {card.get('looks', '?')}). Train: {ds.get('images', {}).get('train', '?')} native-scale
   {ds.get('crop_px', '?')}² crops of 640² faces (class-balanced, hard negatives); validation:
   {card['val_images']} whole 640² faces of the held-out scenes. Not trained on real photographs or Fire-ART:
-  see the README's real-photo check; `firebim train --data YOUR_DATASET` trains on your own data.
+  see the README's real-photo check; `firebim train --data YOUR_DATASET` trains on your own data."""
+    return f"""# Model card: {card['model']}
+
+- Architecture: {card['architecture']} (no pretrained weights); ONNX input 640² (whole cube-map faces),
+  opset 17. Checkpoint to continue from: `{card['checkpoint']}` (weights only, fp16).
+{data}
 - Training: a campaign of {card['chunks']} resumable chunks, {card['image_iterations']:,} image-iterations
   at imgsz {card['imgsz']}, {card['train_hours']:.2f} h wall on {card.get('machine', 'a CPU')} (niced beside other work),
   SGD, learning rate {card['lr']:.4g} at the last chunk; curve in `models/training/curve.csv`.
@@ -283,6 +290,8 @@ def main(argv=None) -> int:
     ap.add_argument("--export-only", action="store_true",
                     help="train nothing: validate the checkpoint (e.g. one brought back from a GPU run) and export "
                          "it if it beats the best on this data version")
+    ap.add_argument("--guard-data", help="a second dataset (e.g. the classic look's validation faces): a checkpoint "
+                                         "is exported only if it also scores at least the bundled ONNX there")
     ap.add_argument("--device", default="cpu", help="cpu, or a CUDA device index (0) on a GPU machine")
     a = ap.parse_args(argv)
     data_dir = pathlib.Path(a.data).resolve()
@@ -332,6 +341,22 @@ def main(argv=None) -> int:
         best = {"mask_map50": bar["mask_map50"], "source": "bundled ONNX before this data version"}
         state["best"][version] = best
         print(f"train: bar on {version}: bundled ONNX mask mAP50 {bar['mask_map50']:.3f}", flush=True)
+    guard, guard_yaml = None, work / "guard.yaml"
+    if a.guard_data and not a.no_export:
+        gdir = pathlib.Path(a.guard_data).resolve()
+        grows = image_classes(gdir / "images" / "val")
+        if not grows:
+            print(f"train: --guard-data {gdir}: no images/val", file=sys.stderr)
+            return 2
+        glist = work / "guard.txt"
+        glist.write_text("\n".join(r[0] for r in grows) + "\n")
+        write_yaml(guard_yaml, glist, glist, names)
+        gkey = data_version(gdir)
+        guard = state.setdefault("guard", {}).get(gkey)
+        if guard is None and onnx_path.is_file():
+            guard = {"data": gkey, "bar": validate(str(onnx_path), guard_yaml, names)["mask_map50"]}
+            state["guard"][gkey] = guard
+            print(f"train: guard bar on {gkey}: bundled ONNX mask mAP50 {guard['bar']:.3f}", flush=True)
     s_per_image = state.get("s_per_image", 0.2)
     done = 0
     if a.export_only and not a.resume:
@@ -365,7 +390,14 @@ def main(argv=None) -> int:
         state["arch"] = arch
         state["s_per_image"] = s_per_image
         improved = best is None or m["mask_map50"] > best["mask_map50"]
-        exported = improved and not a.no_export
+        guard_ok, guard_score = True, None
+        if improved and guard is not None and not a.no_export:
+            # promotion gate: the bundled model must not get worse on the guard set (the reference look)
+            guard_score = validate(str(ckpt), guard_yaml, names, 640, a.device)["mask_map50"]
+            guard_ok = guard_score >= guard["bar"]
+            print(f"train: guard {guard['data']}: {guard_score:.3f} (bar {guard['bar']:.3f})"
+                  f"{'' if guard_ok else ': not exported'}", flush=True)
+        exported = improved and guard_ok and not a.no_export
         row = {"chunk": chunk, "utc": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
                "data_version": version, "arch": arch, "imgsz": a.imgsz, "image_iterations": state["image_iterations"],
                "train_hours": round(state["train_seconds"] / 3600, 3),
@@ -377,7 +409,7 @@ def main(argv=None) -> int:
             export(str(ckpt), out, a.name)
             best = {"mask_map50": m["mask_map50"], "chunk": chunk}
             state["best"][version] = best
-            card = {"model": f"{a.name}.onnx", "checkpoint": f"models/{ckpt.name}", "architecture": arch.replace(".yaml", ""),
+            card = {"model": f"{a.name}.onnx", "checkpoint": ckpt.name, "architecture": arch.replace(".yaml", ""),
                     "classes": names, "data_version": version, "dataset": counts,
                     "looks": dict(sorted(__import__("collections").Counter(counts.get("looks", {}).values()).items())),
                     "imgsz": a.imgsz, "export_imgsz": 640, "chunks": chunk,
