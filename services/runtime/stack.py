@@ -127,10 +127,12 @@ def up(workers: dict[str, int], port: int = ROUTER_PORT, config: str | None = No
     return state
 
 
-def heal(stream=sys.stderr) -> list[str]:
+def heal(stream=None) -> list[str]:
     """Start again every process of the local stack that has exited (the restart policy compose and
     Kubernetes give the deployed services; a worker stuck in a task exits on purpose, see
-    worker.task_timeout_s). Returns the names restarted. Called while `firebim run`/`demo`/`wait` poll."""
+    worker.task_timeout_s). Returns the names restarted. Called while `firebim run`/`demo`/`wait` poll.
+    `stream` defaults to sys.stderr as it is at the call (not at import: a captured stream may be closed since)."""
+    stream = stream or sys.stderr
     state = load_state()
     if not state:
         return []

@@ -111,9 +111,10 @@ def fetch_outcome(session, outcome: survey_pb2.SurveyOutcome, out: str | pathlib
     return written
 
 
-def wait(session, survey_id: str, out=None, timeout_s: float = 3600, stream=sys.stderr, on_poll=None):
+def wait(session, survey_id: str, out=None, timeout_s: float = 3600, stream=None, on_poll=None):
     """Poll the survey until it ends, printing progress. Returns its final status (None on timeout).
-    `on_poll()` runs before each poll (the local stack's `heal`)."""
+    `on_poll()` runs before each poll (the local stack's `heal`); `stream` defaults to sys.stderr at the call."""
+    stream = stream or sys.stderr
     deadline = time.time() + timeout_s
     last, last_t, last_done = "", 0.0, None
     while time.time() < deadline:
