@@ -12,6 +12,7 @@ class it was detected as. The result is a YOLO segmentation dataset (boxes as re
 """
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import pathlib
@@ -235,7 +236,7 @@ def main_cli(a) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("review", help="turn a reviewed survey report into training data",
-                       description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     rs = p.add_subparsers(dest="review_command", metavar="ACTION", required=True)
     i = rs.add_parser("import", help="a saved review file + the survey's frames -> a YOLO dataset",
                       description="Cut a 640x640 view at 90 degrees around each reviewed asset from the frames that "

@@ -11,6 +11,7 @@ ONNX with a model card, usable by `firebim run --model OUT/NAME.onnx` and `fireb
 """
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
 import os
@@ -248,7 +249,7 @@ def main_cli(a) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("train", help="train your own segmentation model on a YOLO dataset (e.g. a Roboflow export)",
-                       description=__doc__, formatter_class=__import__("argparse").RawDescriptionHelpFormatter)
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", required=True, help="a YOLO dataset folder with data.yaml (detection or segmentation)")
     p.add_argument("--out", required=True, help="output folder: dataset/, NAME.onnx, NAME.pt, the card and curve")
     p.add_argument("--map", help="YAML table their_class: fire_art_id (or null) overriding the built-in names")

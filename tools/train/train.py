@@ -28,6 +28,7 @@ Ultralytics looks for Arial.ttf. This tool is optional: nothing in services/ imp
 from __future__ import annotations
 
 import argparse
+import collections
 import csv
 import datetime
 import json
@@ -411,7 +412,7 @@ def main(argv=None) -> int:
             state["best"][version] = best
             card = {"model": f"{a.name}.onnx", "checkpoint": ckpt.name, "architecture": arch.replace(".yaml", ""),
                     "classes": names, "data_version": version, "dataset": counts,
-                    "looks": dict(sorted(__import__("collections").Counter(counts.get("looks", {}).values()).items())),
+                    "looks": dict(sorted(collections.Counter(counts.get("looks", {}).values()).items())),
                     "imgsz": a.imgsz, "export_imgsz": 640, "chunks": chunk,
                     "image_iterations": state["image_iterations"], "train_hours": state["train_seconds"] / 3600,
                     "machine": f"{os.cpu_count()} CPU cores, no GPU", "lr": lr, "val_images": n_val,
