@@ -8,12 +8,13 @@ GEN := build/gen
 PROTOS := $(wildcard proto/firebim/v1/*.proto)
 PROTO_STAMP := $(GEN)/.stamp
 
-.PHONY: setup proto test test-all demo bench eval lint model model-bg faces train-setup eval-real clean help
+.PHONY: setup proto test test-all demo bench bench-queue eval lint model model-bg faces train-setup eval-real clean help
 
 help:
 	@echo "make demo   - set up if needed, synthesise the demo scene, run it through the local stack, print results"
 	@echo "make test   - set up if needed, run the test suite (under 15 min)"
 	@echo "make bench  - stage benchmarks (ratios against baselines measured in the same run)"
+	@echo "make bench-queue - the task queue's lease and enqueue rates from 2,000 to 200,000 tasks queued"
 	@echo "make eval   - case-one and case-two against the paper's Tables 5 and 6"
 	@echo "make lint   - proto lint and byte-compile"
 	@echo "make proto  - regenerate protobuf code into $(GEN)"
@@ -44,6 +45,10 @@ demo: setup
 
 bench: setup
 	$(BIN)/python tools/bench.py
+	$(BIN)/python tools/bench_queue.py
+
+bench-queue: setup
+	$(BIN)/python tools/bench_queue.py
 
 eval: setup
 	$(BIN)/firebim eval

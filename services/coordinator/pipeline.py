@@ -143,8 +143,7 @@ class Pipeline:
                         (survey_pb2.SURVEY_STATE_FAILED, error.SerializeToString(), time.time(), survey_id,
                          survey_pb2.SURVEY_STATE_FAILED))
         # Drop the survey's queued work: nothing downstream can use it any more.
-        self.db.execute("UPDATE tasks SET state='failed', error='survey failed' WHERE survey_id=? AND state='queued'",
-                        (survey_id,))
+        self.q.drop_queued(survey_id, "survey failed")
         log.error("survey %s failed: %s (%s)", survey_id, error.message, error.input_name)
 
     def on_failed(self, rec: TaskRecord, error: common_pb2.Error) -> None:
@@ -159,11 +158,8 @@ class Pipeline:
     def check_deadlines(self) -> None:
         now = time.time_ns()
         with self.q._tx():
-            rows = self.db.execute("SELECT task_id, survey_id, stage FROM tasks WHERE state IN ('queued','leased')"
-                                   " AND deadline_unix_nano > 0 AND deadline_unix_nano < ?", (now,)).fetchall()
-            for task_id, survey_id, stage in rows:
-                self.db.execute("UPDATE tasks SET state='failed', error='deadline exceeded' WHERE task_id=?",
-                                (task_id,))
+            for task_id, survey_id, stage in self.q.overdue(now):
+                self.q.fail_task(task_id, "deadline exceeded")
                 if self.db.execute("SELECT 1 FROM surveys WHERE survey_id=?", (survey_id,)).fetchone():
                     self._fail(survey_id, common_pb2.Error(code=common_pb2.ERROR_CODE_DEADLINE_EXCEEDED,
                                                            message=f"{stage} task passed its deadline",

@@ -55,6 +55,7 @@ class Coordinator:
         self.metrics = metrics or CoordinatorMetrics()
         os.makedirs(os.path.dirname(os.path.abspath(cfg.queue.db_path)), exist_ok=True)
         self.queue = TaskQueue(cfg.queue.db_path, cfg.queue.lease_s, cfg.queue.max_attempts)
+        self._metrics_at = float("-inf")
         self.store = LocalBlobStore(cfg.store.root)
         self.pipeline = Pipeline(self.queue, self.store, cfg.stage)
         self.alive: dict[str, str] = {}
@@ -186,7 +187,9 @@ class Coordinator:
             if ids:
                 log.warning("after restart: %d task(s) of vanished workers back in the queue", len(ids))
         self.pipeline.check_deadlines()
-        self._update_metrics()
+        if time.monotonic() - self._metrics_at >= self.cfg.queue.metrics_interval_s:
+            self._metrics_at = time.monotonic()
+            self._update_metrics()
 
     def _update_metrics(self) -> None:
         m = self.metrics

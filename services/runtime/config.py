@@ -48,6 +48,9 @@ class QueueConfig:
     max_attempts: int = 5
     # Seconds between lease-expiry sweeps.
     sweep_interval_s: float = 0.5
+    # Seconds between refreshes of the queue gauges (counting the queued tasks is an index scan: ~14 ms at
+    # 200,000 queued, so not on every sweep).
+    metrics_interval_s: float = 2.0
     # Seconds after a restart before leases of workers with no liveliness token are reclaimed.
     liveliness_grace_s: float = 2.0
 

@@ -52,6 +52,28 @@ CREATE INDEX IF NOT EXISTS tasks_stage_state_survey ON tasks(stage, state, surve
 -- round-robin across surveys: the turn (a global counter) at which each survey last got a task of a stage
 CREATE TABLE IF NOT EXISTS turns (stage TEXT NOT NULL, survey_id TEXT NOT NULL, turn INTEGER NOT NULL,
                                   PRIMARY KEY (stage, survey_id));
+-- the round-robin kept as state: the surveys that may have queued tasks of a stage, in serving order (turn last
+-- served, -1 for never; then the seq of the task that brought the survey in). A superset: a survey whose work was
+-- taken out of the queue some other way (failed, deadline) is dropped when a lease finds it empty.
+CREATE TABLE IF NOT EXISTS ready (stage TEXT NOT NULL, survey_id TEXT NOT NULL, turn INTEGER NOT NULL,
+                                  first_seq INTEGER NOT NULL, PRIMARY KEY (stage, survey_id));
+CREATE INDEX IF NOT EXISTS ready_order ON ready(stage, turn, first_seq);
+CREATE INDEX IF NOT EXISTS tasks_seq ON tasks(seq);
+-- the sweeps look only at leased tasks and tasks with a deadline: partial indexes keep them off the history
+CREATE INDEX IF NOT EXISTS tasks_leased_expiry ON tasks(lease_expires) WHERE state='leased';
+CREATE INDEX IF NOT EXISTS tasks_leased_worker ON tasks(worker_id) WHERE state='leased';
+CREATE INDEX IF NOT EXISTS tasks_deadline ON tasks(deadline_unix_nano)
+  WHERE deadline_unix_nano > 0 AND state IN ('queued', 'leased');
+CREATE INDEX IF NOT EXISTS tasks_active ON tasks(stage, state) WHERE state IN ('queued', 'leased');
+"""
+
+# (Re)build the ready set from the tasks: on open, so a queue written by an older version (or repaired by hand)
+# serves every survey that has queued work.
+_READY_REBUILD = """
+INSERT OR IGNORE INTO ready(stage, survey_id, turn, first_seq)
+SELECT t.stage, t.survey_id, COALESCE(r.turn, -1), MIN(t.seq) FROM tasks t
+LEFT JOIN turns r ON r.stage = t.stage AND r.survey_id = t.survey_id
+WHERE t.state = 'queued' GROUP BY t.stage, t.survey_id
 """
 
 
@@ -122,6 +144,15 @@ class TaskQueue:
         self.db.execute("PRAGMA journal_mode=WAL")
         self.db.execute("PRAGMA synchronous=NORMAL")
         self.db.executescript(_SCHEMA)
+        with self._tx():
+            self.db.execute(_READY_REBUILD)
+            # finished tasks are counted as they finish (`depth` must not scan the history); a queue written
+            # before the counters existed is counted once
+            if self.db.execute("SELECT 1 FROM counters WHERE name='finished_counted'").fetchone() is None:
+                for stage, state, n in self.db.execute("SELECT stage, state, COUNT(*) FROM tasks WHERE state IN"
+                                                       " (?, ?) GROUP BY stage, state", (DONE, FAILED)).fetchall():
+                    self._bump(f"{state}:{stage}", n)
+                self._bump("finished_counted")
 
     def close(self) -> None:
         with self._lock:
@@ -140,17 +171,32 @@ class TaskQueue:
         return row[0] if row else 0
 
     def _insert(self, tasks: Iterable[NewTask]) -> int:
-        added = 0
+        """Insert in one batch (ids already known are ignored) and put each survey with new work in the
+        round-robin. Costs O(log n) per task, however many tasks are queued."""
+        rows, surveys = [], {}
+        now = time.time_ns()
         for t in tasks:
-            now = time.time_ns()
-            cur = self.db.execute(
-                "INSERT OR IGNORE INTO tasks(task_id, survey_id, stage, payload, payload_type, state,"
-                " deadline_unix_nano, created_unix_nano, seq)"
-                " VALUES(?,?,?,?,?,?,?,?,(SELECT COALESCE(MAX(seq),0)+1 FROM tasks))",
-                (t.task_id, t.survey_id, t.stage, t.payload, t.payload_type, QUEUED,
-                 t.deadline_unix_nano, now))
-            added += cur.rowcount
+            rows.append((t.task_id, t.survey_id, t.stage, t.payload, t.payload_type, QUEUED,
+                         t.deadline_unix_nano, now))
+            surveys.setdefault((t.stage, t.survey_id), t.task_id)
+        if not rows:
+            return 0
+        before = self.db.total_changes
+        self.db.executemany(
+            "INSERT OR IGNORE INTO tasks(task_id, survey_id, stage, payload, payload_type, state,"
+            " deadline_unix_nano, created_unix_nano, seq)"
+            " VALUES(?,?,?,?,?,?,?,?,(SELECT COALESCE(MAX(seq),0)+1 FROM tasks))", rows)
+        added = self.db.total_changes - before
+        for (stage, survey_id), task_id in surveys.items():
+            self._make_ready(stage, survey_id, task_id)
         return added
+
+    def _make_ready(self, stage: str, survey_id: str, task_id: str) -> None:
+        """The survey has (or may have) queued work of `stage`: put it in the round-robin at its turn."""
+        self.db.execute(
+            "INSERT OR IGNORE INTO ready(stage, survey_id, turn, first_seq) VALUES(?, ?,"
+            " COALESCE((SELECT turn FROM turns WHERE stage=? AND survey_id=?), -1),"
+            " (SELECT seq FROM tasks WHERE task_id=?))", (stage, survey_id, stage, survey_id, task_id))
 
     def enqueue(self, tasks: Iterable[NewTask]) -> int:
         """Add tasks; ids already known are ignored. Returns how many were new."""
@@ -167,19 +213,28 @@ class TaskQueue:
             for _ in range(n):
                 # Round-robin across surveys: the oldest queued task of the survey served longest ago
                 # (never served first), so a survey with thousands of faces does not hold back one that
-                # arrived later, and every survey in flight makes progress.
-                row = self.db.execute(
-                    "SELECT h.task_id, h.survey_id FROM ("
-                    " SELECT survey_id, MIN(seq) AS seq, task_id FROM tasks WHERE stage=? AND state=?"
-                    " GROUP BY survey_id) h LEFT JOIN turns r ON r.stage=? AND r.survey_id=h.survey_id"
-                    " ORDER BY COALESCE(r.turn, -1), h.seq LIMIT 1", (stage, QUEUED, stage)).fetchone()
-                if row is None:
+                # arrived later, and every survey in flight makes progress. Both lookups are index
+                # seeks: the cost does not grow with the number of queued tasks.
+                task_id = None
+                while task_id is None:
+                    head = self.db.execute("SELECT survey_id FROM ready WHERE stage=? ORDER BY turn, first_seq"
+                                           " LIMIT 1", (stage,)).fetchone()
+                    if head is None:
+                        break
+                    survey_id = head[0]
+                    row = self.db.execute("SELECT task_id FROM tasks WHERE stage=? AND state=? AND survey_id=?"
+                                          " ORDER BY seq LIMIT 1", (stage, QUEUED, survey_id)).fetchone()
+                    if row is None:  # drained (or its work was failed): out of the round-robin until new work
+                        self.db.execute("DELETE FROM ready WHERE stage=? AND survey_id=?", (stage, survey_id))
+                    else:
+                        task_id = row[0]
+                if task_id is None:
                     break
-                task_id, survey_id = row
                 self._bump("turn")
                 turn = self.db.execute("SELECT value FROM counters WHERE name='turn'").fetchone()[0]
                 self.db.execute("INSERT INTO turns(stage, survey_id, turn) VALUES(?, ?, ?) ON CONFLICT(stage, survey_id)"
                                 " DO UPDATE SET turn=excluded.turn", (stage, survey_id, turn))
+                self.db.execute("UPDATE ready SET turn=? WHERE stage=? AND survey_id=?", (turn, stage, survey_id))
                 lease_id = uuid.uuid4().hex
                 self.db.execute(
                     "UPDATE tasks SET state=?, attempt=attempt+1, lease_id=?, worker_id=?, lease_expires=?"
@@ -219,6 +274,7 @@ class TaskQueue:
                 "UPDATE tasks SET state=?, result=?, result_type=?, duration_seconds=?, lease_id=NULL,"
                 " lease_expires=NULL, finished_unix_nano=? WHERE task_id=?",
                 (DONE, result, result_type, duration_s, time.time_ns(), task_id))
+            self._bump(f"{DONE}:{rec.stage}")
             rec = self._get_locked(task_id)
             if follow_up is not None:
                 self._insert(follow_up(rec))
@@ -234,7 +290,36 @@ class TaskQueue:
             self.db.execute("UPDATE tasks SET state=?, error=?, duration_seconds=?, lease_id=NULL,"
                             " lease_expires=NULL, finished_unix_nano=? WHERE task_id=?",
                             (FAILED, error, duration_s, time.time_ns(), task_id))
+            self._bump(f"{FAILED}:{rec.stage}")
             return AckResult(True, record=self._get_locked(task_id), first=True)
+
+    def fail_task(self, task_id: str, error: str) -> bool:
+        """Fail a queued or leased task from the coordinator's side (e.g. its deadline passed); in the
+        caller's transaction. True if it was still unfinished."""
+        row = self.db.execute("SELECT stage FROM tasks WHERE task_id=? AND state IN (?, ?)",
+                              (task_id, QUEUED, LEASED)).fetchone()
+        if row is None:
+            return False
+        self.db.execute("UPDATE tasks SET state=?, error=?, lease_id=NULL, lease_expires=NULL, finished_unix_nano=?"
+                        " WHERE task_id=?", (FAILED, error, time.time_ns(), task_id))
+        self._bump(f"{FAILED}:{row[0]}")
+        return True
+
+    def overdue(self, now_unix_nano: int) -> list[tuple[str, str, str]]:
+        """(task_id, survey_id, stage) of unfinished tasks past their deadline (a partial-index range)."""
+        return self.db.execute("SELECT task_id, survey_id, stage FROM tasks WHERE state IN ('queued', 'leased')"
+                               " AND deadline_unix_nano > 0 AND deadline_unix_nano < ?", (now_unix_nano,)).fetchall()
+
+    def drop_queued(self, survey_id: str, error: str) -> int:
+        """Fail every queued task of a survey (nothing downstream can use them); in the caller's
+        transaction. Returns how many."""
+        rows = self.db.execute("SELECT stage, COUNT(*) FROM tasks WHERE survey_id=? AND state=? GROUP BY stage",
+                               (survey_id, QUEUED)).fetchall()
+        self.db.execute("UPDATE tasks SET state=?, error=?, finished_unix_nano=? WHERE survey_id=? AND state=?",
+                        (FAILED, error, time.time_ns(), survey_id, QUEUED))
+        for stage, n in rows:
+            self._bump(f"{FAILED}:{stage}", n)
+        return sum(n for _, n in rows)
 
     def release(self, task_id: str, lease_id: str) -> AckResult:
         """A worker hands a task back unfinished: redeliver at once, not counted as an attempt."""
@@ -244,22 +329,26 @@ class TaskQueue:
                                   (QUEUED, task_id, lease_id, LEASED))
             if cur.rowcount:
                 self._bump("released")
+                rec = self._get_locked(task_id)
+                self._make_ready(rec.stage, rec.survey_id, task_id)
             return AckResult(True)
 
     def _requeue_where(self, where: str, args: tuple, reason: str) -> list[str]:
-        rows = self.db.execute(f"SELECT task_id, attempt FROM tasks WHERE state=? AND {where}",
-                               (LEASED, *args)).fetchall()
+        rows = self.db.execute(f"SELECT task_id, attempt, stage, survey_id FROM tasks WHERE state='leased' AND {where}",
+                               args).fetchall()
         ids = []
-        for task_id, attempt in rows:
+        for task_id, attempt, stage, survey_id in rows:
             if attempt >= self.max_attempts:
                 self.db.execute("UPDATE tasks SET state=?, error=?, lease_id=NULL, lease_expires=NULL,"
                                 " finished_unix_nano=? WHERE task_id=?",
                                 (FAILED, f"gave up after {attempt} deliveries (last: {reason})",
                                  time.time_ns(), task_id))
                 self._bump("poisoned")
+                self._bump(f"{FAILED}:{stage}")
             else:
                 self.db.execute("UPDATE tasks SET state=?, lease_id=NULL, worker_id=NULL, lease_expires=NULL"
                                 " WHERE task_id=?", (QUEUED, task_id))
+                self._make_ready(stage, survey_id, task_id)
                 self._bump(f"redelivered_{reason}")
             ids.append(task_id)
         return ids
@@ -277,7 +366,7 @@ class TaskQueue:
 
     def release_workers_not_in(self, alive: set[str]) -> list[str]:
         with self._tx():
-            rows = self.db.execute("SELECT DISTINCT worker_id FROM tasks WHERE state=?", (LEASED,)).fetchall()
+            rows = self.db.execute("SELECT DISTINCT worker_id FROM tasks WHERE state='leased'").fetchall()
             ids = []
             for (w,) in rows:
                 if w not in alive:
@@ -285,10 +374,19 @@ class TaskQueue:
             return ids
 
     def depth(self) -> dict[tuple[str, str], int]:
-        """Task counts by (stage, state)."""
+        """Task counts by (stage, state), nonzero only. Queued and leased tasks are counted from a partial
+        index over the unfinished ones, finished tasks from counters: the cost does not grow with history."""
         with self._lock:
-            rows = self.db.execute("SELECT stage, state, COUNT(*) FROM tasks GROUP BY stage, state").fetchall()
-        return {(s, st): n for s, st, n in rows}
+            rows = self.db.execute("SELECT stage, state, COUNT(*) FROM tasks WHERE state IN ('queued', 'leased')"
+                                   " GROUP BY stage, state").fetchall()
+            done = self.db.execute("SELECT name, value FROM counters WHERE name LIKE 'done:%' OR name LIKE"
+                                   " 'failed:%'").fetchall()
+        out = {(s, st): n for s, st, n in rows}
+        for name, n in done:
+            state, stage = name.split(":", 1)
+            if n:
+                out[(stage, state)] = n
+        return out
 
     def survey_tasks(self, survey_id: str, stage: str | None = None) -> list[TaskRecord]:
         q = RECORD_SELECT + " WHERE survey_id=?"
