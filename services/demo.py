@@ -89,6 +89,7 @@ def run_scene(scene: str, out: pathlib.Path, in_process: bool = False, timeout_s
         from services.runtime.surveys import fetch_outcome, submit, wait
         from services.runner import write_timings
         with stack.client_session() as s:
+            stack.wait_ready(s)
             submit(s, frames=d / "frames", ifc=d / "model.ifc", survey_id=sid, camera_height_m=camera_height(d),
                    control_frames=ctl)
             st = wait(s, sid, None, timeout_s, on_poll=stack.heal)
@@ -117,11 +118,8 @@ def run_scene(scene: str, out: pathlib.Path, in_process: bool = False, timeout_s
 def demo_main(a) -> int:
     from services.runtime import stack
     started = False
-    if not a.in_process and stack.load_state() is None:
-        print("starting the local stack (router, coordinator, one worker per stage)", file=sys.stderr)
-        stack.up(stack.parse_workers(a.workers))
-        started = True
-        time.sleep(3.0)
+    if not a.in_process:
+        started = stack.ensure(stack.parse_workers(a.workers))
     try:
         out = pathlib.Path(a.out)
         r = run_scene(a.scene, out, a.in_process)
@@ -139,10 +137,8 @@ def eval_main(a) -> int:
     from services.runtime import stack
     from services.world.evaluate import _pct
     started = False
-    if not a.in_process and stack.load_state() is None:
-        stack.up(stack.parse_workers(a.workers))
-        started = True
-        time.sleep(3.0)
+    if not a.in_process:
+        started = stack.ensure(stack.parse_workers(a.workers))
     try:
         rows = []
         for scene in a.scenes:

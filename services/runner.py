@@ -16,8 +16,10 @@ import time
 from firebim.v1 import common_pb2, survey_pb2
 
 from services.coordinator.pipeline import PIPELINE_STAGES, Pipeline
+from services.runtime.bus import BusError
 from services.runtime.queue import TaskQueue
 from services.runtime.serve import stage_spec
+from services.runtime.stack import StackError
 from services.runtime.stage import StageContext, StageInputError
 from services.runtime.store import LocalBlobStore
 from services.runtime.surveys import list_frames
@@ -134,11 +136,9 @@ def main_cli(a) -> int:
                 print("firebim run: --model needs --in-process; the local stack takes its model from its config: "
                       "firebim up --config C.yaml, with stage: {segment: {model: M.onnx}} in C.yaml", file=sys.stderr)
                 return 2
-            if stack.load_state() is None:
-                print("starting the local stack (firebim up)", file=sys.stderr)
-                stack.up(stack.parse_workers([]))
-                time.sleep(2.0)
+            stack.ensure()
             with stack.client_session() as s:
+                stack.wait_ready(s)
                 submit(s, frames=a.frames, video=a.video, ifc=a.ifc, survey_id=sid,
                        camera_height_m=a.camera_height_m, control_frames=a.control_frames, sample_fps=a.sample_fps)
                 st = wait(s, sid, None, a.timeout_s, on_poll=stack.heal)
@@ -146,12 +146,17 @@ def main_cli(a) -> int:
                     return 1
                 if st.state == survey_pb2.SURVEY_STATE_SUCCEEDED:
                     fetch_outcome(s, st.outcome, a.out)
+            pathlib.Path(a.out).mkdir(parents=True, exist_ok=True)  # a failed survey fetches nothing
             write_timings(st, pathlib.Path(a.out))
     except (SurveyError, StageInputError, FileNotFoundError) as exc:
         print(f"firebim run: {exc}", file=sys.stderr)
         return 2
+    except (StackError, BusError) as exc:  # the stack is not there or does not answer: one line, no traceback
+        print(f"firebim run: {exc}", file=sys.stderr)
+        return 1
     if st.state != survey_pb2.SURVEY_STATE_SUCCEEDED:
-        print(f"survey {sid} failed: {st.failure.message}", file=sys.stderr)
+        if a.in_process:  # through the stack, `wait` has said it already
+            print(f"survey {sid} failed: {st.failure.message}", file=sys.stderr)
         return 1
     for n in ("enriched.ifc", "inventory.json", "report.html", "timings.json"):
         print(pathlib.Path(a.out) / n)

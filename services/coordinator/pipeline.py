@@ -62,6 +62,7 @@ class Pipeline:
         self.store = store
         self.params = params or {}
         queue.db.executescript(_SCHEMA)
+        queue.on_poison = self._on_poison
 
     # --- submission and status ---------------------------------------------
     def submit(self, req: survey_pb2.SurveyRequest) -> survey_pb2.SubmitReply:
@@ -154,6 +155,14 @@ class Pipeline:
             err.CopyFrom(error)
             err.message = f"stage {rec.stage} failed on {rec.task_id}: {error.message}"
             self._fail(rec.survey_id, err)
+
+    def _on_poison(self, rec: TaskRecord) -> None:
+        """The queue gave up on a task (inside its transaction): its survey cannot finish, so it fails now
+        with the reason, instead of waiting for its deadline."""
+        if self.db.execute("SELECT 1 FROM surveys WHERE survey_id=?", (rec.survey_id,)).fetchone() is None:
+            return
+        self._fail(rec.survey_id, common_pb2.Error(code=common_pb2.ERROR_CODE_STAGE_FAILED,
+                                                   message=f"stage {rec.stage}: {rec.error}", input_name=rec.task_id))
 
     def check_deadlines(self) -> None:
         now = time.time_ns()

@@ -54,7 +54,7 @@ class Coordinator:
         self.session = session
         self.metrics = metrics or CoordinatorMetrics()
         os.makedirs(os.path.dirname(os.path.abspath(cfg.queue.db_path)), exist_ok=True)
-        self.queue = TaskQueue(cfg.queue.db_path, cfg.queue.lease_s, cfg.queue.max_attempts)
+        self.queue = TaskQueue(cfg.queue.db_path, cfg.queue.lease_s, cfg.queue.max_attempts, cfg.queue.max_releases)
         self._metrics_at = float("-inf")
         self.store = LocalBlobStore(cfg.store.root)
         self.pipeline = Pipeline(self.queue, self.store, cfg.stage)

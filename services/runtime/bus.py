@@ -18,6 +18,7 @@ from typing import Callable
 import zenoh
 from google.protobuf.message import DecodeError, Message
 
+from . import keys
 from .config import BusConfig
 from .metrics import ServiceMetrics
 
@@ -111,24 +112,45 @@ class Client:
     """Typed request/reply client for one key expression."""
 
     def __init__(self, session: zenoh.Session, key: str, reply_type: type[Message],
-                 timeout_s: float = 10.0):
+                 timeout_s: float = 10.0, wait_for_server: bool = True):
         self.session = session
         self.key = key
         self.reply_type = reply_type
         self.timeout_s = timeout_s
+        # False for callers with a retry loop of their own that must stay responsive (a worker's pull: it
+        # checks for SIGTERM between tries)
+        self.wait_for_server = wait_for_server
 
     def call_raw(self, payload: bytes, timeout_s: float | None = None) -> bytes:
-        replies = self.session.get(self.key, payload=payload,
-                                   timeout=timeout_s or self.timeout_s,
-                                   congestion_control=zenoh.CongestionControl.BLOCK,
-                                   consolidation=zenoh.ConsolidationMode.NONE)
-        # Consolidation NONE: the default (LATEST) holds every reply back until the
-        # query is finalised, which turns each call into a full timeout.
-        for reply in replies:
-            if reply.ok is not None:
-                return reply.ok.payload.to_bytes()
-            raise RemoteError(f"{self.key}: {reply.err.payload.to_bytes().decode(errors='replace')}")
-        raise BusTimeout(f"{self.key}: no reply within {timeout_s or self.timeout_s:.1f}s")
+        """Send a request and return the first reply. A query that no queryable matches returns at once with
+        no reply (the service is starting, restarting or not running): it is sent again until the deadline,
+        so a client started beside its services just waits for them. Requests are idempotent by design
+        (content-addressed blobs, deterministic task and survey ids), so a repeat does no harm."""
+        timeout = timeout_s or self.timeout_s
+        t0 = time.monotonic()
+        deadline = t0 + timeout
+        reached = False  # a query lasted its whole timeout: something got it and did not answer
+        while True:
+            left = max(deadline - time.monotonic(), 0.05)
+            ts = time.monotonic()
+            replies = self.session.get(self.key, payload=payload, timeout=left,
+                                       congestion_control=zenoh.CongestionControl.BLOCK,
+                                       consolidation=zenoh.ConsolidationMode.NONE)
+            # Consolidation NONE: the default (LATEST) holds every reply back until the
+            # query is finalised, which turns each call into a full timeout.
+            for reply in replies:
+                if reply.ok is not None:
+                    return reply.ok.payload.to_bytes()
+                raise RemoteError(f"{self.key}: {reply.err.payload.to_bytes().decode(errors='replace')}")
+            reached = reached or time.monotonic() - ts >= 0.9 * left
+            if not self.wait_for_server or time.monotonic() + 0.2 >= deadline:
+                break
+            time.sleep(0.2)
+        who = keys.server_of(self.key)
+        if reached:
+            raise BusTimeout(f"{self.key}: {who} did not reply within {timeout:.1f}s (overloaded or stuck?)")
+        raise BusTimeout(f"{self.key}: {who} is not answering (nothing served this key for "
+                         f"{time.monotonic() - t0:.1f}s: not running, still starting, or not reachable)")
 
     def call(self, request: Message | bytes, timeout_s: float | None = None) -> Message:
         payload = request if isinstance(request, bytes) else request.SerializeToString()

@@ -46,6 +46,8 @@ class QueueConfig:
     lease_s: float = 10.0
     # Deliveries before a task is failed as poison.
     max_attempts: int = 5
+    # Times a task may be handed back unfinished (a worker's RELEASED: shutting down, a bus error) before it fails.
+    max_releases: int = 20
     # Seconds between lease-expiry sweeps.
     sweep_interval_s: float = 0.5
     # Seconds between refreshes of the queue gauges (counting the queued tasks is an index scan: ~14 ms at

@@ -70,6 +70,7 @@ BLOB_GET_ALL = f"{ROOT}/store/blob/*"
 BLOB_PUT = f"{ROOT}/store/put"
 SURVEY_SUBMIT = f"{ROOT}/survey/submit"
 SURVEY_STATUS = f"{ROOT}/survey/status"
+SURVEY_ADD_CONTROL = f"{ROOT}/survey/add-control"
 
 
 def survey_events(survey_id: str) -> str:
@@ -79,3 +80,10 @@ def survey_events(survey_id: str) -> str:
 
 def tail(key) -> str:
     return str(key).rsplit("/", 1)[-1]
+
+
+def server_of(key) -> str:
+    """The service that answers requests on `key` (for error messages): the coordinator serves the queue, the
+    store and the survey endpoints."""
+    part = str(key).removeprefix(ROOT + "/").split("/", 1)[0]
+    return "the coordinator" if part in ("queue", "store", "survey") else "the service serving it"

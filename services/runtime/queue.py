@@ -20,7 +20,7 @@ import sqlite3
 import threading
 import time
 import uuid
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 
 QUEUED, LEASED, DONE, FAILED = "queued", "leased", "done", "failed"
 
@@ -43,7 +43,8 @@ CREATE TABLE IF NOT EXISTS tasks (
   result_type TEXT,
   error TEXT,
   duration_seconds REAL,
-  finished_unix_nano INTEGER
+  finished_unix_nano INTEGER,
+  releases INTEGER NOT NULL DEFAULT 0
 );
 CREATE INDEX IF NOT EXISTS tasks_stage_state ON tasks(stage, state);
 CREATE INDEX IF NOT EXISTS tasks_survey ON tasks(survey_id, stage);
@@ -135,16 +136,22 @@ class AckResult:
 class TaskQueue:
     """The durable queue. Thread-safe; one instance per coordinator process."""
 
-    def __init__(self, path: str, lease_s: float = 10.0, max_attempts: int = 5):
+    def __init__(self, path: str, lease_s: float = 10.0, max_attempts: int = 5, max_releases: int = 20):
         self.path = path
         self.lease_s = lease_s
         self.max_attempts = max_attempts
+        self.max_releases = max_releases
+        # called with the record of a task that failed on the queue's side (delivered max_attempts times,
+        # handed back max_releases times), inside the transaction: the pipeline fails its survey with it
+        self.on_poison: Callable[[TaskRecord], None] | None = None
         self._lock = threading.RLock()
         self.db = sqlite3.connect(path, check_same_thread=False, isolation_level=None)
         self.db.execute("PRAGMA journal_mode=WAL")
         self.db.execute("PRAGMA synchronous=NORMAL")
         self.db.executescript(_SCHEMA)
         with self._tx():
+            if "releases" not in {r[1] for r in self.db.execute("PRAGMA table_info(tasks)")}:  # an older file
+                self.db.execute("ALTER TABLE tasks ADD COLUMN releases INTEGER NOT NULL DEFAULT 0")
             self.db.execute(_READY_REBUILD)
             # finished tasks are counted as they finish (`depth` must not scan the history); a queue written
             # before the counters existed is counted once
@@ -322,16 +329,30 @@ class TaskQueue:
         return sum(n for _, n in rows)
 
     def release(self, task_id: str, lease_id: str) -> AckResult:
-        """A worker hands a task back unfinished: redeliver at once, not counted as an attempt."""
+        """A worker hands a task back unfinished: redeliver at once, not counted as an attempt. Hand-backs
+        have their own limit (`max_releases`): a task handed back on every try (e.g. a bus error in its stage)
+        fails instead of going round for ever."""
         with self._tx():
-            cur = self.db.execute("UPDATE tasks SET state=?, attempt=MAX(attempt-1,0), lease_id=NULL,"
-                                  " worker_id=NULL, lease_expires=NULL WHERE task_id=? AND lease_id=? AND state=?",
-                                  (QUEUED, task_id, lease_id, LEASED))
+            cur = self.db.execute("UPDATE tasks SET state=?, attempt=MAX(attempt-1,0), releases=releases+1,"
+                                  " lease_id=NULL, worker_id=NULL, lease_expires=NULL WHERE task_id=? AND lease_id=?"
+                                  " AND state=?", (QUEUED, task_id, lease_id, LEASED))
             if cur.rowcount:
                 self._bump("released")
                 rec = self._get_locked(task_id)
-                self._make_ready(rec.stage, rec.survey_id, task_id)
+                n = self.db.execute("SELECT releases FROM tasks WHERE task_id=?", (task_id,)).fetchone()[0]
+                if n >= self.max_releases:
+                    self._poison(task_id, rec.stage, f"handed back {n} times unfinished (queue.max_releases)")
+                else:
+                    self._make_ready(rec.stage, rec.survey_id, task_id)
             return AckResult(True)
+
+    def _poison(self, task_id: str, stage: str, error: str) -> None:
+        self.db.execute("UPDATE tasks SET state=?, error=?, lease_id=NULL, lease_expires=NULL, finished_unix_nano=?"
+                        " WHERE task_id=?", (FAILED, error, time.time_ns(), task_id))
+        self._bump("poisoned")
+        self._bump(f"{FAILED}:{stage}")
+        if self.on_poison is not None:
+            self.on_poison(self._get_locked(task_id))
 
     def _requeue_where(self, where: str, args: tuple, reason: str) -> list[str]:
         rows = self.db.execute(f"SELECT task_id, attempt, stage, survey_id FROM tasks WHERE state='leased' AND {where}",
@@ -339,12 +360,7 @@ class TaskQueue:
         ids = []
         for task_id, attempt, stage, survey_id in rows:
             if attempt >= self.max_attempts:
-                self.db.execute("UPDATE tasks SET state=?, error=?, lease_id=NULL, lease_expires=NULL,"
-                                " finished_unix_nano=? WHERE task_id=?",
-                                (FAILED, f"gave up after {attempt} deliveries (last: {reason})",
-                                 time.time_ns(), task_id))
-                self._bump("poisoned")
-                self._bump(f"{FAILED}:{stage}")
+                self._poison(task_id, stage, f"gave up after {attempt} deliveries (last: {reason})")
             else:
                 self.db.execute("UPDATE tasks SET state=?, lease_id=NULL, worker_id=NULL, lease_expires=NULL"
                                 " WHERE task_id=?", (QUEUED, task_id))

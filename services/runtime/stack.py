@@ -1,7 +1,8 @@
 """The local stack: a Zenoh router, the coordinator and every stage as processes on 127.0.0.1.
 
 State lives in $FIREBIM_HOME (default ./.firebim): stack.json (pids, ports),
-logs/, the coordinator's queue and store.
+logs/, the coordinator's queue and store. A stack a client command starts listens on $FIREBIM_PORT
+(default 7447).
 """
 from __future__ import annotations
 
@@ -244,28 +245,100 @@ def _cmd_up(a) -> int:
     return 0
 
 
-def client_session():
+class StackError(RuntimeError):
+    """The local stack is not there or does not answer (the message says which part and what to do)."""
+
+
+def client_session(timeout_s: float = 60.0):
+    """A client session on the local stack's router; waits for the router up to timeout_s (a client session
+    otherwise waits without limit, which after a crash looks like a hang)."""
+    import threading
+
     from .bus import open_session
     from .config import BusConfig
-    return open_session(BusConfig(mode="client", connect=[endpoint()]))
+    stop = threading.Event()
+    timer = threading.Timer(timeout_s, stop.set)
+    timer.daemon = True
+    timer.start()
+    try:
+        session = open_session(BusConfig(mode="client", connect=[endpoint()]), stop, report_every_s=1e9)
+    finally:
+        timer.cancel()
+    if session is None:
+        raise StackError(f"the local stack's router at {endpoint()} did not accept a connection for {timeout_s:.0f}s"
+                         f" (log: {home() / 'logs' / 'router.log'}; firebim down, then firebim up, starts it afresh)")
+    return session
 
 
+def ensure(workers: dict[str, int] | None = None, stream=None) -> bool:
+    """Make sure the local stack's processes run: start it if there is none, and start again what is gone
+    when the state file outlived them (a crash, SIGKILL, a reboot). True if this started the stack."""
+    stream = stream or sys.stderr
+    state = load_state()
+    if state is None:
+        print("starting the local stack (router, coordinator, one worker per stage)", file=stream, flush=True)
+        up(workers or parse_workers([]), int(os.environ.get("FIREBIM_PORT", ROUTER_PORT)))
+        return True
+    dead = [p["name"] for p in state["procs"] if not _alive(p["pid"])]
+    if dead:
+        what = "none of its processes is" if len(dead) == len(state["procs"]) else f"{', '.join(dead)} not"
+        print(f"local stack: {what} running (left over from a crash or a reboot?); starting them again",
+              file=stream, flush=True)
+        up(state.get("workers") or workers or parse_workers([]), state["port"], state.get("config"),
+           state.get("portfolio", False))
+    return False
+
+
+def wait_ready(session, timeout_s: float = 60.0, stream=None) -> None:
+    """Wait until the coordinator answers (it opens its queue and store, then serves); StackError after
+    timeout_s naming it and its log."""
+    from .bus import BusError
+    from .surveys import status
+    stream = stream or sys.stderr
+    t0 = time.monotonic()
+    try:
+        status(session, "-", timeout_s=timeout_s)  # a survey id that cannot exist: the cheapest answer
+    except BusError as exc:
+        raise StackError(f"the coordinator did not answer within {time.monotonic() - t0:.0f}s ({exc}); "
+                         f"log: {home() / 'logs' / 'coordinator.log'}") from None
+    if time.monotonic() - t0 > 2:
+        print(f"local stack ready after {time.monotonic() - t0:.0f}s", file=stream, flush=True)
+
+
+def _expected_errors(name: str):
+    """Wrap a client command: an expected condition (no stack, a service not answering, a refused survey)
+    is one line on stderr and exit status 1, not a traceback."""
+    def wrap(fn):
+        def run(a) -> int:
+            from .bus import BusError
+            from .surveys import SurveyError
+            try:
+                return fn(a)
+            except (StackError, BusError, SurveyError) as exc:
+                print(f"firebim {name}: {exc}", file=sys.stderr)
+                return 1
+        return run
+    return wrap
+
+
+@_expected_errors("status")
 def _cmd_status(a) -> int:
     state = load_state()
     if not state:
         print("no local stack (firebim up starts one)")
         return 1
+    alive = {p["name"]: _alive(p["pid"]) for p in state["procs"]}
     for p in state["procs"]:
-        alive = _alive(p["pid"])
-        m = "metrics ok" if alive and _metrics_ok(p["metrics_port"]) else "-"
-        print(f"{p['name']:<28} pid {p['pid']:<8} {'running' if alive else 'DEAD':<8} {m}")
+        m = "metrics ok" if alive[p["name"]] and _metrics_ok(p["metrics_port"]) else "-"
+        print(f"{p['name']:<28} pid {p['pid']:<8} {'running' if alive[p['name']] else 'DEAD':<8} {m}")
+    if not any(alive.values()):
+        print("none of the stack's processes is running (left over from a crash or a reboot?): firebim up starts "
+              "it again")
+        return 1
     from .surveys import status
-    with client_session() as s:
-        try:
-            for st in status(s).surveys:
-                print(f"survey {st.survey_id}: {_state_name(st.state)}")
-        except Exception as exc:
-            print(f"coordinator not answering: {exc}")
+    with client_session(timeout_s=10) as s:
+        for st in status(s).surveys:
+            print(f"survey {st.survey_id}: {_state_name(st.state)}")
     return 0
 
 
@@ -274,9 +347,12 @@ def _state_name(state: int) -> str:
     return survey_pb2.SurveyState.Name(state).removeprefix("SURVEY_STATE_").lower()
 
 
+@_expected_errors("submit")
 def _cmd_submit(a) -> int:
     from .surveys import submit
+    ensure()
     with client_session() as s:
+        wait_ready(s)
         sid = submit(s, frames=a.frames, video=a.video, ifc=a.ifc, survey_id=a.survey_id,
                      camera_height_m=a.camera_height_m, control_frames=a.control_frames,
                      sample_fps=a.sample_fps)
@@ -284,8 +360,13 @@ def _cmd_submit(a) -> int:
     return 0
 
 
+@_expected_errors("wait")
 def _cmd_wait(a) -> int:
     from .surveys import wait
+    if load_state() is None:
+        raise StackError("no local stack (firebim up starts one; firebim submit starts it too)")
+    ensure()
     with client_session() as s:
+        wait_ready(s)
         st = wait(s, a.survey_id, a.out, a.timeout_s, on_poll=heal)
     return 0 if st is not None and _state_name(st.state) == "succeeded" else 1

@@ -82,8 +82,8 @@ def submit(session, *, frames=None, video=None, ifc, survey_id=None, camera_heig
     return req.survey_id
 
 
-def status(session, survey_id: str = "") -> survey_pb2.StatusReply:
-    return Client(session, keys.SURVEY_STATUS, survey_pb2.StatusReply, 10.0).call(
+def status(session, survey_id: str = "", timeout_s: float = 10.0) -> survey_pb2.StatusReply:
+    return Client(session, keys.SURVEY_STATUS, survey_pb2.StatusReply, timeout_s).call(
         survey_pb2.StatusRequest(survey_id=survey_id))
 
 

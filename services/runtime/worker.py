@@ -42,9 +42,10 @@ class Worker:
         self.store = store
         self.worker_id = cfg.worker_id or default_worker_id(spec.name)
         t = cfg.bus.request_timeout_s
-        self.pull = Client(session, keys.queue_pull(spec.name), queue_pb2.PullReply, t)
-        self.ack = Client(session, keys.queue_ack(spec.name), queue_pb2.AckReply, t)
-        self.renew = Client(session, keys.queue_renew(spec.name), queue_pb2.AckReply, t)
+        # the worker's loops retry these themselves, checking for a stop request in between
+        self.pull = Client(session, keys.queue_pull(spec.name), queue_pb2.PullReply, t, wait_for_server=False)
+        self.ack = Client(session, keys.queue_ack(spec.name), queue_pb2.AckReply, t, wait_for_server=False)
+        self.renew = Client(session, keys.queue_renew(spec.name), queue_pb2.AckReply, t, wait_for_server=False)
         self.done = 0
 
     def run(self, stop: threading.Event) -> None:

@@ -104,3 +104,44 @@ def test_a_queue_file_from_before_the_ready_set_is_upgraded_on_open(tmp_path):
     assert sorted(t.survey_id for t in q2.lease("segment", "w", 10)) == ["old"] * 3 + ["older"] * 2
     q2.close()
     assert TaskQueue(path).depth()[("segment", "done")] == 1  # counted once, not again on every open
+
+
+def _survey(tmp_path, **queue_kw):
+    """A pipeline over a fresh queue with one submitted survey; returns (queue, pipeline, survey id)."""
+    from firebim.v1 import survey_pb2
+
+    from services.coordinator.pipeline import Pipeline
+    from services.runtime.store import LocalBlobStore
+    q = TaskQueue(str(tmp_path / "q.sqlite"), **queue_kw)
+    store = LocalBlobStore(tmp_path / "store")
+    p = Pipeline(q, store)
+    req = survey_pb2.SurveyRequest(survey_id="b1-s1", images=[store.put(b"\xff\xd8frame", "image/jpeg", "f0.jpg")],
+                                   ifc=store.put(b"ISO-10303-21;", "application/x-step", "m.ifc"))
+    assert p.submit(req).accepted
+    return q, p, "b1-s1"
+
+
+def test_a_task_given_up_on_fails_its_survey_at_once_with_the_reason(tmp_path):
+    q, p, sid = _survey(tmp_path, lease_s=1.0, max_attempts=2)
+    for _ in range(2):
+        (t,) = q.lease("ingest", "w", 1, now=time.time())
+        q.expire(time.time() + 10)
+    st = p.status(sid).surveys[0]
+    assert st.state == survey_pb2_state("FAILED")
+    assert "gave up after 2 deliveries" in st.failure.message and st.failure.input_name == t.task_id
+
+
+def test_a_task_handed_back_on_every_try_is_bounded(tmp_path):
+    q, p, sid = _survey(tmp_path, max_releases=3)
+    for i in range(3):
+        (t,) = q.lease("ingest", "w", 1)
+        q.release(t.task_id, t.lease_id)
+    assert q.lease("ingest", "w", 1) == []
+    assert q.get(t.task_id).state == "failed" and "handed back 3 times" in q.get(t.task_id).error
+    st = p.status(sid).surveys[0]
+    assert st.state == survey_pb2_state("FAILED") and "queue.max_releases" in st.failure.message
+
+
+def survey_pb2_state(name: str) -> int:
+    from firebim.v1 import survey_pb2
+    return survey_pb2.SurveyState.Value(f"SURVEY_STATE_{name}")
