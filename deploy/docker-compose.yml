@@ -1,4 +1,4 @@
-# firebim on one host: the Zenoh router, the coordinator, the eight stages, the portfolio service with
+# firebim on one host: the Zenoh router, the coordinator, the nine stages, the portfolio service with
 # PostgreSQL, Prometheus and Grafana.
 #   docker compose -f deploy/docker-compose.yml up --build --scale segment=2
 x-service: &service
@@ -31,6 +31,7 @@ services:
   segment: { <<: *service, command: ["serve", "segment"] }
   merge: { <<: *service, command: ["serve", "merge"] }
   reconstruct: { <<: *service, command: ["serve", "reconstruct"] }
+  align: { <<: *service, command: ["serve", "align"] }
   project: { <<: *service, command: ["serve", "project"] }
   cluster: { <<: *service, command: ["serve", "cluster"] }
   bim-writer: { <<: *service, command: ["serve", "bim-writer"] }

@@ -154,9 +154,16 @@ def main_cli(a) -> int:
     except (StackError, BusError) as exc:  # the stack is not there or does not answer: one line, no traceback
         print(f"firebim run: {exc}", file=sys.stderr)
         return 1
+    if st.state == survey_pb2.SURVEY_STATE_NEEDS_CONTROL_FRAMES and a.in_process:
+        print(f"survey {sid} needs control frames: {st.failure.message}. An in-process run keeps nothing: run it "
+              f"again with --control-frames CSV (frame,x_m,y_m[,z_m], 3 or more frames), or through the local "
+              f"stack, where the survey waits for them with its work kept", file=sys.stderr)
+        return 1
     if st.state != survey_pb2.SURVEY_STATE_SUCCEEDED:
         if a.in_process:  # through the stack, `wait` has said it already
-            print(f"survey {sid} failed: {st.failure.message}", file=sys.stderr)
+            why = st.failure.message or (f"it stopped in state {survey_pb2.SurveyState.Name(st.state)} with no "
+                                         f"task left to run (a pipeline bug: please report it with timings.json)")
+            print(f"survey {sid} failed: {why}", file=sys.stderr)
         return 1
     for n in ("enriched.ifc", "inventory.json", "report.html", "timings.json"):
         print(pathlib.Path(a.out) / n)
@@ -165,7 +172,7 @@ def main_cli(a) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("run", help="run one survey end to end (local stack, or --in-process)",
-                       description="Run a survey through all eight stages and write DIR/enriched.ifc, "
+                       description="Run a survey through all nine stages and write DIR/enriched.ifc, "
                                    "inventory.json, report.html and timings.json.")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--frames", help="folder of equirectangular frames")

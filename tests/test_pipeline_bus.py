@@ -1,4 +1,4 @@
-"""A survey through all eight services on the bus: results, faults (SIGKILL mid-survey), metrics, Prometheus."""
+"""A survey through all nine services on the bus: results, faults (SIGKILL mid-survey), metrics, Prometheus."""
 from __future__ import annotations
 
 import json
@@ -18,7 +18,7 @@ from services.segment.service import DEFAULT_MODEL
 from .busutil import LocalBus, free_port, scrape
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-STAGES = ["ingest", "split", "segment", "merge", "reconstruct", "project", "cluster", "bim-writer"]
+STAGES = ["ingest", "split", "segment", "merge", "reconstruct", "align", "project", "cluster", "bim-writer"]
 pytestmark = pytest.mark.skipif(not pathlib.Path(DEFAULT_MODEL).exists(), reason="no bundled model")
 # A task here takes seconds (SfM of 11 frames ~30 s): a worker still in one after 240 s is stuck;
 # it exits and is restarted (LocalBus.restart_stuck, the deployments' restart policy), and the
@@ -143,6 +143,73 @@ def test_survey_through_eight_services_matches_in_process(stack, survey, referen
         peak = [ln for ln in text.splitlines() if "_peak_rss_bytes " in ln and not ln.startswith("#")]
         assert peak and float(peak[0].rsplit(" ", 1)[1]) > 20e6, (name, peak)  # every service reports its memory
     assert "firebim_segment_task_duration_seconds_count" in scrape(stack.ports["segment"])
+
+
+def test_a_refused_alignment_waits_with_its_work_kept_and_control_frames_complete_it(stack, survey, reference,
+                                                                                     tmp_path):
+    """#22: the alignment is decided right after SfM, beside segmentation; a refusal parks the survey in
+    needs_control_frames (within a minute of its reconstruction) while the rest of its work goes on, and
+    control frames given afterwards complete it with nothing but the alignment and the writer run again."""
+    import io
+
+    from firebim.v1 import survey_pb2
+    from services.runtime.surveys import add_control, fetch_outcome, status, submit, wait
+    waiting = survey_pb2.SURVEY_STATE_NEEDS_CONTROL_FRAMES
+    # an align worker stricter than any fit can be, so that this survey's automatic alignment is refused
+    stack.stage_procs["align"].stop()
+    stack.stage_procs["align"] = stack.start("align", [STUCK_AFTER, "stage.align.min_fitness=0.999"],
+                                             name="align-strict", metrics_port=stack.ports["align"])
+    sid = "bus-align"
+    try:
+        with stack.session() as s:
+            submit(s, frames=survey / "frames", ifc=survey / "model.ifc", survey_id=sid, camera_height_m=1.6,
+                   cache_root=stack.tmp / "client")   # no control frames
+            reconstructed = None
+            deadline = time.time() + 600
+            while time.time() < deadline:
+                st = status(s, sid).surveys[0]
+                stages = {p.stage: p for p in st.stages}
+                if reconstructed is None and stages["reconstruct"].tasks_done == 1:
+                    reconstructed = time.time()
+                if st.state != survey_pb2.SURVEY_STATE_RUNNING and st.state != survey_pb2.SURVEY_STATE_QUEUED:
+                    break
+                time.sleep(0.5)
+            assert st.state == waiting, diagnose(stack, st)
+            assert time.time() - reconstructed < 60
+            assert "automatic alignment refused" in st.failure.message and "< 0.999" in st.failure.message
+            buf = io.StringIO()
+            assert wait(s, sid, stream=buf).state == waiting     # `firebim run`/`wait` end with one line
+            assert buf.getvalue().count(f"firebim survey add-control {sid} CSV") == 1, buf.getvalue()
+            # the work goes on while it waits: every frame segmented, merged, projected and clustered
+            while time.time() < deadline:
+                st = status(s, sid).surveys[0]
+                stages = {p.stage: p for p in st.stages}
+                if stages["cluster"].tasks_done == 1:
+                    break
+                time.sleep(0.5)
+            before = {p.stage: (p.tasks_total, p.tasks_done) for p in st.stages}
+            assert st.state == waiting and before["bim-writer"] == (0, 0) and before["segment"][1] > 100, before
+            add_control(s, sid, survey / "control_frames.csv")
+            while time.time() < deadline:
+                st = status(s, sid).surveys[0]
+                if st.state in (survey_pb2.SURVEY_STATE_SUCCEEDED, survey_pb2.SURVEY_STATE_FAILED):
+                    break
+                time.sleep(0.5)
+            assert st.state == survey_pb2.SURVEY_STATE_SUCCEEDED, diagnose(stack, st)
+            after = {p.stage: (p.tasks_total, p.tasks_done) for p in st.stages}
+            # nothing redone but the alignment (a second attempt, with the control frames) and the writer
+            for stage in ("ingest", "split", "segment", "merge", "reconstruct", "project", "cluster"):
+                assert after[stage] == before[stage], (stage, before[stage], after[stage])
+            assert after["align"] == (2, 2) and after["bim-writer"] == (1, 1)
+            fetch_outcome(s, st.outcome, tmp_path)
+        inv = json.loads((tmp_path / "inventory.json").read_text())["assets"]
+        assert reference and same_inventory(inv, reference)
+        # the writer used the align stage's answer, evidence included
+        assert "Placed in the model by 4 control frames" in (tmp_path / "report.html").read_text()
+    finally:
+        stack.stage_procs["align"].stop()
+        stack.stage_procs["align"] = stack.start("align", [STUCK_AFTER], name="align-1",
+                                                 metrics_port=stack.ports["align"])
 
 
 def test_sigkill_segment_and_reconstruct_mid_survey_same_inventory(stack, survey, reference, tmp_path):

@@ -248,7 +248,7 @@ def stack(walks, tmp_path_factory):
     write_index(index, [(d, f"{b}{j + 1}_") for b, pair in walks.items() for j, d in enumerate(pair)])
     bus = LocalBus(tmp, {"FIREBIM_ORACLE_INDEX": str(index)})
     bus.start("coordinator", ["queue.lease_s=30"], name="coordinator")
-    for s in ["ingest", "split", "merge", "reconstruct", "project", "cluster", "bim-writer"]:
+    for s in ["ingest", "split", "merge", "reconstruct", "align", "project", "cluster", "bim-writer"]:
         bus.start(s, [], name=f"{s}-0")
     bus.start("segment", [], handler="services.world.oracle_segment:SPEC", name="segment-0")
     time.sleep(3)

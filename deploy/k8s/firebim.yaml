@@ -568,6 +568,83 @@ spec:
 apiVersion: apps/v1
 kind: Deployment
 metadata:
+  name: align
+  namespace: firebim
+  labels:
+    app: align
+spec:
+  replicas: 1
+  selector:
+    matchLabels:
+      app: align
+  template:
+    metadata:
+      labels:
+        app: align
+      annotations:
+        prometheus.io/scrape: 'true'
+        prometheus.io/port: '9464'
+    spec:
+      terminationGracePeriodSeconds: 30
+      securityContext:
+        runAsNonRoot: true
+        fsGroup: 10001
+      containers:
+      - name: align
+        image: firebim:latest
+        args:
+        - serve
+        - align
+        env:
+        - name: FIREBIM__BUS__CONNECT
+          value: '["tcp/zenoh:7447"]'
+        - name: FIREBIM__METRICS_PORT
+          value: '9464'
+        - name: FIREBIM__STORE__ROOT
+          value: /var/lib/firebim/cache
+        ports:
+        - name: metrics
+          containerPort: 9464
+        livenessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 10
+          failureThreshold: 6
+        readinessProbe:
+          httpGet:
+            path: /metrics
+            port: metrics
+          periodSeconds: 5
+        resources:
+          requests:
+            cpu: 500m
+            memory: 1Gi
+          limits:
+            cpu: '1'
+            memory: 4Gi
+        securityContext:
+          runAsNonRoot: true
+          runAsUser: 10001
+          readOnlyRootFilesystem: true
+          allowPrivilegeEscalation: false
+          capabilities:
+            drop:
+            - ALL
+        volumeMounts:
+        - name: tmp
+          mountPath: /tmp
+        - name: cache
+          mountPath: /var/lib/firebim/cache
+      volumes:
+      - name: tmp
+        emptyDir: {}
+      - name: cache
+        emptyDir: {}
+---
+apiVersion: apps/v1
+kind: Deployment
+metadata:
   name: project
   namespace: firebim
   labels:

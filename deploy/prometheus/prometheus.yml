@@ -4,6 +4,6 @@ global:
 scrape_configs:
   - job_name: firebim
     dns_sd_configs:
-      - names: [coordinator, ingest, split, segment, merge, reconstruct, project, cluster, bim-writer, portfolio]
+      - names: [coordinator, ingest, split, segment, merge, reconstruct, align, project, cluster, bim-writer, portfolio]
         type: A
         port: 9464

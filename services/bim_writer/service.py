@@ -1,6 +1,7 @@
 """BIM writer service: BimInput -> BimResult (enriched IFC, inventory, report in the blob store)."""
 from __future__ import annotations
 
+import json
 import pathlib
 import tempfile
 
@@ -11,7 +12,7 @@ from firebim.v1 import stages_pb2
 from services.runtime.codec import decode_image, load_point_chunks, matrix_to_proto, proto_to_matrix
 from services.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
 
-from .align import AlignmentError
+from .align import AlignmentError, Similarity
 from .stage import SURFACE_CLASSES, align, place_on_surfaces, write_outputs
 from .writer import EnrichError
 
@@ -24,14 +25,19 @@ def assets_from_inventory(inv: stages_pb2.AssetInventory) -> list[dict]:
 
 def run(msg: stages_pb2.BimInput, ctx: StageContext) -> stages_pb2.BimResult:
     poses = {p.name: proto_to_matrix(p.world_from_camera) for p in msg.poses if p.registered}
-    xyz = load_point_chunks(msg.point_chunks, ctx.store)[0] if msg.point_chunks else None
+    xyz = load_point_chunks(msg.point_chunks, ctx.store)[0] if msg.point_chunks and not msg.alignment.accepted else None
     with tempfile.TemporaryDirectory() as tmp:
         ifc_path = pathlib.Path(tmp) / (msg.ifc.name or "model.ifc")
         ifc_path.write_bytes(ctx.store.get(msg.ifc))
-        try:
-            sim, doc = align(str(ifc_path), poses, xyz, msg.control_frames_csv or None, msg.camera_height_m or 1.6)
-        except AlignmentError as exc:
-            raise StageInputError(f"survey {msg.survey_id}: {exc}") from None
+        if msg.alignment.accepted:  # the align stage's answer (the pipeline's path)
+            sim = Similarity.from_matrix(proto_to_matrix(msg.alignment.model_from_reconstruction))
+            doc = json.loads(msg.alignment.report_json or "{}")
+        else:
+            try:
+                sim, doc = align(str(ifc_path), poses, xyz, msg.control_frames_csv or None,
+                                 msg.camera_height_m or 1.6)
+            except AlignmentError as exc:
+                raise StageInputError(f"survey {msg.survey_id}: {exc}") from None
         assets = assets_from_inventory(msg.inventory)
         for a in assets:
             a["position_m"] = sim.apply(np.array([a["position_m"]]))[0].tolist()

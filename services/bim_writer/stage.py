@@ -23,9 +23,18 @@ from .writer import EnrichError, enrich
 log = logging.getLogger(__name__)
 
 
+# The automatic alignment's acceptance thresholds an operator may set (stage.align.<name>); see auto_align.
+AUTO_ALIGN_PARAMS = ("min_fitness", "min_evidence_ratio", "min_evidence_gap", "inlier_m")
+
+
 def align(ifc_path: str, poses: dict[str, np.ndarray], points_xyz: np.ndarray | None, control_csv=None,
-          camera_height_m: float = 1.6, storey: str | None = None) -> tuple[Similarity, dict]:
-    """model_from_reconstruction and a report of how it was found."""
+          camera_height_m: float = 1.6, storey: str | None = None,
+          auto_params: dict | None = None) -> tuple[Similarity, dict]:
+    """model_from_reconstruction and a report of how it was found. `auto_params`: thresholds of the
+    automatic alignment (AUTO_ALIGN_PARAMS)."""
+    unknown = sorted(set(auto_params or {}) - set(AUTO_ALIGN_PARAMS))
+    if unknown:
+        raise ValueError(f"stage.align: unknown setting(s) {', '.join(unknown)} (known: {', '.join(AUTO_ALIGN_PARAMS)})")
     f = open_model(ifc_path)
     st, z0, z1 = choose_storey(f, storey, ifc_path)
     centres = {n: T[:3, 3] for n, T in poses.items()}
@@ -38,7 +47,8 @@ def align(ifc_path: str, poses: dict[str, np.ndarray], points_xyz: np.ndarray | 
     if points_xyz is None or len(points_xyz) == 0:
         raise AlignmentError("automatic alignment needs the reconstruction's points")
     elements = tessellate(f, z_range=(z0, z1))
-    auto = auto_align(points_xyz, np.array(list(centres.values())), elements, z0)
+    auto = auto_align(points_xyz, np.array(list(centres.values())), elements, z0,
+                      **{k: float(v) for k, v in (auto_params or {}).items()})
     doc = {"method": "automatic", "fitness": round(auto.fitness, 4), "rms_m": round(auto.rms_m, 4),
            "ambiguity": round(auto.ambiguity, 4), "accepted": auto.accepted, "reason": auto.reason}
     if not auto.accepted:

@@ -22,7 +22,7 @@ from services.runtime.store import LocalBlobStore
 log = logging.getLogger(__name__)
 
 SURVEY_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
-PIPELINE_STAGES = ("ingest", "split", "segment", "merge", "reconstruct", "project", "cluster", "bim-writer")
+PIPELINE_STAGES = ("ingest", "split", "segment", "merge", "reconstruct", "align", "project", "cluster", "bim-writer")
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS surveys (
@@ -260,7 +260,45 @@ class Pipeline:
         inp = self._localise_input(rec.survey_id)
         return [_task("project", rec.survey_id, inp)] if inp else []
 
-    _after_reconstruct = _after_merge
+    def _after_reconstruct(self, rec: TaskRecord) -> list[NewTask]:
+        # the alignment is decided now, beside segmentation, not at the end of the survey
+        return self._align_task(rec.survey_id, rec) + self._after_merge(rec)
+
+    def _align_task(self, sid: str, recon: TaskRecord | None = None) -> list[NewTask]:
+        """The next alignment attempt (`align:<survey>:<n>`; a new one for each set of control frames)."""
+        recon = recon or self.q._get_locked(f"reconstruct:{sid}")
+        if recon is None or recon.state != DONE:
+            return []  # not reconstructed yet: the alignment follows the reconstruction
+        req = self._request(sid)
+        n = (self._expected(sid, "align") or 0) + 1
+        self._expect(sid, "align", n)
+        r = _parse(stages_pb2.Reconstruction, recon.result)
+        return [_task("align", sid, stages_pb2.AlignInput(
+            survey_id=sid, ifc=req.ifc, poses=r.poses, point_chunks=r.point_chunks,
+            control_frames_csv=req.options.control_frames_csv,
+            camera_height_m=req.options.camera_height_m or 1.6), n)]
+
+    def _alignment(self, sid: str) -> stages_pb2.AlignResult | None:
+        """The latest alignment attempt's result, when it is done."""
+        n = self._expected(sid, "align")
+        rec = self.q._get_locked(f"align:{sid}:{n}") if n else None
+        return _parse(stages_pb2.AlignResult, rec.result) if rec is not None and rec.state == DONE else None
+
+    def _after_align(self, rec: TaskRecord) -> list[NewTask]:
+        sid = rec.survey_id
+        if rec.task_id != f"align:{sid}:{self._expected(sid, 'align')}":
+            return []  # an older attempt, superseded by newer control frames
+        res = _parse(stages_pb2.AlignResult, rec.result)
+        if not res.accepted:
+            err = common_pb2.Error(code=common_pb2.ERROR_CODE_INVALID_INPUT, input_name=sid,
+                                   message=f"{res.method} alignment refused: {res.reason}")
+            self.db.execute("UPDATE surveys SET state=?, failure=? WHERE survey_id=? AND state NOT IN (?,?)",
+                            (survey_pb2.SURVEY_STATE_NEEDS_CONTROL_FRAMES, err.SerializeToString(), sid,
+                             survey_pb2.SURVEY_STATE_SUCCEEDED, survey_pb2.SURVEY_STATE_FAILED))
+            self._note(sid, f"needs control frames: {err.message}")
+            log.warning("survey %s needs control frames: %s", sid, err.message)
+            return []
+        return self._bim_writer_task(sid)
 
     def _after_project(self, rec: TaskRecord) -> list[NewTask]:
         sid = rec.survey_id
@@ -269,10 +307,17 @@ class Pipeline:
         return [_task("cluster", sid, inp)]
 
     def _after_cluster(self, rec: TaskRecord) -> list[NewTask]:
-        sid = rec.survey_id
+        return self._bim_writer_task(rec.survey_id, rec)
+
+    def _bim_writer_task(self, sid: str, cluster: TaskRecord | None = None) -> list[NewTask]:
+        """The deliverables, once the assets are located (cluster) and the alignment is accepted."""
+        cluster = cluster or self.q._get_locked(f"cluster:{sid}")
+        alignment = self._alignment(sid)
+        if cluster is None or cluster.state != DONE or alignment is None or not alignment.accepted:
+            return []
         req = self._request(sid)
-        inv = _parse(stages_pb2.AssetInventory, rec.result)
-        loc = _parse(stages_pb2.LocaliseInput, rec.payload)
+        inv = _parse(stages_pb2.AssetInventory, cluster.result)
+        loc = _parse(stages_pb2.LocaliseInput, cluster.payload)
         ingest = _parse(stages_pb2.IngestOutput, self.q._get_locked(f"ingest:{sid}").result)
         models = {}
         for r in self._done(sid, "segment"):
@@ -282,11 +327,43 @@ class Pipeline:
         if len(models) > 1:
             self._note(sid, f"faces were labelled by {len(models)} different models: "
                             f"{', '.join(m.name + ' ' + m.sha256[:12] for m in models.values())}")
+        self._set_state(sid, survey_pb2.SURVEY_STATE_RUNNING)
         return [_task("bim-writer", sid, stages_pb2.BimInput(models=list(models.values()),
             survey_id=sid, ifc=req.ifc, inventory=inv, poses=loc.reconstruction.poses,
             control_frames_csv=req.options.control_frames_csv,
             camera_height_m=req.options.camera_height_m or 1.6,
-            point_chunks=loc.reconstruction.point_chunks, frames=ingest.frames))]
+            point_chunks=loc.reconstruction.point_chunks, frames=ingest.frames, alignment=alignment))]
+
+    def add_control(self, req: survey_pb2.AddControlRequest) -> survey_pb2.SubmitReply:
+        """Control frames for a survey whose alignment was refused (or that has not aligned yet): stored in
+        its request, and a new alignment attempt queued; nothing else is redone."""
+        def refuse(msg: str):
+            return survey_pb2.SubmitReply(accepted=False, error=common_pb2.Error(
+                code=common_pb2.ERROR_CODE_INVALID_INPUT, message=msg, input_name=req.survey_id))
+        rows = [r for r in req.control_frames_csv.decode("utf-8", "replace").splitlines() if r.strip()]
+        if len(rows) < 3:
+            return refuse(f"control frames: need at least 3 rows frame,x_m,y_m[,z_m], got {len(rows)}")
+        with self.q._tx():
+            row = self.db.execute("SELECT state, request FROM surveys WHERE survey_id=?", (req.survey_id,)).fetchone()
+            if row is None:
+                return refuse(f"no survey {req.survey_id!r}")
+            state = row[0]
+            if state in (survey_pb2.SURVEY_STATE_SUCCEEDED, survey_pb2.SURVEY_STATE_FAILED):
+                ended = survey_pb2.SurveyState.Name(state).removeprefix("SURVEY_STATE_").lower()
+                return refuse(f"survey {req.survey_id} has {ended}; submit it again with --control-frames")
+            alignment = self._alignment(req.survey_id)
+            if alignment is not None and alignment.accepted:
+                return refuse(f"survey {req.survey_id} is aligned already ({alignment.method})")
+            sreq = _parse(survey_pb2.SurveyRequest, row[1])
+            sreq.options.control_frames_csv = req.control_frames_csv
+            self.db.execute("UPDATE surveys SET request=?, failure=NULL WHERE survey_id=?",
+                            (sreq.SerializeToString(), req.survey_id))
+            if state == survey_pb2.SURVEY_STATE_NEEDS_CONTROL_FRAMES:
+                self.db.execute("UPDATE surveys SET state=? WHERE survey_id=?",
+                                (survey_pb2.SURVEY_STATE_RUNNING, req.survey_id))
+            self._note(req.survey_id, f"control frames given ({len(rows)} rows)")
+            self.q._insert(self._align_task(req.survey_id))
+        return survey_pb2.SubmitReply(accepted=True)
 
     def _after_bim_writer(self, rec: TaskRecord) -> list[NewTask]:
         sid = rec.survey_id

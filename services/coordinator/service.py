@@ -74,6 +74,8 @@ class Coordinator:
             Server(session, keys.BLOB_PUT, None, self._blob_put, m, mb, "blob-put"),
             Server(session, keys.SURVEY_SUBMIT, survey_pb2.SurveyRequest, self._submit, m, mb, "submit"),
             Server(session, keys.SURVEY_STATUS, survey_pb2.StatusRequest, self._status, m, mb, "status"),
+            Server(session, keys.SURVEY_ADD_CONTROL, survey_pb2.AddControlRequest,
+                   lambda key, req: self.pipeline.add_control(req), m, mb, "add-control"),
         ]
         self.liveliness = session.liveliness().declare_subscriber(
             keys.WORKERS_ALL, zenoh.handlers.FifoChannel(1024), history=True)

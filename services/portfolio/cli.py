@@ -84,8 +84,10 @@ def register(sub) -> None:
     q.set_defaults(func=lambda a: __import__("services.runtime.serve", fromlist=["main"]).main(
         "portfolio", a.config, a.set))
 
-    p = sub.add_parser("survey", help="portfolio surveys (show)")
+    p = sub.add_parser("survey", help="surveys (show; add-control for one waiting for control frames)")
     ss = p.add_subparsers(dest="action", metavar="ACTION", required=True)
+    from services.runtime.stack import register_add_control
+    register_add_control(ss)
     q = ss.add_parser("show", help="one survey: state, timings, assets by class, change list")
     q.add_argument("survey_id")
     _common(q)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 ROOT = "firebim/v1"
 
-STAGES: tuple[str, ...] = ("ingest", "split", "segment", "merge", "reconstruct",
+STAGES: tuple[str, ...] = ("ingest", "split", "segment", "merge", "reconstruct", "align",
                            "project", "cluster", "bim-writer")
 
 

@@ -370,3 +370,35 @@ def _cmd_wait(a) -> int:
         wait_ready(s)
         st = wait(s, a.survey_id, a.out, a.timeout_s, on_poll=heal)
     return 0 if st is not None and _state_name(st.state) == "succeeded" else 1
+
+
+def register_add_control(ssub) -> None:
+    """`firebim survey add-control` (the `survey` group is the portfolio CLI's)."""
+    q = ssub.add_parser("add-control", help="give control frames to a survey whose automatic alignment was refused",
+                        description="A survey whose automatic alignment was refused waits in state "
+                                    "needs_control_frames with its work kept. This gives it control frames (CSV "
+                                    "frame,x_m,y_m[,z_m]: frames whose camera position in the model is known, at "
+                                    "least 3, not on one line): the alignment runs again with them and the survey "
+                                    "completes; segmentation, reconstruction and projection are not redone.")
+    q.add_argument("survey_id")
+    q.add_argument("csv", help="control frames CSV")
+    q.add_argument("--wait", action="store_true", help="then wait for the survey to finish, showing progress")
+    q.add_argument("--out", help="with --wait: folder for enriched.ifc, inventory.json, report.html")
+    q.add_argument("--timeout-s", type=float, default=3600)
+    q.set_defaults(func=_cmd_add_control)
+
+
+@_expected_errors("survey add-control")
+def _cmd_add_control(a) -> int:
+    from .surveys import add_control, wait
+    if load_state() is None:
+        raise StackError("no local stack: the survey's work lives in it (firebim up starts it again)")
+    ensure()
+    with client_session() as s:
+        wait_ready(s)
+        add_control(s, a.survey_id, a.csv)
+        print(f"survey {a.survey_id}: control frames accepted; aligning again")
+        if not a.wait:
+            return 0
+        st = wait(s, a.survey_id, a.out, a.timeout_s, on_poll=heal)
+    return 0 if st is not None and _state_name(st.state) == "succeeded" else 1

@@ -87,6 +87,23 @@ def status(session, survey_id: str = "", timeout_s: float = 10.0) -> survey_pb2.
         survey_pb2.StatusRequest(survey_id=survey_id))
 
 
+def add_control(session, survey_id: str, csv_path) -> None:
+    """Give control frames to a survey that waits for them (its work is kept; the alignment runs again)."""
+    path = pathlib.Path(csv_path)
+    if not path.is_file():
+        raise SurveyError(f"control frames file {path} does not exist")
+    reply = Client(session, keys.SURVEY_ADD_CONTROL, survey_pb2.SubmitReply, 30.0).call(
+        survey_pb2.AddControlRequest(survey_id=survey_id, control_frames_csv=path.read_bytes()))
+    if not reply.accepted:
+        raise SurveyError(f"control frames refused: {reply.error.message}")
+
+
+def needs_control_line(st: survey_pb2.SurveyStatus) -> str:
+    return (f"survey {st.survey_id} NEEDS CONTROL FRAMES: {st.failure.message}. Its work is kept and goes on; "
+            f"give 3 or more frames with known positions (CSV frame,x_m,y_m[,z_m]) and it completes: "
+            f"firebim survey add-control {st.survey_id} CSV")
+
+
 def progress_line(st: survey_pb2.SurveyStatus) -> str:
     parts = [f"{s.stage} {s.tasks_done}/{s.tasks_total}" for s in st.stages if s.tasks_total]
     return " | ".join(parts) or "queued"
@@ -111,8 +128,11 @@ def fetch_outcome(session, outcome: survey_pb2.SurveyOutcome, out: str | pathlib
     return written
 
 
-def wait(session, survey_id: str, out=None, timeout_s: float = 3600, stream=None, on_poll=None):
+def wait(session, survey_id: str, out=None, timeout_s: float = 3600, stream=None, on_poll=None,
+         until_done: bool = False):
     """Poll the survey until it ends, printing progress. Returns its final status (None on timeout).
+    A survey that needs control frames ends the wait too (one line saying how to give them), unless
+    `until_done` (then it waits on, e.g. for control frames given from elsewhere).
     `on_poll()` runs before each poll (the local stack's `heal`); `stream` defaults to sys.stderr at the call."""
     stream = stream or sys.stderr
     deadline = time.time() + timeout_s
@@ -144,6 +164,9 @@ def wait(session, survey_id: str, out=None, timeout_s: float = 3600, stream=None
             return st
         if st.state == survey_pb2.SURVEY_STATE_FAILED:
             print(f"survey {survey_id} FAILED: {st.failure.message} (input: {st.failure.input_name})", file=stream)
+            return st
+        if st.state == survey_pb2.SURVEY_STATE_NEEDS_CONTROL_FRAMES and not until_done:
+            print(needs_control_line(st), file=stream)
             return st
         time.sleep(0.5)
     print(f"survey {survey_id}: still running after {timeout_s:.0f}s", file=stream)

@@ -1,0 +1,1 @@
+"""Align stage: the reconstruction onto the IFC model, right after SfM (beside segmentation)."""
