@@ -93,3 +93,42 @@ def test_inbox_refuses_a_sampling_rate_that_would_hang_ingest(frames, tmp_path):
     (up / "survey.yaml").write_text("sample_fps: -1\n")
     with pytest.raises(UploadError, match="survey.yaml: sample_fps -1.0 is outside"):
         check("hq", up, "x", decode=False)
+
+
+def _walk():
+    """A gravity-aligned metric reconstruction of an L-shaped walk (reconstruction frame = model turned 37°
+    and moved), and the frames' true model positions."""
+    a = np.radians(37.0)
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    true_c = np.stack([np.linspace(1, 22, 40), np.full(40, 1.1), np.full(40, 1.6)], 1)
+    true_c[20:, 0], true_c[20:, 1] = 22.9, np.linspace(1.1, 9.0, 20)
+    names = [f"frame_{i:04d}" for i in range(40)]
+    return dict(zip(names, (true_c - [3.0, -2.0, 0.0]) @ R)), dict(zip(names, true_c))
+
+
+def test_control_frames_that_would_give_a_silently_wrong_transform_are_refused_with_the_numbers():
+    from services.bim_writer.align import AlignmentError, from_control_frames, read_control_frames
+    rec, true = _walk()
+
+    def csv(rows):
+        return "frame,x_m,y_m\n" + "".join(f"{n},{x},{y}\n" for n, x, y in rows)
+    good = [(n, true[n][0], true[n][1]) for n in ("frame_0000", "frame_0013", "frame_0026", "frame_0039")]
+    sim, res = from_control_frames(read_control_frames(csv(good), 1.6), rec)
+    assert abs(sim.scale - 1) < 1e-6 and max(res.values()) < 1e-6
+    # every row naming one model point: was scale 0, every asset written at one spot
+    with pytest.raises(AlignmentError, match=r"within 0\.00 m of one place"):
+        read_control_frames(csv([(n, 5.0, 5.0) for n, _, _ in good]), 1.6)
+    # millimetres: was scale 1003, assets kilometres away
+    with pytest.raises(AlignmentError, match=r"scale 1000.*millimetres"):
+        from_control_frames(read_control_frames(csv([(n, 1000 * x, 1000 * y) for n, x, y in good]), 1.6), rec)
+    # the same frame twice at two places: was a 1.9 m RMS transform
+    with pytest.raises(AlignmentError, match=r"frame_0013 is given twice, 6\.\d\d m apart"):
+        read_control_frames(csv(good + [("frame_0013", good[1][1] + 6.0, good[1][2])]), 1.6)
+    # one row with another frame's position
+    bad = good[:2] + [("frame_0026", good[0][1], good[0][2])] + good[3:]
+    with pytest.raises(AlignmentError, match=r"disagree with the walk: RMS residual .* worst frame_0026"):
+        from_control_frames(read_control_frames(csv(bad), 1.6), rec)
+    # NaN (was a LinAlgError traceback) and a UTF-8 byte-order mark (broke the header)
+    with pytest.raises(AlignmentError, match="line 3: frame_0013: position .* is not finite"):
+        read_control_frames(csv(good[:1] + [("frame_0013", "nan", 1.0)] + good[2:]), 1.6)
+    assert len(read_control_frames(("\ufeff" + csv(good)).encode("utf-8"), 1.6)) == 4

@@ -99,12 +99,15 @@ def residuals(sim: Similarity, src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 
 
 def read_control_frames(data: bytes | str | pathlib.Path, camera_height_m: float, floor_z_m: float = 0.0):
-    """Rows `frame,x_m,y_m[,z_m]` (header optional); a missing z means the camera height above the floor."""
+    """Rows `frame,x_m,y_m[,z_m]` (header optional); a missing z means the camera height above the floor.
+    Refuses what would give a silently wrong transform: non-finite numbers, a frame given twice at two
+    places (the same place twice is kept once)."""
     if isinstance(data, (str, pathlib.Path)) and pathlib.Path(data).is_file():
-        text = pathlib.Path(data).read_text()
+        text = pathlib.Path(data).read_text(encoding="utf-8-sig")
     else:
-        text = data.decode() if isinstance(data, bytes) else str(data)
-    rows = []
+        text = data.decode("utf-8-sig") if isinstance(data, bytes) else str(data).lstrip("\ufeff")
+    rows: list = []
+    seen: dict[str, tuple[int, np.ndarray]] = {}
     for i, row in enumerate(csv.reader(io.StringIO(text))):
         if not row or row[0].strip().startswith("#"):
             continue
@@ -116,11 +119,26 @@ def read_control_frames(data: bytes | str | pathlib.Path, camera_height_m: float
             xyz = [float(v) for v in row[1:]]
         except ValueError:
             raise AlignmentError(f"control frames line {i + 1}: not numbers: {row[1:]}") from None
+        if not all(np.isfinite(xyz)):
+            raise AlignmentError(f"control frames line {i + 1}: {row[0].strip()}: position {row[1:]} is not finite")
         if len(xyz) == 2:
             xyz.append(floor_z_m + camera_height_m)
-        rows.append((row[0].strip(), np.array(xyz)))
+        name, p = row[0].strip(), np.array(xyz)
+        if name in seen:
+            line, q = seen[name]
+            if np.linalg.norm(p - q) > 0.05:
+                raise AlignmentError(f"control frames line {i + 1}: {name} is given twice, {np.linalg.norm(p - q):.2f} m "
+                                     f"apart (line {line}): which is right?")
+            continue
+        seen[name] = (i + 1, p)
+        rows.append((name, p))
     if len(rows) < 3:
         raise AlignmentError(f"need at least 3 control frames, got {len(rows)}")
+    xy = np.array([p[:2] for _, p in rows])
+    spread = float(np.linalg.norm(xy - xy.mean(0), axis=1).max())
+    if spread < 0.25:
+        raise AlignmentError(f"the {len(rows)} control positions lie within {spread:.2f} m of one place: give frames "
+                             f"spread along the walk, each with its own position")
     return rows
 
 
@@ -128,11 +146,22 @@ def stem(name: str) -> str:
     return name.rsplit("/", 1)[-1].rsplit(".", 1)[0]
 
 
-def from_control_frames(rows, centres_by_name: dict[str, np.ndarray], gravity_aligned: bool = True):
+# A reconstruction is metric (its scale comes from the camera height), so a control-frame transform's scale is
+# about 1: far from it, the positions are in other units (millimetres give ~1000) or name the wrong frames.
+CONTROL_SCALE_RANGE = (0.5, 2.0)
+# Control frames that disagree with the walk by more than this (RMS, metres) are refused: a typo'd row, a frame
+# given another frame's position.
+CONTROL_MAX_RMS_M = 0.5
+
+
+def from_control_frames(rows, centres_by_name: dict[str, np.ndarray], gravity_aligned: bool = True,
+                        scale_range: tuple[float, float] = CONTROL_SCALE_RANGE, max_rms_m: float = CONTROL_MAX_RMS_M):
     """Similarity reconstruction -> model from control frames; returns (sim, residuals by frame).
 
     With a gravity-aligned reconstruction (what `reconstruct` produces) only scale, yaw and
-    translation are estimated; otherwise a full Sim(3), which needs non-collinear frames."""
+    translation are estimated; otherwise a full Sim(3), which needs non-collinear frames.
+    A transform that cannot be right is refused with its numbers: positions all at one place, a scale
+    outside `scale_range`, an RMS residual above `max_rms_m`."""
     by_stem = {stem(k): v for k, v in centres_by_name.items()}
     src, dst, names = [], [], []
     for name, xyz in rows:
@@ -146,12 +175,22 @@ def from_control_frames(rows, centres_by_name: dict[str, np.ndarray], gravity_al
     if gravity_aligned:
         sim = umeyama_upright(S, T)
     else:
-        spread = np.linalg.svd(S - S.mean(0), compute_uv=False)
-        if len(S) < 3 or spread[1] < 1e-3 * max(spread[0], 1e-12):
+        sv = np.linalg.svd(S - S.mean(0), compute_uv=False)
+        if len(S) < 3 or sv[1] < 1e-3 * max(sv[0], 1e-12):
             raise AlignmentError("control frames are collinear: a full similarity is undetermined "
                                  "(add a frame off the line, or use the gravity-aligned reconstruction)")
         sim = umeyama(S, T)
+    lo, hi = scale_range
+    if not lo <= sim.scale <= hi:
+        raise AlignmentError(f"control frames give scale {sim.scale:.4g}, but the reconstruction is metric (about 1, "
+                             f"accepted {lo:g}-{hi:g}): are the positions in metres (millimetres give about 1000), "
+                             f"and do they name the right frames?")
     res = residuals(sim, S, T)
+    rms = float(np.sqrt(np.mean(res ** 2)))
+    if rms > max_rms_m:
+        worst = int(np.argmax(res))
+        raise AlignmentError(f"control frames disagree with the walk: RMS residual {rms:.2f} m (limit {max_rms_m:g} m);"
+                             f" worst {names[worst]} by {res[worst]:.2f} m: is its row right?")
     return sim, dict(zip(names, res.tolist()))
 
 
