@@ -132,3 +132,44 @@ def test_control_frames_that_would_give_a_silently_wrong_transform_are_refused_w
     with pytest.raises(AlignmentError, match="line 3: frame_0013: position .* is not finite"):
         read_control_frames(csv(good[:1] + [("frame_0013", "nan", 1.0)] + good[2:]), 1.6)
     assert len(read_control_frames(("\ufeff" + csv(good)).encode("utf-8"), 1.6)) == 4
+
+
+def _jpeg(w, h, seed=0) -> bytes:
+    img = cv2.resize(np.random.default_rng(seed).integers(0, 255, (8, 16, 3), np.uint8), (w, h))
+    return cv2.imencode(".jpg", img)[1].tobytes()
+
+
+def test_frames_are_sized_from_their_headers_before_anything_is_decoded():
+    import time as _time
+    import tracemalloc
+
+    from services.ingest.stage import ingest_images
+    small = bytearray(_jpeg(64, 32))
+    sof = small.index(b"\xff\xc0")
+    small[sof + 5:sof + 9] = (20000).to_bytes(2, "big") + (40000).to_bytes(2, "big")   # height, width
+    good = [(f"g{i}.jpg", _jpeg(512, 256, i)) for i in range(3)]
+    whole = _jpeg(512, 256, 9)
+    items = [("first-odd.jpg", _jpeg(1024, 512)), ("bomb.jpg", bytes(small)), ("cut.jpg", whole[:len(whole) // 2]),
+             ("notes.jpg", b"meeting notes"), *good]
+    tracemalloc.start()
+    t0 = _time.perf_counter()
+    kept, skipped = ingest_images(items)
+    took, (_, peak) = _time.perf_counter() - t0, tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    why = dict(skipped)
+    # a 755-byte JPEG claiming 40000x20000 used to cost ~5 GB; now it is refused from its header
+    assert "header claims 40000x20000 (800 Mpx" in why["bomb.jpg"] and peak < 50e6 and took < 5
+    assert "truncated JPEG" in why["cut.jpg"]          # was split into grey faces silently
+    assert "no JPEG or PNG header" in why["notes.jpg"]
+    # the survey's size is most frames' size: one odd first frame no longer rejects all the good ones
+    assert "differs from the survey's 512x256 (most of its frames)" in why["first-odd.jpg"]
+    assert [k.name for k in kept] == ["g0.jpg", "g1.jpg", "g2.jpg"]
+
+
+def test_the_shared_real_frames_are_all_kept():
+    from services.ingest.stage import ingest_images
+    d = ROOT.parent / "shared" / "data" / "pano" / "openmvg-360-flat"
+    if not d.is_dir():
+        pytest.skip("../shared/data is not here")
+    kept, skipped = ingest_images([(p.name, p.read_bytes()) for p in sorted(d.glob("*.JPG"))])
+    assert len(kept) == 11 and skipped == []

@@ -9,7 +9,9 @@ frames decoded before the damage and a warning.
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
+import io
 import logging
 import math
 import subprocess
@@ -17,6 +19,9 @@ import tempfile
 
 import cv2
 import numpy as np
+from PIL import Image
+
+Image.MAX_IMAGE_PIXELS = None  # sized by header_size against MAX_FRAME_PIXELS instead of Pillow's warning
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +45,35 @@ class KeptFrame:
     width: int
     height: int
     timestamp_s: float = 0.0
+
+
+# Frames whose header claims more pixels than this are not decoded (a 755-byte JPEG can claim 40000x20000, ~5 GB
+# decoded). 16K panoramas (16384x8192) are 134 Mpx.
+MAX_FRAME_PIXELS = 150_000_000
+
+
+def header_size(data: bytes) -> tuple[int, int] | None:
+    """(width, height) from a JPEG's or PNG's header, without decoding it (Pillow reads only the header);
+    None if it is not an image Pillow can identify."""
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            return im.size
+    except Exception:  # Pillow raises several types for what is not an image
+        return None
+
+
+def header_problem(data: bytes) -> str | None:
+    """Why an encoded frame must not be decoded, or None: no image header, a size over MAX_FRAME_PIXELS,
+    a JPEG cut short (no end-of-image marker: decoded, its missing part would be grey)."""
+    size = header_size(data) if data else None
+    if size is None:
+        return "unreadable image (no JPEG or PNG header)"
+    w, h = size
+    if w * h > MAX_FRAME_PIXELS:
+        return f"its header claims {w}x{h} ({w * h / 1e6:.0f} Mpx, over the {MAX_FRAME_PIXELS / 1e6:.0f} Mpx limit); not decoded"
+    if data[:2] == b"\xff\xd8" and b"\xff\xd9" not in data[-(1 << 20):]:
+        return "truncated JPEG (no end-of-image marker): part of the panorama is missing"
+    return None
 
 
 def sharpness(img: np.ndarray) -> float:
@@ -86,12 +120,25 @@ class FrameFilter:
 
 
 def ingest_images(items: list[tuple[str, bytes]], params: IngestParams = IngestParams()):
-    """Check encoded images in walk order. Returns (kept, skipped[(name, reason)])."""
+    """Check encoded images in walk order. Returns (kept, skipped[(name, reason)]). Every frame is sized
+    from its header first: the survey's size is the one most frames have (not the first frame's), and a
+    frame that is too large, of another size or cut short is skipped without being decoded."""
     flt = FrameFilter(params)
     kept, skipped = [], []
+    problems = [header_problem(data) for _, data in items]
+    sizes = [header_size(data) if why is None else None for (_, data), why in zip(items, problems)]
+    usable = collections.Counter(s for s in sizes if s is not None and s[0] == 2 * s[1])
+    if usable:
+        flt.size = max(usable, key=lambda s: (usable[s], s[0]))  # the majority; a tie goes to the larger
     for i, (name, data) in enumerate(items):
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR) if data else None
-        why = flt.check(name, img)
+        why = problems[i]
+        if why is None and sizes[i] != flt.size and flt.size is not None and sizes[i][0] == 2 * sizes[i][1]:
+            w, h = sizes[i]
+            why = f"size {w}x{h} differs from the survey's {flt.size[0]}x{flt.size[1]} (most of its frames)"
+        img = None
+        if why is None:
+            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+            why = flt.check(name, img)
         if why:
             skipped.append((name, why))
             log.warning("skipping %s: %s", name, why)
