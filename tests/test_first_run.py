@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import pathlib
 import signal
 import subprocess
 import sys
@@ -23,12 +24,19 @@ def _run(tmp_path, env) -> tuple[subprocess.CompletedProcess, float]:
 
 
 def test_run_with_no_stack_and_after_the_stack_was_killed(tmp_path):
-    # frames that cannot be decoded: the survey fails in its first stage, so the test is about the stack,
-    # not about the pipeline's speed
+    # frames of noise (they pass the checks at submission, and SfM finds nothing in them): the survey fails
+    # in its reconstruction, seconds in, so the test is about the stack, not about the pipeline's speed
+    import cv2
+    import numpy as np
+
+    from services.world.ifcgen import corridor_loop
+    from services.world.scene import load_scene
     (tmp_path / "frames").mkdir()
-    for name in ("a.jpg", "b.jpg", "c.jpg"):
-        (tmp_path / "frames" / name).write_bytes(b"not a jpeg")
-    (tmp_path / "m.ifc").write_text("ISO-10303-21;\nEND-ISO-10303-21;\n")
+    for i in range(3):
+        cv2.imwrite(str(tmp_path / "frames" / f"f{i}.jpg"),
+                    np.random.default_rng(i).integers(0, 255, (256, 512, 3), np.uint8))
+    root = pathlib.Path(__file__).resolve().parent.parent
+    corridor_loop(load_scene(root / "scenes" / "smoke.yaml").building.generate, 0).write(str(tmp_path / "m.ifc"))
     home = tmp_path / "home"
     env = dict(os.environ, FIREBIM_HOME=str(home), FIREBIM_PORT=str(free_port()))
     try:
@@ -36,7 +44,7 @@ def test_run_with_no_stack_and_after_the_stack_was_killed(tmp_path):
         assert "starting the local stack" in r.stderr
         assert r.returncode == 1 and took < 60, (took, r.stderr[-2000:])
         assert "Traceback" not in r.stderr and "Errno" not in r.stderr, r.stderr[-2000:]
-        assert r.stderr.count("only 0 usable frame(s)") == 1  # the cause, in one line
+        assert r.stderr.count("SfM registered 0 of 3 frames") == 1  # the cause, in one line
         assert (tmp_path / "out" / "timings.json").is_file()
 
         state = json.loads((home / "stack.json").read_text())
@@ -46,7 +54,7 @@ def test_run_with_no_stack_and_after_the_stack_was_killed(tmp_path):
         r, took = _run(tmp_path, env)
         assert "left over from a crash or a reboot" in r.stderr, r.stderr[-2000:]
         assert r.returncode == 1 and took < 60, (took, r.stderr[-2000:])
-        assert "Traceback" not in r.stderr and r.stderr.count("only 0 usable frame(s)") == 1, r.stderr[-2000:]
+        assert "Traceback" not in r.stderr and r.stderr.count("SfM registered 0 of 3 frames") == 1, r.stderr[-2000:]
 
         # status names the dead stack instead of hanging on its router
         for p in json.loads((home / "stack.json").read_text())["procs"]:

@@ -173,3 +173,30 @@ def test_the_shared_real_frames_are_all_kept():
         pytest.skip("../shared/data is not here")
     kept, skipped = ingest_images([(p.name, p.read_bytes()) for p in sorted(d.glob("*.JPG"))])
     assert len(kept) == 11 and skipped == []
+
+
+def test_a_survey_that_cannot_run_is_refused_in_seconds_with_every_problem_named(model_ifc, frames, tmp_path,
+                                                                                   capsys):
+    import time as _time
+
+    import ifcopenshell
+    f = ifcopenshell.file(schema="IFC4")
+    f.createIfcProject(ifcopenshell.guid.new(), Name="no storeys")
+    f.write(str(tmp_path / "flat.ifc"))
+    (tmp_path / "ctl.csv").write_text("frame,x_m,y_m\nf0,1,1\nf1,2,1\nf9,5,5\nwalk_0001,7,1\n")
+    (tmp_path / "taken").write_text("a file where the output folder should go")
+    cases = [  # (arguments, what the message must say)
+        (["--ifc", str(model_ifc / "notes.ifc")], "notes.ifc: not an IFC file"),
+        (["--ifc", str(tmp_path / "flat.ifc")], "flat.ifc has no IfcBuildingStorey"),
+        (["--ifc", str(model_ifc / "model.ifc"), "--control-frames", str(tmp_path / "ctl.csv")],
+         "f9, walk_0001 are not usable frames of the survey"),
+        (["--ifc", str(model_ifc / "model.ifc"), "--out", str(tmp_path / "taken")], "taken is a file"),
+    ]
+    for args, says in cases:
+        out = ["--out", str(tmp_path / "out")] if "--out" not in args else []
+        t0 = _time.perf_counter()
+        rc = main(["run", "--in-process", "--frames", str(frames), *args, *out])
+        err = capsys.readouterr().err
+        assert rc == 2 and says in err and _time.perf_counter() - t0 < 10, (args, err)
+        assert "the survey cannot run" in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()  # nothing written for a survey that did not run
