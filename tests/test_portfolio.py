@@ -175,6 +175,34 @@ def test_intake_duplicates_corrupt_and_unsettled_uploads(db_url, small_ifc, tmp_
     store.close()
 
 
+def test_a_poisoned_inbox_entry_is_set_aside_and_other_buildings_uploads_are_taken(db_url, small_ifc, tmp_path):
+    """#20 item 2: a self-referencing or dangling symlink made every intake scan raise, so no building's
+    upload was ever taken again."""
+    store = PortfolioStore(db_url)
+    for bid in ("hq", "annex"):
+        store.add_building(bid, "", small_ifc.read_bytes(), "model.ifc")
+    inbox = tmp_path / "inbox"
+    intake = Intake(store, inbox, settle_s=30.0)
+    intake.ensure_folders()
+    old = time.time() - 600
+    (inbox / "hq" / "loop").symlink_to("loop")                       # points at itself
+    (inbox / "hq" / "gone").symlink_to(tmp_path / "nowhere")         # dangling
+    walk = _drop(_frames(tmp_path / "src" / "walk-with-link", 4, seed=5), inbox / "hq", "walk-with-link", old)
+    (walk / "frame_0009.jpg").symlink_to("/etc/passwd")              # leads out of the inbox
+    os.utime(walk, (old, old))
+    _drop(_frames(tmp_path / "src" / "good", 4, seed=6), inbox / "annex", "walk-1", old)
+    res = intake.scan()
+    assert res.accepted == ["walk-1"]
+    rejected = dict(res.rejected)
+    assert set(rejected) == {"loop", "gone", "walk-with-link"}, rejected
+    assert "symbolic link" in rejected["loop"] and "symbolic link" in rejected["gone"]
+    assert "frame_0009.jpg is a symbolic link" in rejected["walk-with-link"]
+    assert (inbox / "hq" / ".rejected" / "loop.reason.txt").exists()
+    assert not any(p.name in ("loop", "gone", "walk-with-link") for p in (inbox / "hq").iterdir())
+    assert intake.scan().rejected == []                              # set aside once, not again every tick
+    store.close()
+
+
 def test_change_list_pairs_reclassifications():
     w = [{"kind": "unchanged", "asset_id": "a1", "class": "sprinkler"},
          {"kind": "removed", "asset_id": "a2", "class": "fire_alarm", "old_position_m": [1, 0.1, 2.3]},

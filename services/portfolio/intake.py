@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import logging
+import os
 import pathlib
 import shutil
 import time
@@ -65,14 +66,27 @@ class Upload:
 
 
 def _files(entry: pathlib.Path) -> list[pathlib.Path]:
-    return sorted(p for p in entry.rglob("*") if p.is_file()) if entry.is_dir() else [entry]
+    """The files of an upload. Symbolic links are refused, never followed: a link can loop (itself, a parent),
+    dangle, or lead out of the inbox into files the uploader has no business submitting."""
+    if entry.is_symlink():
+        raise UploadError("is a symbolic link; copy the walk itself into the inbox")
+    if not entry.is_dir():
+        return [entry]
+    out = []
+    for root, dirs, files in os.walk(entry, followlinks=False):
+        for name in dirs + files:
+            if os.path.islink(os.path.join(root, name)):
+                rel = pathlib.Path(root, name).relative_to(entry)
+                raise UploadError(f"{rel} is a symbolic link; copy the files themselves into the inbox")
+        out += [pathlib.Path(root, f) for f in files]
+    return sorted(out)
 
 
 def settled(entry: pathlib.Path, settle_s: float, now: float | None = None) -> bool:
-    """True when no file of the entry changed in the last `settle_s` seconds."""
+    """True when no file of the entry changed in the last `settle_s` seconds (UploadError for a symlink)."""
     now = time.time() if now is None else now
     try:
-        newest = max([entry.stat().st_mtime] + [p.stat().st_mtime for p in _files(entry)])
+        newest = max([entry.lstat().st_mtime] + [p.stat().st_mtime for p in _files(entry)])
     except FileNotFoundError:
         return False
     return now - newest >= settle_s
@@ -217,12 +231,34 @@ class Intake:
                                 "its uploads wait", bdir, bdir.name)
                 continue
             self._recover(bdir)
+            # lstat: a dangling or looping link has no target to stat, and must not stop the scan
             entries = sorted((p for p in bdir.iterdir() if not p.name.startswith(".")),
-                             key=lambda p: (p.stat().st_mtime, p.name))
+                             key=lambda p: (p.lstat().st_mtime, p.name))
             for entry in entries:
-                if settled(entry, self.settle_s, now):
-                    self._take(bdir.name, entry, res)
+                # one entry that cannot be taken is set aside with its reason; the others, and every other
+                # building's uploads, are taken as usual
+                try:
+                    if settled(entry, self.settle_s, now):
+                        self._take(bdir.name, entry, res)
+                except UploadError as exc:
+                    self._set_aside(entry, f"{entry.name}: {exc}", res)
+                except Exception as exc:  # a bug or an odd file system: still only this entry's problem
+                    log.exception("upload %s: cannot be taken", entry)
+                    self._set_aside(entry, f"{entry.name}: cannot be taken ({type(exc).__name__}: {exc})", res)
         return res
+
+    def _set_aside(self, entry: pathlib.Path, why: str, res: ScanResult) -> None:
+        """Move an entry that cannot be taken to .rejected/ with its reason (or, if even that fails, leave it
+        and say so once)."""
+        try:
+            _move_aside(entry, entry.parent / REJECTED_DIR, why)
+        except OSError as exc:
+            if str(entry) not in self._warned:
+                self._warned.add(str(entry))
+                log.error("upload %s: %s; and it cannot be moved aside (%s): remove it by hand", entry, why, exc)
+            return
+        res.rejected.append((entry.name, why))
+        log.warning("upload %s set aside: %s", entry, why)
 
     def _recover(self, bdir: pathlib.Path) -> None:
         acc = bdir / ACCEPTED
