@@ -101,3 +101,22 @@ def test_sources_have_no_unused_or_undefined_names():
     out = io.StringIO()
     n = pyflakes.api.checkRecursive(["services", "tools", "tests"], pyflakes.reporter.Reporter(out, out))
     assert n == 0, out.getvalue()
+
+
+def test_validate_config_checks_what_start_up_checks(tmp_path, capsys):
+    """#20 item 7, #18: `--validate-config` said "valid" to any stage.* key and to values start-up refuses."""
+    from services.cli import main
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("log_level: INFO\nstage:\n  split:\n    bogus: 1\n")
+    assert main(["serve", "split", "--config", str(cfg), "--validate-config"]) == 2
+    assert "c.yaml (line 4): unknown key 'stage.split.bogus'" in capsys.readouterr().err
+    for bad, says in [("stage.segment.score_threshold=high", "stage.segment.score_threshold: expected float"),
+                      ("stage.sprinkle=1", "unknown key 'stage.sprinkle'"),
+                      ("metrics_port=99999", "99999 is not a TCP port"), ("log_level=LOUD", "'LOUD' is not a log level"),
+                      ("queue.lease_s=-1", "queue.lease_s: must be positive"),
+                      ('bus.connect=["garbage"]', "'garbage' is not a Zenoh endpoint"),
+                      ("worker.idle_poll_s=.nan", "worker.idle_poll_s: nan is not a finite number")]:
+        assert main(["serve", "coordinator", "--set", bad, "--validate-config"]) == 2, bad
+        assert says in capsys.readouterr().err, bad
+    assert main(["serve", "split", "--set", "stage.split.face_res_px=512", "--set", "stage.align.min_fitness=0.5",
+                 "--validate-config"]) == 0

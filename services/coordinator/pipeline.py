@@ -1,7 +1,8 @@
 """Survey orchestration: which tasks follow from a finished one (the pipeline DAG).
 
     ingest ─┬─> split (per frame) ─> segment (per face) ─> merge (per frame) ─┐
-            └─> reconstruct (per survey) ──────────────────────────────────────┴─> project ─> cluster ─> bim-writer
+            └─> reconstruct (per survey) ─┬─────────────────────────────────────┴─> project ─> cluster ─┐
+                                          └─> align (per survey and set of control frames) ─────────────┴─> bim-writer
 
 `follow_up` runs inside the queue's transaction that records a result, so a
 crash can never record a result without its follow-up tasks, or the reverse.
@@ -10,6 +11,7 @@ replaying a step enqueues nothing new: duplicates are harmless.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import re
 import time
@@ -18,6 +20,7 @@ from firebim.v1 import common_pb2, stages_pb2, survey_pb2
 
 from services.runtime.queue import DONE, RECORD_SELECT, NewTask, TaskQueue, TaskRecord
 from services.runtime.store import LocalBlobStore
+from services.stageparams import SplitSection
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +44,7 @@ CREATE TABLE IF NOT EXISTS expectations (
 );
 """
 
-DEFAULT_SPLIT = dict(nb_splits=6, pitches_deg=[0.0, 30.0, -30.0], face_res_px=640, fov_deg=90.0)
+DEFAULT_SPLIT = dataclasses.asdict(SplitSection())
 
 
 def _task(stage: str, survey_id: str, msg, *parts) -> NewTask:

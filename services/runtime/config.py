@@ -9,6 +9,7 @@ value parsed as YAML, so lists and numbers work), e.g.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 import pathlib
 import typing
@@ -234,7 +235,47 @@ def load(path: str | os.PathLike | None = None, overrides: dict | None = None,
         data = _merge(data, env)
     if overrides:
         data = _merge(data, overrides)
-    return build(cls, data, source, lines)
+    cfg = build(cls, data, source, lines)
+    check_values(cfg, source, lines)
+    return cfg
+
+
+# Values a key must satisfy beyond its type (checked at load, so --validate-config catches what start-up would).
+_POSITIVE = {"lease_s", "sweep_interval_s", "metrics_interval_s", "liveliness_grace_s", "idle_poll_s",
+             "request_timeout_s", "max_payload_bytes", "max_attempts", "max_releases", "max_in_flight", "poll_s",
+             "survey_timeout_h", "ack_retry_s"}
+_NON_NEGATIVE = {"shutdown_grace_s", "settle_s", "min_frames"}
+_LOG_LEVELS = ("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL")
+_ENDPOINT_PROTOCOLS = ("tcp", "udp", "tls", "quic", "ws", "unixsock-stream", "unixpipe", "serial", "vsock")
+
+
+def check_values(cfg, source: str = "config", lines: dict | None = None, prefix: tuple = ()) -> None:
+    """Ranges a typed key must also satisfy: finite numbers, positive durations and counts, a port, a log
+    level, Zenoh endpoints; ConfigError naming the key (and its line)."""
+    lines = lines or {}
+    for f in dataclasses.fields(cfg):
+        v = getattr(cfg, f.name)
+        path = prefix + (f.name,)
+        where = f"{source}{_line_of(lines, path)}: {'.'.join(path)}"
+        if dataclasses.is_dataclass(v):
+            check_values(v, source, lines, path)
+            continue
+        if isinstance(v, float) and not math.isfinite(v):
+            raise ConfigError(f"{where}: {v!r} is not a finite number")
+        if f.name in _POSITIVE and v <= 0:
+            raise ConfigError(f"{where}: must be positive, got {v!r}")
+        if f.name in _NON_NEGATIVE and v < 0:
+            raise ConfigError(f"{where}: must not be negative, got {v!r}")
+        if f.name == "metrics_port" and not 0 <= v <= 65535:
+            raise ConfigError(f"{where}: {v} is not a TCP port (0-65535; 0 disables /metrics)")
+        if f.name == "log_level" and str(v).upper() not in _LOG_LEVELS:
+            raise ConfigError(f"{where}: {v!r} is not a log level ({', '.join(_LOG_LEVELS)})")
+        if f.name in ("connect", "listen"):
+            for e in v:
+                proto, sep, addr = str(e).partition("/")
+                if not sep or not addr or proto not in _ENDPOINT_PROTOCOLS:
+                    raise ConfigError(f"{where}: {e!r} is not a Zenoh endpoint (PROTOCOL/ADDRESS, e.g. "
+                                      f"tcp/127.0.0.1:7447)")
 
 
 def as_dict(cfg) -> dict:
