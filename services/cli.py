@@ -38,7 +38,20 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         ap.print_help()
         return 2
-    rc = args.func(args)
+    try:
+        rc = args.func(args)
+    except OSError as exc:  # a path given on the command line cannot be read or written: one line, not a traceback
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"firebim {args.command}: {where}{exc.strerror or exc}", file=sys.stderr)
+        return 2
+    except Exception as exc:
+        if type(exc).__module__.split(".")[0] != "ifcopenshell":
+            raise  # a bug: the traceback is wanted
+        print(f"firebim {args.command}: the IFC model could not be processed ({exc})", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"firebim {args.command}: interrupted", file=sys.stderr)
+        return 130
     return int(rc or 0)
 
 

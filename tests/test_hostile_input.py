@@ -200,3 +200,27 @@ def test_a_survey_that_cannot_run_is_refused_in_seconds_with_every_problem_named
         assert rc == 2 and says in err and _time.perf_counter() - t0 < 10, (args, err)
         assert "the survey cannot run" in err and "Traceback" not in err
     assert not (tmp_path / "out").exists()  # nothing written for a survey that did not run
+
+
+def test_asset_files_that_would_be_written_wrongly_or_crash_are_refused(model_ifc, tmp_path, capsys):
+    import json as _json
+    cases = {"no-class": ({"id": "a", "position_m": [1, 1, 1]}, "assets[0] has no class"),
+             "null": ({"class": "sprinkler", "position_m": None}, "no [x, y, z] position_m of numbers"),
+             "text": ({"class": "sprinkler", "position_m": [1, "nan", 2]}, "no [x, y, z] position_m of numbers"),
+             "far": ({"class": "sprinkler", "position_m": [1e30, 0, 2]}, "is not a place in a building"),
+             "nan": ({"class": "sprinkler", "position_m": [float("nan"), 0, 2]}, "is not a place in a building")}
+    for name, (asset, says) in cases.items():
+        f = tmp_path / f"{name}.json"
+        f.write_text(_json.dumps({"schema": "firebim.assets/v1", "units": "m", "assets": [asset]}))
+        out = tmp_path / f"{name}.ifc"
+        assert main(["enrich", "--ifc", str(model_ifc / "model.ifc"), "--assets", str(f), "--out", str(out)]) == 2
+        err = capsys.readouterr().err
+        assert says in err and f"{name}.json" in err and not out.exists(), (name, err)
+    # an output path under a file: one line naming it, no traceback
+    (tmp_path / "afile").write_text("x")
+    good = tmp_path / "good.json"
+    good.write_text(_json.dumps({"schema": "firebim.assets/v1", "assets": [{"class": "sprinkler",
+                                                                          "position_m": [1, 1, 2.7]}]}))
+    assert main(["enrich", "--ifc", str(model_ifc / "model.ifc"), "--assets", str(good), "--out",
+                 str(tmp_path / "afile" / "o.ifc")]) == 2
+    assert "afile" in capsys.readouterr().err

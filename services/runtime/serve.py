@@ -70,8 +70,9 @@ def main(stage: str, config_path: str | None, sets: list[str], validate_only: bo
         overrides = parse_sets(sets)
         overrides.setdefault("name", stage)
         cfg = config_mod.load(config_path, overrides)
-        from services.stageparams import validate as validate_stage
-        validate_stage(cfg.stage, config_path)
+        if handler is None:  # a custom handler (--handler) owns its stage parameters
+            from services.stageparams import validate as validate_stage
+            validate_stage(cfg.stage, config_path)
         if stage not in ("router", "coordinator", "portfolio"):
             spec = stage_spec(stage, handler)
     except (config_mod.ConfigError, ImportError, AttributeError) as exc:

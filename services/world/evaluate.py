@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import pathlib
 
 import numpy as np
@@ -104,6 +105,11 @@ def match(pred: list[dict], gt: list[dict], max_dist_m: float = 1.0) -> tuple[li
     return rows, pairs
 
 
+# Asset coordinates beyond this (metres from the model's origin) are refused: a site is a few km at most, and
+# 1e30 was written into the IFC as given.
+MAX_COORDINATE_M = 10_000.0
+
+
 def load_assets(path: str | pathlib.Path) -> list[dict]:
     """Assets (class, position_m in metres, model coordinates) from an asset file or an enriched IFC."""
     p = pathlib.Path(path)
@@ -121,16 +127,26 @@ def load_assets(path: str | pathlib.Path) -> list[dict]:
     scale = {"m": 1.0, "mm": 0.001}.get(doc.get("units", "m"))
     if scale is None:
         raise EvalError(f"{p}: unknown units {doc.get('units')!r}")
+    assets = doc.get("assets", [])
+    if not isinstance(assets, list):
+        raise EvalError(f"{p}: 'assets' must be a list")
     out = []
-    for i, a in enumerate(doc.get("assets", [])):
+    for i, a in enumerate(assets):
+        if not isinstance(a, dict) or not isinstance(a.get("class"), str):
+            raise EvalError(f"{p}: assets[{i}] has no class (a mapping with \"class\" and \"position_m\")")
         try:
             cls = CLASS_NAMES[class_index(a["class"])]
         except UnknownClassError as exc:
             raise EvalError(f"{p}: assets[{i}]: {exc}") from None
         pos = a.get("position_m")
-        if not isinstance(pos, list) or len(pos) != 3:
-            raise EvalError(f"{p}: assets[{i}] has no [x, y, z] position_m")
-        out.append({**a, "class": cls, "position_m": [float(v) * scale for v in pos], "id": a.get("id", f"#{i}")})
+        if (not isinstance(pos, list) or len(pos) != 3
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in pos)):
+            raise EvalError(f"{p}: assets[{i}] has no [x, y, z] position_m of numbers (got {pos!r})")
+        xyz = [float(v) * scale for v in pos]
+        if not all(math.isfinite(v) and abs(v) <= MAX_COORDINATE_M for v in xyz):
+            raise EvalError(f"{p}: assets[{i}] position_m {pos} is not a place in a building "
+                            f"(finite, within {MAX_COORDINATE_M / 1000:.0f} km of the model's origin)")
+        out.append({**a, "class": cls, "position_m": xyz, "id": a.get("id", f"#{i}")})
     return out
 
 
