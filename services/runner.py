@@ -49,7 +49,10 @@ def run_in_process(req_builder, out_dir: str, params: dict | None = None, work_d
                    progress=None, handlers: dict | None = None) -> survey_pb2.SurveyStatus:
     """Run a survey through the pipeline DAG in this process; returns its final status.
     `handlers` replaces stages' StageSpecs (as `firebim serve --handler` does), e.g. for tests."""
-    work = pathlib.Path(work_dir or tempfile.mkdtemp(prefix="firebim-run-"))
+    if work_dir is None:  # a work folder of our own is removed afterwards (they piled up in /tmp: 441 MB)
+        with tempfile.TemporaryDirectory(prefix="firebim-run-") as tmp:
+            return run_in_process(req_builder, out_dir, params, tmp, progress, handlers)
+    work = pathlib.Path(work_dir)
     queue = TaskQueue(str(work / "queue.sqlite"))
     store = LocalBlobStore(work / "store")
     pipeline = Pipeline(queue, store, params or {})
@@ -95,6 +98,7 @@ def run_in_process(req_builder, out_dir: str, params: dict | None = None, work_d
         for ref, name in outcome_files(st.outcome):
             (out / name).write_bytes(store.get(ref))
     write_timings(st, out, n_frames=len(req.images))
+    queue.close()
     return st
 
 

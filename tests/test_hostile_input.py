@@ -224,3 +224,18 @@ def test_asset_files_that_would_be_written_wrongly_or_crash_are_refused(model_if
     assert main(["enrich", "--ifc", str(model_ifc / "model.ifc"), "--assets", str(good), "--out",
                  str(tmp_path / "afile" / "o.ifc")]) == 2
     assert "afile" in capsys.readouterr().err
+
+
+def test_an_in_process_run_leaves_no_work_folder_behind(model_ifc, tmp_path, monkeypatch):
+    import tempfile
+
+    from services.runner import build_request, run_in_process
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
+    (tmp_path / "tmp").mkdir()
+    (tmp_path / "junk").mkdir()
+    for i in range(2):
+        (tmp_path / "junk" / f"f{i}.jpg").write_bytes(b"not a jpeg")
+    st = run_in_process(lambda store: build_request(store, "w1", tmp_path / "junk", None, model_ifc / "model.ifc"),
+                        str(tmp_path / "out"))
+    assert "only 0 usable frame(s)" in st.failure.message and (tmp_path / "out" / "timings.json").exists()
+    assert list((tmp_path / "tmp").iterdir()) == []   # the work folders piled up in /tmp (441 MB)
