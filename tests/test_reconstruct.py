@@ -75,3 +75,39 @@ def test_real_openmvg_flat_frames_all_register(tmp_path):
     res = reconstruct(FLAT, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=2048))
     assert res.stats["frames_registered"] == 11
     assert res.stats["mode"] == "equirectangular-global"
+
+
+def test_quality_gates_refuse_a_degenerate_reconstruction_and_drop_weak_frames():
+    """#17: 5 real frames once 'registered' from 28 points, poses 1.2 m wrong, and nothing warned."""
+    from services.reconstruct.stage import judge
+    p = ReconstructParams()
+    names = [f"f{i}.jpg" for i in range(5)]
+    sparse = [names[i % 5: i % 5 + 2] for i in range(28)]            # 28 points, each seen twice
+    kept, weak, refusal = judge(names, names, sparse, [set(names)], p)
+    assert refusal and "only 28 3-D points for 5 registered frames" in refusal
+    # a healthy cloud with one frame that barely sees it: that frame is dropped, the rest kept
+    rich = [names[:4] for _ in range(500)] + [names[3:] for _ in range(10)]
+    kept, weak, refusal = judge(names, names, rich, [set(names)], p)
+    assert refusal is None and kept == names[:4] and "f4.jpg" in weak and "sees only 10" in weak["f4.jpg"]
+    # a second model with a good share of the frames: the walk does not connect
+    kept, weak, refusal = judge(names + ["g0.jpg", "g1.jpg"], names, rich, [set(names), {"g0.jpg", "g1.jpg"}], p)
+    assert refusal and "2 separate reconstructions (5, 2 frames)" in refusal
+
+
+def test_frames_of_two_unrelated_places_are_refused_with_a_reason(small_survey, tmp_path):
+    other = load_scene(ROOT / "scenes" / "smoke.yaml")
+    other.building.generate.length_m, other.building.generate.depth_m, other.building.generate.rooms = 20.0, 11.0, 5
+    other.survey.resolution = (1024, 512)
+    other.survey.path_m = [[2.0, 1.1], [5.0, 1.1]]
+    other.survey.spacing_m = 0.6
+    other.assets = []
+    other.seed = 7
+    synth(other, tmp_path / "other")
+    d = tmp_path / "frames"
+    d.mkdir()
+    for p in sorted((small_survey / "frames").glob("*.jpg")):
+        (d / p.name).symlink_to(p)
+    for p in sorted((tmp_path / "other" / "frames").glob("*.jpg")):
+        (d / f"zz_other_{p.name}").symlink_to(p)
+    with pytest.raises(ReconstructionError, match=r"reconstruction refused: the frames form \d separate reconstructions"):
+        reconstruct(d, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=1024, rig_fallback=False))

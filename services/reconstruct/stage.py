@@ -23,6 +23,7 @@ origin looking along +x.
 """
 from __future__ import annotations
 
+import collections
 import dataclasses
 import hashlib
 import json
@@ -59,6 +60,13 @@ class ReconstructParams:
     min_registered_ratio: float = 0.5
     # Use the rig fallback at all.
     rig_fallback: bool = True
+    # Quality gates (a degenerate reconstruction registers frames from a handful of points and reports a
+    # small reprojection error while its poses are metres wrong): fewest 3-D points in all; fewest points a
+    # registered frame must observe (else it is dropped as weak); the largest share of the frames that may sit
+    # in a second, separate reconstruction (more: the walk is broken, or the frames show unrelated places).
+    min_points: int = 150
+    min_frame_points: int = 40
+    max_second_model_share: float = 0.25
     random_seed: int = 0
     num_threads: int = -1
 
@@ -113,8 +121,13 @@ def nadir_mask(width: int, height: int, deg: float) -> np.ndarray:
     return m
 
 
+_GATES = ("min_points", "min_frame_points", "max_second_model_share")
+
+
 def _digest(paths: list[pathlib.Path], params: ReconstructParams) -> str:
-    h = hashlib.sha256(json.dumps(dataclasses.asdict(params), sort_keys=True).encode())
+    # the quality gates judge a finished reconstruction: they do not change it, so they are not in its digest
+    sfm = {k: v for k, v in dataclasses.asdict(params).items() if k not in _GATES}
+    h = hashlib.sha256(json.dumps(sfm, sort_keys=True).encode())
     for p in paths:
         st = p.stat()
         h.update(f"{p.name}:{st.st_size}:{int(st.st_mtime)}".encode())
@@ -216,6 +229,37 @@ def _m44(m34) -> np.ndarray:
     T = np.eye(4)
     T[:3, :4] = np.asarray(m34)
     return T
+
+
+def _frame_names(rec) -> set[str]:
+    """The frames (file names) a pycolmap model registered (a rig model registers several views per frame)."""
+    return {im.name.split("/", 1)[-1] for im in rec.images.values() if im.has_pose}
+
+
+def judge(names: list[str], registered: list[str], observers: list[list[str]], models: list[set[str]],
+          params: ReconstructParams) -> tuple[list[str], dict[str, str], str | None]:
+    """Quality gates on a reconstruction: (frames kept, {weak frame: reason}, refusal or None).
+
+    Judged by what a degenerate reconstruction lacks: enough 3-D points, enough points seen from each frame,
+    and one connected walk (a second model holding a good share of the frames means the walk broke, or the
+    frames show two unrelated places)."""
+    seen = collections.Counter(n for obs in observers for n in obs)
+    weak = {n: f"sees only {seen[n]} 3-D points (< {params.min_frame_points})" for n in registered
+            if seen[n] < params.min_frame_points}
+    kept = [n for n in registered if n not in weak]
+    others = sorted((m for m in models if not m & set(registered)), key=len, reverse=True)
+    if others and len(others[0]) >= max(2, params.max_second_model_share * len(names)):
+        sizes = ", ".join(str(len(m)) for m in [set(registered), *others[:3]])
+        return kept, weak, (f"the frames form {1 + len(others)} separate reconstructions ({sizes} frames): the walk "
+                            f"does not connect (frames of unrelated places, or a gap with no overlap between "
+                            f"{', '.join(sorted(others[0])[:3])}... and the rest)")
+    if len(observers) < params.min_points:
+        return kept, weak, (f"only {len(observers)} 3-D points for {len(registered)} registered frames "
+                            f"(< {params.min_points}): a reconstruction this sparse cannot be trusted (too little "
+                            f"texture: plain walls?)")
+    if len(kept) < 2:
+        return kept, weak, f"only {len(kept)} of {len(names)} frames see enough of the scene ({params.min_frame_points}+ points)"
+    return kept, weak, None
 
 
 def _points(rec) -> tuple:
@@ -353,6 +397,7 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path, ca
     t_all = time.perf_counter()
     recs, timings = _run_native(image_dir, work, names, size, params, progress)
     mode = f"equirectangular-{params.mapper}"
+    rig_recs: dict = {}
     best = max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None
     poses = _poses_from_native(best, names) if best is not None else {}
     if len(poses) < params.min_registered_ratio * len(good) and params.rig_fallback:
@@ -370,10 +415,19 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path, ca
                                   "(too little texture or overlap between consecutive frames)")
     progress(0.9)
     xyz, rgb, tl, observers, err = _points(best)
+    models = [_frame_names(r) for r in (rig_recs if mode == "rig-incremental" else recs).values()]
+    kept, weak, refusal = judge(names, [n for n in names if n in poses], observers, models, params)
+    for n, why in weak.items():
+        log.warning("dropping frame %s: %s", n, why)
+    if refusal:
+        raise ReconstructionError(f"{frames_dir}: reconstruction refused: {refusal}")
+    poses = {n: poses[n] for n in kept}
     moved, xyz_m, info = to_metric_frame(poses, [n for n in names if n in poses], xyz, camera_height_m)
     out_frames = [FrameResult(p.name, True, moved[p.name]) if p.name in moved
                   else FrameResult(p.name, False, np.eye(4)) for p in paths]
+    seen = collections.Counter(n for obs in observers for n in obs)
     stats = {"frames_total": len(paths), "frames_usable": len(good), "frames_registered": len(poses),
+             "frame_points": {n: int(seen[n]) for n in names}, "weak_frames": weak,
              "skipped": [{"name": n, "reason": w} for n, w in bad], "points": int(len(xyz)),
              "mean_reprojection_error_px": err, "mode": mode, **{k: round(v, 3) for k, v in timings.items()},
              "total_seconds": round(time.perf_counter() - t_all, 3), **info}
