@@ -8,11 +8,12 @@ GEN := build/gen
 PROTOS := $(wildcard proto/firebim/v1/*.proto)
 PROTO_STAMP := $(GEN)/.stamp
 
-.PHONY: setup proto test test-all demo bench bench-queue eval lint model model-bg faces train-setup eval-real clean help
+.PHONY: setup proto test test-fast test-all demo bench bench-queue eval lint model model-bg faces train-setup eval-real clean help
 
 help:
 	@echo "make demo   - set up if needed, synthesise the demo scene, run it through the local stack, print results"
 	@echo "make test   - set up if needed, run the test suite (under 15 min)"
+	@echo "make test-fast - the first tier: units and in-process pipelines, no services on a bus (a few minutes)"
 	@echo "make bench  - stage benchmarks (ratios against baselines measured in the same run)"
 	@echo "make bench-queue - the task queue's lease and enqueue rates from 2,000 to 200,000 tasks queued"
 	@echo "make eval   - case-one and case-two against the paper's Tables 5 and 6"
@@ -36,6 +37,9 @@ $(PROTO_STAMP): $(PROTOS) tools/gen_proto.py $(STAMP)
 
 test: setup
 	$(BIN)/python -m pytest -q -m "not slow" tests
+
+test-fast: setup
+	$(BIN)/python -m pytest -q -m "not slow and not bus" tests
 
 test-all: setup
 	$(BIN)/python -m pytest -q tests

@@ -12,7 +12,11 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from .busutil import free_port
+
+pytestmark = pytest.mark.bus
 
 
 def _run(tmp_path, env) -> tuple[subprocess.CompletedProcess, float]:

@@ -19,7 +19,7 @@ from .busutil import LocalBus, free_port, scrape
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 STAGES = ["ingest", "split", "segment", "merge", "reconstruct", "align", "project", "cluster", "bim-writer"]
-pytestmark = pytest.mark.skipif(not pathlib.Path(DEFAULT_MODEL).exists(), reason="no bundled model")
+pytestmark = [pytest.mark.bus, pytest.mark.skipif(not pathlib.Path(DEFAULT_MODEL).exists(), reason="no bundled model")]
 # A task here takes seconds (SfM of 11 frames ~30 s): a worker still in one after 240 s is stuck;
 # it exits and is restarted (LocalBus.restart_stuck, the deployments' restart policy), and the
 # survey must still finish with the same inventory. A restart is printed, never hidden.

@@ -290,6 +290,7 @@ def _cli(*args) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.bus
 def test_three_buildings_two_surveys_each_dropped_together(backend, stack, walks, pg, tmp_path):
     from services.runtime.surveys import status
     url = str(tmp_path / "portfolio.sqlite") if backend == "sqlite" else pg.create_db(f"e2e{time.time_ns()}")

@@ -17,6 +17,8 @@ from services.runtime.queue import TaskQueue
 
 from .busutil import ROOT, LocalBus, Proc, free_port, metric_value, scrape, wait_coordinator
 
+pytestmark = pytest.mark.bus
+
 HANDLER = "tests.queue_handlers:SPEC"
 
 
