@@ -125,6 +125,12 @@ def test_survey_through_eight_services_matches_in_process(stack, survey, referen
     inv, st = run_survey(stack, survey, "bus-1", tmp_path)
     assert reference and same_inventory(inv, reference)
     assert (tmp_path / "enriched.ifc").stat().st_size > 10_000 and (tmp_path / "report.html").exists()
+    # per frame, the report says whether SfM registered it and how well (#17)
+    import re
+    report = (tmp_path / "report.html").read_text()
+    m = re.search(r"(\d+) of (\d+) frames registered", report)
+    assert m and m.group(1) == m.group(2) and int(m.group(2)) >= 10, m
+    assert re.search(r"<tr><td>[^<]+\.jpg</td><td>yes</td><td>\d{3,}</td>", report)
     # the recognition model's identity travels with the survey into every deliverable
     import hashlib
     import ifcopenshell

@@ -107,8 +107,22 @@ def wall_footprints(elements, z0: float, z1: float) -> list[np.ndarray]:
     return out
 
 
+def frames_table(frames: list[dict]) -> str:
+    """Per frame: registered or not, how many 3-D points it sees, and why not (the reconstruction's evidence)."""
+    if not frames:
+        return ""
+    reg = sum(1 for f in frames if f.get("registered"))
+    rows = "".join(f"<tr><td>{html.escape(f['name'])}</td><td>{'yes' if f.get('registered') else '<b>no</b>'}</td>"
+                   f"<td>{f.get('points_observed') or ''}</td><td>{html.escape(f.get('note') or '')}</td></tr>"
+                   for f in frames)
+    return (f"<h2>Frames</h2><p class='frames'>{reg} of {len(frames)} frames registered.</p><details><summary>each "
+            f"frame</summary><table><tr><th>frame</th><th>registered</th><th>3-D points seen</th><th>note</th></tr>"
+            f"{rows}</table></details>")
+
+
 def render_report(title: str, storeys: list[dict], inventory: list[dict], changes: list[dict], crops: dict,
-                  alignment: dict, models: list[dict] | None = None, review: dict | None = None) -> str:
+                  alignment: dict, models: list[dict] | None = None, review: dict | None = None,
+                  frames: list[dict] | None = None) -> str:
     """The page; with `review` (services.review.review_data) each asset gets a confirm / reject / re-label
     control and the page saves the reviewer's verdicts as a review file, offline."""
     from services.review import REVIEW_JS, review_controls, review_panel
@@ -141,5 +155,6 @@ def render_report(title: str, storeys: list[dict], inventory: list[dict], change
 <p class='model'>Recognition model: {model_line}</p>
 {plans}<h2>Assets by class</h2><table><tr><th>class</th><th>count</th></tr>{rows}</table>
 <h2>Changes since the previous survey</h2><table><tr><th>change</th><th>asset</th><th>class</th><th>distance</th></tr>{ch_rows or '<tr><td colspan=4>none</td></tr>'}</table>
+{frames_table(frames or [])}
 {review_panel(review) if review else ''}
 <h2>Evidence</h2>{''.join(cards)}{f"<script>{REVIEW_JS}</script>" if review else ''}</body></html>"""

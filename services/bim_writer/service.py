@@ -55,8 +55,10 @@ def run(msg: stages_pb2.BimInput, ctx: StageContext) -> stages_pb2.BimResult:
         out_dir = pathlib.Path(tmp) / "out"
         try:
             models = [{"name": m.name, "sha256": m.sha256, "classes": list(m.class_names)} for m in msg.models]
+            frame_rows = [{"name": p.name, "registered": p.registered, "points_observed": p.points_observed,
+                           "note": p.note} for p in msg.poses]
             res = write_outputs(str(ifc_path), out_dir, assets, msg.survey_id, doc, frame_image, poses_model,
-                                models=models)
+                                models=models, frames=frame_rows)
         except EnrichError as exc:
             raise StageInputError(str(exc)) from None
         out = stages_pb2.BimResult(assets_written=len(res["inventory"]), alignment_rms_m=float(doc.get("rms_m", 0.0)))

@@ -88,9 +88,11 @@ def place_on_surfaces(ifc_path: str, assets: list[dict], sim, classes) -> int:
 
 def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list[dict], survey_id: str,
                   alignment_doc: dict, frame_images: dict | None = None, poses_model: dict | None = None,
-                  detected_at: str | None = None, models: list[dict] | None = None) -> dict:
+                  detected_at: str | None = None, models: list[dict] | None = None,
+                  frames: list[dict] | None = None) -> dict:
     """`models`: the segmentation models' identities ({name, sha256, classes}); they go into
-    inventory.json, the report and each element's Pset_FirebimDetection.Model."""
+    inventory.json, the report and each element's Pset_FirebimDetection.Model. `frames`: per frame
+    {name, registered, points_observed, note}, for the report's frames table."""
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     models = list(models or [])
@@ -138,7 +140,7 @@ def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list
     review = review_data(survey_id, inv, {a["id"]: list(by_id.get(a["id"], {}).get("frames", [])) for a in inv},
                          poses_model or {}, models)
     html = render_report(f"firebim survey {survey_id}", plans, inv, res["changes"], crops, alignment_doc, models,
-                         review)
+                         review, frames)
     (out / "report.html").write_text(html)
     return {"inventory": inv, "changes": res["changes"]}
 

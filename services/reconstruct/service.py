@@ -15,8 +15,11 @@ from .stage import ReconstructionError, ReconstructParams, Result, reconstruct
 
 def to_proto(res: Result, store) -> stages_pb2.Reconstruction:
     out = stages_pb2.Reconstruction()
+    seen = res.stats.get("frame_points", {})
+    notes = {**{s["name"]: s["reason"] for s in res.stats.get("skipped", [])}, **res.stats.get("weak_frames", {})}
     for f in res.frames:
-        fp = out.poses.add(name=f.name, registered=f.registered)
+        fp = out.poses.add(name=f.name, registered=f.registered, points_observed=int(seen.get(f.name, 0)) if
+                           f.registered else 0, note=notes.get(f.name, "" if f.registered else "not registered by SfM"))
         matrix_to_proto(f.world_from_camera, fp.world_from_camera)
     for chunk in points_to_chunks(res.xyz, res.rgb, res.track_length):
         out.point_chunks.append(store.put(chunk.SerializeToString(), "application/x-protobuf",
