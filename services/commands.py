@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import pathlib
 import sys
 
 
@@ -62,6 +63,17 @@ def _evaluate(a) -> int:
 SPLIT_RES_RANGE = (64, 4096)
 
 
+def same_stems(paths: list[str]) -> str | None:
+    """Inputs whose outputs would overwrite each other's (named by the input's file stem), or None."""
+    seen: dict[str, str] = {}
+    for p in paths:
+        stem = pathlib.Path(p).stem
+        if stem in seen and seen[stem] != p:
+            return f"{seen[stem]} and {p} have the same name ({stem}): their outputs would overwrite each other"
+        seen[stem] = p
+    return None
+
+
 def _split(a) -> int:
     from services.split.stage import Layout, split_files
     lo, hi = SPLIT_RES_RANGE
@@ -70,6 +82,10 @@ def _split(a) -> int:
         return 2
     if not 30.0 <= a.fov_deg <= 150.0:
         print(f"firebim split: --fov-deg {a.fov_deg}: a field of view from 30 to 150 degrees", file=sys.stderr)
+        return 2
+    clash = same_stems(a.panoramas)
+    if clash:
+        print(f"firebim split: {clash}; give them separate --out folders", file=sys.stderr)
         return 2
     doc = split_files(a.panoramas, a.out, Layout(face_res_px=a.res, fov_deg=a.fov_deg))
     for e in doc["errors"]:
@@ -187,6 +203,10 @@ def _segment(a) -> int:
     from services.runtime.codec import encode_png
     from services.segment.service import DEFAULT_MODEL
     from services.segment.stage import ModelError, SegmentModel, SegmentParams, segment_face
+    clash = same_stems(a.faces)
+    if clash:
+        print(f"firebim segment: {clash}; give them separate --out folders", file=sys.stderr)
+        return 2
     try:
         model = SegmentModel(a.model or DEFAULT_MODEL, SegmentParams(score_threshold=a.score_threshold,
                                                                       nadir_cone_deg=0.0))

@@ -239,3 +239,14 @@ def test_an_in_process_run_leaves_no_work_folder_behind(model_ifc, tmp_path, mon
                         str(tmp_path / "out"))
     assert "only 0 usable frame(s)" in st.failure.message and (tmp_path / "out" / "timings.json").exists()
     assert list((tmp_path / "tmp").iterdir()) == []   # the work folders piled up in /tmp (441 MB)
+
+
+def test_split_and_segment_refuse_inputs_whose_outputs_would_overwrite_each_other(tmp_path, capsys):
+    for d in ("a", "b"):
+        (tmp_path / d).mkdir()
+        cv2.imwrite(str(tmp_path / d / "f.jpg"), np.zeros((64, 128, 3), np.uint8))
+    ins = [str(tmp_path / "a" / "f.jpg"), str(tmp_path / "b" / "f.jpg")]
+    assert main(["split", *ins, "--out", str(tmp_path / "out")]) == 2
+    assert "have the same name (f)" in capsys.readouterr().err and not (tmp_path / "out").exists()
+    assert main(["segment", *ins, "--out", str(tmp_path / "seg")]) == 2
+    assert "have the same name (f)" in capsys.readouterr().err

@@ -62,7 +62,8 @@ def test_truncated_video_yields_frames_before_damage(tmp_path):
         ingest_video(str(tmp_path / "junk.mp4"), name="junk.mp4")
 
 
-def fake_yolo(path, names=("fire_extinguisher", "person"), size=64, boxes=(), with_names=True, bad_shape=False):
+def fake_yolo(path, names=("fire_extinguisher", "person"), size=64, boxes=(), with_names=True, bad_shape=False,
+              names_text=None):
     """An ONNX model with the YOLO-seg interface whose outputs are constants we choose."""
     nc, nm, N = len(names), 32, 8
     out0 = np.zeros((1, 4 + nc + nm, N), np.float32)
@@ -87,7 +88,7 @@ def fake_yolo(path, names=("fire_extinguisher", "person"), size=64, boxes=(), wi
     m.ir_version = 8
     if with_names:
         meta = m.metadata_props.add()
-        meta.key, meta.value = "names", str({i: n for i, n in enumerate(names)})
+        meta.key, meta.value = "names", names_text or str({i: n for i, n in enumerate(names)})
     onnx.save(m, str(path))
     return str(path)
 
@@ -102,6 +103,11 @@ def test_model_checks_say_what_is_wrong(tmp_path):
         SegmentModel(str(tmp_path / "c.onnx"))
     with pytest.raises(ModelError, match="none of its classes"):
         SegmentModel(fake_yolo(tmp_path / "d.onnx", names=("cat", "dog")))
+    # names written as a list (class order) by some exporters: read, not a crash (#20 item 8)
+    m = SegmentModel(fake_yolo(tmp_path / "e.onnx", names_text="['fire_extinguisher', 'person']"))
+    assert m.names == {0: "fire_extinguisher", 1: "person"}
+    with pytest.raises(ModelError, match="must map class ids to names"):
+        SegmentModel(fake_yolo(tmp_path / "f.onnx", names_text="'fire_extinguisher'"))
 
 
 def test_decoder_nms_masks_and_person_suppression(tmp_path):

@@ -148,6 +148,10 @@ class SegmentModel:
             names = ast.literal_eval(meta["names"])
         except (ValueError, SyntaxError):
             raise ModelError(f"{path}: metadata 'names' is not a dict literal: {meta['names'][:80]!r}") from None
+        if isinstance(names, (list, tuple)):  # some exporters write the names as a list, in class order
+            names = dict(enumerate(names))
+        if not isinstance(names, dict) or not all(isinstance(k, int) for k in names):
+            raise ModelError(f"{path}: metadata 'names' must map class ids to names, got {meta['names'][:80]!r}")
         self.names = {int(k): str(v) for k, v in names.items()}
         self.nc = len(self.names)
         self.nm = outs[1].shape[1]
