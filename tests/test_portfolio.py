@@ -203,6 +203,21 @@ def test_a_poisoned_inbox_entry_is_set_aside_and_other_buildings_uploads_are_tak
     store.close()
 
 
+def test_a_typo_or_another_applications_database_is_refused_not_created_or_written(tmp_path):
+    import sqlite3
+    other = tmp_path / "accounts.sqlite"
+    con = sqlite3.connect(other)
+    con.execute("CREATE TABLE invoices (n INTEGER)")
+    con.commit()
+    con.close()
+    r = _cli("buildings", "list", "--db", str(other))
+    assert r.returncode != 0 and "is not a firebim portfolio database (it holds tables invoices)" in r.stderr
+    assert {t for (t,) in sqlite3.connect(other).execute("SELECT name FROM sqlite_master")} == {"invoices"}
+    r = _cli("buildings", "list", "--db", str(tmp_path / "portfolo.sqlite"))
+    assert r.returncode != 0 and "no portfolio database at" in r.stderr
+    assert not (tmp_path / "portfolo.sqlite").exists()
+
+
 def test_change_list_pairs_reclassifications():
     w = [{"kind": "unchanged", "asset_id": "a1", "class": "sprinkler"},
          {"kind": "removed", "asset_id": "a2", "class": "fire_alarm", "old_position_m": [1, 0.1, 2.3]},

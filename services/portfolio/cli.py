@@ -14,7 +14,8 @@ from collections import Counter
 from .history import summary
 
 
-def _store(a):
+def _store(a, create: bool = False):
+    """The portfolio store; only `buildings add` (create=True) may create the database."""
     from services.runtime.config import ConfigError, load
 
     from .db import DatabaseError
@@ -32,7 +33,7 @@ def _store(a):
     if cfg.portfolio.inbox == default.inbox:
         cfg.portfolio.inbox = str(home() / "inbox")
     try:
-        return PortfolioStore(a.db or cfg.portfolio.db), cfg
+        return PortfolioStore(a.db or cfg.portfolio.db, create=create), cfg
     except DatabaseError as exc:
         raise SystemExit(f"firebim: {exc}")
 
@@ -111,7 +112,7 @@ def _guard(fn):
 
 
 def _add(a) -> int:
-    store, cfg = _store(a)
+    store, cfg = _store(a, create=True)
     path = pathlib.Path(a.ifc)
     if not path.is_file():
         return _fail(f"IFC model {path} does not exist")

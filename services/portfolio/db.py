@@ -68,7 +68,8 @@ def is_postgres(url: str) -> bool:
 class Database:
     """A thread-safe connection with `execute`/`query` and a transaction context."""
 
-    def __init__(self, url: str):
+    def __init__(self, url: str, create: bool = True):
+        """`create=False`: a SQLite file that does not exist is an error (a typo'd --db), not a new database."""
         self.url = url
         self.postgres = is_postgres(url)
         self._lock = threading.RLock()
@@ -83,6 +84,9 @@ class Database:
                 raise DatabaseError(f"cannot connect to {redact(url)}: {exc}".strip()) from None
         else:
             path = pathlib.Path(url.removeprefix("sqlite:///") if url.startswith("sqlite:///") else url)
+            if not create and not path.exists():
+                raise DatabaseError(f"no portfolio database at {path} (firebim buildings add creates one; "
+                                    f"is the path right?)")
             try:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 self.conn = sqlite3.connect(str(path), check_same_thread=False, isolation_level=None, timeout=30)
@@ -91,6 +95,14 @@ class Database:
             except (OSError, sqlite3.Error) as exc:
                 raise DatabaseError(f"cannot open portfolio database {path}: {exc}") from None
         self._depth = 0
+        if not self.postgres:
+            try:
+                tables = {r[0] for r in self.conn.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+            except sqlite3.Error as exc:  # not an SQLite file at all
+                raise DatabaseError(f"cannot open portfolio database {url}: {exc}") from None
+            if tables and "buildings" not in tables:  # another application's database: leave it alone
+                raise DatabaseError(f"{url} is not a firebim portfolio database (it holds tables "
+                                    f"{', '.join(sorted(tables)[:5])}); give another --db")
         with self.transaction():
             for stmt in SCHEMA:
                 self.execute(stmt)

@@ -101,8 +101,8 @@ def _survey(row) -> Survey:
 
 
 class PortfolioStore:
-    def __init__(self, url: str, clock=time.time):
-        self.db = Database(url)
+    def __init__(self, url: str, clock=time.time, create: bool = True):
+        self.db = Database(url, create)
         self.clock = clock
 
     def close(self) -> None:
