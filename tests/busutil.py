@@ -136,11 +136,14 @@ def scrape(port: int) -> str:
 
 
 def metric_value(text: str, name: str, labels: str = "") -> float:
-    for line in text.splitlines():
-        if line.startswith(name + (("{" + labels + "}") if labels else "")) and not line.startswith("#"):
-            head, _, val = line.rpartition(" ")
-            if labels or head == name:
-                return float(val)
+    """The value of one sample of a Prometheus text exposition (0 when absent); `labels` as `k="v",...`."""
+    from prometheus_client.parser import text_string_to_metric_families
+    want = dict(kv.split("=", 1) for kv in labels.split(",")) if labels else {}
+    want = {k: v.strip('"') for k, v in want.items()}
+    for fam in text_string_to_metric_families(text):
+        for smp in fam.samples:
+            if smp.name == name and (labels or not smp.labels) and all(smp.labels.get(k) == v for k, v in want.items()):
+                return float(smp.value)
     return 0.0
 
 

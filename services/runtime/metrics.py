@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+import resource
 
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram, start_http_server
 
@@ -11,15 +12,8 @@ LATENCY_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30, 
 
 
 def peak_rss_bytes() -> float:
-    """Peak resident set size of this process (VmHWM from /proc; 0 where there is no /proc)."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmHWM:"):
-                    return float(line.split()[1]) * 1024
-    except OSError:
-        pass
-    return 0.0
+    """Peak resident set size of this process (getrusage's ru_maxrss: KiB on Linux)."""
+    return float(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss) * 1024
 
 
 def prefix(service: str) -> str:

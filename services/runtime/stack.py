@@ -39,16 +39,13 @@ def load_state() -> dict | None:
 
 
 def _alive(pid: int) -> bool:
+    """The process runs (a zombie child of ours that has not been reaped counts as gone)."""
+    import psutil
     try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
+        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+    except psutil.NoSuchProcess:
         return False
-    except PermissionError:
-        return True
-    try:  # a zombie child of ours counts as gone
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] != "Z"
-    except OSError:
+    except psutil.AccessDenied:
         return True
 
 
@@ -191,9 +188,10 @@ def peak_memory() -> dict[str, float]:
                 text = r.read().decode()
         except OSError:
             continue
-        for line in text.splitlines():
-            if "_peak_rss_bytes " in line and not line.startswith("#"):
-                out[p["name"]] = round(float(line.rsplit(" ", 1)[1]) / 2 ** 20, 1)
+        from prometheus_client.parser import text_string_to_metric_families
+        for fam in text_string_to_metric_families(text):
+            if fam.name.endswith("_peak_rss_bytes") and fam.samples:
+                out[p["name"]] = round(fam.samples[0].value / 2 ** 20, 1)
     return out
 
 
