@@ -171,7 +171,7 @@ def test_ids_requirements_pass(tmp_path, models):
 
 
 def _box(x0, y0, x1, y1, h=2.8):
-    from services.world.buildingmesh import ElementMesh
+    from services.runtime.ifcmodel import ElementMesh
     v = np.array([[x, y, z] for z in (0.0, h) for y in (y0, y1) for x in (x0, x1)], float)
     t = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
                   [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]], np.int32)

@@ -35,7 +35,7 @@ def frames(tmp_path_factory):
 def test_a_truncated_ifc_is_refused_everywhere_it_enters(model_ifc, tmp_path, capsys):
     from services.bim_writer.writer import EnrichError, enrich
     from services.portfolio.store import PortfolioError, read_storeys
-    from services.world.buildingmesh import ModelError, open_model
+    from services.runtime.ifcmodel import ModelError, open_model
     half = model_ifc / "half.ifc"
     with pytest.raises(ModelError, match="half.ifc: the file is cut short"):
         open_model(str(half))

@@ -67,7 +67,7 @@ def main() -> int:
     from services.world.evaluate import averages, format_table, match
     from services.world.oracle import gt_masks
     from services.cluster.surface import rays_to_model, surface_position, surface_scene
-    from services.world.buildingmesh import open_model, tessellate
+    from services.runtime.ifcmodel import open_model, tessellate
     import argparse
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenes", nargs="+")

@@ -29,7 +29,7 @@ def main() -> int:
     args = ap.parse_args()
     from services.bim_writer.align import Similarity, auto_align, umeyama
     from sfmcache import scene_sfm
-    from services.world.buildingmesh import choose_storey, open_model, tessellate
+    from services.runtime.ifcmodel import choose_storey, open_model, tessellate
     rows = []
     for scene in args.scenes:
         d, res, cam_h = scene_sfm(scene)

@@ -14,7 +14,7 @@ import pathlib
 
 import numpy as np
 
-from services.world.buildingmesh import choose_storey, open_model, tessellate
+from services.runtime.ifcmodel import choose_storey, open_model, tessellate
 
 from .align import AlignmentError, Similarity, auto_align, from_control_frames, read_control_frames
 from .report import evidence_crop, floor_plan_svg, render_report, wall_footprints
@@ -125,7 +125,7 @@ def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list
             if img is not None:
                 crops[a["id"]] = evidence_crop(img, poses_model[best], p)
     f = open_model(str(out / "enriched.ifc"))
-    from services.world.buildingmesh import storeys as storey_list
+    from services.runtime.ifcmodel import storeys as storey_list
     levels = storey_list(f)
     elements = tessellate(f)
     plans = []

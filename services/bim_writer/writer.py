@@ -109,7 +109,7 @@ class _Writer:
         self.body = self._body_context()
         self.builder = ShapeBuilder(f)
         self.system = self._system()
-        from services.world.buildingmesh import storeys
+        from services.runtime.ifcmodel import storeys
         self.storeys = storeys(f)
         if not self.storeys:
             raise EnrichError(f"{path}: the model has no IfcBuildingStorey to hold the assets")
@@ -147,7 +147,7 @@ class _Writer:
     def space_for(self, p_m: np.ndarray):
         if self._spaces is None:
             import open3d as o3d
-            from services.world.buildingmesh import tessellate
+            from services.runtime.ifcmodel import tessellate
             meshes = tessellate(self.f, classes=("IfcSpace",))
             self._spaces = []
             for m in meshes:

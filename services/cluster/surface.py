@@ -29,7 +29,7 @@ class SurfaceParams:
 
 
 def surface_scene(elements):
-    """A RaycastingScene of the model's surfaces (buildingmesh.ElementMesh list, model metres)."""
+    """A RaycastingScene of the model's surfaces (ifcmodel.ElementMesh list, model metres)."""
     import open3d as o3d
     scene = o3d.t.geometry.RaycastingScene()
     n = 0

@@ -20,7 +20,7 @@ import open3d as o3d
 from services.runtime import panorama as pano
 
 from .assets import AssetModel, Part
-from .buildingmesh import ElementMesh
+from services.runtime.ifcmodel import ElementMesh
 from .scene import LOOKS
 
 SURVEYOR_ID = 65535

@@ -23,7 +23,7 @@ import yaml
 from . import assets as asset_lib
 from . import assets_real
 from . import camera as camera_lib
-from .buildingmesh import choose_storey, open_model, tessellate
+from services.runtime.ifcmodel import choose_storey, open_model, tessellate
 from .ifcgen import corridor_loop
 from .render import SURVEYOR_ID, PlacedAsset, World
 from .scene import Scene, SceneError, load_scene
