@@ -16,6 +16,8 @@ import time
 import urllib.request
 import uuid
 
+import psutil
+
 from . import keys
 
 STAGES = keys.STAGES
@@ -39,10 +41,14 @@ def load_state() -> dict | None:
 
 
 def _alive(pid: int) -> bool:
-    """The process runs (a zombie child of ours that has not been reaped counts as gone)."""
-    import psutil
+    """The stack's process runs: a zombie child of ours that has not been reaped counts as gone, and so does
+    another program that got the pid after a reboot (it is not `services.cli serve`)."""
     try:
-        return psutil.Process(pid).status() != psutil.STATUS_ZOMBIE
+        proc = psutil.Process(pid)
+        if proc.status() == psutil.STATUS_ZOMBIE:
+            return False
+        cmd = proc.cmdline()
+        return "services.cli" in cmd and "serve" in cmd
     except psutil.NoSuchProcess:
         return False
     except psutil.AccessDenied:
