@@ -139,6 +139,8 @@ def main_cli(a) -> int:
                     return 2
                 params = {"segment": {"model": str(pathlib.Path(a.model).resolve())}}
             st = run_in_process(builder, a.out, params=params, progress=progress)
+            for n in st.notes:  # skipped frames (e.g. a video's), warnings: on the console, not only in timings.json
+                print(f"note: {n}", file=sys.stderr)
         else:
             from services.runtime import stack
             from services.runtime.surveys import fetch_outcome, submit, wait

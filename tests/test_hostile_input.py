@@ -250,3 +250,14 @@ def test_split_and_segment_refuse_inputs_whose_outputs_would_overwrite_each_othe
     assert "have the same name (f)" in capsys.readouterr().err and not (tmp_path / "out").exists()
     assert main(["segment", *ins, "--out", str(tmp_path / "seg")]) == 2
     assert "have the same name (f)" in capsys.readouterr().err
+
+
+def test_skipped_frames_are_said_on_the_console_not_only_in_timings_json(model_ifc, frames, tmp_path, capsys):
+    import shutil
+    d = tmp_path / "frames"
+    shutil.copytree(frames, d)
+    (d / "f9.jpg").write_bytes(b"\xff\xd8 a frame that did not upload")
+    assert main(["run", "--in-process", "--frames", str(d), "--ifc", str(model_ifc / "model.ifc"),
+                 "--out", str(tmp_path / "out")]) == 1         # noise frames: SfM finds nothing
+    err = capsys.readouterr().err
+    assert "note: skipped f9.jpg: unreadable image" in err and "SfM registered 0 of 3 frames" in err, err[-1500:]

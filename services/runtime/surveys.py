@@ -163,9 +163,14 @@ def wait(session, survey_id: str, out=None, timeout_s: float = 3600, stream=None
                     print(f"wrote {p}", file=stream)
             return st
         if st.state == survey_pb2.SURVEY_STATE_FAILED:
+            for n in st.notes:  # skipped frames and warnings explain many failures
+                print(f"note: {n}", file=stream)
             print(f"survey {survey_id} FAILED: {st.failure.message} (input: {st.failure.input_name})", file=stream)
             return st
         if st.state == survey_pb2.SURVEY_STATE_NEEDS_CONTROL_FRAMES and not until_done:
+            for n in st.notes:
+                if not n.startswith("needs control frames"):
+                    print(f"note: {n}", file=stream)
             print(needs_control_line(st), file=stream)
             return st
         time.sleep(0.5)
