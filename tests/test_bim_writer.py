@@ -223,3 +223,17 @@ def test_report_reads_as_a_manager_expects():
     assert "automatically" in auto and "41 %" in auto and "1.2 cm RMS" in auto and "fits 95 % as well" in auto
     cf = alignment_summary({"method": "control frames", "frames": 5, "rms_m": 0.034, "scale": 1.0012})
     assert cf.startswith("Placed in the model by 5 control frames") and "3.4 cm (RMS)" in cf
+
+
+def test_an_asset_far_outside_the_model_is_flagged_in_the_deliverables(tmp_path):
+    """#20: an asset 500 m outside the building was written as given, looking like every other."""
+    from services.bim_writer.stage import write_outputs
+    from services.world.ifcgen import corridor_loop
+    from services.world.scene import Generate
+    corridor_loop(Generate(length_m=14.0, depth_m=8.0, rooms=2)).write(str(tmp_path / "m.ifc"))
+    assets = [{"id": "in1", "class": "sprinkler", "position_m": [3.0, 1.1, 2.7], "confidence": 0.9},
+              {"id": "far1", "class": "sprinkler", "position_m": [500.0, 1.1, 2.7], "confidence": 0.9}]
+    write_outputs(str(tmp_path / "m.ifc"), tmp_path / "out", assets, "s1", {"method": "control frames"})
+    inv = {a["id"]: a for a in json.loads((tmp_path / "out" / "inventory.json").read_text())["assets"]}
+    assert "flag" not in inv["in1"] and "outside the model's extent by 48" in inv["far1"]["flag"]
+    assert "outside the model&#x27;s extent by 48" in (tmp_path / "out" / "report.html").read_text()

@@ -142,8 +142,9 @@ def render_report(title: str, storeys: list[dict], inventory: list[dict], change
         pos = ", ".join(f"{v:.2f}" for v in a["position_m"])
         conf = a.get("confidence")
         ctl = f"<br>{review_controls(a)}" if review else ""
+        flag = f"<br><b class='flag'>{html.escape(a['flag'])}</b>" if a.get("flag") else ""
         cards.append(f"<div class='card'>{pic}<div><b>{html.escape(a['id'])}</b><br>{a['class']}<br>"
-                     f"({pos}) m<br>confidence {0 if conf is None else conf:.2f}<br>"
+                     f"({pos}) m{flag}<br>confidence {0 if conf is None else conf:.2f}<br>"
                      f"{html.escape(str(a.get('space') or ''))}{ctl}</div></div>")
     align = html.escape(alignment_summary(alignment))
     model_line = "; ".join(f"{html.escape(m['name'])} (sha256 <code>{html.escape(m['sha256'])}</code>)"

@@ -86,6 +86,30 @@ def place_on_surfaces(ifc_path: str, assets: list[dict], sim, classes) -> int:
     return moved
 
 
+# Assets farther than this beyond the model's walls, slabs and ceilings are flagged: an alignment or a
+# localisation gone wrong puts them hundreds of metres away, and such a result must not look like the others.
+OUTSIDE_MARGIN_M = 1.0
+
+
+def flag_outside(inventory: list[dict], elements, margin_m: float = OUTSIDE_MARGIN_M) -> int:
+    """Mark (key "flag") the assets outside the model's extent (its walls, slabs and ceilings, plus margin_m);
+    returns how many."""
+    shell = [e.verts for e in elements if e.kind in ("wall", "slab", "ceiling") and len(e.verts)]
+    if not shell:
+        return 0
+    v = np.concatenate(shell)
+    lo, hi = v.min(0) - margin_m, v.max(0) + margin_m
+    n = 0
+    for a in inventory:
+        p = np.asarray(a["position_m"], np.float64)
+        d = float(np.linalg.norm(np.maximum(lo - p, 0) + np.maximum(p - hi, 0)))
+        if d > 0:
+            a["flag"] = f"outside the model's extent by {d:.1f} m: check the alignment"
+            log.warning("asset %s (%s) is %.1f m outside the model's extent", a["id"], a["class"], d)
+            n += 1
+    return n
+
+
 def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list[dict], survey_id: str,
                   alignment_doc: dict, frame_images: dict | None = None, poses_model: dict | None = None,
                   detected_at: str | None = None, models: list[dict] | None = None,
@@ -128,10 +152,14 @@ def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list
     from services.runtime.ifcmodel import storeys as storey_list
     levels = storey_list(f)
     elements = tessellate(f)
+    if flag_outside(inv, elements):  # recorded in the deliverables, not only in a log
+        (out / "inventory.json").write_text(json.dumps({"schema": "firebim.assets/v1", "units": "m",
+                                                        "survey_id": survey_id, "models": models, "assets": inv},
+                                                       indent=1))
     plans = []
     for i, (z0, st) in enumerate(levels):
         z1 = levels[i + 1][0] if i + 1 < len(levels) else z0 + 4.0
-        on = [a for a in inv if a["storey"] == st.Name]
+        on = [a for a in inv if a["storey"] == st.Name and not a.get("flag")]  # a far-off asset would shrink the plan
         if not on:
             continue
         plans.append({"name": st.Name, "svg": floor_plan_svg(wall_footprints(elements, z0, z1), on)})
