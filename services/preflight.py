@@ -120,3 +120,8 @@ def check_survey(*, frames=None, video=None, ifc, control_frames=None, camera_he
     if out:
         problems += check_out(out)
     return problems
+
+
+def refusal(command: str, problems: list[str]) -> str:
+    """The message a command prints for a survey that cannot run: every problem on its own line."""
+    return f"firebim {command}: the survey cannot run:\n" + "\n".join(f"  - {p}" for p in problems)

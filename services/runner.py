@@ -114,12 +114,12 @@ def write_timings(st: survey_pb2.SurveyStatus, out: pathlib.Path, n_frames: int 
 
 def main_cli(a) -> int:
     from services.runtime.surveys import SurveyError
-    from services.preflight import check_survey
+    from services.preflight import check_survey, refusal
     sid = a.survey_id or f"run-{time.strftime('%Y%m%d-%H%M%S')}"
     problems = check_survey(frames=a.frames, video=a.video, ifc=a.ifc, control_frames=a.control_frames,
                             camera_height_m=a.camera_height_m, sample_fps=a.sample_fps, out=a.out)
     if problems:  # in seconds, before any work
-        print("firebim run: the survey cannot run:\n" + "\n".join(f"  - {p}" for p in problems), file=sys.stderr)
+        print(refusal("run", problems), file=sys.stderr)
         return 2
     try:
         if a.in_process:

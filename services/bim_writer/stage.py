@@ -125,9 +125,12 @@ def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list
         assets_model = [dict(a, model=label) for a in assets_model]
     res = enrich(ifc_path, str(out / "enriched.ifc"), assets_model, survey_id, detected_at)
     inv = res["inventory"]
-    (out / "inventory.json").write_text(json.dumps({"schema": "firebim.assets/v1", "units": "m",
-                                                    "survey_id": survey_id, "models": models, "assets": inv},
-                                                   indent=1))
+
+    def write_inventory():
+        (out / "inventory.json").write_text(json.dumps({"schema": "firebim.assets/v1", "units": "m",
+                                                        "survey_id": survey_id, "models": models, "assets": inv},
+                                                       indent=1))
+    write_inventory()
     buf = io.StringIO()
     wr = csv.writer(buf)
     wr.writerow(["id", "class", "x_m", "y_m", "z_m", "confidence", "storey", "space", "global_id", "method"])
@@ -153,9 +156,7 @@ def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list
     levels = storey_list(f)
     elements = tessellate(f)
     if flag_outside(inv, elements):  # recorded in the deliverables, not only in a log
-        (out / "inventory.json").write_text(json.dumps({"schema": "firebim.assets/v1", "units": "m",
-                                                        "survey_id": survey_id, "models": models, "assets": inv},
-                                                       indent=1))
+        write_inventory()
     plans = []
     for i, (z0, st) in enumerate(levels):
         z1 = levels[i + 1][0] if i + 1 < len(levels) else z0 + 4.0

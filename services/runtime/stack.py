@@ -353,13 +353,13 @@ def _state_name(state: int) -> str:
 
 @_expected_errors("submit")
 def _cmd_submit(a) -> int:
-    from services.preflight import check_survey
+    from services.preflight import check_survey, refusal
 
     from .surveys import submit
     problems = check_survey(frames=a.frames, video=a.video, ifc=a.ifc, control_frames=a.control_frames,
                             camera_height_m=a.camera_height_m, sample_fps=a.sample_fps)
     if problems:
-        print("firebim submit: the survey cannot run:\n" + "\n".join(f"  - {p}" for p in problems), file=sys.stderr)
+        print(refusal("submit", problems), file=sys.stderr)
         return 2
     ensure()
     with client_session() as s:
