@@ -4,16 +4,15 @@ Without it, a text file given as the IFC model, an IFC with no storeys, control 
 survey does not have, or an output folder that cannot be written were first noticed by the bim-writer,
 after the whole segmentation and SfM (on a real survey, hours). `check_survey` lists every problem, each
 naming its input; `firebim run` and `firebim submit` refuse the survey with the list (exit status 2).
-Frames are sized from their headers, as ingest does (`ingest.stage.header_problem`), so nothing is decoded.
+Frames are sized from their headers, as ingest does (`ingest.stage.frame_header`), so nothing is decoded.
 """
 from __future__ import annotations
 
-import collections
 import os
 import pathlib
 
 from services.bim_writer.align import AlignmentError, read_control_frames, stem
-from services.ingest.stage import header_problem, header_size
+from services.ingest.stage import frame_header, survey_size
 from services.runtime.ifcfile import IfcFileError, check_complete
 from services.runtime.surveys import SurveyError, list_frames, option_problems
 
@@ -31,13 +30,11 @@ def check_frames(folder) -> tuple[list[str], list[str]]:
         except OSError as exc:
             why[p.name] = f"cannot be read ({exc.strerror})"
             continue
-        problem = header_problem(data)
+        sizes[p.name], problem = frame_header(data)
         if problem:
             why[p.name] = problem
-        else:
-            sizes[p.name] = header_size(data)
-    survey = collections.Counter(s for s in sizes.values() if s[0] == 2 * s[1])
-    usable = [n for n, s in sizes.items() if survey and s == max(survey, key=lambda k: (survey[k], k[0]))]
+    size = survey_size(sizes.values())
+    usable = [n for n, s in sizes.items() if size is not None and s == size]
     if len(usable) < 2:
         detail = "; ".join(f"{n}: {r}" for n, r in list(why.items())[:5])
         return [f"frames folder {folder}: only {len(usable)} of {len(paths)} frames are usable equirectangular (2:1) "

@@ -25,17 +25,9 @@ class BimWriterSection:
     surface_classes: list[str] = dataclasses.field(default_factory=list)
 
 
-@dataclasses.dataclass
-class AlignSection:
-    # Thresholds of the automatic alignment (bim_writer.align.auto_align).
-    min_fitness: float = 0.35
-    min_evidence_ratio: float = 3.0
-    min_evidence_gap: float = 0.02
-    inlier_m: float = 0.05
-
-
 def sections() -> dict:
     """Section name -> its dataclass."""
+    from services.bim_writer.align import AutoAlignParams
     from services.cluster.service import LocaliseParams
     from services.ingest.stage import IngestParams
     from services.project.stage import ProjectParams
@@ -49,7 +41,7 @@ def sections() -> dict:
         person_model: str = ""
 
     return {"ingest": IngestParams, "split": SplitSection, "segment": SegmentSection, "reconstruct": ReconstructParams,
-            "align": AlignSection, "project": ProjectParams, "cluster": LocaliseParams, "bim_writer": BimWriterSection}
+            "align": AutoAlignParams, "project": ProjectParams, "cluster": LocaliseParams, "bim_writer": BimWriterSection}
 
 
 # Keys directly under `stage:` (the coordinator's ingest filters and the split stage's JPEG quality).

@@ -281,10 +281,22 @@ FINE_POINTS = 40_000
 ICP_STOP = dict(max_iteration=50, relative_fitness=1e-4, relative_rmse=1e-4)
 
 
+@dataclasses.dataclass
+class AutoAlignParams:
+    """The automatic alignment's acceptance thresholds an operator may set (`stage.align`; see auto_align)."""
+    inlier_m: float = 0.05
+    min_fitness: float = 0.35
+    min_evidence_ratio: float = 3.0
+    min_evidence_gap: float = 0.02
+
+
+_AUTO = AutoAlignParams()
+
+
 def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floor_z_m: float = 0.0,
-               yaw_step_deg: float = 2.0, res_m: float = 0.2, inlier_m: float = 0.05,
-               min_fitness: float = 0.35, min_evidence_ratio: float = 3.0, min_evidence_gap: float = 0.02,
-               max_candidates: int = 4) -> AutoAlignment:
+               yaw_step_deg: float = 2.0, res_m: float = 0.2, inlier_m: float = _AUTO.inlier_m,
+               min_fitness: float = _AUTO.min_fitness, min_evidence_ratio: float = _AUTO.min_evidence_ratio,
+               min_evidence_gap: float = _AUTO.min_evidence_gap, max_candidates: int = 4) -> AutoAlignment:
     """Align a gravity-aligned metric reconstruction (floor at z = 0) to the model's walls.
 
     A search over yaw and xy translation scores how well the reconstruction's wall

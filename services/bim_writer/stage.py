@@ -7,6 +7,7 @@ alignment.json, report.html.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
 import logging
@@ -14,27 +15,22 @@ import pathlib
 
 import numpy as np
 
+from services.runtime.config import build
 from services.runtime.ifcmodel import choose_storey, open_model, tessellate
 
-from .align import AlignmentError, Similarity, auto_align, from_control_frames, read_control_frames
+from .align import AlignmentError, AutoAlignParams, Similarity, auto_align, from_control_frames, read_control_frames
 from .report import evidence_crop, floor_plan_svg, render_report, wall_footprints
 from .writer import EnrichError, enrich
 
 log = logging.getLogger(__name__)
 
 
-# The automatic alignment's acceptance thresholds an operator may set (stage.align.<name>); see auto_align.
-AUTO_ALIGN_PARAMS = ("min_fitness", "min_evidence_ratio", "min_evidence_gap", "inlier_m")
-
-
 def align(ifc_path: str, poses: dict[str, np.ndarray], points_xyz: np.ndarray | None, control_csv=None,
           camera_height_m: float = 1.6, storey: str | None = None,
           auto_params: dict | None = None) -> tuple[Similarity, dict]:
     """model_from_reconstruction and a report of how it was found. `auto_params`: thresholds of the
-    automatic alignment (AUTO_ALIGN_PARAMS)."""
-    unknown = sorted(set(auto_params or {}) - set(AUTO_ALIGN_PARAMS))
-    if unknown:
-        raise ValueError(f"stage.align: unknown setting(s) {', '.join(unknown)} (known: {', '.join(AUTO_ALIGN_PARAMS)})")
+    automatic alignment (AutoAlignParams fields; an unknown or ill-typed one is a ConfigError)."""
+    thresholds = dataclasses.asdict(build(AutoAlignParams, dict(auto_params or {}), "stage.align"))
     f = open_model(ifc_path)
     st, z0, z1 = choose_storey(f, storey, ifc_path)
     centres = {n: T[:3, 3] for n, T in poses.items()}
@@ -47,8 +43,7 @@ def align(ifc_path: str, poses: dict[str, np.ndarray], points_xyz: np.ndarray | 
     if points_xyz is None or len(points_xyz) == 0:
         raise AlignmentError("automatic alignment needs the reconstruction's points")
     elements = tessellate(f, z_range=(z0, z1))
-    auto = auto_align(points_xyz, np.array(list(centres.values())), elements, z0,
-                      **{k: float(v) for k, v in (auto_params or {}).items()})
+    auto = auto_align(points_xyz, np.array(list(centres.values())), elements, z0, **thresholds)
     doc = {"method": "automatic", "fitness": round(auto.fitness, 4), "rms_m": round(auto.rms_m, 4),
            "ambiguity": round(auto.ambiguity, 4), "accepted": auto.accepted, "reason": auto.reason}
     if not auto.accepted:

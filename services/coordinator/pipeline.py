@@ -143,6 +143,9 @@ class Pipeline:
         self.db.execute("UPDATE surveys SET notes = notes || ? WHERE survey_id=?", (note + "\n", survey_id))
 
     def _fail(self, survey_id: str, error: common_pb2.Error) -> None:
+        """Fail a survey (inside the caller's transaction); nothing for a raw queue task's id (tests, operators)."""
+        if self.db.execute("SELECT 1 FROM surveys WHERE survey_id=?", (survey_id,)).fetchone() is None:
+            return
         self.db.execute("UPDATE surveys SET state=?, failure=?, finished=? WHERE survey_id=? AND state<>?",
                         (survey_pb2.SURVEY_STATE_FAILED, error.SerializeToString(), time.time(), survey_id,
                          survey_pb2.SURVEY_STATE_FAILED))
@@ -151,8 +154,6 @@ class Pipeline:
         log.error("survey %s failed: %s (%s)", survey_id, error.message, error.input_name)
 
     def on_failed(self, rec: TaskRecord, error: common_pb2.Error) -> None:
-        if self.db.execute("SELECT 1 FROM surveys WHERE survey_id=?", (rec.survey_id,)).fetchone() is None:
-            return
         with self.q._tx():
             err = common_pb2.Error()
             err.CopyFrom(error)
@@ -162,8 +163,6 @@ class Pipeline:
     def _on_poison(self, rec: TaskRecord) -> None:
         """The queue gave up on a task (inside its transaction): its survey cannot finish, so it fails now
         with the reason, instead of waiting for its deadline."""
-        if self.db.execute("SELECT 1 FROM surveys WHERE survey_id=?", (rec.survey_id,)).fetchone() is None:
-            return
         self._fail(rec.survey_id, common_pb2.Error(code=common_pb2.ERROR_CODE_STAGE_FAILED,
                                                    message=f"stage {rec.stage}: {rec.error}", input_name=rec.task_id))
 
@@ -172,10 +171,8 @@ class Pipeline:
         with self.q._tx():
             for task_id, survey_id, stage in self.q.overdue(now):
                 self.q.fail_task(task_id, "deadline exceeded")
-                if self.db.execute("SELECT 1 FROM surveys WHERE survey_id=?", (survey_id,)).fetchone():
-                    self._fail(survey_id, common_pb2.Error(code=common_pb2.ERROR_CODE_DEADLINE_EXCEEDED,
-                                                           message=f"{stage} task passed its deadline",
-                                                           input_name=task_id))
+                self._fail(survey_id, common_pb2.Error(code=common_pb2.ERROR_CODE_DEADLINE_EXCEEDED,
+                                                       message=f"{stage} task passed its deadline", input_name=task_id))
 
     def _expect(self, survey_id: str, name: str, n: int) -> None:
         self.db.execute("INSERT OR REPLACE INTO expectations VALUES(?,?,?)", (survey_id, name, n))

@@ -62,18 +62,26 @@ def header_size(data: bytes) -> tuple[int, int] | None:
         return None
 
 
-def header_problem(data: bytes) -> str | None:
-    """Why an encoded frame must not be decoded, or None: no image header, a size over MAX_FRAME_PIXELS,
-    a JPEG cut short (no end-of-image marker: decoded, its missing part would be grey)."""
+def frame_header(data: bytes) -> tuple[tuple[int, int] | None, str | None]:
+    """(size, problem) of an encoded frame from its header alone: the problem (why it must not be decoded) is
+    None or no image header, a size over MAX_FRAME_PIXELS, a JPEG cut short (no end-of-image marker: decoded,
+    its missing part would be grey); the size is None when there is a problem."""
     size = header_size(data) if data else None
     if size is None:
-        return "unreadable image (no JPEG or PNG header)"
+        return None, "unreadable image (no JPEG or PNG header)"
     w, h = size
     if w * h > MAX_FRAME_PIXELS:
-        return f"its header claims {w}x{h} ({w * h / 1e6:.0f} Mpx, over the {MAX_FRAME_PIXELS / 1e6:.0f} Mpx limit); not decoded"
+        return None, (f"its header claims {w}x{h} ({w * h / 1e6:.0f} Mpx, over the {MAX_FRAME_PIXELS / 1e6:.0f} Mpx "
+                      f"limit); not decoded")
     if data[:2] == b"\xff\xd8" and b"\xff\xd9" not in data[-(1 << 20):]:
-        return "truncated JPEG (no end-of-image marker): part of the panorama is missing"
-    return None
+        return None, "truncated JPEG (no end-of-image marker): part of the panorama is missing"
+    return size, None
+
+
+def survey_size(sizes) -> tuple[int, int] | None:
+    """The survey's frame size: the equirectangular (2:1) size most frames have (a tie goes to the larger)."""
+    usable = collections.Counter(s for s in sizes if s is not None and s[0] == 2 * s[1])
+    return max(usable, key=lambda s: (usable[s], s[0])) if usable else None
 
 
 def sharpness(img: np.ndarray) -> float:
@@ -125,11 +133,8 @@ def ingest_images(items: list[tuple[str, bytes]], params: IngestParams = IngestP
     frame that is too large, of another size or cut short is skipped without being decoded."""
     flt = FrameFilter(params)
     kept, skipped = [], []
-    problems = [header_problem(data) for _, data in items]
-    sizes = [header_size(data) if why is None else None for (_, data), why in zip(items, problems)]
-    usable = collections.Counter(s for s in sizes if s is not None and s[0] == 2 * s[1])
-    if usable:
-        flt.size = max(usable, key=lambda s: (usable[s], s[0]))  # the majority; a tie goes to the larger
+    sizes, problems = zip(*(frame_header(data) for _, data in items)) if items else ((), ())
+    flt.size = survey_size(sizes)
     for i, (name, data) in enumerate(items):
         why = problems[i]
         if why is None and sizes[i] != flt.size and flt.size is not None and sizes[i][0] == 2 * sizes[i][1]:

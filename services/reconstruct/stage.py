@@ -237,13 +237,14 @@ def _frame_names(rec) -> set[str]:
 
 
 def judge(names: list[str], registered: list[str], observers: list[list[str]], models: list[set[str]],
-          params: ReconstructParams) -> tuple[list[str], dict[str, str], str | None]:
+          params: ReconstructParams, seen: collections.Counter | None = None
+          ) -> tuple[list[str], dict[str, str], str | None]:
     """Quality gates on a reconstruction: (frames kept, {weak frame: reason}, refusal or None).
 
     Judged by what a degenerate reconstruction lacks: enough 3-D points, enough points seen from each frame,
     and one connected walk (a second model holding a good share of the frames means the walk broke, or the
     frames show two unrelated places)."""
-    seen = collections.Counter(n for obs in observers for n in obs)
+    seen = seen if seen is not None else collections.Counter(n for obs in observers for n in obs)
     weak = {n: f"sees only {seen[n]} 3-D points (< {params.min_frame_points})" for n in registered
             if seen[n] < params.min_frame_points}
     kept = [n for n in registered if n not in weak]
@@ -416,7 +417,8 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path, ca
     progress(0.9)
     xyz, rgb, tl, observers, err = _points(best)
     models = [_frame_names(r) for r in (rig_recs if mode == "rig-incremental" else recs).values()]
-    kept, weak, refusal = judge(names, [n for n in names if n in poses], observers, models, params)
+    seen = collections.Counter(n for obs in observers for n in obs)  # 3-D points each frame observes
+    kept, weak, refusal = judge(names, [n for n in names if n in poses], observers, models, params, seen)
     for n, why in weak.items():
         log.warning("dropping frame %s: %s", n, why)
     if refusal:
@@ -425,7 +427,6 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path, ca
     moved, xyz_m, info = to_metric_frame(poses, [n for n in names if n in poses], xyz, camera_height_m)
     out_frames = [FrameResult(p.name, True, moved[p.name]) if p.name in moved
                   else FrameResult(p.name, False, np.eye(4)) for p in paths]
-    seen = collections.Counter(n for obs in observers for n in obs)
     stats = {"frames_total": len(paths), "frames_usable": len(good), "frames_registered": len(poses),
              "frame_points": {n: int(seen[n]) for n in names}, "weak_frames": weak,
              "skipped": [{"name": n, "reason": w} for n, w in bad], "points": int(len(xyz)),

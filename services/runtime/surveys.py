@@ -104,6 +104,12 @@ def needs_control_line(st: survey_pb2.SurveyStatus) -> str:
             f"firebim survey add-control {st.survey_id} CSV")
 
 
+def _print_notes(st: survey_pb2.SurveyStatus, stream, skip: str | None = None) -> None:
+    for n in st.notes:
+        if not (skip and n.startswith(skip)):
+            print(f"note: {n}", file=stream)
+
+
 def progress_line(st: survey_pb2.SurveyStatus) -> str:
     parts = [f"{s.stage} {s.tasks_done}/{s.tasks_total}" for s in st.stages if s.tasks_total]
     return " | ".join(parts) or "queued"
@@ -156,21 +162,17 @@ def wait(session, survey_id: str, out=None, timeout_s: float = 3600, stream=None
             print(f"[{survey_id}] {line}", file=stream, flush=True)
             last, last_t, last_done = line, time.time(), done
         if st.state == survey_pb2.SURVEY_STATE_SUCCEEDED:
-            for n in st.notes:
-                print(f"note: {n}", file=stream)
+            _print_notes(st, stream)
             if out:
                 for p in fetch_outcome(session, st.outcome, out):
                     print(f"wrote {p}", file=stream)
             return st
         if st.state == survey_pb2.SURVEY_STATE_FAILED:
-            for n in st.notes:  # skipped frames and warnings explain many failures
-                print(f"note: {n}", file=stream)
+            _print_notes(st, stream)  # skipped frames and warnings explain many failures
             print(f"survey {survey_id} FAILED: {st.failure.message} (input: {st.failure.input_name})", file=stream)
             return st
         if st.state == survey_pb2.SURVEY_STATE_NEEDS_CONTROL_FRAMES and not until_done:
-            for n in st.notes:
-                if not n.startswith("needs control frames"):
-                    print(f"note: {n}", file=stream)
+            _print_notes(st, stream, skip="needs control frames")  # that one is said next, in full
             print(needs_control_line(st), file=stream)
             return st
         time.sleep(0.5)
