@@ -386,11 +386,15 @@ def main(argv=None) -> int:
         write_yaml(vy, val_list, val_list, names)
         m = validate(str(ckpt), vy, names, a.val_imgsz, a.device)
         state["image_iterations"] += n_img
-        state["train_seconds"] += clock.active - t0
+        if not a.export_only:  # judging is not training time
+            state["train_seconds"] += clock.active - t0
         state["chunks"] = chunk
         state["arch"] = arch
         state["s_per_image"] = s_per_image
-        improved = best is None or m["mask_map50"] > best["mask_map50"]
+        # --export-only re-judges the checkpoint that may already be the recorded best (its export held back):
+        # a tie is that same checkpoint
+        improved = best is None or m["mask_map50"] > best["mask_map50"] or (
+            a.export_only and m["mask_map50"] >= best["mask_map50"])
         guard_ok, guard_score = True, None
         if improved and guard is not None and not a.no_export:
             # promotion gate: the bundled model must not get worse on the guard set (the reference look)
@@ -408,6 +412,8 @@ def main(argv=None) -> int:
         row.update({f"map50_{n}": ("" if math.isnan(v) else round(v, 4)) for n, v in m["per_class"].items()})
         if exported:
             export(str(ckpt), out, a.name)
+            if guard is not None:  # the bar is the bundled model's own score: it rises with each export
+                guard["bar"] = round(guard_score, 4)
             best = {"mask_map50": m["mask_map50"], "chunk": chunk}
             state["best"][version] = best
             card = {"model": f"{a.name}.onnx", "checkpoint": ckpt.name, "architecture": arch.replace(".yaml", ""),
@@ -419,9 +425,10 @@ def main(argv=None) -> int:
                     "mask_map50": m["mask_map50"], "mask_map50_95": m["mask_map50_95"], "box_map50": m["box_map50"],
                     "per_class": m["per_class"]}
             atomic_write(out / f"{a.name}.card.json", json.dumps(card, indent=1))
-            append_curve(curve, row, names)
+            if not a.export_only:  # the chunk's row is in the curve already
+                append_curve(curve, row, names)
             atomic_write(out / f"{a.name}.md", model_card_markdown(card, names, curve))
-        else:
+        elif not a.export_only:
             append_curve(curve, row, names)
         atomic_write(state_path, json.dumps(state, indent=1))
         best_txt = f"{best['mask_map50']:.3f}" if best else "none yet"
