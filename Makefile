@@ -4,7 +4,7 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.firebim-setup
-GEN := build/gen
+GEN := services/v1
 PROTOS := $(wildcard proto/firebim/v1/*.proto)
 PROTO_STAMP := $(GEN)/.stamp
 
@@ -18,7 +18,7 @@ help:
 	@echo "make bench-queue - the task queue's lease and enqueue rates from 2,000 to 200,000 tasks queued"
 	@echo "make eval   - case-one and case-two against the paper's Tables 5 and 6"
 	@echo "make lint   - proto lint and byte-compile"
-	@echo "make proto  - regenerate protobuf code into $(GEN)"
+	@echo "make proto  - regenerate protobuf code into $(GEN) (firebim.v1)"
 	@echo "make model  - continue the bundled model's training campaign for HOURS (default 10; optional deps)"
 	@echo "make model-bg - the same in the background, niced (tools/train/ctl.sh status|pause|resume|stop)"
 	@echo "make eval-real - the bundled model on real photos in ../shared/data (as photographed, survey scale)"

@@ -5,28 +5,32 @@ import json
 import pathlib
 import sys
 
+from firebim import resources
+
 
 def register(sub) -> None:
-    from services.runtime import stack
+    from firebim.runtime import stack
     stack.register(sub)
-    from services import demo, runner
+    from firebim import demo, runner
     runner.register(sub)
     demo.register(sub)
 
     register_stage_commands(sub)
-    from services.portfolio import cli as portfolio_cli
+    from firebim.portfolio import cli as portfolio_cli
     portfolio_cli.register(sub)
-    from services import review, usertrain
+    from firebim import review, usertrain
     usertrain.register(sub)
     review.register(sub)
 
     p = sub.add_parser("synth", help="render a synthetic 360° survey with ground truth from a scene file",
                        description="Render a benchmark-world survey: frames/, instances/, poses.json, gt.json, "
                                    "model.ifc, scene.yaml, stats.json (and video.mp4 with --video).")
-    p.add_argument("scene", help="scene YAML (see scenes/*.yaml)")
+    p.add_argument("scene", help="scene YAML, or the name of a bundled scene (smoke, case-one, case-two)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--video", action="store_true", help="also write video.mp4 (3 fps)")
-    p.set_defaults(func=lambda a: __import__("services.world.synth", fromlist=["x"]).main_cli(a.scene, a.out, a.video))
+    p.add_argument("--spacing-m", type=float, help="a frame every this many metres of the walk (default: the scene's)")
+    p.add_argument("--resolution", help="panorama size WxH, 2:1 (default: the scene's, e.g. 2048x1024)")
+    p.set_defaults(func=_synth)
 
     p = sub.add_parser("evaluate", help="per-class P/R/F1/distance of predictions against ground truth (paper Eqs. 4-7)",
                        description="Match predicted assets to ground truth one-to-one per class within a distance "
@@ -47,7 +51,7 @@ def register(sub) -> None:
 
 
 def _evaluate(a) -> int:
-    from services.world.evaluate import EvalError, evaluate_files, format_table
+    from firebim.world.evaluate import EvalError, evaluate_files, format_table
     try:
         res = evaluate_files(a.pred, a.gt, a.max_dist_m)
     except EvalError as exc:
@@ -75,7 +79,7 @@ def same_stems(paths: list[str]) -> str | None:
 
 
 def _split(a) -> int:
-    from services.split.stage import Layout, split_files
+    from firebim.split.stage import Layout, split_files
     lo, hi = SPLIT_RES_RANGE
     if not lo <= a.res <= hi:
         print(f"firebim split: --res {a.res}: a face side from {lo} to {hi} px", file=sys.stderr)
@@ -92,6 +96,16 @@ def _split(a) -> int:
         print(f"skipped {e['input']}: {e['error']}", file=sys.stderr)
     print(f"wrote {18 * len(doc['panoramas'])} faces of {len(doc['panoramas'])} panorama(s) to {a.out}")
     return 1 if doc["errors"] and not doc["panoramas"] else 0
+
+
+def _synth(a) -> int:
+    from firebim.world.synth import main_cli
+    try:
+        scene = resources.scene_path(a.scene)
+    except FileNotFoundError as exc:
+        print(f"firebim synth: {exc}", file=sys.stderr)
+        return 2
+    return main_cli(str(scene), a.out, a.video, a.spacing_m, a.resolution)
 
 
 def register_stage_commands(sub) -> None:
@@ -172,10 +186,10 @@ def register_stage_commands(sub) -> None:
 
 
 def _reconstruct(a) -> int:
-    from services.reconstruct.stage import (ReconstructionError, ReconstructParams, import_colmap_model,
+    from firebim.reconstruct.stage import (ReconstructionError, ReconstructParams, import_colmap_model,
                                             reconstruct, write_outputs)
     import pathlib
-    from services.runtime.surveys import option_problems
+    from firebim.runtime.surveys import option_problems
     problems = option_problems(a.camera_height_m)
     if problems:
         print(f"firebim reconstruct: --camera-height-m: {'; '.join(problems)}", file=sys.stderr)
@@ -200,9 +214,9 @@ def _reconstruct(a) -> int:
 def _segment(a) -> int:
     import pathlib
     import cv2
-    from services.runtime.codec import encode_png
-    from services.segment.service import DEFAULT_MODEL
-    from services.segment.stage import ModelError, SegmentModel, SegmentParams, segment_face
+    from firebim.runtime.codec import encode_png
+    from firebim.segment.service import DEFAULT_MODEL
+    from firebim.segment.stage import ModelError, SegmentModel, SegmentParams, segment_face
     clash = same_stems(a.faces)
     if clash:
         print(f"firebim segment: {clash}; give them separate --out folders", file=sys.stderr)
@@ -234,8 +248,8 @@ def _segment(a) -> int:
 
 
 def _enrich(a) -> int:
-    from services.bim_writer.writer import EnrichError, enrich
-    from services.world.evaluate import EvalError, load_assets
+    from firebim.bim_writer.writer import EnrichError, enrich
+    from firebim.world.evaluate import EvalError, load_assets
     try:
         assets = load_assets(a.assets)
         res = enrich(a.ifc, a.out, assets, a.survey_id)
@@ -250,8 +264,8 @@ def _enrich(a) -> int:
 def _align(a) -> int:
     import numpy as np
     import open3d as o3d
-    from services.bim_writer.align import AlignmentError
-    from services.bim_writer.stage import align
+    from firebim.bim_writer.align import AlignmentError
+    from firebim.bim_writer.stage import align
     doc = json.loads(open(a.poses).read())
     poses = {f["name"]: np.array(f["world_from_camera"]) for f in doc["frames"] if f.get("registered", True)}
     pts = np.asarray(o3d.io.read_point_cloud(a.points).points)
@@ -269,7 +283,7 @@ def _align(a) -> int:
 
 
 def _synth_faces(a) -> int:
-    from services.world.faces import merge_counts, write_dataset
+    from firebim.world.faces import merge_counts, write_dataset
     if a.merge:
         try:
             doc = merge_counts(a.out)
@@ -298,8 +312,8 @@ def _synth_faces(a) -> int:
 def _model_check(a) -> int:
     import hashlib
     import pathlib
-    from services.runtime.classes import CLASS_NAMES, PERSON
-    from services.segment.stage import ModelError, SegmentModel, SegmentParams
+    from firebim.runtime.classes import CLASS_NAMES, PERSON
+    from firebim.segment.stage import ModelError, SegmentModel, SegmentParams
     path = pathlib.Path(a.model)
     if not path.is_file():
         print(f"firebim model check: {path}: no such file", file=sys.stderr)

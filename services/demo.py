@@ -17,7 +17,8 @@ import time
 
 import numpy as np
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
+from firebim import resources
+
 CACHE = pathlib.Path(os.environ.get("FIREBIM_CACHE", pathlib.Path.home() / ".cache" / "firebim"))
 
 PAPER = {
@@ -28,14 +29,14 @@ PAPER = {
 
 def scene_dir(scene_path: pathlib.Path) -> pathlib.Path:
     """The cached rendering of a scene (keyed by the scene file and the renderer's version)."""
-    from services.world.synth import RENDER_VERSION
+    from firebim.world.synth import RENDER_VERSION
     h = hashlib.sha256(scene_path.read_bytes() + RENDER_VERSION.encode())
     return CACHE / "scenes" / f"{scene_path.stem}-{h.hexdigest()[:12]}"
 
 
 def ensure_scene(scene_path: pathlib.Path, video: bool = False) -> pathlib.Path:
-    from services.world.scene import load_scene
-    from services.world.synth import synth
+    from firebim.world.scene import load_scene
+    from firebim.world.synth import synth
     d = scene_dir(scene_path)
     if (d / "gt.json").exists() and (not video or (d / "video.mp4").exists()):
         print(f"scene {scene_path.stem}: cached in {d}", file=sys.stderr)
@@ -73,21 +74,21 @@ def run_scene(scene: str, out: pathlib.Path, in_process: bool = False, timeout_s
     """One benchmark scene through the pipeline and the paper's evaluator. The survey is aligned by
     the scene's control frames (4 frames, 2 cm error), or with `auto_align` by the bim-writer's
     automatic alignment with no control input."""
-    from services.world.evaluate import evaluate_files, format_table
-    scene_path = ROOT / "scenes" / f"{scene}.yaml"
+    from firebim.world.evaluate import evaluate_files, format_table
+    scene_path = resources.scene_path(scene)
     d = ensure_scene(scene_path)
     ctl = None if auto_align else control_frames(d)
     out.mkdir(parents=True, exist_ok=True)
     sid = f"{scene}-{time.strftime('%Y%m%d-%H%M%S')}"
     t0 = time.time()
     if in_process:
-        from services.runner import build_request, run_in_process
+        from firebim.runner import build_request, run_in_process
         st = run_in_process(lambda store: build_request(store, sid, d / "frames", None, d / "model.ifc",
                                                         camera_height(d), ctl), str(out))
     else:
-        from services.runtime import stack
-        from services.runtime.surveys import fetch_outcome, submit, wait
-        from services.runner import write_timings
+        from firebim.runtime import stack
+        from firebim.runtime.surveys import fetch_outcome, submit, wait
+        from firebim.runner import write_timings
         with stack.client_session() as s:
             stack.wait_ready(s)
             submit(s, frames=d / "frames", ifc=d / "model.ifc", survey_id=sid, camera_height_m=camera_height(d),
@@ -116,7 +117,7 @@ def run_scene(scene: str, out: pathlib.Path, in_process: bool = False, timeout_s
 
 
 def demo_main(a) -> int:
-    from services.runtime import stack
+    from firebim.runtime import stack
     started = False
     if not a.in_process:
         started = stack.ensure(stack.parse_workers(a.workers))
@@ -134,8 +135,8 @@ def demo_main(a) -> int:
 
 
 def eval_main(a) -> int:
-    from services.runtime import stack
-    from services.world.evaluate import _pct
+    from firebim.runtime import stack
+    from firebim.world.evaluate import _pct
     started = False
     if not a.in_process:
         started = stack.ensure(stack.parse_workers(a.workers))

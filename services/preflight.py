@@ -11,10 +11,10 @@ from __future__ import annotations
 import os
 import pathlib
 
-from services.bim_writer.align import AlignmentError, read_control_frames, stem
-from services.ingest.stage import frame_header, survey_size
-from services.runtime.ifcfile import IfcFileError, check_complete
-from services.runtime.surveys import SurveyError, list_frames, option_problems
+from firebim.bim_writer.align import AlignmentError, read_control_frames, stem
+from firebim.ingest.stage import frame_header, survey_size
+from firebim.runtime.ifcfile import IfcFileError, check_complete
+from firebim.runtime.surveys import SurveyError, list_frames, option_problems
 
 
 def check_frames(folder) -> tuple[list[str], list[str]]:

@@ -21,7 +21,7 @@ import sys
 import cv2
 import numpy as np
 
-from services.runtime.classes import CLASS_NAMES, PERSON
+from firebim.runtime.classes import CLASS_NAMES, PERSON
 
 SCHEMA = "firebim.review/v1"
 VIEW_PX = 640
@@ -60,7 +60,7 @@ def review_data(survey_id: str, inventory: list[dict], observing: dict[str, list
 
 def _view(world_from_camera: np.ndarray, p: np.ndarray):
     """The FaceSpec of a 90° view from a camera centred on world point p."""
-    from services.split.stage import FaceSpec
+    from firebim.split.stage import FaceSpec
     d = (p - world_from_camera[:3, 3]) @ world_from_camera[:3, :3]
     yaw = math.degrees(math.atan2(d[0], d[2]))
     pitch = -math.degrees(math.atan2(d[1], math.hypot(d[0], d[2])))
@@ -138,7 +138,7 @@ def import_review(review: str | pathlib.Path, frames_dir: str | pathlib.Path, ou
             img = cache[fname]
             if img is None:
                 continue
-            from services.split.stage import forward_maps
+            from firebim.split.stage import forward_maps
             T = cams[fname]
             face = _view(T, np.asarray(a["position_m"], np.float64))
             mx, my = forward_maps(img.shape[1], img.shape[0], face)

@@ -15,14 +15,14 @@ import time
 
 from firebim.v1 import common_pb2, survey_pb2
 
-from services.coordinator.pipeline import PIPELINE_STAGES, Pipeline
-from services.runtime.bus import BusError
-from services.runtime.queue import TaskQueue
-from services.runtime.serve import stage_spec
-from services.runtime.stack import StackError
-from services.runtime.stage import StageContext, StageInputError
-from services.runtime.store import LocalBlobStore
-from services.runtime.surveys import list_frames
+from firebim.coordinator.pipeline import PIPELINE_STAGES, Pipeline
+from firebim.runtime.bus import BusError
+from firebim.runtime.queue import TaskQueue
+from firebim.runtime.serve import stage_spec
+from firebim.runtime.stack import StackError
+from firebim.runtime.stage import StageContext, StageInputError
+from firebim.runtime.store import LocalBlobStore
+from firebim.runtime.surveys import list_frames
 
 log = logging.getLogger(__name__)
 
@@ -94,7 +94,7 @@ def run_in_process(req_builder, out_dir: str, params: dict | None = None, work_d
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if st.state == survey_pb2.SURVEY_STATE_SUCCEEDED:
-        from services.runtime.surveys import outcome_files
+        from firebim.runtime.surveys import outcome_files
         for ref, name in outcome_files(st.outcome):
             (out / name).write_bytes(store.get(ref))
     write_timings(st, out, n_frames=len(req.images))
@@ -113,8 +113,8 @@ def write_timings(st: survey_pb2.SurveyStatus, out: pathlib.Path, n_frames: int 
 
 
 def main_cli(a) -> int:
-    from services.runtime.surveys import SurveyError
-    from services.preflight import check_survey, refusal
+    from firebim.runtime.surveys import SurveyError
+    from firebim.preflight import check_survey, refusal
     sid = a.survey_id or f"run-{time.strftime('%Y%m%d-%H%M%S')}"
     problems = check_survey(frames=a.frames, video=a.video, ifc=a.ifc, control_frames=a.control_frames,
                             camera_height_m=a.camera_height_m, sample_fps=a.sample_fps, out=a.out)
@@ -131,7 +131,7 @@ def main_cli(a) -> int:
                 print(f"[{sid}] done {task_id}", file=sys.stderr, flush=True)
             params = None
             if a.model:
-                from services.segment.stage import ModelError, SegmentModel, SegmentParams
+                from firebim.segment.stage import ModelError, SegmentModel, SegmentParams
                 try:  # checked before any work
                     SegmentModel(a.model, SegmentParams())
                 except ModelError as exc:
@@ -142,8 +142,8 @@ def main_cli(a) -> int:
             for n in st.notes:  # skipped frames (e.g. a video's), warnings: on the console, not only in timings.json
                 print(f"note: {n}", file=sys.stderr)
         else:
-            from services.runtime import stack
-            from services.runtime.surveys import fetch_outcome, submit, wait
+            from firebim.runtime import stack
+            from firebim.runtime.surveys import fetch_outcome, submit, wait
             if a.model:
                 print("firebim run: --model needs --in-process; the local stack takes its model from its config: "
                       "firebim up --config C.yaml, with stage: {segment: {model: M.onnx}} in C.yaml", file=sys.stderr)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import dataclasses
 import pathlib
 
-from services.runtime.config import ConfigError, _key_lines, build
+from firebim.runtime.config import ConfigError, _key_lines, build
 
 
 @dataclasses.dataclass
@@ -27,12 +27,12 @@ class BimWriterSection:
 
 def sections() -> dict:
     """Section name -> its dataclass."""
-    from services.bim_writer.align import AutoAlignParams
-    from services.cluster.service import LocaliseParams
-    from services.ingest.stage import IngestParams
-    from services.project.stage import ProjectParams
-    from services.reconstruct.stage import ReconstructParams
-    from services.segment.stage import SegmentParams
+    from firebim.bim_writer.align import AutoAlignParams
+    from firebim.cluster.service import LocaliseParams
+    from firebim.ingest.stage import IngestParams
+    from firebim.project.stage import ProjectParams
+    from firebim.reconstruct.stage import ReconstructParams
+    from firebim.segment.stage import SegmentParams
 
     @dataclasses.dataclass
     class SegmentSection(SegmentParams):

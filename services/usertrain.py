@@ -22,9 +22,9 @@ import sys
 import numpy as np
 import yaml
 
-from services.runtime.classes import CLASS_NAMES, PERSON, normalise
+from firebim import resources
+from firebim.runtime.classes import CLASS_NAMES, PERSON, normalise
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
 NAMES = list(CLASS_NAMES) + [PERSON]
 IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".webp")
 
@@ -193,8 +193,6 @@ def build_dataset(src: str | pathlib.Path, out: str | pathlib.Path, overrides: d
     return result
 
 
-def train_python() -> pathlib.Path:
-    return REPO / ".venv-train" / "bin" / "python"
 
 
 def main_cli(a) -> int:
@@ -221,12 +219,16 @@ def main_cli(a) -> int:
     if a.prepare_only:
         print(out / "dataset")
         return 0
-    py = train_python()
+    try:
+        script, py = resources.train_tool()
+    except FileNotFoundError as exc:
+        print(f"firebim train: {exc}", file=sys.stderr)
+        return 2
     if not py.exists():
         print("firebim train: the training environment is not installed: run `make train-setup` "
               f"(creates {py.parent.parent}; Ultralytics and PyTorch, about 6 GB)", file=sys.stderr)
         return 2
-    cmd = [str(py), str(REPO / "tools" / "train" / "train.py"), "--data", str(out / "dataset"), "--out", str(out),
+    cmd = [str(py), str(script), "--data", str(out / "dataset"), "--out", str(out),
            "--name", a.name, "--imgsz", str(a.imgsz), "--val-imgsz", str(a.imgsz), "--hours", str(a.hours),
            "--val-images", "0"]
     if a.chunks:
@@ -234,7 +236,7 @@ def main_cli(a) -> int:
     if a.chunk_images:
         cmd += ["--chunk-images", str(a.chunk_images)]
     if a.start == "bundled":
-        cmd += ["--init", str(REPO / "models" / "firebim-yolov8n-seg.pt"), "--warmup-images", "0",
+        cmd += ["--init", str(resources.checkpoint()), "--warmup-images", "0",
                 "--lr0", str(a.lr0 or 0.002)]
     elif a.start != "scratch":
         cmd += ["--init", a.start]

@@ -88,7 +88,7 @@ class LocalBus:
     def start(self, stage: str, sets: list[str] | None = None, handler: str | None = None,
               name: str | None = None, metrics_port: int = 0) -> Proc:
         name = name or f"{stage}-{len(self.procs)}"
-        args = [sys.executable, "-m", "services.cli", "serve", stage]
+        args = [sys.executable, "-m", "firebim.cli", "serve", stage]
         all_sets = list(sets or [])
         if stage != "router":
             all_sets = self.common_sets() + all_sets
@@ -110,7 +110,7 @@ class LocalBus:
         """Start again (same stage, settings and port; log name + "-r") every process that exited
         because it was stuck in a task (worker.EXIT_STUCK): the restart policy of the deployment.
         Any other exit is left alone: tests that kill a service restart it themselves."""
-        from services.runtime.worker import EXIT_STUCK
+        from firebim.runtime.worker import EXIT_STUCK
         out = []
         for proc in list(self.procs):
             if not proc.alive() and proc.p.returncode == EXIT_STUCK and not proc.restarted:
@@ -121,8 +121,8 @@ class LocalBus:
         return out
 
     def session(self):
-        from services.runtime.bus import open_session
-        from services.runtime.config import BusConfig
+        from firebim.runtime.bus import open_session
+        from firebim.runtime.config import BusConfig
         return open_session(BusConfig(mode="client", connect=[self.endpoint]))
 
     def close(self) -> None:
@@ -150,8 +150,8 @@ def metric_value(text: str, name: str, labels: str = "") -> float:
 def wait_coordinator(session, timeout_s: float = 30.0) -> None:
     """Block until the coordinator answers (a Zenoh get with no queryable returns at once)."""
     from firebim.v1 import survey_pb2
-    from services.runtime import keys
-    from services.runtime.bus import BusError, Client
+    from firebim.runtime import keys
+    from firebim.runtime.bus import BusError, Client
     client = Client(session, keys.SURVEY_STATUS, survey_pb2.StatusReply, 2.0)
     deadline = time.time() + timeout_s
     while True:

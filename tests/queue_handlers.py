@@ -4,7 +4,7 @@ import time
 
 from firebim.v1 import stages_pb2
 
-from services.runtime.stage import StageSpec
+from firebim.runtime.stage import StageSpec
 
 
 def _echo(msg: stages_pb2.SkippedInput, ctx) -> stages_pb2.SkippedInput:

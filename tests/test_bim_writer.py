@@ -10,12 +10,12 @@ import ifcopenshell.validate
 import numpy as np
 import pytest
 
-from services.bim_writer.align import AlignmentError, from_control_frames, read_control_frames
-from services.bim_writer.readback import assets_from_ifc
-from services.bim_writer.writer import EnrichError, enrich
-from services.runtime.classes import CLASS_NAMES
-from services.world.ifcgen import corridor_loop
-from services.world.scene import Generate
+from firebim.bim_writer.align import AlignmentError, from_control_frames, read_control_frames
+from firebim.bim_writer.readback import assets_from_ifc
+from firebim.bim_writer.writer import EnrichError, enrich
+from firebim.runtime.classes import CLASS_NAMES
+from firebim.world.ifcgen import corridor_loop
+from firebim.world.scene import Generate
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared" / "data" / "ifc"
@@ -171,7 +171,7 @@ def test_ids_requirements_pass(tmp_path, models):
 
 
 def _box(x0, y0, x1, y1, h=2.8):
-    from services.runtime.ifcmodel import ElementMesh
+    from firebim.runtime.ifcmodel import ElementMesh
     v = np.array([[x, y, z] for z in (0.0, h) for y in (y0, y1) for x in (x0, x1)], float)
     t = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
                   [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]], np.int32)
@@ -184,7 +184,7 @@ def test_automatic_alignment_recovers_an_asymmetric_room_and_refuses_a_symmetric
     stub in one corner the placement is recovered; a plain rectangle fits equally well turned by 180°
     and must be refused, not guessed. Clutter the model does not hold (a fifth of the points on
     free-standing furniture) must not change either answer: it is unexplained under every placement."""
-    from services.bim_writer.align import Similarity, _sample_walls, auto_align
+    from firebim.bim_writer.align import Similarity, _sample_walls, auto_align
     walls = [_box(0, 0, 10, 0.2), _box(0, 5.8, 10, 6), _box(0, 0, 0.2, 6), _box(9.8, 0, 10, 6)]
     if stub:
         walls.append(_box(7.0, 0.2, 7.2, 2.2))
@@ -213,7 +213,7 @@ def test_automatic_alignment_recovers_an_asymmetric_room_and_refuses_a_symmetric
 
 def test_report_reads_as_a_manager_expects():
     import numpy as np
-    from services.bim_writer.report import alignment_summary, floor_plan_svg, scale_bar_m
+    from firebim.bim_writer.report import alignment_summary, floor_plan_svg, scale_bar_m
     assert [scale_bar_m(w) for w in (3.0, 12.0, 30.0, 130.0)] == [0.5, 2, 5, 20]
     svg = floor_plan_svg([np.array([[0, 0], [24, 0], [24, 0.2], [0, 0.2]])],
                          [{"id": "A7", "class": "sprinkler", "position_m": [3.0, 1.0, 2.7]}])
@@ -227,9 +227,9 @@ def test_report_reads_as_a_manager_expects():
 
 def test_an_asset_far_outside_the_model_is_flagged_in_the_deliverables(tmp_path):
     """#20: an asset 500 m outside the building was written as given, looking like every other."""
-    from services.bim_writer.stage import write_outputs
-    from services.world.ifcgen import corridor_loop
-    from services.world.scene import Generate
+    from firebim.bim_writer.stage import write_outputs
+    from firebim.world.ifcgen import corridor_loop
+    from firebim.world.scene import Generate
     corridor_loop(Generate(length_m=14.0, depth_m=8.0, rooms=2)).write(str(tmp_path / "m.ifc"))
     assets = [{"id": "in1", "class": "sprinkler", "position_m": [3.0, 1.1, 2.7], "confidence": 0.9},
               {"id": "far1", "class": "sprinkler", "position_m": [500.0, 1.1, 2.7], "confidence": 0.9}]

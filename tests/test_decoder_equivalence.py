@@ -7,8 +7,8 @@ import cv2
 import numpy as np
 import pytest
 
-from services.segment.service import DEFAULT_MODEL
-from services.segment.stage import SegmentModel, SegmentParams
+from firebim.segment.service import DEFAULT_MODEL
+from firebim.segment.stage import SegmentModel, SegmentParams
 
 FIXTURE = pathlib.Path(__file__).parent / "fixtures" / "decoder_fixture.npz"
 

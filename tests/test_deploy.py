@@ -7,10 +7,10 @@ import re
 
 import yaml
 
-from services.coordinator.service import CoordinatorMetrics
-from services.portfolio.service import PortfolioMetrics
-from services.runtime import keys
-from services.runtime.metrics import ServiceMetrics
+from firebim.coordinator.service import CoordinatorMetrics
+from firebim.portfolio.service import PortfolioMetrics
+from firebim.runtime import keys
+from firebim.runtime.metrics import ServiceMetrics
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 DEPLOY = ROOT / "deploy"

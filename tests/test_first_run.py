@@ -21,7 +21,7 @@ pytestmark = pytest.mark.bus
 
 def _run(tmp_path, env) -> tuple[subprocess.CompletedProcess, float]:
     t0 = time.monotonic()
-    r = subprocess.run([sys.executable, "-m", "services.cli", "run", "--frames", str(tmp_path / "frames"),
+    r = subprocess.run([sys.executable, "-m", "firebim.cli", "run", "--frames", str(tmp_path / "frames"),
                         "--ifc", str(tmp_path / "m.ifc"), "--out", str(tmp_path / "out")],
                        env=env, capture_output=True, text=True, timeout=120, cwd=os.getcwd())
     return r, time.monotonic() - t0
@@ -33,8 +33,8 @@ def test_run_with_no_stack_and_after_the_stack_was_killed(tmp_path):
     import cv2
     import numpy as np
 
-    from services.world.ifcgen import corridor_loop
-    from services.world.scene import load_scene
+    from firebim.world.ifcgen import corridor_loop
+    from firebim.world.scene import load_scene
     (tmp_path / "frames").mkdir()
     for i in range(3):
         cv2.imwrite(str(tmp_path / "frames" / f"f{i}.jpg"),
@@ -64,11 +64,11 @@ def test_run_with_no_stack_and_after_the_stack_was_killed(tmp_path):
         for p in json.loads((home / "stack.json").read_text())["procs"]:
             os.kill(p["pid"], signal.SIGKILL)
         time.sleep(0.5)
-        st = subprocess.run([sys.executable, "-m", "services.cli", "status"], env=env, capture_output=True,
+        st = subprocess.run([sys.executable, "-m", "firebim.cli", "status"], env=env, capture_output=True,
                             text=True, timeout=30)
         assert st.returncode == 1 and "none of the stack's processes is running" in st.stdout, st.stdout
     finally:
-        subprocess.run([sys.executable, "-m", "services.cli", "down"], env=env, capture_output=True, timeout=60)
+        subprocess.run([sys.executable, "-m", "firebim.cli", "down"], env=env, capture_output=True, timeout=60)
 
 
 def test_a_request_waits_for_a_service_that_is_starting_and_says_who_did_not_answer():
@@ -76,10 +76,10 @@ def test_a_request_waits_for_a_service_that_is_starting_and_says_who_did_not_ans
 
     from firebim.v1 import survey_pb2
 
-    from services.runtime import keys
-    from services.runtime.bus import BusTimeout, Client, Server, open_session
-    from services.runtime.config import BusConfig
-    from services.runtime.metrics import ServiceMetrics
+    from firebim.runtime import keys
+    from firebim.runtime.bus import BusTimeout, Client, Server, open_session
+    from firebim.runtime.config import BusConfig
+    from firebim.runtime.metrics import ServiceMetrics
 
     port = free_port()
     with open_session(BusConfig(mode="peer", connect=[], listen=[f"tcp/127.0.0.1:{port}"])) as s:

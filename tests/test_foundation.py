@@ -7,8 +7,8 @@ import time
 
 import pytest
 
-from services.runtime import config
-from services.runtime.queue import NewTask, TaskQueue
+from firebim.runtime import config
+from firebim.runtime.queue import NewTask, TaskQueue
 
 
 def test_proto_lint_clean():
@@ -35,7 +35,7 @@ def test_config_env_override_and_types(tmp_path):
 def test_validate_config_cli(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text("worker:\n  max_in_flght: 2\n")
-    r = subprocess.run([sys.executable, "-m", "services.cli", "serve", "coordinator", "--config", str(bad),
+    r = subprocess.run([sys.executable, "-m", "firebim.cli", "serve", "coordinator", "--config", str(bad),
                         "--validate-config"], capture_output=True, text=True)
     assert r.returncode == 2 and "worker.max_in_flght" in r.stderr
 
@@ -105,7 +105,7 @@ def test_sources_have_no_unused_or_undefined_names():
 
 def test_validate_config_checks_what_start_up_checks(tmp_path, capsys):
     """#20 item 7, #18: `--validate-config` said "valid" to any stage.* key and to values start-up refuses."""
-    from services.cli import main
+    from firebim.cli import main
     cfg = tmp_path / "c.yaml"
     cfg.write_text("log_level: INFO\nstage:\n  split:\n    bogus: 1\n")
     assert main(["serve", "split", "--config", str(cfg), "--validate-config"]) == 2

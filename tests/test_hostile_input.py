@@ -7,15 +7,15 @@ import cv2
 import numpy as np
 import pytest
 
-from services.cli import main
+from firebim.cli import main
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
 
 @pytest.fixture(scope="module")
 def model_ifc(tmp_path_factory):
-    from services.world.ifcgen import corridor_loop
-    from services.world.scene import load_scene
+    from firebim.world.ifcgen import corridor_loop
+    from firebim.world.scene import load_scene
     d = tmp_path_factory.mktemp("ifc")
     corridor_loop(load_scene(ROOT / "scenes" / "smoke.yaml").building.generate, 0).write(str(d / "model.ifc"))
     data = (d / "model.ifc").read_bytes()
@@ -33,9 +33,9 @@ def frames(tmp_path_factory):
 
 
 def test_a_truncated_ifc_is_refused_everywhere_it_enters(model_ifc, tmp_path, capsys):
-    from services.bim_writer.writer import EnrichError, enrich
-    from services.portfolio.store import PortfolioError, read_storeys
-    from services.runtime.ifcmodel import ModelError, open_model
+    from firebim.bim_writer.writer import EnrichError, enrich
+    from firebim.portfolio.store import PortfolioError, read_storeys
+    from firebim.runtime.ifcmodel import ModelError, open_model
     half = model_ifc / "half.ifc"
     with pytest.raises(ModelError, match="half.ifc: the file is cut short"):
         open_model(str(half))
@@ -54,7 +54,7 @@ def test_a_truncated_ifc_is_refused_everywhere_it_enters(model_ifc, tmp_path, ca
 
 
 def test_nonsense_survey_options_are_refused_before_any_work(model_ifc, frames, tmp_path, capsys):
-    from services.runtime.surveys import option_problems
+    from firebim.runtime.surveys import option_problems
     assert option_problems(1.6, 3.0) == []
     assert "sample_fps -1.0" in option_problems(sample_fps=-1.0)[0]
     assert "camera height nan m" in option_problems(camera_height_m=float("nan"))[0]
@@ -68,8 +68,8 @@ def test_nonsense_survey_options_are_refused_before_any_work(model_ifc, frames, 
 
 
 def test_video_sampling_refuses_a_rate_that_never_advances(tmp_path):
-    from services.ingest.stage import IngestParams, ingest_video
-    from services.world.synth import write_video
+    from firebim.ingest.stage import IngestParams, ingest_video
+    from firebim.world.synth import write_video
     for i in range(3):
         cv2.imwrite(str(tmp_path / f"frame_{i:04d}.jpg"), np.full((128, 256, 3), 60 * i, np.uint8))
     write_video(tmp_path, tmp_path / "v.mp4")
@@ -87,7 +87,7 @@ def test_stage_commands_bound_their_numbers(frames, tmp_path, capsys):
 
 def test_inbox_refuses_a_sampling_rate_that_would_hang_ingest(frames, tmp_path):
     import shutil
-    from services.portfolio.intake import UploadError, check
+    from firebim.portfolio.intake import UploadError, check
     up = tmp_path / "walk"
     shutil.copytree(frames, up)
     (up / "survey.yaml").write_text("sample_fps: -1\n")
@@ -107,7 +107,7 @@ def _walk():
 
 
 def test_control_frames_that_would_give_a_silently_wrong_transform_are_refused_with_the_numbers():
-    from services.bim_writer.align import AlignmentError, from_control_frames, read_control_frames
+    from firebim.bim_writer.align import AlignmentError, from_control_frames, read_control_frames
     rec, true = _walk()
 
     def csv(rows):
@@ -143,7 +143,7 @@ def test_frames_are_sized_from_their_headers_before_anything_is_decoded():
     import time as _time
     import tracemalloc
 
-    from services.ingest.stage import ingest_images
+    from firebim.ingest.stage import ingest_images
     small = bytearray(_jpeg(64, 32))
     sof = small.index(b"\xff\xc0")
     small[sof + 5:sof + 9] = (20000).to_bytes(2, "big") + (40000).to_bytes(2, "big")   # height, width
@@ -167,7 +167,7 @@ def test_frames_are_sized_from_their_headers_before_anything_is_decoded():
 
 
 def test_the_shared_real_frames_are_all_kept():
-    from services.ingest.stage import ingest_images
+    from firebim.ingest.stage import ingest_images
     d = ROOT.parent / "shared" / "data" / "pano" / "openmvg-360-flat"
     if not d.is_dir():
         pytest.skip("../shared/data is not here")
@@ -229,7 +229,7 @@ def test_asset_files_that_would_be_written_wrongly_or_crash_are_refused(model_if
 def test_an_in_process_run_leaves_no_work_folder_behind(model_ifc, tmp_path, monkeypatch):
     import tempfile
 
-    from services.runner import build_request, run_in_process
+    from firebim.runner import build_request, run_in_process
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path / "tmp"))
     (tmp_path / "tmp").mkdir()
     (tmp_path / "junk").mkdir()

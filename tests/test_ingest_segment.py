@@ -9,8 +9,8 @@ import onnx
 import pytest
 from onnx import TensorProto, helper, numpy_helper
 
-from services.ingest.stage import IngestParams, ingest_images, ingest_video
-from services.segment.stage import ModelError, SegmentModel, SegmentParams, segment_face
+from firebim.ingest.stage import IngestParams, ingest_images, ingest_video
+from firebim.segment.stage import ModelError, SegmentModel, SegmentParams, segment_face
 
 
 def pano(seed=0, w=512, h=256):

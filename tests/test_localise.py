@@ -7,12 +7,12 @@ import json
 import numpy as np
 import pytest
 
-from services.cluster.triangulate import instance_rays, triangulate
-from services.project.stage import FrameView
-from services.world.evaluate import averages, match
-from services.world.oracle import gt_masks
-from services.world.scene import parse_scene
-from services.world.synth import synth
+from firebim.cluster.triangulate import instance_rays, triangulate
+from firebim.project.stage import FrameView
+from firebim.world.evaluate import averages, match
+from firebim.world.oracle import gt_masks
+from firebim.world.scene import parse_scene
+from firebim.world.synth import synth
 
 
 @pytest.fixture(scope="module")
@@ -53,10 +53,10 @@ def test_paired_extinguishers_and_sprinkler_rows_stay_separate(pair_scene):
 def test_surface_rays_put_a_wall_sign_on_the_wall(tmp_path):
     """Rays from five camera positions to a sign on the corridor wall: the asset (triangulated 15 cm
     in front of the wall) is moved onto the wall where the rays meet it; other classes stay."""
-    from services.bim_writer.align import Similarity
-    from services.bim_writer.stage import place_on_surfaces
-    from services.world.ifcgen import corridor_loop
-    from services.world.scene import Generate
+    from firebim.bim_writer.align import Similarity
+    from firebim.bim_writer.stage import place_on_surfaces
+    from firebim.world.ifcgen import corridor_loop
+    from firebim.world.scene import Generate
     ifc = tmp_path / "m.ifc"
     corridor_loop(Generate(length_m=14.0, depth_m=8.0, rooms=2)).write(str(ifc))
     target = np.array([5.0, 0.0, 1.7])            # on the south corridor wall's inner face (y = 0)
@@ -81,9 +81,9 @@ def test_point_vote_arbitrates_a_class_confusion_on_one_asset(pair_scene):
     """A recogniser that calls one of the paired extinguishers a hose reel in every third frame:
     triangulation alone reports a hose reel where there is none; with the project stage's point
     labels arbitrating, the hose reel goes, and the neighbour 0.5 m away (same class) stays."""
-    from services.cluster.triangulate import arbitrate
-    from services.project.stage import project_labels
-    from services.runtime.classes import CLASS_NAMES
+    from firebim.cluster.triangulate import arbitrate
+    from firebim.project.stage import project_labels
+    from firebim.runtime.classes import CLASS_NAMES
     d = pair_scene
     poses = {f["name"]: np.array(f["world_from_camera"]) for f in json.loads((d / "poses.json").read_text())["frames"]}
     masks = gt_masks(d)

@@ -13,7 +13,7 @@ import urllib.request
 import numpy as np
 import pytest
 
-from services.segment.service import DEFAULT_MODEL
+from firebim.segment.service import DEFAULT_MODEL
 
 from .busutil import LocalBus, free_port, scrape
 
@@ -28,9 +28,9 @@ STUCK_AFTER = "worker.task_timeout_s=240"
 
 @pytest.fixture(scope="module")
 def survey(tmp_path_factory):
-    from services.demo import control_frames
-    from services.world.scene import load_scene
-    from services.world.synth import synth
+    from firebim.demo import control_frames
+    from firebim.world.scene import load_scene
+    from firebim.world.synth import synth
     d = tmp_path_factory.mktemp("survey")
     sc = load_scene(ROOT / "scenes" / "smoke.yaml")
     sc.survey.resolution = (1024, 512)
@@ -43,7 +43,7 @@ def survey(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def reference(survey, tmp_path_factory):
-    from services.runner import build_request, run_in_process
+    from firebim.runner import build_request, run_in_process
     out = tmp_path_factory.mktemp("ref")
     st = run_in_process(lambda store: build_request(store, "ref", survey / "frames", None, survey / "model.ifc", 1.6,
                                                     survey / "control_frames.csv"), str(out))
@@ -79,7 +79,7 @@ def same_inventory(a, b, tol_m=0.03):
 
 def run_survey(bus, survey, sid, out, during=None, timeout=600):
     from firebim.v1 import survey_pb2
-    from services.runtime.surveys import fetch_outcome, status, submit
+    from firebim.runtime.surveys import fetch_outcome, status, submit
     with bus.session() as s:
         submit(s, frames=survey / "frames", ifc=survey / "model.ifc", survey_id=sid, camera_height_m=1.6,
                control_frames=survey / "control_frames.csv", cache_root=bus.tmp / "client")
@@ -135,7 +135,7 @@ def test_survey_through_eight_services_matches_in_process(stack, survey, referen
     import hashlib
     import ifcopenshell
     import ifcopenshell.util.element
-    from services.segment.service import DEFAULT_MODEL
+    from firebim.segment.service import DEFAULT_MODEL
     sha = hashlib.sha256(pathlib.Path(DEFAULT_MODEL).read_bytes()).hexdigest()
     doc = json.loads((tmp_path / "inventory.json").read_text())
     assert [(m["name"], m["sha256"]) for m in doc["models"]] == [("firebim-yolov8n-seg.onnx", sha)]
@@ -159,7 +159,7 @@ def test_a_refused_alignment_waits_with_its_work_kept_and_control_frames_complet
     import io
 
     from firebim.v1 import survey_pb2
-    from services.runtime.surveys import add_control, fetch_outcome, status, submit, wait
+    from firebim.runtime.surveys import add_control, fetch_outcome, status, submit, wait
     waiting = survey_pb2.SURVEY_STATE_NEEDS_CONTROL_FRAMES
     # an align worker stricter than any fit can be, so that this survey's automatic alignment is refused
     stack.stage_procs["align"].stop()
@@ -283,9 +283,9 @@ def test_video_and_frames_give_the_same_inventory(survey, tmp_path, monkeypatch)
     the ground truth here (services/world/oracle_segment.py): with the bundled weak model, detections
     near its score threshold flip between the JPEG frames and their H.264-decoded copies, which would
     test the model, not ingest; every other stage is the real one."""
-    from services.runner import build_request, run_in_process
-    from services.world import oracle_segment
-    from services.world.synth import write_video
+    from firebim.runner import build_request, run_in_process
+    from firebim.world import oracle_segment
+    from firebim.world.synth import write_video
     frames = sorted((survey / "frames").glob("*.jpg"))
     index = {}
     for k, p in enumerate(frames):   # ingest names sampled video frames frame_00000.jpg, ...
@@ -321,8 +321,8 @@ def test_person_suppression_removes_detections_on_the_surveyor(survey):
     """Asset detections overlapping the rendered surveyor, before and after the person masks are applied
     (a low score threshold makes the model's confusions on the surveyor visible)."""
     import cv2
-    from services.segment.stage import SegmentModel, SegmentParams, segment_face
-    from services.split.stage import Layout, faces, forward_maps
+    from firebim.segment.stage import SegmentModel, SegmentParams, segment_face
+    from firebim.split.stage import Layout, faces, forward_maps
     model = SegmentModel(DEFAULT_MODEL, SegmentParams(score_threshold=0.05, nadir_cone_deg=0))
     before = after = 0
     for fp in sorted((survey / "frames").glob("*.jpg"))[:6]:

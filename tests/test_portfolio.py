@@ -21,9 +21,9 @@ import ifcopenshell.api
 import numpy as np
 import pytest
 
-from services.portfolio.history import change_list, summary
-from services.portfolio.intake import Intake
-from services.portfolio.store import PENDING, REJECTED, PortfolioError, PortfolioStore
+from firebim.portfolio.history import change_list, summary
+from firebim.portfolio.intake import Intake
+from firebim.portfolio.store import PENDING, REJECTED, PortfolioError, PortfolioStore
 
 from .busutil import LocalBus, free_port, metric_value, scrape
 from .pgutil import PostgresServer, pg_bin
@@ -52,8 +52,8 @@ def db_url(request, pg, tmp_path):
 
 @pytest.fixture(scope="module")
 def small_ifc(tmp_path_factory):
-    from services.world.ifcgen import corridor_loop
-    from services.world.scene import Generate
+    from firebim.world.ifcgen import corridor_loop
+    from firebim.world.scene import Generate
     p = tmp_path_factory.mktemp("ifc") / "model.ifc"
     corridor_loop(Generate(length_m=14.0, depth_m=8.0, rooms=2)).write(str(p))
     return p
@@ -248,9 +248,9 @@ EXPECTED = {"a": {"removed": ["fire_door_sign"], "moved": ["fire_extinguisher"],
 @pytest.fixture(scope="module")
 def walks(tmp_path_factory):
     """Per building: (first walk, second walk) rendered folders, and an oracle index for both backends."""
-    from services.demo import control_frames
-    from services.world.scene import load_scene, resurvey
-    from services.world.synth import synth
+    from firebim.demo import control_frames
+    from firebim.world.scene import load_scene, resurvey
+    from firebim.world.synth import synth
     base = tmp_path_factory.mktemp("walks")
     out = {}
     for k, bld in enumerate("abc"):
@@ -283,7 +283,7 @@ def _upload_folder(survey: pathlib.Path, prefix: str, dst: pathlib.Path) -> path
 
 @pytest.fixture(scope="module")
 def stack(walks, tmp_path_factory):
-    from services.world.oracle_segment import write_index
+    from firebim.world.oracle_segment import write_index
     tmp = tmp_path_factory.mktemp("stack")
     index = tmp / "oracle.json"
     # frames are named by walk, not by backend: the second backend's surveys reuse the first one's SfM
@@ -293,21 +293,21 @@ def stack(walks, tmp_path_factory):
     bus.start("coordinator", ["queue.lease_s=30"], name="coordinator")
     for s in ["ingest", "split", "merge", "reconstruct", "align", "project", "cluster", "bim-writer"]:
         bus.start(s, [], name=f"{s}-0")
-    bus.start("segment", [], handler="services.world.oracle_segment:SPEC", name="segment-0")
+    bus.start("segment", [], handler="firebim.world.oracle_segment:SPEC", name="segment-0")
     time.sleep(3)
     yield bus
     bus.close()
 
 
 def _cli(*args) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "services.cli", *args], capture_output=True, text=True, cwd=ROOT,
+    return subprocess.run([sys.executable, "-m", "firebim.cli", *args], capture_output=True, text=True, cwd=ROOT,
                           env=dict(os.environ, PYTHONPATH=str(ROOT)), timeout=120)
 
 
 @pytest.mark.parametrize("backend", BACKENDS)
 @pytest.mark.bus
 def test_three_buildings_two_surveys_each_dropped_together(backend, stack, walks, pg, tmp_path):
-    from services.runtime.surveys import status
+    from firebim.runtime.surveys import status
     url = str(tmp_path / "portfolio.sqlite") if backend == "sqlite" else pg.create_db(f"e2e{time.time_ns()}")
     inbox = tmp_path / "inbox"
     ifc = walks["a"][0] / "model.ifc"
@@ -378,7 +378,7 @@ def test_three_buildings_two_surveys_each_dropped_together(backend, stack, walks
             assert s2.changes["unchanged"] == len(s1.inventory) - sum(len(v) for v in got.values())
             assert [m["version"] for m in store.models(bid)] == [1, 2, 3]
             # the building's current model shows the latest survey
-            from services.bim_writer.writer import inventory as model_inventory
+            from firebim.bim_writer.writer import inventory as model_inventory
             v, _, data = store.latest_model(bid)
             p = tmp_path / f"{bid}-v{v}.ifc"
             p.write_bytes(data)

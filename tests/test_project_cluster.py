@@ -5,8 +5,8 @@ import math
 
 import numpy as np
 
-from services.cluster.stage import ClusterParams, cluster_instances, dbscan
-from services.project.stage import UNSEEN, FrameView, ProjectParams, project_labels
+from firebim.cluster.stage import ClusterParams, cluster_instances, dbscan
+from firebim.project.stage import UNSEEN, FrameView, ProjectParams, project_labels
 
 W, H = 720, 360
 

@@ -11,9 +11,9 @@ import pytest
 
 from firebim.v1 import queue_pb2, stages_pb2
 
-from services.runtime import keys
-from services.runtime.bus import Client, RemoteError
-from services.runtime.queue import TaskQueue
+from firebim.runtime import keys
+from firebim.runtime.bus import Client, RemoteError
+from firebim.runtime.queue import TaskQueue
 
 from .busutil import ROOT, LocalBus, Proc, free_port, metric_value, scrape, wait_coordinator
 
@@ -125,7 +125,7 @@ def test_worker_stuck_in_a_task_exits_for_restart_and_the_task_is_redone(bus):
     """A task whose call never returns (a native deadlock looks the same: the loop keeps renewing the
     lease): past the stage's task_timeout_s the worker logs every stack and exits 75 unconfirmed; the
     task is redelivered as a counted attempt and another worker finishes it."""
-    from services.runtime.worker import EXIT_STUCK
+    from firebim.runtime.worker import EXIT_STUCK
     start_coordinator(bus, lease_s=2.0)
     stuck = bus.start("echo", ["stage={sleep_s: 3600}"], "tests.queue_handlers:IMPATIENT_SPEC", name="stuck")
     with bus.session() as s:
@@ -236,7 +236,7 @@ def test_service_waiting_for_an_absent_router_stops_on_sigterm(tmp_path):
     """A worker started before (or without) its router waits for it, says so, shows its stacks on
     SIGUSR1, and still honours SIGTERM."""
     port = free_port()
-    p = Proc("split", [sys.executable, "-m", "services.cli", "serve", "split", "--set",
+    p = Proc("split", [sys.executable, "-m", "firebim.cli", "serve", "split", "--set",
                        f'bus.connect=["tcp/127.0.0.1:{port}"]'], str(tmp_path / "split.log"),
              dict(os.environ, PYTHONPATH=ROOT))
     time.sleep(2.5)
@@ -253,7 +253,7 @@ def test_service_waiting_for_an_absent_router_stops_on_sigterm(tmp_path):
 def test_local_stack_heal_restarts_an_exited_worker(tmp_path, monkeypatch):
     """`firebim run`/`demo`/`wait` keep the local stack up while they wait: a worker that exited
     (killed, or stuck and gave up) is started again with the stack's own worker counts."""
-    from services.runtime import stack
+    from firebim.runtime import stack
     monkeypatch.setenv("FIREBIM_HOME", str(tmp_path / "home"))
     workers = {s: 0 for s in stack.STAGES} | {"split": 1}
     state = stack.up(workers, port=free_port())

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sqlite3
 import time
 
-from services.runtime.queue import NewTask, TaskQueue
+from firebim.runtime.queue import NewTask, TaskQueue
 
 
 def _tasks(survey, n, stage="segment", start=0):
@@ -110,8 +110,8 @@ def _survey(tmp_path, **queue_kw):
     """A pipeline over a fresh queue with one submitted survey; returns (queue, pipeline, survey id)."""
     from firebim.v1 import survey_pb2
 
-    from services.coordinator.pipeline import Pipeline
-    from services.runtime.store import LocalBlobStore
+    from firebim.coordinator.pipeline import Pipeline
+    from firebim.runtime.store import LocalBlobStore
     q = TaskQueue(str(tmp_path / "q.sqlite"), **queue_kw)
     store = LocalBlobStore(tmp_path / "store")
     p = Pipeline(q, store)

@@ -11,8 +11,8 @@ import cv2
 import numpy as np
 import pytest
 
-from services.runtime.classes import CLASS_NAMES
-from services.world.scene import SceneError, load_scene, parse_scene
+from firebim.runtime.classes import CLASS_NAMES
+from firebim.world.scene import SceneError, load_scene, parse_scene
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 
@@ -47,7 +47,7 @@ def test_render_section_is_strict():
 
 
 def test_an_asset_off_every_surface_is_an_error_that_names_it():
-    from services.world.synth import UnmountedAsset, build_world
+    from firebim.world.synth import UnmountedAsset, build_world
     sc = tiny("classic")
     sc.assets[1].position_m = [3.0, 1.1, 1.2]  # the middle of the corridor, a metre from either wall
     with pytest.raises(UnmountedAsset, match=rf"{sc.assets[1].id} at \[3.0, 1.1, 1.2\] is not on a wall: the wall behind it"):
@@ -59,8 +59,8 @@ def test_an_asset_off_every_surface_is_an_error_that_names_it():
 
 @pytest.mark.parametrize("cls", CLASS_NAMES)
 def test_real_assets_stand_on_their_surface_and_vary(cls):
-    from services.world.assets_real import build_real
-    from services.world.render import part_mesh, part_transform
+    from firebim.world.assets_real import build_real
+    from firebim.world.render import part_mesh, part_transform
     looks = set()
     for seed in range(12):
         m = build_real(cls, np.random.default_rng(seed))
@@ -79,7 +79,7 @@ def test_real_assets_stand_on_their_surface_and_vary(cls):
 
 
 def test_real_look_is_lit_glossy_through_a_camera_and_deterministic(tmp_path):
-    from services.world.synth import synth
+    from firebim.world.synth import synth
     digests = []
     for run in ("a", "b"):
         synth(tiny("real", wall_texture=0.1), tmp_path / run)
@@ -101,7 +101,7 @@ def test_real_look_is_lit_glossy_through_a_camera_and_deterministic(tmp_path):
 
 
 def test_camera_effects_are_seeded_and_visible():
-    from services.world import camera
+    from firebim.world import camera
     img = np.full((128, 256, 3), 120, np.uint8)
     img[40:60, 100:140] = 255  # a lit panel
     a = camera.apply(img, camera.draw(np.random.default_rng(3)), np.random.default_rng(4))
@@ -112,7 +112,7 @@ def test_camera_effects_are_seeded_and_visible():
 
 
 def test_training_set_balances_classes_and_validates_on_whole_faces(tmp_path):
-    from services.world.faces import write_dataset
+    from firebim.world.faces import write_dataset
     doc = write_dataset(tmp_path, 2, seed=5, val_fraction=0.5, crop_px=256, resolution=(1024, 512),
                         spacing_m=5.0, look="real", progress=lambda m: None)
     assert doc["data_version"].startswith("v2") and doc["images"]["train"] > 20 and doc["images"]["val"] > 5
@@ -131,7 +131,7 @@ def test_training_set_balances_classes_and_validates_on_whole_faces(tmp_path):
 
 
 def test_crops_go_to_the_classes_seen_least():
-    from services.world.faces import _pick_targets
+    from firebim.world.faces import _pick_targets
     seen = np.zeros(16)
     seen[0] = 1000  # extinguishers seen 1000 times, sprinklers (8) never
     cls_of = {1: 0, 2: 0, 3: 0, 4: 8}
@@ -176,7 +176,7 @@ def test_real_photo_check_scores_signs_and_leaves_out_exit_doors(tmp_path):
 
 def test_model_check_names_the_class_mapping_and_refuses_a_model_without_names(tmp_path, capsys):
     import onnx
-    from services.cli import main
+    from firebim.cli import main
     bundled = ROOT / "models" / "firebim-yolov8n-seg.onnx"
     assert main(["model", "check", str(bundled), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)

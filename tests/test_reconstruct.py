@@ -8,10 +8,10 @@ import cv2
 import numpy as np
 import pytest
 
-from services.bim_writer.align import residuals, umeyama
-from services.reconstruct.stage import ReconstructionError, ReconstructParams, reconstruct, write_outputs
-from services.world.scene import load_scene
-from services.world.synth import synth
+from firebim.bim_writer.align import residuals, umeyama
+from firebim.reconstruct.stage import ReconstructionError, ReconstructParams, reconstruct, write_outputs
+from firebim.world.scene import load_scene
+from firebim.world.synth import synth
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 FLAT = ROOT.parent / "shared" / "data" / "pano" / "openmvg-360-flat"
@@ -79,7 +79,7 @@ def test_real_openmvg_flat_frames_all_register(tmp_path):
 
 def test_quality_gates_refuse_a_degenerate_reconstruction_and_drop_weak_frames():
     """#17: 5 real frames once 'registered' from 28 points, poses 1.2 m wrong, and nothing warned."""
-    from services.reconstruct.stage import judge
+    from firebim.reconstruct.stage import judge
     p = ReconstructParams()
     names = [f"f{i}.jpg" for i in range(5)]
     sparse = [names[i % 5: i % 5 + 2] for i in range(28)]            # 28 points, each seen twice

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 
-from services.review import ReviewError, import_review, load_review
+from firebim.review import ReviewError, import_review, load_review
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 CHROMIUM, DRIVER = shutil.which("chromium"), shutil.which("chromedriver")
@@ -19,9 +19,9 @@ CHROMIUM, DRIVER = shutil.which("chromium"), shutil.which("chromedriver")
 @pytest.fixture(scope="module")
 def smoke_report(tmp_path_factory):
     """A smoke-scene survey's deliverables written from its ground truth, plus one false positive."""
-    from services.bim_writer.stage import write_outputs
-    from services.world.scene import load_scene
-    from services.world.synth import synth
+    from firebim.bim_writer.stage import write_outputs
+    from firebim.world.scene import load_scene
+    from firebim.world.synth import synth
     d = tmp_path_factory.mktemp("smoke")
     sc = load_scene(ROOT / "scenes" / "smoke.yaml")
     sc.survey.resolution = (1024, 512)
@@ -96,7 +96,7 @@ def test_a_review_in_headless_chromium_becomes_a_dataset_with_both_edits(smoke_r
     assert fp_views and all("fire_call_point" not in v for v in fp_views)  # the rejection: a hard negative
     assert ext_views and all("fire_hose_reel" in v for v in ext_views)     # the re-label: its new class
     # the dataset is one firebim train accepts
-    from services.usertrain import build_dataset
+    from firebim.usertrain import build_dataset
     conv = build_dataset(tmp_path / "ds", tmp_path / "train-ds")
     assert conv["instances"]["train"]["fire_hose_reel"] + conv["instances"]["val"]["fire_hose_reel"] >= len(ext_views)
 

@@ -8,9 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from services.merge.stage import FaceLabels, merge_label_maps
-from services.runtime import panorama as pano
-from services.split.stage import Layout, faces, forward_maps, inverse_index, pano_to_face, split_files, split_panorama
+from firebim.merge.stage import FaceLabels, merge_label_maps
+from firebim.runtime import panorama as pano
+from firebim.split.stage import Layout, faces, forward_maps, inverse_index, pano_to_face, split_files, split_panorama
 
 
 def textured_pano(w=1024, h=512, seed=0):

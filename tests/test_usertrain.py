@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from services.usertrain import TrainDataError, build_dataset, map_classes
+from firebim.usertrain import TrainDataError, build_dataset, map_classes
 
 SHARED = pathlib.Path(__file__).resolve().parents[2] / "shared" / "data" / "real" / "exit-signs-ccby"
 

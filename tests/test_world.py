@@ -8,8 +8,8 @@ import pathlib
 import numpy as np
 import pytest
 
-from services.world.evaluate import averages, evaluate_files, row_from_counts
-from services.world.scene import SceneError, load_scene, parse_scene
+from firebim.world.evaluate import averages, evaluate_files, row_from_counts
+from firebim.world.scene import SceneError, load_scene, parse_scene
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 SHARED = ROOT.parent / "shared" / "data"
@@ -85,7 +85,7 @@ def test_evaluating_edited_ground_truth_gives_exact_counts(tmp_path):
 
 
 def test_evaluator_rejects_unknown_class(tmp_path):
-    from services.world.evaluate import EvalError
+    from firebim.world.evaluate import EvalError
     p = _asset_file(tmp_path / "p.json", [{"class": "fire_hydrant", "position_m": [0, 0, 0]}])
     with pytest.raises(EvalError, match="unknown class 'fire_hydrant'"):
         evaluate_files(p, p)
@@ -113,7 +113,7 @@ def tiny_scene(tmp_path, **survey):
 
 
 def test_same_seed_same_bytes(tmp_path):
-    from services.world.synth import synth
+    from firebim.world.synth import synth
     digests = []
     for run in ("a", "b"):
         synth(tiny_scene(tmp_path), tmp_path / run)
@@ -128,7 +128,7 @@ def test_same_seed_same_bytes(tmp_path):
 
 
 def test_assets_are_mounted_on_surfaces_and_visible(tmp_path):
-    from services.world.synth import synth
+    from firebim.world.synth import synth
     import cv2
     sc = load_scene(ROOT / "scenes" / "smoke.yaml")
     sc.survey.resolution = (512, 256)
@@ -150,7 +150,7 @@ def test_assets_are_mounted_on_surfaces_and_visible(tmp_path):
     ("duplex.ifc", None, [[1.5, -15.0], [5.5, -15.0]]),
 ])
 def test_real_models_render(tmp_path, model, storey, path):
-    from services.world.synth import synth
+    from firebim.world.synth import synth
     import cv2
     raw = {"building": {"ifc": str(SHARED / "ifc" / model), **({"storey": storey} if storey else {})},
            "survey": {"path_m": path, "spacing_m": 2.0, "resolution": [256, 128], "surveyor": False}}

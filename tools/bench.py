@@ -40,7 +40,7 @@ def textured(w, h, seed=0):
 
 def bench_split(out):
     import py360convert
-    from services.split.stage import Layout, faces, forward_maps, split_panorama
+    from firebim.split.stage import Layout, faces, forward_maps, split_panorama
     img = textured(5760, 2880)
     layout = Layout()
     t_first = timeit(lambda: (forward_maps.cache_clear(), split_panorama(img, layout)), 1)
@@ -53,8 +53,8 @@ def bench_split(out):
 
 
 def bench_merge(out):
-    from services.merge.stage import FaceLabels, merge_label_maps
-    from services.split.stage import Layout, faces, inverse_index
+    from firebim.merge.stage import FaceLabels, merge_label_maps
+    from firebim.split.stage import Layout, faces, inverse_index
     sys.path.insert(0, str(ROOT / "tests"))
     from test_split_merge import reference_fig12
     layout = Layout()
@@ -85,7 +85,7 @@ def bench_merge(out):
 
 
 def bench_project(out):
-    from services.project.stage import FrameView, ProjectParams, project_labels
+    from firebim.project.stage import FrameView, ProjectParams, project_labels
     rng = np.random.default_rng(0)
     res = {}
     for n_pts, n_frames in ((250_000, 25), (1_000_000, 25), (1_000_000, 100)):
@@ -109,7 +109,7 @@ def bench_project(out):
 
 def bench_cluster(out):
     from sklearn.cluster import DBSCAN
-    from services.cluster.stage import dbscan
+    from firebim.cluster.stage import dbscan
     rng = np.random.default_rng(0)
     centres = rng.uniform(0, 50, (1100, 3))
     pts = (centres[:, None, :] + rng.normal(0, 0.03, (1100, 100, 3))).reshape(-1, 3)
@@ -122,8 +122,8 @@ def bench_cluster(out):
 
 def bench_segment(out):
     import cv2
-    from services.segment.service import DEFAULT_MODEL
-    from services.segment.stage import SegmentModel, SegmentParams, segment_face
+    from firebim.segment.service import DEFAULT_MODEL
+    from firebim.segment.stage import SegmentModel, SegmentParams, segment_face
     if not pathlib.Path(DEFAULT_MODEL).exists():
         out["segment"] = {"skipped": "no bundled model"}
         return

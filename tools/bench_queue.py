@@ -20,7 +20,7 @@ import uuid
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from services.runtime.queue import LEASED, QUEUED, LeasedTask, NewTask, TaskQueue  # noqa: E402
+from firebim.runtime.queue import LEASED, QUEUED, LeasedTask, NewTask, TaskQueue  # noqa: E402
 
 DEPTHS = ((2_000, 10), (20_000, 10), (60_000, 30), (200_000, 100))
 

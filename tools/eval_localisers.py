@@ -26,12 +26,12 @@ def model_masks(d: pathlib.Path, names: list[str], model_path: str | None = None
     pipeline computes them (split -> segment with person suppression -> merge); cached beside the scene."""
     import cv2
     import numpy as np
-    from services.merge.stage import FaceLabels, merge_label_maps
-    from services.segment.service import load
-    from services.segment.stage import segment_face
-    from services.split.stage import Layout, split_panorama
+    from firebim.merge.stage import FaceLabels, merge_label_maps
+    from firebim.segment.service import load
+    from firebim.segment.stage import segment_face
+    from firebim.split.stage import Layout, split_panorama
     import hashlib
-    from services.segment.service import DEFAULT_MODEL
+    from firebim.segment.service import DEFAULT_MODEL
     model_path = model_path or DEFAULT_MODEL
     cache = d / f"model-masks-{hashlib.sha256(pathlib.Path(model_path).read_bytes()).hexdigest()[:12]}"
     cache.mkdir(exist_ok=True)
@@ -58,16 +58,16 @@ def model_masks(d: pathlib.Path, names: list[str], model_path: str | None = None
 
 
 def main() -> int:
-    from services.bim_writer.align import from_control_frames, read_control_frames
-    from services.cluster.stage import ClusterParams, cluster_instances
-    from services.cluster.triangulate import arbitrate, instance_rays, triangulate
-    from services.demo import control_frames
+    from firebim.bim_writer.align import from_control_frames, read_control_frames
+    from firebim.cluster.stage import ClusterParams, cluster_instances
+    from firebim.cluster.triangulate import arbitrate, instance_rays, triangulate
+    from firebim.demo import control_frames
     from sfmcache import scene_sfm
-    from services.project.stage import FrameView, ProjectParams, project_labels
-    from services.world.evaluate import averages, format_table, match
-    from services.world.oracle import gt_masks
-    from services.cluster.surface import rays_to_model, surface_position, surface_scene
-    from services.runtime.ifcmodel import open_model, tessellate
+    from firebim.project.stage import FrameView, ProjectParams, project_labels
+    from firebim.world.evaluate import averages, format_table, match
+    from firebim.world.oracle import gt_masks
+    from firebim.cluster.surface import rays_to_model, surface_position, surface_scene
+    from firebim.runtime.ifcmodel import open_model, tessellate
     import argparse
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenes", nargs="+")

@@ -28,8 +28,8 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from services.runtime.classes import CLASS_NAMES, normalise  # noqa: E402
-from services.segment.stage import SegmentModel, SegmentParams, nms  # noqa: E402
+from firebim.runtime.classes import CLASS_NAMES, normalise  # noqa: E402
+from firebim.segment.stage import SegmentModel, SegmentParams, nms  # noqa: E402
 
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "real" / "exit-signs-ccby"
 # the dataset's class names -> ours (None: not an asset, left out)

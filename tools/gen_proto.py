@@ -1,9 +1,9 @@
-"""Generate Python code for proto/firebim/v1 into build/gen, and lint the contracts.
+"""Generate Python code for proto/firebim/v1 into the package (firebim.v1), and lint the contracts.
 
 Usage: python tools/gen_proto.py [--lint]
 
-Generation writes build/gen/firebim/v1/*_pb2.py and a .pth file into the running
-interpreter's site-packages so that `import firebim.v1.stages_pb2` works; the
+Generation writes services/v1/*_pb2.py (the `firebim` package's source is services/, so this is
+`firebim.v1.stages_pb2`); setup.py runs it when the package is built or installed, and the
 generated code is never committed. The lint reads the descriptors *with source
 info* from protoc and checks the rules of DESIGN §4: package = directory,
 every message, field, enum and enum value documented, enums start with
@@ -14,13 +14,13 @@ from __future__ import annotations
 import argparse
 import pathlib
 import re
+import shutil
 import sys
-import sysconfig
 import tempfile
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PROTO_ROOT = ROOT / "proto"
-GEN = ROOT / "build" / "gen"
+GEN = ROOT / "services" / "v1"   # = firebim.v1
 
 
 def proto_files() -> list[pathlib.Path]:
@@ -38,11 +38,16 @@ def _protoc(args: list[str]) -> None:
 
 
 def generate() -> None:
-    GEN.mkdir(parents=True, exist_ok=True)
     files = [str(p) for p in proto_files()]
-    _protoc([f"--python_out={GEN}", f"--pyi_out={GEN}", *files])
-    purelib = pathlib.Path(sysconfig.get_paths()["purelib"])
-    (purelib / "firebim_proto_gen.pth").write_text(str(GEN) + "\n")
+    with tempfile.TemporaryDirectory() as tmp:
+        _protoc([f"--python_out={tmp}", f"--pyi_out={tmp}", *files])
+        out = pathlib.Path(tmp) / "firebim" / "v1"
+        GEN.mkdir(parents=True, exist_ok=True)
+        for old in GEN.glob("*_pb2.py*"):
+            old.unlink()
+        for f in sorted(out.iterdir()):
+            shutil.copy2(f, GEN / f.name)
+    (GEN / "__init__.py").write_text('"""Generated from proto/firebim/v1 by tools/gen_proto.py; not committed."""\n')
     print(f"proto: generated {len(files)} files into {GEN.relative_to(ROOT)}")
 
 

@@ -27,9 +27,9 @@ def main() -> int:
     ap.add_argument("scenes", nargs="+")
     ap.add_argument("--trials", type=int, default=0, help="extra runs per scene from a disturbed start")
     args = ap.parse_args()
-    from services.bim_writer.align import Similarity, auto_align, umeyama
+    from firebim.bim_writer.align import Similarity, auto_align, umeyama
     from sfmcache import scene_sfm
-    from services.runtime.ifcmodel import choose_storey, open_model, tessellate
+    from firebim.runtime.ifcmodel import choose_storey, open_model, tessellate
     rows = []
     for scene in args.scenes:
         d, res, cam_h = scene_sfm(scene)

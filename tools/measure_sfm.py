@@ -24,9 +24,9 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False) -> dict:
     import yaml
-    from services.bim_writer.align import residuals, umeyama
-    from services.demo import ensure_scene
-    from services.reconstruct.stage import ReconstructParams, reconstruct
+    from firebim.bim_writer.align import residuals, umeyama
+    from firebim.demo import ensure_scene
+    from firebim.reconstruct.stage import ReconstructParams, reconstruct
     d = ensure_scene(ROOT / "scenes" / f"{scene}.yaml")
     frames = sorted((d / "frames").glob("*.jpg"))[:n] if n else sorted((d / "frames").glob("*.jpg"))
     cam_h = float(yaml.safe_load((d / "scene.yaml").read_text())["survey"].get("camera_height_m", 1.6))

@@ -31,9 +31,9 @@ NOT_COUNTED = ("segment", "reconstruct")
 
 def model_times(d: pathlib.Path, n_faces: int) -> list[float]:
     import cv2
-    from services.segment.service import load
-    from services.segment.stage import segment_face
-    from services.split.stage import Layout, split_panorama
+    from firebim.segment.service import load
+    from firebim.segment.stage import segment_face
+    from firebim.split.stage import Layout, split_panorama
     model, person = load({})
     layout = Layout()
     frames = sorted((d / "frames").glob("*.jpg"))
@@ -56,9 +56,9 @@ def main() -> int:
     ap.add_argument("--control-frames", action="store_true", help="align by the scene's control frames")
     ap.add_argument("--faces", type=int, default=90, help="faces to time the model on (default 90)")
     a = ap.parse_args()
-    from services.demo import camera_height, control_frames, ensure_scene
-    from services.runner import build_request, run_in_process, write_timings
-    from services.world.oracle_segment import SPEC, write_index
+    from firebim.demo import camera_height, control_frames, ensure_scene
+    from firebim.runner import build_request, run_in_process, write_timings
+    from firebim.world.oracle_segment import SPEC, write_index
     from sfmcache import STACK_SFM_CACHE
     d = ensure_scene(ROOT / "scenes" / f"{a.scene}.yaml")
     work = pathlib.Path(tempfile.mkdtemp(prefix="firebim-cost-"))

@@ -24,8 +24,8 @@ sys.path.insert(0, str(ROOT))
 
 def calibration_faces(scene: str, n_frames: int):
     import cv2
-    from services.demo import ensure_scene
-    from services.split.stage import Layout, split_panorama
+    from firebim.demo import ensure_scene
+    from firebim.split.stage import Layout, split_panorama
     d = ensure_scene(ROOT / "scenes" / f"{scene}.yaml")
     frames = sorted((d / "frames").glob("*.jpg"))
     pick = [frames[i] for i in np.linspace(0, len(frames) - 1, n_frames).round().astype(int)]
@@ -39,7 +39,7 @@ def quantize(model: str, out: str, faces) -> None:
     import onnx
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
     from onnxruntime.quantization.shape_inference import quant_pre_process
-    from services.segment.stage import SegmentModel
+    from firebim.segment.stage import SegmentModel
     m = SegmentModel(model)
 
     class Reader(CalibrationDataReader):
@@ -65,7 +65,7 @@ def quantize(model: str, out: str, faces) -> None:
 
 
 def compare(fp32: str, int8: str, faces, rounds: int = 3) -> dict:
-    from services.segment.stage import SegmentModel, segment_face
+    from firebim.segment.stage import SegmentModel, segment_face
     a, b = SegmentModel(fp32), SegmentModel(int8)
     times = {"fp32": [], "int8": []}
     for _ in range(rounds):          # interleaved, medians: the machine is shared

@@ -23,5 +23,8 @@ fi
 .venv/bin/python -m pip install -q --upgrade pip
 echo "setup: installing pinned dependencies (requirements.txt)"
 .venv/bin/python -m pip install -q -r requirements.txt
-.venv/bin/python -m pip install -q --no-deps -e .
+# the package (firebim, from services/); its build generates the protobuf code into services/v1.
+# A stale .pth of the former layout (protobuf code in build/gen) would shadow it: removed.
+rm -f .venv/lib/python3*/site-packages/firebim_proto_gen.pth
+.venv/bin/python -m pip install -q --no-deps --no-build-isolation -e .
 echo "setup: done"

@@ -14,7 +14,7 @@ STACK_SFM_CACHE = ROOT / ".firebim" / "cache" / "work" / "reconstruct"   # the l
 
 
 def scene_sfm_dir(frames: list[pathlib.Path], stack_cache: bool = True) -> pathlib.Path:
-    from services.reconstruct.service import frames_digest
+    from firebim.reconstruct.service import frames_digest
     digest = frames_digest([(p.name, hashlib.sha256(p.read_bytes()).hexdigest()) for p in frames])
     base = STACK_SFM_CACHE if stack_cache else pathlib.Path("/tmp") / "firebim-sfm"
     return base / digest
@@ -23,8 +23,8 @@ def scene_sfm_dir(frames: list[pathlib.Path], stack_cache: bool = True) -> pathl
 def scene_sfm(scene: str):
     """(scene folder, reconstruction Result, camera height) of a rendered scene, from the cache."""
     import yaml
-    from services.demo import ensure_scene
-    from services.reconstruct.stage import ReconstructParams, reconstruct
+    from firebim.demo import ensure_scene
+    from firebim.reconstruct.stage import ReconstructParams, reconstruct
     d = ensure_scene(ROOT / "scenes" / f"{scene}.yaml")
     frames = sorted((d / "frames").glob("*.jpg"))
     base = scene_sfm_dir(frames)

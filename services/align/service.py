@@ -13,11 +13,11 @@ import tempfile
 
 from firebim.v1 import stages_pb2
 
-from services.bim_writer.align import AlignmentError
-from services.bim_writer.stage import align
-from services.runtime.codec import load_point_chunks, matrix_to_proto, proto_to_matrix
-from services.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
-from services.runtime.ifcmodel import ModelError
+from firebim.bim_writer.align import AlignmentError
+from firebim.bim_writer.stage import align
+from firebim.runtime.codec import load_point_chunks, matrix_to_proto, proto_to_matrix
+from firebim.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
+from firebim.runtime.ifcmodel import ModelError
 
 
 def run(msg: stages_pb2.AlignInput, ctx: StageContext) -> stages_pb2.AlignResult:

@@ -9,7 +9,7 @@ import math
 import cv2
 import numpy as np
 
-from services.runtime.classes import CLASS_NAMES
+from firebim.runtime.classes import CLASS_NAMES
 
 COLOURS = ["#d62728", "#2ca02c", "#1f77b4", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
            "#bcbd22", "#17becf", "#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173"]
@@ -18,7 +18,7 @@ COLOURS = ["#d62728", "#2ca02c", "#1f77b4", "#ff7f0e", "#9467bd", "#8c564b", "#e
 def evidence_crop(image: np.ndarray, world_from_camera: np.ndarray, p_world: np.ndarray, size_px: int = 160,
                   fov_deg: float = 30.0) -> np.ndarray | None:
     """A rectilinear view of the panorama centred on a world point (None if behind nothing)."""
-    from services.split.stage import FaceSpec, forward_maps
+    from firebim.split.stage import FaceSpec, forward_maps
     d = (p_world - world_from_camera[:3, 3]) @ world_from_camera[:3, :3]
     if np.linalg.norm(d) < 1e-6:
         return None
@@ -123,9 +123,9 @@ def frames_table(frames: list[dict]) -> str:
 def render_report(title: str, storeys: list[dict], inventory: list[dict], changes: list[dict], crops: dict,
                   alignment: dict, models: list[dict] | None = None, review: dict | None = None,
                   frames: list[dict] | None = None) -> str:
-    """The page; with `review` (services.review.review_data) each asset gets a confirm / reject / re-label
+    """The page; with `review` (firebim.review.review_data) each asset gets a confirm / reject / re-label
     control and the page saves the reviewer's verdicts as a review file, offline."""
-    from services.review import REVIEW_JS, review_controls, review_panel
+    from firebim.review import REVIEW_JS, review_controls, review_panel
     counts = {c: sum(1 for a in inventory if a["class"] == c) for c in CLASS_NAMES}
     rows = "".join(f"<tr><td><span style='color:{COLOURS[i % 15]}'>&#9679;</span> {c}</td><td>{n}</td></tr>"
                    for i, (c, n) in enumerate(counts.items()) if n)

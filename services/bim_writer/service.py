@@ -9,8 +9,8 @@ import numpy as np
 
 from firebim.v1 import stages_pb2
 
-from services.runtime.codec import decode_image, load_point_chunks, matrix_to_proto, proto_to_matrix
-from services.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
+from firebim.runtime.codec import decode_image, load_point_chunks, matrix_to_proto, proto_to_matrix
+from firebim.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
 
 from .align import AlignmentError, Similarity
 from .stage import SURFACE_CLASSES, align, place_on_surfaces, write_outputs

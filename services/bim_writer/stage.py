@@ -15,8 +15,8 @@ import pathlib
 
 import numpy as np
 
-from services.runtime.config import build
-from services.runtime.ifcmodel import choose_storey, open_model, tessellate
+from firebim.runtime.config import build
+from firebim.runtime.ifcmodel import choose_storey, open_model, tessellate
 
 from .align import AlignmentError, AutoAlignParams, Similarity, auto_align, from_control_frames, read_control_frames
 from .report import evidence_crop, floor_plan_svg, render_report, wall_footprints
@@ -63,7 +63,7 @@ SURFACE_CLASSES: tuple = ()
 def place_on_surfaces(ifc_path: str, assets: list[dict], sim, classes) -> int:
     """Move the assets of `classes` that carry detection rays to where their rays meet the model's
     surfaces (model coordinates); records method "surface-rays". Returns how many moved."""
-    from services.cluster.surface import rays_to_model, surface_position, surface_scene
+    from firebim.cluster.surface import rays_to_model, surface_position, surface_scene
     todo = [a for a in assets if a["class"] in classes and a.get("rays") is not None]
     if not todo:
         return 0
@@ -147,7 +147,7 @@ def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list
             if img is not None:
                 crops[a["id"]] = evidence_crop(img, poses_model[best], p)
     f = open_model(str(out / "enriched.ifc"))
-    from services.runtime.ifcmodel import storeys as storey_list
+    from firebim.runtime.ifcmodel import storeys as storey_list
     levels = storey_list(f)
     elements = tessellate(f)
     if flag_outside(inv, elements):  # recorded in the deliverables, not only in a log
@@ -159,7 +159,7 @@ def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list
         if not on:
             continue
         plans.append({"name": st.Name, "svg": floor_plan_svg(wall_footprints(elements, z0, z1), on)})
-    from services.review import review_data
+    from firebim.review import review_data
     by_id = {a["id"]: a for a in assets_model}
     review = review_data(survey_id, inv, {a["id"]: list(by_id.get(a["id"], {}).get("frames", [])) for a in inv},
                          poses_model or {}, models)

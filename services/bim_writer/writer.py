@@ -30,8 +30,8 @@ import numpy as np
 from ifcopenshell.util.shape_builder import ShapeBuilder
 from scipy.optimize import linear_sum_assignment
 
-from services.runtime.classes import CLASS_NAMES
-from services.runtime.ifcfile import IfcFileError, check_complete
+from firebim.runtime.classes import CLASS_NAMES
+from firebim.runtime.ifcfile import IfcFileError, check_complete
 
 from .ifc_io import canonical_order, owner_settings
 from .mapping import MAPPING, TOGGLE_SWITCH_TYPE, resolve
@@ -109,7 +109,7 @@ class _Writer:
         self.body = self._body_context()
         self.builder = ShapeBuilder(f)
         self.system = self._system()
-        from services.runtime.ifcmodel import storeys
+        from firebim.runtime.ifcmodel import storeys
         self.storeys = storeys(f)
         if not self.storeys:
             raise EnrichError(f"{path}: the model has no IfcBuildingStorey to hold the assets")
@@ -147,7 +147,7 @@ class _Writer:
     def space_for(self, p_m: np.ndarray):
         if self._spaces is None:
             import open3d as o3d
-            from services.runtime.ifcmodel import tessellate
+            from firebim.runtime.ifcmodel import tessellate
             meshes = tessellate(self.f, classes=("IfcSpace",))
             self._spaces = []
             for m in meshes:

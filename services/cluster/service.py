@@ -16,12 +16,12 @@ import numpy as np
 
 from firebim.v1 import stages_pb2
 
-from services.project.service import load_masks, load_points
-from services.project.stage import FrameView
-from services.runtime.classes import CLASS_NAMES
-from services.runtime.codec import decode_png, proto_to_matrix
-from services.runtime.config import build
-from services.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
+from firebim.project.service import load_masks, load_points
+from firebim.project.stage import FrameView
+from firebim.runtime.classes import CLASS_NAMES
+from firebim.runtime.codec import decode_png, proto_to_matrix
+from firebim.runtime.config import build
+from firebim.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
 
 from .stage import ClusterParams, cluster_instances
 from .triangulate import TriangulationParams, arbitrate, instance_rays, triangulate

@@ -12,10 +12,10 @@ import dataclasses
 import numpy as np
 import open3d as o3d
 
-from services.runtime import panorama as pano
-from services.runtime.classes import CLASS_NAMES
+from firebim.runtime import panorama as pano
+from firebim.runtime.classes import CLASS_NAMES
 
-from services.project.stage import FrameView
+from firebim.project.stage import FrameView
 
 
 @dataclasses.dataclass

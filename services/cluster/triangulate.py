@@ -21,8 +21,8 @@ import heapq
 
 import numpy as np
 
-from services.runtime import panorama as pano
-from services.runtime.classes import CLASS_NAMES
+from firebim.runtime import panorama as pano
+from firebim.runtime.classes import CLASS_NAMES
 
 from .stage import Instance, dbscan
 
@@ -203,7 +203,7 @@ def arbitrate(instances: list[Instance], xyz: np.ndarray, labels: np.ndarray,
     ceiling assets next to emergency lights and pipes even with perfect masks)."""
     from scipy.spatial import cKDTree
 
-    from services.bim_writer.mapping import half_size_m
+    from firebim.bim_writer.mapping import half_size_m
     lab = np.asarray(labels)
     sel = lab > 0
     if not sel.any():

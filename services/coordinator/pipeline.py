@@ -18,9 +18,9 @@ import time
 
 from firebim.v1 import common_pb2, stages_pb2, survey_pb2
 
-from services.runtime.queue import DONE, RECORD_SELECT, NewTask, TaskQueue, TaskRecord
-from services.runtime.store import LocalBlobStore
-from services.stageparams import SplitSection
+from firebim.runtime.queue import DONE, RECORD_SELECT, NewTask, TaskQueue, TaskRecord
+from firebim.runtime.store import LocalBlobStore
+from firebim.stageparams import SplitSection
 
 log = logging.getLogger(__name__)
 
@@ -81,7 +81,7 @@ class Pipeline:
             if ref.sha256 and not self.store.has(ref.sha256):
                 return refuse(f"artefact {ref.name or ref.sha256} was not uploaded to the store", ref.name)
         opts = req.options
-        from services.runtime.surveys import option_problems
+        from firebim.runtime.surveys import option_problems
         problems = option_problems(opts.camera_height_m or None, opts.sample_fps or None)
         if problems:
             return refuse("; ".join(problems))

@@ -21,12 +21,12 @@ from prometheus_client import Gauge
 
 from firebim.v1 import common_pb2, queue_pb2, survey_pb2
 
-from services.runtime import keys
-from services.runtime.bus import Server
-from services.runtime.config import ServiceConfig
-from services.runtime.metrics import ServiceMetrics, prefix
-from services.runtime.queue import DONE, FAILED, LEASED, QUEUED, NewTask, TaskQueue
-from services.runtime.store import BlobNotFound, LocalBlobStore
+from firebim.runtime import keys
+from firebim.runtime.bus import Server
+from firebim.runtime.config import ServiceConfig
+from firebim.runtime.metrics import ServiceMetrics, prefix
+from firebim.runtime.queue import DONE, FAILED, LEASED, QUEUED, NewTask, TaskQueue
+from firebim.runtime.store import BlobNotFound, LocalBlobStore
 
 from .pipeline import Pipeline
 

@@ -3,9 +3,9 @@ from __future__ import annotations
 
 from firebim.v1 import stages_pb2
 
-from services.runtime.codec import encode_jpeg
-from services.runtime.config import build
-from services.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
+from firebim.runtime.codec import encode_jpeg
+from firebim.runtime.config import build
+from firebim.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
 
 from .stage import IngestParams, ingest_images, ingest_video_bytes
 

@@ -5,10 +5,10 @@ import numpy as np
 
 from firebim.v1 import stages_pb2
 
-from services.runtime.classes import CLASS_NAMES
-from services.runtime.codec import decode_png, encode_png
-from services.runtime.stage import StageContext, StageInputError, StageSpec
-from services.split.stage import Layout
+from firebim.runtime.classes import CLASS_NAMES
+from firebim.runtime.codec import decode_png, encode_png
+from firebim.runtime.stage import StageContext, StageInputError, StageSpec
+from firebim.split.stage import Layout
 
 from .stage import FaceLabels, merge_label_maps
 

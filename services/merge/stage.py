@@ -23,7 +23,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
-from services.split.stage import Layout, inverse_index
+from firebim.split.stage import Layout, inverse_index
 
 MAX_LABEL = 255
 

@@ -16,12 +16,12 @@ from .history import summary
 
 def _store(a, create: bool = False):
     """The portfolio store; only `buildings add` (create=True) may create the database."""
-    from services.runtime.config import ConfigError, load
+    from firebim.runtime.config import ConfigError, load
 
     from .db import DatabaseError
     from .store import PortfolioStore
-    from services.runtime.config import PortfolioConfig
-    from services.runtime.stack import home
+    from firebim.runtime.config import PortfolioConfig
+    from firebim.runtime.stack import home
     try:
         cfg = load(a.config)
     except ConfigError as exc:
@@ -82,12 +82,12 @@ def register(sub) -> None:
     q = ps.add_parser("run", help="run the portfolio service in the foreground (= firebim serve portfolio)")
     q.add_argument("--config", help="YAML config file")
     q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config key")
-    q.set_defaults(func=lambda a: __import__("services.runtime.serve", fromlist=["main"]).main(
+    q.set_defaults(func=lambda a: __import__("firebim.runtime.serve", fromlist=["main"]).main(
         "portfolio", a.config, a.set))
 
     p = sub.add_parser("survey", help="surveys (show; add-control for one waiting for control frames)")
     ss = p.add_subparsers(dest="action", metavar="ACTION", required=True)
-    from services.runtime.stack import register_add_control
+    from firebim.runtime.stack import register_add_control
     register_add_control(ss)
     q = ss.add_parser("show", help="one survey: state, timings, assets by class, change list")
     q.add_argument("survey_id")

@@ -130,8 +130,8 @@ def check(building_id: str, entry: pathlib.Path, sha: str, min_frames: int = 3,
           default_camera_height_m: float = 1.6, default_fps: float = 3.0, decode: bool = True) -> Upload:
     """Open everything the survey will need, as the ingest stage would; UploadError says what is wrong.
     `decode=False` re-reads the layout and options of an upload checked before."""
-    from services.bim_writer.align import AlignmentError, read_control_frames
-    from services.ingest.stage import IngestParams, ingest_images
+    from firebim.bim_writer.align import AlignmentError, read_control_frames
+    from firebim.ingest.stage import IngestParams, ingest_images
     frames, video, control, options = _layout(entry)
     opts = {}
     if options is not None:
@@ -152,7 +152,7 @@ def check(building_id: str, entry: pathlib.Path, sha: str, min_frames: int = 3,
         raise UploadError(f"{OPTIONS_NAME}: {exc}") from None
     if face_res and not 128 <= face_res <= 2048:
         raise UploadError(f"{OPTIONS_NAME}: face_res_px {face_res} outside 128-2048")
-    from services.runtime.surveys import option_problems
+    from firebim.runtime.surveys import option_problems
     problems = option_problems(cam_h, fps)
     if problems:
         raise UploadError(f"{OPTIONS_NAME}: " + "; ".join(problems))

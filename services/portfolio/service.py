@@ -26,10 +26,10 @@ from prometheus_client import Counter, Gauge
 
 from firebim.v1 import survey_pb2
 
-from services.runtime.bus import BusError
-from services.runtime.config import ServiceConfig
-from services.runtime.metrics import ServiceMetrics, prefix
-from services.runtime.surveys import SurveyError, fetch_outcome, status, submit
+from firebim.runtime.bus import BusError
+from firebim.runtime.config import ServiceConfig
+from firebim.runtime.metrics import ServiceMetrics, prefix
+from firebim.runtime.surveys import SurveyError, fetch_outcome, status, submit
 
 from .db import redact
 from .history import change_list

@@ -32,7 +32,7 @@ def read_storeys(ifc_bytes: bytes, name: str) -> list[dict]:
     """Storeys (name, elevation in metres) of an IFC model; a model without storeys is refused."""
     import ifcopenshell
     import ifcopenshell.util.unit
-    from services.runtime.ifcfile import IfcFileError, check_complete
+    from firebim.runtime.ifcfile import IfcFileError, check_complete
     with tempfile.NamedTemporaryFile(suffix=".ifc") as tmp:
         tmp.write(ifc_bytes)
         tmp.flush()

@@ -5,9 +5,9 @@ import numpy as np
 
 from firebim.v1 import stages_pb2
 
-from services.runtime.codec import decode_png, load_point_chunks, points_to_chunks, proto_to_matrix
-from services.runtime.config import build
-from services.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
+from firebim.runtime.codec import decode_png, load_point_chunks, points_to_chunks, proto_to_matrix
+from firebim.runtime.config import build
+from firebim.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
 
 from .stage import FrameView, ProjectParams, project_labels
 

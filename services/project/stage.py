@@ -2,7 +2,7 @@
 
 For every frame j with camera centre c_j, the points within `radius_m` of c_j
 (Eq. 1) are moved into the camera frame, projected to the equirectangular mask
-(Eqs. 2-3, full atan2 range; conventions in `services.runtime.panorama`) and
+(Eqs. 2-3, full atan2 range; conventions in `firebim.runtime.panorama`) and
 vote for the label they land on. After all frames, each point takes the class
 with the highest weighted vote count; class weights favour assets over
 background (the paper tunes them by trial and error).
@@ -23,8 +23,8 @@ import dataclasses
 import cv2
 import numpy as np
 
-from services.runtime import panorama as pano
-from services.runtime.classes import CLASS_NAMES, NUM_CLASSES
+from firebim.runtime import panorama as pano
+from firebim.runtime.classes import CLASS_NAMES, NUM_CLASSES
 
 UNSEEN = -1
 

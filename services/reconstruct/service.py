@@ -6,9 +6,9 @@ import pathlib
 
 from firebim.v1 import stages_pb2
 
-from services.runtime.codec import matrix_to_proto, points_to_chunks
-from services.runtime.config import build
-from services.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
+from firebim.runtime.codec import matrix_to_proto, points_to_chunks
+from firebim.runtime.config import build
+from firebim.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
 
 from .stage import ReconstructionError, ReconstructParams, Result, reconstruct
 

@@ -11,7 +11,7 @@ import ifcopenshell.util.placement
 import ifcopenshell.util.unit
 import numpy as np
 
-from services.runtime.ifcfile import IfcFileError, check_complete
+from firebim.runtime.ifcfile import IfcFileError, check_complete
 
 log = logging.getLogger(__name__)
 

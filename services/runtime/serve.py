@@ -27,7 +27,7 @@ def stage_spec(stage: str, handler: str | None = None):
     if handler:
         mod, _, attr = handler.partition(":")
         return getattr(importlib.import_module(mod), attr or "SPEC")
-    return importlib.import_module(f"services.{stage.replace('-', '_')}.service").SPEC
+    return importlib.import_module(f"firebim.{stage.replace('-', '_')}.service").SPEC
 
 
 def parse_sets(sets: list[str]) -> dict:
@@ -71,7 +71,7 @@ def main(stage: str, config_path: str | None, sets: list[str], validate_only: bo
         overrides.setdefault("name", stage)
         cfg = config_mod.load(config_path, overrides)
         if handler is None:  # a custom handler (--handler) owns its stage parameters
-            from services.stageparams import validate as validate_stage
+            from firebim.stageparams import validate as validate_stage
             validate_stage(cfg.stage, config_path)
         if stage not in ("router", "coordinator", "portfolio"):
             spec = stage_spec(stage, handler)
@@ -89,10 +89,10 @@ def main(stage: str, config_path: str | None, sets: list[str], validate_only: bo
 
     stop = lifecycle.install_stop_event()
     if stage == "coordinator":
-        from services.coordinator.service import Coordinator, CoordinatorMetrics
+        from firebim.coordinator.service import Coordinator, CoordinatorMetrics
         metrics = CoordinatorMetrics()
     elif stage == "portfolio":
-        from services.portfolio.service import Portfolio, PortfolioMetrics
+        from firebim.portfolio.service import Portfolio, PortfolioMetrics
         metrics = PortfolioMetrics()
     else:
         metrics = ServiceMetrics(stage)
@@ -109,7 +109,7 @@ def main(stage: str, config_path: str | None, sets: list[str], validate_only: bo
             finally:
                 coord.close()
         elif stage == "portfolio":
-            from services.portfolio.store import PortfolioError
+            from firebim.portfolio.store import PortfolioError
             try:
                 svc = Portfolio(cfg, session, metrics=metrics)
             except (PortfolioError, RuntimeError) as exc:

@@ -42,13 +42,13 @@ def load_state() -> dict | None:
 
 def _alive(pid: int) -> bool:
     """The stack's process runs: a zombie child of ours that has not been reaped counts as gone, and so does
-    another program that got the pid after a reboot (it is not `services.cli serve`)."""
+    another program that got the pid after a reboot (it is not `firebim.cli serve`)."""
     try:
         proc = psutil.Process(pid)
         if proc.status() == psutil.STATUS_ZOMBIE:
             return False
         cmd = proc.cmdline()
-        return "services.cli" in cmd and "serve" in cmd
+        return "firebim.cli" in cmd and "serve" in cmd
     except psutil.NoSuchProcess:
         return False
     except psutil.AccessDenied:
@@ -66,7 +66,7 @@ def parse_workers(items: list[str]) -> dict[str, int]:
 
 
 def _spawn(name: str, stage: str, sets: list[str], logdir: pathlib.Path, config: str | None) -> subprocess.Popen:
-    args = [sys.executable, "-m", "services.cli", "serve", stage]
+    args = [sys.executable, "-m", "firebim.cli", "serve", stage]
     if config:
         args += ["--config", config]
     for s in sets:
@@ -353,7 +353,7 @@ def _state_name(state: int) -> str:
 
 @_expected_errors("submit")
 def _cmd_submit(a) -> int:
-    from services.preflight import check_survey, refusal
+    from firebim.preflight import check_survey, refusal
 
     from .surveys import submit
     problems = check_survey(frames=a.frames, video=a.video, ifc=a.ifc, control_frames=a.control_frames,

@@ -7,13 +7,14 @@ import pathlib
 
 from firebim.v1 import stages_pb2
 
-from services.runtime.codec import decode_image, encode_png
-from services.runtime.config import build
-from services.runtime.stage import StageContext, StageSpec
+from firebim import resources
+from firebim.runtime.codec import decode_image, encode_png
+from firebim.runtime.config import build
+from firebim.runtime.stage import StageContext, StageSpec
 
 from .stage import SegmentModel, SegmentParams, segment_face
 
-DEFAULT_MODEL = str(pathlib.Path(__file__).resolve().parents[2] / "models" / "firebim-yolov8n-seg.onnx")
+DEFAULT_MODEL = str(resources.default_model())
 
 
 @functools.lru_cache(maxsize=2)

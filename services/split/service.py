@@ -3,8 +3,8 @@ from __future__ import annotations
 
 from firebim.v1 import stages_pb2
 
-from services.runtime.codec import decode_image, encode_jpeg
-from services.runtime.stage import StageContext, StageInputError, StageSpec
+from firebim.runtime.codec import decode_image, encode_jpeg
+from firebim.runtime.stage import StageContext, StageInputError, StageSpec
 
 from .stage import Layout, split_panorama
 

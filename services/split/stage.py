@@ -1,7 +1,7 @@
 """Split: the modified cube-map of the paper (§3.3.2, Fig. 9) — one panorama to 18 faces.
 
 Faces are ordered row-major over (pitch, yaw): pitches (0, +30, -30) degrees,
-yaw_i = i/n·360 − 180. Conventions are in `services.runtime.panorama`.
+yaw_i = i/n·360 − 180. Conventions are in `firebim.runtime.panorama`.
 The forward maps (face pixel -> panorama pixel) and the inverse index
 (panorama pixel -> face pixel, used by merge) depend only on the panorama
 size and the layout, so they are computed once and cached.
@@ -17,7 +17,7 @@ import pathlib
 import cv2
 import numpy as np
 
-from services.runtime import panorama as pano
+from firebim.runtime import panorama as pano
 
 
 @dataclasses.dataclass(frozen=True)

@@ -20,7 +20,7 @@ import pathlib
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from services.runtime.classes import CLASS_NAMES, UnknownClassError, class_index
+from firebim.runtime.classes import CLASS_NAMES, UnknownClassError, class_index
 
 
 class EvalError(ValueError):
@@ -116,7 +116,7 @@ def load_assets(path: str | pathlib.Path) -> list[dict]:
     if not p.is_file():
         raise EvalError(f"{p}: no such file")
     if p.suffix.lower() == ".ifc":
-        from services.bim_writer.readback import assets_from_ifc
+        from firebim.bim_writer.readback import assets_from_ifc
         return assets_from_ifc(str(p))
     try:
         doc = json.loads(p.read_text())

@@ -18,8 +18,8 @@ import tempfile
 import cv2
 import numpy as np
 
-from services.runtime.classes import CLASS_NAMES, PERSON
-from services.split.stage import Layout, faces as face_specs, forward_maps
+from firebim.runtime.classes import CLASS_NAMES, PERSON
+from firebim.split.stage import Layout, faces as face_specs, forward_maps
 
 from .randomscene import random_scene
 from .render import SURVEYOR_ID

@@ -22,7 +22,7 @@ import ifcopenshell.guid
 import numpy as np
 from ifcopenshell.util.shape_builder import ShapeBuilder
 
-from services.bim_writer.ifc_io import canonical_order, owner_settings
+from firebim.bim_writer.ifc_io import canonical_order, owner_settings
 
 from .scene import Generate
 

@@ -7,7 +7,7 @@ import pathlib
 import cv2
 import numpy as np
 
-from services.runtime.classes import CLASS_NAMES
+from firebim.runtime.classes import CLASS_NAMES
 
 from .render import SURVEYOR_ID
 

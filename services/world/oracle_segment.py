@@ -1,6 +1,6 @@
 """A segment stage that answers with the benchmark world's ground truth (perfect recognition).
 
-    FIREBIM_ORACLE_INDEX=index.json firebim serve segment --handler services.world.oracle_segment:SPEC
+    FIREBIM_ORACLE_INDEX=index.json firebim serve segment --handler firebim.world.oracle_segment:SPEC
 
 For tests and measurements of everything downstream of recognition on the bus (merge, SfM,
 localisation, alignment, re-enrichment, portfolio history) without the model's errors. The index maps
@@ -22,11 +22,11 @@ import numpy as np
 
 from firebim.v1 import stages_pb2
 
-from services.runtime.classes import CLASS_NAMES
-from services.runtime.stage import StageContext, StageInputError, StageSpec
-from services.segment.service import face_label_map
-from services.segment.stage import Detection, FaceResult, SegmentParams, nadir_cone_mask
-from services.split.stage import FaceSpec, forward_maps
+from firebim.runtime.classes import CLASS_NAMES
+from firebim.runtime.stage import StageContext, StageInputError, StageSpec
+from firebim.segment.service import face_label_map
+from firebim.segment.stage import Detection, FaceResult, SegmentParams, nadir_cone_mask
+from firebim.split.stage import FaceSpec, forward_maps
 
 from .render import SURVEYOR_ID
 

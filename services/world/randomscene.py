@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from services.runtime.classes import CLASS_NAMES
+from firebim.runtime.classes import CLASS_NAMES
 
 from .assets import DISTRACTOR_MOUNT
 

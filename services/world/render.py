@@ -17,10 +17,10 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from services.runtime import panorama as pano
+from firebim.runtime import panorama as pano
 
 from .assets import AssetModel, Part
-from services.runtime.ifcmodel import ElementMesh
+from firebim.runtime.ifcmodel import ElementMesh
 from .scene import LOOKS
 
 SURVEYOR_ID = 65535

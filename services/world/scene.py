@@ -6,7 +6,7 @@ import pathlib
 
 import yaml
 
-from services.runtime.classes import CLASS_NAMES, UnknownClassError, normalise
+from firebim.runtime.classes import CLASS_NAMES, UnknownClassError, normalise
 
 
 # "classic": flat colours under a soft headlight (the reference scenes' look, kept byte-identical);

@@ -23,7 +23,7 @@ import yaml
 from . import assets as asset_lib
 from . import assets_real
 from . import camera as camera_lib
-from services.runtime.ifcmodel import choose_storey, open_model, tessellate
+from firebim.runtime.ifcmodel import choose_storey, open_model, tessellate
 from .ifcgen import corridor_loop
 from .render import SURVEYOR_ID, PlacedAsset, World
 from .scene import Scene, SceneError, load_scene
@@ -296,9 +296,22 @@ def write_video(frames_dir: pathlib.Path, path: pathlib.Path, fps: float = 3.0) 
     subprocess.run(cmd, check=True)
 
 
-def main_cli(scene_path: str, out: str, video: bool = False) -> int:
+def main_cli(scene_path: str, out: str, video: bool = False, spacing_m: float | None = None,
+             resolution: str | None = None) -> int:
     try:
         scene = load_scene(scene_path)
+        if spacing_m is not None:
+            if not (math.isfinite(spacing_m) and 0.05 <= spacing_m <= 20):
+                raise SceneError(f"--spacing-m {spacing_m}: must be between 0.05 and 20 m")
+            scene.survey.spacing_m = spacing_m
+        if resolution is not None:
+            try:
+                w, h = (int(v) for v in resolution.lower().split("x"))
+            except ValueError:
+                raise SceneError(f"--resolution {resolution!r}: expected WxH, e.g. 2048x1024") from None
+            if w != 2 * h or not 64 <= h <= 8192:
+                raise SceneError(f"--resolution {resolution}: must be 2:1 with a height of 64 to 8192 px")
+            scene.survey.resolution = (w, h)
     except SceneError as exc:
         print(f"firebim synth: {exc}", file=sys.stderr)
         return 2
