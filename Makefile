@@ -60,8 +60,8 @@ eval: setup
 
 lint: setup
 	$(BIN)/python tools/gen_proto.py --lint
-	$(BIN)/python -m compileall -q services tools tests
-	$(BIN)/python -m pyflakes services tools tests
+	$(BIN)/python -m compileall -q -x 'services/v1/' services tools tests
+	$(BIN)/python -m pyflakes $$(find services tools tests -name '*.py' -not -path 'services/v1/*')
 
 # The bundled model's training campaign (issue 15): `make model` continues it from the committed checkpoint
 # for HOURS (default 10) in the foreground; `make model-bg` in the background (tools/train/ctl.sh pauses it).

@@ -99,7 +99,13 @@ def test_sources_have_no_unused_or_undefined_names():
     import pyflakes.reporter
     import io
     out = io.StringIO()
-    n = pyflakes.api.checkRecursive(["services", "tools", "tests"], pyflakes.reporter.Reporter(out, out))
+    import pathlib
+    root = pathlib.Path(__file__).resolve().parent.parent
+    generated = root / "services" / "v1"   # protoc's output (firebim.v1), made at build time: not ours to lint
+    files = [str(f) for d in ("services", "tools", "tests") for f in sorted((root / d).rglob("*.py"))
+             if generated not in f.parents]
+    assert len(files) > 100
+    n = pyflakes.api.checkRecursive(files, pyflakes.reporter.Reporter(out, out))
     assert n == 0, out.getvalue()
 
 

@@ -264,7 +264,20 @@ def test_local_stack_heal_restarts_an_exited_worker(tmp_path, monkeypatch):
         time.sleep(0.3)
         assert stack.heal() == [split["name"]]
         now = [p for p in stack.load_state()["procs"] if p["stage"] == "split"]
-        assert len(now) == 1 and now[0]["pid"] != split["pid"] and stack._alive(now[0]["pid"])
+        assert len(now) == 1 and now[0]["pid"] != split["pid"] and stack._alive(now[0])
         assert stack.load_state()["workers"] == workers
+        # a worker that keeps exiting is not restarted forever: the caller is told, with its log's last line
+        for k in range(stack.CRASH_LOOP):
+            pid = next(p["pid"] for p in stack.load_state()["procs"] if p["stage"] == "split")
+            os.kill(pid, signal.SIGKILL)
+            time.sleep(0.3)
+            if k < stack.CRASH_LOOP - 1:
+                assert len(stack.heal()) == 1
+        with pytest.raises(stack.StackError, match=f"split exited {stack.CRASH_LOOP + 1} times in 60 s; its log ends"):
+            stack.heal()
+        # a process is known by pid and start time: the pid of another program (after a reboot) is not ours
+        import psutil
+        me = {"pid": os.getpid(), "started": psutil.Process().create_time()}
+        assert stack._alive(me) and not stack._alive(me | {"started": me["started"] - 3600})
     finally:
         stack.down()

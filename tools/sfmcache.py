@@ -30,6 +30,10 @@ def scene_sfm(scene: str):
     base = scene_sfm_dir(frames)
     if not (base / "frames").exists():
         base = scene_sfm_dir(frames, stack_cache=False)
+        if not (base / "frames").exists():  # first use: the SfM runs on links to the rendered frames
+            (base / "frames").mkdir(parents=True)
+            for f in frames:
+                (base / "frames" / f.name).symlink_to(f.resolve())
     cam_h = float(yaml.safe_load((d / "scene.yaml").read_text())["survey"].get("camera_height_m", 1.6))
     res = reconstruct(base / "frames", base / "sfm", cam_h, ReconstructParams(),
                       frame_paths=[base / "frames" / p.name for p in frames])

@@ -33,6 +33,10 @@ def _state_path() -> pathlib.Path:
     return home() / "stack.json"
 
 
+def save_state(state: dict) -> None:
+    _state_path().write_text(json.dumps(state, indent=1))
+
+
 def load_state() -> dict | None:
     try:
         return json.loads(_state_path().read_text())
@@ -40,19 +44,32 @@ def load_state() -> dict | None:
         return None
 
 
-def _alive(pid: int) -> bool:
+def _alive(proc: dict) -> bool:
     """The stack's process runs: a zombie child of ours that has not been reaped counts as gone, and so does
-    another program that got the pid after a reboot (it is not `firebim.cli serve`)."""
+    another program that got the pid after a reboot. The process is known by its pid and its start time,
+    recorded at spawn (its command line is the parent's until it has exec'd, so it cannot tell); a state
+    file written before start times were recorded falls back to the command line (`firebim.cli serve`)."""
     try:
-        proc = psutil.Process(pid)
-        if proc.status() == psutil.STATUS_ZOMBIE:
+        ps = psutil.Process(proc["pid"])
+        if ps.status() == psutil.STATUS_ZOMBIE:
             return False
-        cmd = proc.cmdline()
+        if proc.get("started") is not None:
+            return abs(ps.create_time() - proc["started"]) < 1.0
+        cmd = ps.cmdline()
         return "firebim.cli" in cmd and "serve" in cmd
     except psutil.NoSuchProcess:
         return False
     except psutil.AccessDenied:
         return True
+
+
+def _entry(name: str, stage: str, pr: subprocess.Popen, metrics_port: int) -> dict:
+    """A process's line in the stack's state: pid, start time (see _alive), metrics port."""
+    try:
+        started = psutil.Process(pr.pid).create_time()
+    except psutil.Error:
+        started = None
+    return {"name": name, "stage": stage, "pid": pr.pid, "started": started, "metrics_port": metrics_port}
 
 
 def parse_workers(items: list[str]) -> dict[str, int]:
@@ -81,7 +98,7 @@ def up(workers: dict[str, int], port: int = ROUTER_PORT, config: str | None = No
     h = home()
     (h / "logs").mkdir(parents=True, exist_ok=True)
     state = load_state() or {"port": port, "procs": []}
-    state["procs"] = [p for p in state["procs"] if _alive(p["pid"])]
+    state["procs"] = [p for p in state["procs"] if _alive(p)]
     endpoint = f"tcp/127.0.0.1:{state['port']}"
     common = [f"bus.connect=[\"{endpoint}\"]", f"queue.db_path={h}/coordinator/queue.sqlite"]
     used_ports = {p["metrics_port"] for p in state["procs"]}
@@ -99,13 +116,13 @@ def up(workers: dict[str, int], port: int = ROUTER_PORT, config: str | None = No
     if not have("router"):
         mp = next_port()
         pr = _spawn("router", "router", [f"bus.listen=[\"{endpoint}\"]", f"metrics_port={mp}"], h / "logs", config)
-        state["procs"].append({"name": "router", "stage": "router", "pid": pr.pid, "metrics_port": mp})
+        state["procs"].append(_entry("router", "router", pr, mp))
         time.sleep(0.5)
     if not have("coordinator"):
         mp = next_port()
         pr = _spawn("coordinator", "coordinator", common + [f"store.root={h}/store", f"metrics_port={mp}"],
                     h / "logs", config)
-        state["procs"].append({"name": "coordinator", "stage": "coordinator", "pid": pr.pid, "metrics_port": mp})
+        state["procs"].append(_entry("coordinator", "coordinator", pr, mp))
     for stage in STAGES:
         running = have(stage)
         want = workers.get(stage, 1)
@@ -117,7 +134,7 @@ def up(workers: dict[str, int], port: int = ROUTER_PORT, config: str | None = No
             mp = next_port()
             pr = _spawn(name, stage, common + [f"store.root={h}/cache/{name}", f"worker_id={name}",
                                                f"metrics_port={mp}"], h / "logs", config)
-            state["procs"].append({"name": name, "stage": stage, "pid": pr.pid, "metrics_port": mp})
+            state["procs"].append(_entry(name, stage, pr, mp))
     if portfolio and not have("portfolio"):
         mp = next_port()
         pr = _spawn("portfolio", "portfolio", common + [f"store.root={h}/cache/portfolio", f"metrics_port={mp}",
@@ -125,9 +142,9 @@ def up(workers: dict[str, int], port: int = ROUTER_PORT, config: str | None = No
                     + ([] if os.environ.get("FIREBIM__PORTFOLIO__DB") else [f"portfolio.db={h}/portfolio.sqlite"])
                     + ([] if os.environ.get("FIREBIM__PORTFOLIO__INBOX") else [f"portfolio.inbox={h}/inbox"]),
                     h / "logs", config)
-        state["procs"].append({"name": "portfolio", "stage": "portfolio", "pid": pr.pid, "metrics_port": mp})
+        state["procs"].append(_entry("portfolio", "portfolio", pr, mp))
     state.update(workers=workers, config=config, portfolio=bool(portfolio or state.get("portfolio")))
-    _state_path().write_text(json.dumps(state, indent=1))
+    save_state(state)
     return state
 
 
@@ -140,13 +157,37 @@ def heal(stream=None) -> list[str]:
     state = load_state()
     if not state:
         return []
-    dead = [p["name"] for p in state["procs"] if not _alive(p["pid"])]
+    dead = [p for p in state["procs"] if not _alive(p)]
     if not dead:
         return []
+    # a process that exits as soon as it starts (a port taken, a bad setting) is not restarted forever:
+    # after CRASH_LOOP restarts of a stage within CRASH_LOOP_S seconds the caller gets its last log line
+    now = time.time()
+    restarts = {k: [t for t in v if now - t < CRASH_LOOP_S] for k, v in (state.get("restarts") or {}).items()}
+    for p in dead:
+        restarts.setdefault(p["stage"], []).append(now)
+        if len(restarts[p["stage"]]) > CRASH_LOOP:
+            raise StackError(f"the local stack's {p['stage']} exited {len(restarts[p['stage']])} times in "
+                             f"{CRASH_LOOP_S:g} s; its log ends: {_last_line(home() / 'logs' / (p['name'] + '.log'))}"
+                             f" (firebim down, mend it, and start again)")
     workers = state.get("workers") or {s: sum(p["stage"] == s for p in state["procs"]) for s in STAGES}
-    up(workers, state["port"], state.get("config"), state.get("portfolio", False))
-    print(f"local stack: restarted {', '.join(dead)} (exited; logs in {home() / 'logs'})", file=stream, flush=True)
-    return dead
+    state = up(workers, state["port"], state.get("config"), state.get("portfolio", False))
+    state["restarts"] = restarts
+    save_state(state)
+    names = [p["name"] for p in dead]
+    print(f"local stack: restarted {', '.join(names)} (exited; logs in {home() / 'logs'})", file=stream, flush=True)
+    return names
+
+
+CRASH_LOOP, CRASH_LOOP_S = 3, 60.0
+
+
+def _last_line(log: pathlib.Path) -> str:
+    try:
+        lines = [ln for ln in log.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return f"(no log at {log})"
+    return lines[-1][-300:] if lines else "(empty)"
 
 
 def down(timeout_s: float = 15.0) -> int:
@@ -158,13 +199,13 @@ def down(timeout_s: float = 15.0) -> int:
     for group in (0, 1, 2):
         procs = [p for p in order if {"router": 2, "coordinator": 1}.get(p["stage"], 0) == group]
         for p in procs:
-            if _alive(p["pid"]):
+            if _alive(p):
                 os.kill(p["pid"], signal.SIGTERM)
         deadline = time.time() + timeout_s
         for p in procs:
-            while _alive(p["pid"]) and time.time() < deadline:
+            while _alive(p) and time.time() < deadline:
                 time.sleep(0.05)
-            if _alive(p["pid"]):
+            if _alive(p):
                 os.kill(p["pid"], signal.SIGKILL)
     _state_path().unlink(missing_ok=True)
     return len(order)
@@ -283,7 +324,7 @@ def ensure(workers: dict[str, int] | None = None, stream=None) -> bool:
         print("starting the local stack (router, coordinator, one worker per stage)", file=stream, flush=True)
         up(workers or parse_workers([]), int(os.environ.get("FIREBIM_PORT", ROUTER_PORT)))
         return True
-    dead = [p["name"] for p in state["procs"] if not _alive(p["pid"])]
+    dead = [p["name"] for p in state["procs"] if not _alive(p)]
     if dead:
         what = "none of its processes is" if len(dead) == len(state["procs"]) else f"{', '.join(dead)} not"
         print(f"local stack: {what} running (left over from a crash or a reboot?); starting them again",
@@ -331,7 +372,7 @@ def _cmd_status(a) -> int:
     if not state:
         print("no local stack (firebim up starts one)")
         return 1
-    alive = {p["name"]: _alive(p["pid"]) for p in state["procs"]}
+    alive = {p["name"]: _alive(p) for p in state["procs"]}
     for p in state["procs"]:
         m = "metrics ok" if alive[p["name"]] and _metrics_ok(p["metrics_port"]) else "-"
         print(f"{p['name']:<28} pid {p['pid']:<8} {'running' if alive[p['name']] else 'DEAD':<8} {m}")
