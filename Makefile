@@ -17,7 +17,7 @@ help:
 	@echo "make bench  - stage benchmarks (ratios against baselines measured in the same run)"
 	@echo "make bench-queue - the task queue's lease and enqueue rates from 2,000 to 200,000 tasks queued"
 	@echo "make eval   - case-one and case-two against the paper's Tables 5 and 6"
-	@echo "make lint   - proto lint and byte-compile"
+	@echo "make lint   - proto lint, byte-compile, pyflakes, the layers (import-linter)"
 	@echo "make proto  - regenerate protobuf code into $(GEN) (firebim.v1)"
 	@echo "make model  - continue the bundled model's training campaign for HOURS (default 10; optional deps)"
 	@echo "make model-bg - the same in the background, niced (tools/train/ctl.sh status|pause|resume|stop)"
@@ -62,6 +62,7 @@ lint: setup
 	$(BIN)/python tools/gen_proto.py --lint
 	$(BIN)/python -m compileall -q -x 'services/v1/' services tools tests
 	$(BIN)/python -m pyflakes $$(find services tools tests -name '*.py' -not -path 'services/v1/*')
+	$(BIN)/lint-imports
 
 # The bundled model's training campaign (issue 15): `make model` continues it from the committed checkpoint
 # for HOURS (default 10) in the foreground; `make model-bg` in the background (tools/train/ctl.sh pauses it).
@@ -82,7 +83,7 @@ train-setup:
 	bash tools/train/setup.sh
 
 model: setup train-setup faces
-	nice -n 15 .venv-train/bin/python tools/train/train.py --data $(FACES) --guard-data $(GUARD) \
+	nice -n 15 .venv-train/bin/python tools/train/train.py --data $(FACES) --guard-data $(GUARD) --promote-check \
 	  $$([ -f models/firebim-yolov8n-seg.pt ] && echo --resume) --hours $(HOURS)
 
 model-bg: setup train-setup faces

@@ -19,7 +19,7 @@ def _add_serve(sub) -> None:
                    help="override one config key, e.g. --set bus.connect='[\"tcp/10.0.0.2:7447\"]'")
     p.add_argument("--validate-config", action="store_true", help="check the config and exit")
     p.add_argument("--handler", help=argparse.SUPPRESS)
-    p.set_defaults(func=lambda a: __import__("firebim.runtime.serve", fromlist=["main"]).main(
+    p.set_defaults(func=lambda a: __import__("firebim.serve", fromlist=["main"]).main(
         a.stage, a.config, a.set, a.validate_config, a.handler))
 
 

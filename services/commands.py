@@ -9,14 +9,14 @@ from firebim import resources
 
 
 def register(sub) -> None:
-    from firebim.runtime import stack
+    from firebim import stack
     stack.register(sub)
     from firebim import demo, runner
     runner.register(sub)
     demo.register(sub)
 
     register_stage_commands(sub)
-    from firebim.portfolio import cli as portfolio_cli
+    from firebim import portfolio_cli
     portfolio_cli.register(sub)
     from firebim import review, usertrain
     usertrain.register(sub)

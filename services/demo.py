@@ -86,7 +86,7 @@ def run_scene(scene: str, out: pathlib.Path, in_process: bool = False, timeout_s
         st = run_in_process(lambda store: build_request(store, sid, d / "frames", None, d / "model.ifc",
                                                         camera_height(d), ctl), str(out))
     else:
-        from firebim.runtime import stack
+        from firebim import stack
         from firebim.runtime.surveys import fetch_outcome, submit, wait
         from firebim.runner import write_timings
         with stack.client_session() as s:
@@ -117,7 +117,7 @@ def run_scene(scene: str, out: pathlib.Path, in_process: bool = False, timeout_s
 
 
 def demo_main(a) -> int:
-    from firebim.runtime import stack
+    from firebim import stack
     started = False
     if not a.in_process:
         started = stack.ensure(stack.parse_workers(a.workers))
@@ -135,7 +135,7 @@ def demo_main(a) -> int:
 
 
 def eval_main(a) -> int:
-    from firebim.runtime import stack
+    from firebim import stack
     from firebim.world.evaluate import _pct
     started = False
     if not a.in_process:

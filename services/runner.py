@@ -18,9 +18,9 @@ from firebim.v1 import common_pb2, survey_pb2
 from firebim.coordinator.pipeline import PIPELINE_STAGES, Pipeline
 from firebim.runtime.bus import BusError
 from firebim.runtime.queue import TaskQueue
-from firebim.runtime.serve import stage_spec
-from firebim.runtime.stack import StackError
-from firebim.runtime.stage import StageContext, StageInputError
+from firebim import stack
+from firebim.stack import StackError
+from firebim.runtime.stage import StageContext, StageInputError, stage_spec
 from firebim.runtime.store import LocalBlobStore
 from firebim.runtime.surveys import list_frames
 
@@ -53,6 +53,7 @@ def run_in_process(req_builder, out_dir: str, params: dict | None = None, work_d
         with tempfile.TemporaryDirectory(prefix="firebim-run-") as tmp:
             return run_in_process(req_builder, out_dir, params, tmp, progress, handlers)
     work = pathlib.Path(work_dir)
+    work.mkdir(parents=True, exist_ok=True)
     queue = TaskQueue(str(work / "queue.sqlite"))
     store = LocalBlobStore(work / "store")
     pipeline = Pipeline(queue, store, params or {})
@@ -142,7 +143,6 @@ def main_cli(a) -> int:
             for n in st.notes:  # skipped frames (e.g. a video's), warnings: on the console, not only in timings.json
                 print(f"note: {n}", file=sys.stderr)
         else:
-            from firebim.runtime import stack
             from firebim.runtime.surveys import fetch_outcome, submit, wait
             if a.model:
                 print("firebim run: --model needs --in-process; the local stack takes its model from its config: "
@@ -186,15 +186,8 @@ def register(sub) -> None:
     p = sub.add_parser("run", help="run one survey end to end (local stack, or --in-process)",
                        description="Run a survey through all nine stages and write DIR/enriched.ifc, "
                                    "inventory.json, report.html and timings.json.")
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--frames", help="folder of equirectangular frames")
-    src.add_argument("--video", help="360° video")
-    p.add_argument("--ifc", required=True, help="the building's IFC model (never modified)")
+    stack.add_survey_arguments(p)
     p.add_argument("--out", required=True, help="output folder")
-    p.add_argument("--control-frames", help="CSV frame,x_m,y_m[,z_m]: where the camera stood at >= 3 frames")
-    p.add_argument("--camera-height-m", type=float, default=1.6)
-    p.add_argument("--sample-fps", type=float, default=3.0)
-    p.add_argument("--survey-id")
     p.add_argument("--in-process", action="store_true", help="run the stage functions in this process")
     p.add_argument("--model", help="segmentation model (ONNX; default: the bundled one). With the local stack, "
                                    "give it in the stack's config instead: stage: {segment: {model: M.onnx}}")

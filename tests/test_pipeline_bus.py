@@ -68,6 +68,10 @@ def stack(tmp_path_factory):
 
 
 def same_inventory(a, b, tol_m=0.03):
+    """Same classes, each asset within tol_m of one of its class in the other; two empty ones are not the same
+    (a reference that found nothing proves nothing)."""
+    if not a or not b:
+        return False
     if sorted(x["class"] for x in a) != sorted(x["class"] for x in b):
         return False
     for x in a:

@@ -253,7 +253,7 @@ def test_service_waiting_for_an_absent_router_stops_on_sigterm(tmp_path):
 def test_local_stack_heal_restarts_an_exited_worker(tmp_path, monkeypatch):
     """`firebim run`/`demo`/`wait` keep the local stack up while they wait: a worker that exited
     (killed, or stuck and gave up) is started again with the stack's own worker counts."""
-    from firebim.runtime import stack
+    from firebim import stack
     monkeypatch.setenv("FIREBIM_HOME", str(tmp_path / "home"))
     workers = {s: 0 for s in stack.STAGES} | {"split": 1}
     state = stack.up(workers, port=free_port())

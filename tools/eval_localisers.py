@@ -74,6 +74,7 @@ def main() -> int:
     ap.add_argument("--masks", choices=["gt", "model"], default="gt",
                     help="ground-truth masks (localisation alone) or the bundled model's (recognition + localisation)")
     ap.add_argument("--model", help="with --masks model: this ONNX instead of the bundled one")
+    ap.add_argument("--json", help="write the summary here (default build/localisers_<masks>_masks_<scenes>.json)")
     args = ap.parse_args()
     summary = {}
     for scene in args.scenes:
@@ -91,7 +92,10 @@ def main() -> int:
             rows, _ = match(pred, gt)
             r = {"classes": [x.as_dict() for x in rows], "average": averages(rows)}
             print(format_table(r, f"\n{scene} — {name}, {args.masks} masks ({dt:.1f} s, {1000 * dt / len(views):.0f} ms/frame)"))
-            return r["average"] | {"seconds": dt}
+            # pooled over classes too: the per-class average counts a class with only false positives as F1 0
+            tp, fp, fn = (sum(getattr(x, k) for x in rows) for k in ("tp", "fp", "fn"))
+            pooled = {"tp": tp, "fp": fp, "fn": fn, "f1": 2 * tp / max(2 * tp + fp + fn, 1)}
+            return r["average"] | {"seconds": dt, "pooled": pooled}
 
         out, point_labels = {}, {}
         for mode, params in (("projection r=5m", ProjectParams(radius_m=5.0, visibility=False)),
@@ -123,7 +127,9 @@ def main() -> int:
         out["surface rays"] = table("surface rays", inst, dt_tri + time.perf_counter() - t0, positions)
         summary[scene] = out
     (ROOT / "build").mkdir(exist_ok=True)
-    (ROOT / "build" / f"localisers_{args.masks}_masks_{'_'.join(args.scenes)}.json").write_text(json.dumps(summary, indent=1))
+    out = pathlib.Path(args.json) if args.json else \
+        ROOT / "build" / f"localisers_{args.masks}_masks_{'_'.join(args.scenes)}.json"
+    out.write_text(json.dumps(summary, indent=1))
     return 0
 
 

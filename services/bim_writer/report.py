@@ -11,6 +11,8 @@ import numpy as np
 
 from firebim.runtime.classes import CLASS_NAMES
 
+from .review_page import REVIEW_JS, review_controls, review_panel
+
 COLOURS = ["#d62728", "#2ca02c", "#1f77b4", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#7f7f7f",
            "#bcbd22", "#17becf", "#393b79", "#637939", "#8c6d31", "#843c39", "#7b4173"]
 
@@ -123,9 +125,8 @@ def frames_table(frames: list[dict]) -> str:
 def render_report(title: str, storeys: list[dict], inventory: list[dict], changes: list[dict], crops: dict,
                   alignment: dict, models: list[dict] | None = None, review: dict | None = None,
                   frames: list[dict] | None = None) -> str:
-    """The page; with `review` (firebim.review.review_data) each asset gets a confirm / reject / re-label
+    """The page; with `review` (review_page.review_data) each asset gets a confirm / reject / re-label
     control and the page saves the reviewer's verdicts as a review file, offline."""
-    from firebim.review import REVIEW_JS, review_controls, review_panel
     counts = {c: sum(1 for a in inventory if a["class"] == c) for c in CLASS_NAMES}
     rows = "".join(f"<tr><td><span style='color:{COLOURS[i % 15]}'>&#9679;</span> {c}</td><td>{n}</td></tr>"
                    for i, (c, n) in enumerate(counts.items()) if n)

@@ -20,6 +20,7 @@ from firebim.runtime.ifcmodel import choose_storey, open_model, tessellate
 
 from .align import AlignmentError, AutoAlignParams, Similarity, auto_align, from_control_frames, read_control_frames
 from .report import evidence_crop, floor_plan_svg, render_report, wall_footprints
+from .review_page import review_data
 from .writer import EnrichError, enrich
 
 log = logging.getLogger(__name__)
@@ -159,7 +160,6 @@ def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list
         if not on:
             continue
         plans.append({"name": st.Name, "svg": floor_plan_svg(wall_footprints(elements, z0, z1), on)})
-    from firebim.review import review_data
     by_id = {a["id"]: a for a in assets_model}
     review = review_data(survey_id, inv, {a["id"]: list(by_id.get(a["id"], {}).get("frames", [])) for a in inv},
                          poses_model or {}, models)

@@ -32,9 +32,9 @@ from scipy.optimize import linear_sum_assignment
 
 from firebim.runtime.classes import CLASS_NAMES
 from firebim.runtime.ifcfile import IfcFileError, check_complete
+from firebim.runtime.ifcmapping import MAPPING, TOGGLE_SWITCH_TYPE, resolve
 
 from .ifc_io import canonical_order, owner_settings
-from .mapping import MAPPING, TOGGLE_SWITCH_TYPE, resolve
 
 log = logging.getLogger(__name__)
 PSET = "Pset_FirebimDetection"

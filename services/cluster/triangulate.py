@@ -203,7 +203,7 @@ def arbitrate(instances: list[Instance], xyz: np.ndarray, labels: np.ndarray,
     ceiling assets next to emergency lights and pipes even with perfect masks)."""
     from scipy.spatial import cKDTree
 
-    from firebim.bim_writer.mapping import half_size_m
+    from firebim.runtime.ifcmapping import half_size_m
     lab = np.asarray(labels)
     sel = lab > 0
     if not sel.any():

@@ -16,13 +16,12 @@ import os
 import threading
 import time
 
-import zenoh
 from prometheus_client import Gauge
 
 from firebim.v1 import common_pb2, queue_pb2, survey_pb2
 
 from firebim.runtime import keys
-from firebim.runtime.bus import Server
+from firebim.runtime.bus import LivelinessWatch, Server
 from firebim.runtime.config import ServiceConfig
 from firebim.runtime.metrics import ServiceMetrics, prefix
 from firebim.runtime.queue import DONE, FAILED, LEASED, QUEUED, NewTask, TaskQueue
@@ -49,7 +48,7 @@ class CoordinatorMetrics(ServiceMetrics):
 
 
 class Coordinator:
-    def __init__(self, cfg: ServiceConfig, session: zenoh.Session, metrics: CoordinatorMetrics | None = None):
+    def __init__(self, cfg: ServiceConfig, session, metrics: CoordinatorMetrics | None = None):
         self.cfg = cfg
         self.session = session
         self.metrics = metrics or CoordinatorMetrics()
@@ -77,8 +76,7 @@ class Coordinator:
             Server(session, keys.SURVEY_ADD_CONTROL, survey_pb2.AddControlRequest,
                    lambda key, req: self.pipeline.add_control(req), m, mb, "add-control"),
         ]
-        self.liveliness = session.liveliness().declare_subscriber(
-            keys.WORKERS_ALL, zenoh.handlers.FifoChannel(1024), history=True)
+        self.liveliness = LivelinessWatch(session, keys.WORKERS_ALL)
         self._threads = [threading.Thread(target=self._watch_workers, daemon=True, name="liveliness")]
         for t in self._threads:
             t.start()
@@ -162,11 +160,11 @@ class Coordinator:
     def _watch_workers(self) -> None:
         while True:
             try:
-                sample = self.liveliness.recv()
+                key, alive = self.liveliness.recv()
             except Exception:
                 return
-            stage, worker = keys.parse_worker_token(sample.key_expr)
-            if sample.kind == zenoh.SampleKind.PUT:
+            stage, worker = keys.parse_worker_token(key)
+            if alive:
                 with self._alive_lock:
                     self.alive[worker] = stage
             else:

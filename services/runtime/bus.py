@@ -95,6 +95,27 @@ def open_session(cfg: BusConfig, stop: threading.Event | None = None,
     return box["session"]
 
 
+def open_router(cfg: BusConfig) -> zenoh.Session:
+    """The router's own session (mode router, listening on cfg.listen): it waits for nobody."""
+    return zenoh.open(session_config(cfg))
+
+
+class LivelinessWatch:
+    """Liveliness tokens under a key expression appearing and going (those already there first):
+    `recv()` blocks for the next change and returns (key, alive); it raises once the session is closed."""
+
+    def __init__(self, session: zenoh.Session, key_expr: str, capacity: int = 1024):
+        self._sub = session.liveliness().declare_subscriber(key_expr, zenoh.handlers.FifoChannel(capacity),
+                                                            history=True)
+
+    def recv(self) -> tuple[str, bool]:
+        sample = self._sub.recv()
+        return str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
+
+
 def decode(msg_type: type[Message], payload: bytes, max_bytes: int, what: str) -> Message:
     """Parse `payload` as `msg_type`, refusing oversized or malformed input."""
     if len(payload) > max_bytes:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import logging
 from typing import Any, Callable
 
@@ -38,3 +39,12 @@ class StageSpec:
 
 
 SURVEY_TASK_S = 12 * 3600.0
+
+
+def stage_spec(stage: str, handler: str | None = None) -> "StageSpec":
+    """The StageSpec of a stage by name: `firebim.<stage>.service.SPEC`, or a handler `module:attr`
+    (loaded by name, so the runtime never imports a stage)."""
+    if handler:
+        mod, _, attr = handler.partition(":")
+        return getattr(importlib.import_module(mod), attr or "SPEC")
+    return importlib.import_module(f"firebim.{stage.replace('-', '_')}.service").SPEC

@@ -10,12 +10,14 @@ FACES=${FACES:-$HOME/.cache/firebim/faces-v2}
 # bundled model there to replace it
 GUARD=${GUARD:-$HOME/.cache/firebim/faces-classic-val}
 GUARD_ARG=""; [ -f "$GUARD/counts.json" ] && GUARD_ARG="--guard-data $GUARD"
+# and the product's own judgement before a checkpoint replaces the bundled model (tools/promote_check.py)
+PROMOTE_ARG=""; [ -x .venv/bin/python ] && PROMOTE_ARG="--promote-check"
 mkdir -p build
 if [ -f build/train.pid ] && kill -0 "$(cat build/train.pid)" 2>/dev/null; then
   echo "a campaign is already running (pid $(cat build/train.pid)); tools/train/ctl.sh status"; exit 0
 fi
 RESUME=""; [ -f models/firebim-yolov8n-seg.pt ] && RESUME=--resume
-setsid nice -n 15 .venv-train/bin/python tools/train/train.py --data "$FACES" $RESUME $GUARD_ARG --hours "$HOURS" \
+setsid nice -n 15 .venv-train/bin/python tools/train/train.py --data "$FACES" $RESUME $GUARD_ARG $PROMOTE_ARG --hours "$HOURS" \
   > build/train.log 2>&1 < /dev/null &
 echo $! > build/train.pid
 echo "training in the background (pid $!, log build/train.log); tools/train/ctl.sh status|pause|resume|stop"

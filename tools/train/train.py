@@ -37,6 +37,7 @@ import os
 import pathlib
 import shutil
 import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -163,11 +164,16 @@ def validate(weights: str, data_yaml: pathlib.Path, names: list[str], imgsz: int
 
 
 def export(weights: str, out: pathlib.Path, name: str) -> pathlib.Path:
+    """The checkpoint as OUT/NAME.onnx. Ultralytics writes its export beside the weights (for the committed
+    checkpoint that is the bundled ONNX's own path), so it exports a copy in a folder of its own."""
     from ultralytics import YOLO
-    onnx = pathlib.Path(YOLO(weights).export(format="onnx", imgsz=640, opset=17, simplify=True, dynamic=False,
-                                             device="cpu"))
-    dst = out / f"{name}.onnx"
-    atomic_write(dst, onnx.read_bytes())
+    with tempfile.TemporaryDirectory() as tmp:
+        w = pathlib.Path(tmp) / pathlib.Path(weights).name
+        shutil.copyfile(weights, w)
+        onnx = pathlib.Path(YOLO(str(w)).export(format="onnx", imgsz=640, opset=17, simplify=True, dynamic=False,
+                                                device="cpu"))
+        dst = out / f"{name}.onnx"
+        atomic_write(dst, onnx.read_bytes())
     return dst
 
 
@@ -293,6 +299,12 @@ def main(argv=None) -> int:
                          "it if it beats the best on this data version")
     ap.add_argument("--guard-data", help="a second dataset (e.g. the classic look's validation faces): a checkpoint "
                                          "is exported only if it also scores at least the bundled ONNX there")
+    ap.add_argument("--promote-check", action="store_true",
+                    help="before a checkpoint replaces the bundled model, tools/promote_check.py (the project's own "
+                         "environment, .venv) must find it no worse end to end on the smoke scene and on the real "
+                         "photographs; a refused candidate is checked again only after --promote-every images")
+    ap.add_argument("--promote-every", type=int, default=20000,
+                    help="image-iterations between end-to-end checks of refused candidates")
     ap.add_argument("--device", default="cpu", help="cpu, or a CUDA device index (0) on a GPU machine")
     a = ap.parse_args(argv)
     data_dir = pathlib.Path(a.data).resolve()
@@ -403,6 +415,22 @@ def main(argv=None) -> int:
             print(f"train: guard {guard['data']}: {guard_score:.3f} (bar {guard['bar']:.3f})"
                   f"{'' if guard_ok else ': not exported'}", flush=True)
         exported = improved and guard_ok and not a.no_export
+        candidate = None
+        if exported and a.promote_check:
+            # the product's own judgement: located assets end to end and real photographs, against the bundled model
+            due = state.get("promote_refused_at", -a.promote_every) + a.promote_every
+            if state["image_iterations"] < due and not a.export_only:
+                print(f"train: end-to-end check skipped (the last candidate was refused; next at {due:,} "
+                      f"image-iterations)", flush=True)
+                exported = False
+            else:
+                candidate = export(str(ckpt), work, "candidate")
+                rc = subprocess.run([str(REPO / ".venv" / "bin" / "python"), str(REPO / "tools" / "promote_check.py"),
+                                     str(candidate), "--bundled", str(out / f"{a.name}.onnx")]).returncode
+                exported = rc == 0
+                if not exported:
+                    state["promote_refused_at"] = state["image_iterations"]
+                    print("train: refused by the end-to-end check: the bundled model stays", flush=True)
         row = {"chunk": chunk, "utc": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
                "data_version": version, "arch": arch, "imgsz": a.imgsz, "image_iterations": state["image_iterations"],
                "train_hours": round(state["train_seconds"] / 3600, 3),
@@ -411,7 +439,10 @@ def main(argv=None) -> int:
                "box_map50": round(m["box_map50"], 4), "exported": int(exported)}
         row.update({f"map50_{n}": ("" if math.isnan(v) else round(v, 4)) for n, v in m["per_class"].items()})
         if exported:
-            export(str(ckpt), out, a.name)
+            if candidate is not None:
+                atomic_write(out / f"{a.name}.onnx", candidate.read_bytes())
+            else:
+                export(str(ckpt), out, a.name)
             if guard is not None:  # the bar is the bundled model's own score: it rises with each export
                 guard["bar"] = round(guard_score, 4)
             best = {"mask_map50": m["mask_map50"], "chunk": chunk}

@@ -6,6 +6,7 @@ logs/, the coordinator's queue and store. A stack a client command starts listen
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pathlib
@@ -18,7 +19,7 @@ import uuid
 
 import psutil
 
-from . import keys
+from firebim.runtime import keys
 
 STAGES = keys.STAGES
 ROUTER_PORT = 7447
@@ -263,14 +264,7 @@ def register(sub) -> None:
     p = sub.add_parser("submit", help="submit a survey to the running stack",
                        description="Upload a survey's frames (or video) and IFC model to the stack's store "
                                    "and queue it. Prints the survey id.")
-    src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--frames", help="folder of equirectangular JPEG/PNG frames (walk order = name order)")
-    src.add_argument("--video", help="360° video file (mp4/mov)")
-    p.add_argument("--ifc", required=True, help="the building's IFC model")
-    p.add_argument("--survey-id", help="survey id (default: generated)")
-    p.add_argument("--camera-height-m", type=float, default=1.6, help="camera height above the floor (m)")
-    p.add_argument("--control-frames", help="CSV frame,x_m,y_m[,z_m] for alignment")
-    p.add_argument("--sample-fps", type=float, default=3.0, help="video sampling rate (default 3, as the paper)")
+    add_survey_arguments(p)
     p.set_defaults(func=_cmd_submit)
 
     p = sub.add_parser("wait", help="wait for a survey, showing progress; fetch its results",
@@ -299,8 +293,8 @@ def client_session(timeout_s: float = 60.0):
     otherwise waits without limit, which after a crash looks like a hang)."""
     import threading
 
-    from .bus import open_session
-    from .config import BusConfig
+    from firebim.runtime.bus import open_session
+    from firebim.runtime.config import BusConfig
     stop = threading.Event()
     timer = threading.Timer(timeout_s, stop.set)
     timer.daemon = True
@@ -337,8 +331,8 @@ def ensure(workers: dict[str, int] | None = None, stream=None) -> bool:
 def wait_ready(session, timeout_s: float = 60.0, stream=None) -> None:
     """Wait until the coordinator answers (it opens its queue and store, then serves); StackError after
     timeout_s naming it and its log."""
-    from .bus import BusError
-    from .surveys import status
+    from firebim.runtime.bus import BusError
+    from firebim.runtime.surveys import status
     stream = stream or sys.stderr
     t0 = time.monotonic()
     try:
@@ -355,8 +349,8 @@ def _expected_errors(name: str):
     is one line on stderr and exit status 1, not a traceback."""
     def wrap(fn):
         def run(a) -> int:
-            from .bus import BusError
-            from .surveys import SurveyError
+            from firebim.runtime.bus import BusError
+            from firebim.runtime.surveys import SurveyError
             try:
                 return fn(a)
             except (StackError, BusError, SurveyError) as exc:
@@ -380,7 +374,7 @@ def _cmd_status(a) -> int:
         print("none of the stack's processes is running (left over from a crash or a reboot?): firebim up starts "
               "it again")
         return 1
-    from .surveys import status
+    from firebim.runtime.surveys import status
     with client_session(timeout_s=10) as s:
         for st in status(s).surveys:
             print(f"survey {st.survey_id}: {_state_name(st.state)}")
@@ -396,7 +390,7 @@ def _state_name(state: int) -> str:
 def _cmd_submit(a) -> int:
     from firebim.preflight import check_survey, refusal
 
-    from .surveys import submit
+    from firebim.runtime.surveys import submit
     problems = check_survey(frames=a.frames, video=a.video, ifc=a.ifc, control_frames=a.control_frames,
                             camera_height_m=a.camera_height_m, sample_fps=a.sample_fps)
     if problems:
@@ -414,14 +408,34 @@ def _cmd_submit(a) -> int:
 
 @_expected_errors("wait")
 def _cmd_wait(a) -> int:
-    from .surveys import wait
+    from firebim.runtime.surveys import wait
+    with running_stack("no local stack (firebim up starts one; firebim submit starts it too)") as s:
+        st = wait(s, a.survey_id, a.out, a.timeout_s, on_poll=heal)
+    return 0 if st is not None and _state_name(st.state) == "succeeded" else 1
+
+
+def add_survey_arguments(p) -> None:
+    """The arguments that describe a survey (`firebim submit`, `firebim run`)."""
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--frames", help="folder of equirectangular JPEG/PNG frames (walk order = name order)")
+    src.add_argument("--video", help="360° video file (mp4/mov)")
+    p.add_argument("--ifc", required=True, help="the building's IFC model (never modified)")
+    p.add_argument("--survey-id", help="survey id (default: generated)")
+    p.add_argument("--camera-height-m", type=float, default=1.6, help="camera height above the floor (m)")
+    p.add_argument("--control-frames", help="CSV frame,x_m,y_m[,z_m]: where the camera stood at >= 3 frames "
+                                            "(default: automatic alignment to the model's walls)")
+    p.add_argument("--sample-fps", type=float, default=3.0, help="video sampling rate (default 3, as the paper)")
+
+
+@contextlib.contextmanager
+def running_stack(missing: str):
+    """A ready session to the local stack that must exist already (`missing` says what to do if not)."""
     if load_state() is None:
-        raise StackError("no local stack (firebim up starts one; firebim submit starts it too)")
+        raise StackError(missing)
     ensure()
     with client_session() as s:
         wait_ready(s)
-        st = wait(s, a.survey_id, a.out, a.timeout_s, on_poll=heal)
-    return 0 if st is not None and _state_name(st.state) == "succeeded" else 1
+        yield s
 
 
 def register_add_control(ssub) -> None:
@@ -442,12 +456,8 @@ def register_add_control(ssub) -> None:
 
 @_expected_errors("survey add-control")
 def _cmd_add_control(a) -> int:
-    from .surveys import add_control, wait
-    if load_state() is None:
-        raise StackError("no local stack: the survey's work lives in it (firebim up starts it again)")
-    ensure()
-    with client_session() as s:
-        wait_ready(s)
+    from firebim.runtime.surveys import add_control, wait
+    with running_stack("no local stack: the survey's work lives in it (firebim up starts it again)") as s:
         add_control(s, a.survey_id, a.csv)
         print(f"survey {a.survey_id}: control frames accepted; aligning again")
         if not a.wait:

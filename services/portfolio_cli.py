@@ -11,17 +11,17 @@ import pathlib
 import sys
 from collections import Counter
 
-from .history import summary
+from firebim.portfolio.history import summary
 
 
 def _store(a, create: bool = False):
     """The portfolio store; only `buildings add` (create=True) may create the database."""
     from firebim.runtime.config import ConfigError, load
 
-    from .db import DatabaseError
-    from .store import PortfolioStore
+    from firebim.portfolio.db import DatabaseError
+    from firebim.portfolio.store import PortfolioStore
     from firebim.runtime.config import PortfolioConfig
-    from firebim.runtime.stack import home
+    from firebim.stack import home
     try:
         cfg = load(a.config)
     except ConfigError as exc:
@@ -82,12 +82,12 @@ def register(sub) -> None:
     q = ps.add_parser("run", help="run the portfolio service in the foreground (= firebim serve portfolio)")
     q.add_argument("--config", help="YAML config file")
     q.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config key")
-    q.set_defaults(func=lambda a: __import__("firebim.runtime.serve", fromlist=["main"]).main(
+    q.set_defaults(func=lambda a: __import__("firebim.serve", fromlist=["main"]).main(
         "portfolio", a.config, a.set))
 
     p = sub.add_parser("survey", help="surveys (show; add-control for one waiting for control frames)")
     ss = p.add_subparsers(dest="action", metavar="ACTION", required=True)
-    from firebim.runtime.stack import register_add_control
+    from firebim.stack import register_add_control
     register_add_control(ss)
     q = ss.add_parser("show", help="one survey: state, timings, assets by class, change list")
     q.add_argument("survey_id")
@@ -103,7 +103,7 @@ def _fail(exc) -> int:
 def _guard(fn):
     """Run a command; a PortfolioError (unknown building or survey, bad model) is exit 2 with its message."""
     def run(a) -> int:
-        from .store import PortfolioError
+        from firebim.portfolio.store import PortfolioError
         try:
             return fn(a)
         except PortfolioError as exc:

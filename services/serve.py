@@ -8,26 +8,18 @@ SIGTERM/SIGINT once the task in hand is finished or handed back.
 """
 from __future__ import annotations
 
-import importlib
 import logging
 import sys
 import time
 
 import yaml
 
-from . import config as config_mod
-from . import lifecycle, logs
-from .metrics import ServiceMetrics
+from firebim.runtime import config as config_mod
+from firebim.runtime import lifecycle, logs
+from firebim.runtime.metrics import ServiceMetrics
+from firebim.runtime.stage import stage_spec
 
 log = logging.getLogger(__name__)
-
-
-def stage_spec(stage: str, handler: str | None = None):
-    """The StageSpec of a stage: `services.<stage>.service.SPEC`, or `module:attr`."""
-    if handler:
-        mod, _, attr = handler.partition(":")
-        return getattr(importlib.import_module(mod), attr or "SPEC")
-    return importlib.import_module(f"firebim.{stage.replace('-', '_')}.service").SPEC
 
 
 def parse_sets(sets: list[str]) -> dict:
@@ -46,13 +38,12 @@ def parse_sets(sets: list[str]) -> dict:
 
 
 def run_router(cfg) -> int:
-    import zenoh
-    from .bus import session_config
-    from .config import BusConfig
+    from firebim.runtime.bus import open_router
+    from firebim.runtime.config import BusConfig
 
     stop = lifecycle.install_stop_event()
     bus = BusConfig(mode="router", connect=[], listen=cfg.bus.listen or ["tcp/127.0.0.1:7447"])
-    session = zenoh.open(session_config(bus))
+    session = open_router(bus)
     log.info("router listening on %s", ", ".join(bus.listen))
     metrics = ServiceMetrics("router")
     metrics.serve(cfg.metrics_port)
@@ -85,7 +76,7 @@ def main(stage: str, config_path: str | None, sets: list[str], validate_only: bo
     if stage == "router":
         return run_router(cfg)
 
-    from .bus import open_session
+    from firebim.runtime.bus import open_session
 
     stop = lifecycle.install_stop_event()
     if stage == "coordinator":
@@ -120,8 +111,8 @@ def main(stage: str, config_path: str | None, sets: list[str], validate_only: bo
             finally:
                 svc.close()
         else:
-            from .store import BusBlobStore
-            from .worker import Worker
+            from firebim.runtime.store import BusBlobStore
+            from firebim.runtime.worker import Worker
             store = BusBlobStore(session, cfg.store.root, cfg.bus.request_timeout_s * 3)
             Worker(cfg, spec, session, metrics, store).run(stop)
     finally:

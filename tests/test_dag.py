@@ -1,0 +1,110 @@
+"""The coordinator's survey DAG on its own, in seconds: every stage replaced by a fake that returns a
+minimal result of its declared type, so what is tested is the fan-out (frames -> faces), the fan-in
+(faces -> a frame's merge; merges + reconstruction -> projection; cluster + accepted alignment -> writer),
+a refused alignment that waits for control frames, and a failure that stops the survey."""
+from __future__ import annotations
+
+import dataclasses
+
+from firebim.coordinator.pipeline import PIPELINE_STAGES
+from firebim.runner import run_in_process
+from firebim.runtime.stage import StageInputError, stage_spec
+from firebim.v1 import stages_pb2, survey_pb2
+
+N_FRAMES, N_FACES = 3, 4
+
+
+def fakes(log: list[str], align_ok=lambda n: True, bad_face=None) -> dict:
+    def ingest(msg, ctx):
+        return stages_pb2.IngestOutput(frames=[stages_pb2.Frame(name=f"f{i}.jpg", index=i, image=msg.images[i])
+                                               for i in range(N_FRAMES)])
+
+    def split(msg, ctx):
+        return stages_pb2.SplitOutput(frame_name=msg.frame.name, faces=[
+            stages_pb2.Face(frame_name=msg.frame.name, face_index=k) for k in range(N_FACES)])
+
+    def segment(msg, ctx):
+        if (msg.face.frame_name, msg.face.face_index) == bad_face:
+            raise StageInputError(f"{msg.face.frame_name} face {msg.face.face_index}: corrupt")
+        return stages_pb2.FaceLabelMap(frame_name=msg.face.frame_name, face_index=msg.face.face_index,
+                                       model=stages_pb2.ModelIdentity(name="m.onnx", sha256="ab" * 32))
+
+    def align(msg, ctx):
+        ok = align_ok(len([x for x in log if x.startswith("align")]))
+        return stages_pb2.AlignResult(accepted=ok, method="control" if msg.control_frames_csv else "automatic",
+                                      reason="" if ok else "symmetric room")
+
+    def run(stage, fn=None):
+        spec = stage_spec(stage)
+
+        def wrapped(msg, ctx):
+            log.append(f"{stage}:{getattr(msg, 'frame', None) and msg.frame.name or ''}"
+                       f"{':' + msg.face.frame_name + ':' + str(msg.face.face_index) if stage == 'segment' else ''}")
+            return fn(msg, ctx) if fn else spec.output_type()
+        return dataclasses.replace(spec, run=wrapped)
+
+    return {"ingest": run("ingest", ingest), "split": run("split", split), "segment": run("segment", segment),
+            "merge": run("merge"), "reconstruct": run("reconstruct"), "align": run("align", align),
+            "project": run("project"), "cluster": run("cluster"), "bim-writer": run("bim-writer")}
+
+
+def request(store, sid="dag", control=b""):
+    req = survey_pb2.SurveyRequest(survey_id=sid)
+    req.ifc.CopyFrom(store.put(b"ISO-10303-21;", "application/x-step", "m.ifc"))
+    for i in range(N_FRAMES):
+        req.images.add().CopyFrom(store.put(f"frame {i}".encode(), "image/jpeg", f"f{i}.jpg"))
+    req.options.camera_height_m = 1.6
+    req.options.control_frames_csv = control
+    return req
+
+
+def test_fan_out_and_fan_in(tmp_path):
+    log: list[str] = []
+    st = run_in_process(request, str(tmp_path / "out"), work_dir=str(tmp_path / "w"), handlers=fakes(log))
+    assert st.state == survey_pb2.SURVEY_STATE_SUCCEEDED, st.failure.message
+    counts = {s: sum(x.split(":")[0] == s for x in log) for s in PIPELINE_STAGES}
+    assert counts == {"ingest": 1, "split": N_FRAMES, "segment": N_FRAMES * N_FACES, "merge": N_FRAMES,
+                      "reconstruct": 1, "align": 1, "project": 1, "cluster": 1, "bim-writer": 1}
+    assert {s.stage: s.tasks_total for s in st.stages if s.tasks_total} == counts
+    pos = {x: i for i, x in enumerate(log)}
+    for i in range(N_FRAMES):  # a frame's merge waits for every one of its faces
+        assert pos[f"merge:f{i}.jpg"] > max(pos[f"segment::f{i}.jpg:{k}"] for k in range(N_FACES))
+    assert pos["project:"] > max(pos[f"merge:f{i}.jpg"] for i in range(N_FRAMES)) and pos["project:"] > pos["reconstruct:"]
+    assert pos["align:"] > pos["reconstruct:"]
+    assert pos["bim-writer:"] > pos["cluster:"] and pos["bim-writer:"] > pos["align:"]
+
+
+def test_a_refused_alignment_waits_and_control_frames_finish_only_the_writer(tmp_path):
+    from firebim.coordinator.pipeline import Pipeline
+    from firebim.runtime.queue import TaskQueue
+    from firebim.runtime.store import LocalBlobStore
+    log: list[str] = []
+    handlers = fakes(log, align_ok=lambda n: n > 1)   # the first (automatic) attempt is refused
+    st = run_in_process(request, str(tmp_path / "out"), work_dir=str(tmp_path / "w"), handlers=handlers)
+    assert st.state == survey_pb2.SURVEY_STATE_NEEDS_CONTROL_FRAMES
+    assert "symmetric room" in st.failure.message and "cluster:" in log and "bim-writer:" not in log
+    # control frames: one new alignment attempt, then the writer; nothing upstream runs again
+    q = TaskQueue(str(tmp_path / "w" / "queue.sqlite"))
+    p = Pipeline(q, LocalBlobStore(tmp_path / "w" / "store"))
+    assert p.add_control(survey_pb2.AddControlRequest(survey_id="dag", control_frames_csv=b"f0,0,0\nf1,1,0\nf2,1,1\n")).accepted
+    before = len(log)
+    for stage in ("align", "bim-writer"):
+        for t in q.lease(stage, "test", 8, lease_s=60):
+            spec = handlers[stage]
+            msg = spec.input_type()
+            msg.ParseFromString(t.payload)
+            res = spec.run(msg, None)
+            q.complete(t.task_id, t.lease_id, res.SerializeToString(), res.DESCRIPTOR.full_name, 0.0,
+                       follow_up=p.follow_up)
+    assert log[before:] == ["align:", "bim-writer:"]
+    assert p.status("dag").surveys[0].state == survey_pb2.SURVEY_STATE_SUCCEEDED
+    q.close()
+
+
+def test_a_bad_face_fails_the_survey_and_nothing_downstream_runs(tmp_path):
+    log: list[str] = []
+    st = run_in_process(request, str(tmp_path / "out"), work_dir=str(tmp_path / "w"),
+                        handlers=fakes(log, bad_face=("f1.jpg", 2)))
+    assert st.state == survey_pb2.SURVEY_STATE_FAILED
+    assert "f1.jpg face 2: corrupt" in st.failure.message
+    assert "merge:f1.jpg" not in log and "project:" not in log and "bim-writer:" not in log
