@@ -137,3 +137,24 @@ def test_nadir_cone_clears_the_surveyor(tmp_path):
     face = np.zeros((64, 64, 3), np.uint8)
     assert segment_face(m, face, pitch_deg=0).detections              # level face: bottom edge is 45° below
     assert not segment_face(m, face, pitch_deg=-30).detections        # looking down: inside the cone
+
+
+def test_person_masks_cut_the_asset_pixels_under_them():
+    """The mechanism, without a model's whims: an asset detection half under a person mask keeps only its
+    other half, and the pixels taken away are counted."""
+    from firebim.segment.stage import SegmentParams, segment_face
+
+    class Stub:
+        params = SegmentParams(nadir_cone_deg=0)
+        label_of = np.array([1, -1])        # class 0: fire_extinguisher, class 1: person
+
+        def detect(self, face):
+            asset = np.zeros((64, 64), bool)
+            asset[10:30, 10:30] = True
+            person = np.zeros((64, 64), bool)
+            person[10:30, 20:60] = True
+            return [(0, 0.9, np.array([10, 10, 30, 30.0]), asset), (1, 0.9, np.array([20, 10, 60, 30.0]), person)]
+
+    r = segment_face(Stub(), np.zeros((64, 64, 3), np.uint8))
+    assert len(r.detections) == 1 and r.detections[0].mask.sum() == 200 and r.suppressed_px == 200
+    assert not r.detections[0].mask[:, 20:].any() and r.label_map[15, 15] == 1 and r.label_map[15, 25] == 0

@@ -323,12 +323,15 @@ def _renamed_control(survey, tmp_path):
 
 def test_person_suppression_removes_detections_on_the_surveyor(survey):
     """Asset detections overlapping the rendered surveyor, before and after the person masks are applied
-    (a low score threshold makes the model's confusions on the surveyor visible)."""
+    (a low score threshold makes the model's confusions on the surveyor visible; a better model makes fewer,
+    so their number is not asserted, only that suppression at least halves it, and that with the production
+    defaults, the nadir cone included, none is left)."""
     import cv2
     from firebim.segment.stage import SegmentModel, SegmentParams, segment_face
     from firebim.split.stage import Layout, faces, forward_maps
     model = SegmentModel(DEFAULT_MODEL, SegmentParams(score_threshold=0.05, nadir_cone_deg=0))
-    before = after = 0
+    production = SegmentModel(DEFAULT_MODEL, SegmentParams(score_threshold=0.05))
+    before = after = left = covered = surveyor = 0
     for fp in sorted((survey / "frames").glob("*.jpg"))[:6]:
         img = cv2.imread(str(fp))
         inst = cv2.imread(str(survey / "instances" / fp.name.replace(".jpg", ".png")), cv2.IMREAD_UNCHANGED)
@@ -342,6 +345,12 @@ def test_person_suppression_removes_detections_on_the_surveyor(survey):
             r = segment_face(model, face, f.pitch_deg, f.yaw_deg)
             before += sum(int((d.mask & person).sum() > 20) for d in r.raw if d.class_name != "person")
             after += sum(int((d.mask & person).sum() > 20) for d in r.detections)
-    print(f"asset detections on the surveyor: {before} before, {after} after person suppression")
-    assert before > 0
-    assert after <= before // 2
+            masks = [d.mask for d in r.raw if d.class_name == "person" and d.score > model.params.person_threshold]
+            covered += int((np.logical_or.reduce(masks) & person).sum()) if masks else 0
+            surveyor += int(person.sum())
+            left += sum(int((d.mask & person).sum() > 20)
+                        for d in segment_face(production, face, f.pitch_deg, f.yaw_deg).detections)
+    print(f"surveyor pixels under the model's person masks: {covered / max(surveyor, 1):.0%}; asset detections "
+          f"on the surveyor: {before} before, {after} after person suppression, {left} with the nadir cone too")
+    assert surveyor > 0
+    assert after <= before // 2 and left == 0

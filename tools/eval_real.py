@@ -14,6 +14,10 @@ are neither true nor false positives. The default set is "Exit-Sign v1" by Robof
 unlit_exit_sign are our fire_exit_sign; its class `exit` marks the exit door itself (not an asset) and is
 left out. The data lives outside the project (../shared/data) and is never copied into it; without it
 the tool says so and exits 0 (`--require` makes that an error).
+
+The bundled model is fine-tuned on the set's `train` split (40 photos), so by default only its `valid` and
+`test` splits (17 photos, 17 signs), which no model of ours has trained on, are scored (`--splits all`
+scores every photo, training photos included: a figure that flatters such a model).
 """
 from __future__ import annotations
 
@@ -45,7 +49,7 @@ def map_name(name: str, table: dict) -> str | None:
     return key if key in CLASS_NAMES else None
 
 
-def load_set(data: pathlib.Path, table: dict):
+def load_set(data: pathlib.Path, table: dict, splits: list[str] | None = None):
     import yaml
     doc = yaml.safe_load((data / "data.yaml").read_text())
     names = doc["names"]
@@ -53,6 +57,8 @@ def load_set(data: pathlib.Path, table: dict):
     items = []
     for img in sorted(data.glob("*/images/*")):
         if img.suffix.lower() not in (".jpg", ".jpeg", ".png"):
+            continue
+        if splits is not None and img.parent.parent.name not in splits:
             continue
         lbl = img.parent.parent / "labels" / (img.stem + ".txt")
         im = cv2.imread(str(img))
@@ -138,12 +144,13 @@ def score(results) -> dict:
     return rows
 
 
-def evaluate(model_path: str, data: pathlib.Path, survey_px: int, table: dict, threshold: float | None = None):
+def evaluate(model_path: str, data: pathlib.Path, survey_px: int, table: dict, threshold: float | None = None,
+             splits: list[str] | None = None):
     params = SegmentParams(nadir_cone_deg=0.0, person_suppression=False)
     if threshold is not None:
         params.score_threshold = threshold
     model = SegmentModel(model_path, params)
-    items = load_set(data, table)
+    items = load_set(data, table, splits)
     photographed, survey = [], []
     for _, im, gts in items:
         photographed.append((gts, detections(model, im, windows=False)))
@@ -154,7 +161,7 @@ def evaluate(model_path: str, data: pathlib.Path, survey_px: int, table: dict, t
             sg = [(c, b * s) for c, b in gts]
             survey.append((sg, detections(model, scaled, windows=True)))
     return {"model": str(model_path), "data": str(data), "photos": len(items),
-            "assets": sum(len(g) for _, _, g in items), "survey_px": survey_px,
+            "assets": sum(len(g) for _, _, g in items), "survey_px": survey_px, "splits": splits or "all",
             "as_photographed": score(photographed), "survey_scale": score(survey), "credit": CREDIT}
 
 
@@ -167,13 +174,19 @@ def main(argv=None) -> int:
     ap.add_argument("--threshold", type=float, default=None, help="score threshold (default: the stage's 0.25)")
     ap.add_argument("--json", help="write the figures here")
     ap.add_argument("--require", action="store_true", help="fail when the data is absent")
+    ap.add_argument("--splits", default="valid,test",
+                    help="comma-separated splits to score (default valid,test: the photos never trained on), or all")
     a = ap.parse_args(argv)
     data = pathlib.Path(a.data)
     if not (data / "data.yaml").is_file():
         print(f"eval-real: no dataset at {data} (data.yaml missing); nothing to score", file=sys.stderr)
         return 2 if a.require else 0
-    res = evaluate(a.model, data, a.survey_px, DEFAULT_MAP, a.threshold)
-    print(f"{res['photos']} photos, {res['assets']} labelled assets; model {pathlib.Path(a.model).name}")
+    splits = None if a.splits == "all" else [x.strip() for x in a.splits.split(",") if x.strip()]
+    res = evaluate(a.model, data, a.survey_px, DEFAULT_MAP, a.threshold, splits)
+    if not res["photos"]:
+        print(f"eval-real: {data}: no photos in the splits {a.splits}", file=sys.stderr)
+        return 2
+    print(f"{res['photos']} photos ({a.splits}), {res['assets']} labelled assets; model {pathlib.Path(a.model).name}")
     for mode in ("as_photographed", "survey_scale"):
         for c, r in sorted(res[mode].items()):
             print(f"  {mode:16s} {c:22s} recall {r['recall']:.2f}  precision {r['precision']:.2f}  "
