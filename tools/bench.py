@@ -20,7 +20,6 @@ import tracemalloc
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
 
 def timeit(fn, repeat=3):

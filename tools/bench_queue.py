@@ -18,7 +18,6 @@ import time
 import uuid
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
-sys.path.insert(0, str(ROOT))
 
 from firebim.runtime.queue import LEASED, QUEUED, LeasedTask, NewTask, TaskQueue  # noqa: E402
 

@@ -29,11 +29,11 @@ import sys
 import cv2
 import numpy as np
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from firebim import resources
+from firebim.runtime.classes import CLASS_NAMES, normalise
+from firebim.segment.stage import SegmentModel, SegmentParams, nms
 
-from firebim.runtime.classes import CLASS_NAMES, normalise  # noqa: E402
-from firebim.segment.stage import SegmentModel, SegmentParams, nms  # noqa: E402
+REPO = pathlib.Path(__file__).resolve().parents[1]
 
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "real" / "exit-signs-ccby"
 # the dataset's class names -> ours (None: not an asset, left out)
@@ -169,7 +169,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
     ap.add_argument("--data", default=str(DEFAULT_DATA), help="a YOLO dataset folder (data.yaml, */images, */labels)")
-    ap.add_argument("--model", default=str(REPO / "models" / "firebim-yolov8n-seg.onnx"))
+    ap.add_argument("--model", default=str(resources.default_model()))
     ap.add_argument("--survey-px", type=int, default=100)
     ap.add_argument("--threshold", type=float, default=None, help="score threshold (default: the stage's 0.25)")
     ap.add_argument("--json", help="write the figures here")

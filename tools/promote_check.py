@@ -24,6 +24,8 @@ import pathlib
 import subprocess
 import sys
 
+from firebim import resources
+
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 PY = sys.executable
 DEFAULT = "triangulation + point vote (default)"
@@ -35,14 +37,15 @@ def _sha(p: pathlib.Path) -> str:
 
 def figures(model: pathlib.Path, work: pathlib.Path, scene: str) -> dict:
     """{'smoke_f1', 'smoke_counts', 'real_f1' (None without the photos)} of one model, cached by sha256."""
-    cache = work / f"{_sha(model)[:16]}-{scene}.json"
+    key = _sha(model)[:16]   # a 13 MB file: hashed once
+    cache = work / f"{key}-{scene}.json"
     if cache.is_file():
         return json.loads(cache.read_text())
-    loc = work / f"loc-{_sha(model)[:16]}.json"
+    loc = work / f"loc-{key}.json"
     subprocess.run([PY, str(ROOT / "tools" / "eval_localisers.py"), scene, "--masks", "model", "--model", str(model),
                     "--json", str(loc)], check=True, stdout=subprocess.DEVNULL)
     pooled = json.loads(loc.read_text())[scene][DEFAULT]["pooled"]
-    real = work / f"real-{_sha(model)[:16]}.json"
+    real = work / f"real-{key}.json"
     subprocess.run([PY, str(ROOT / "tools" / "eval_real.py"), "--model", str(model), "--json", str(real)],
                    check=True, stdout=subprocess.DEVNULL)
     doc = json.loads(real.read_text()) if real.is_file() else {}
@@ -58,7 +61,7 @@ def figures(model: pathlib.Path, work: pathlib.Path, scene: str) -> dict:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("candidate")
-    ap.add_argument("--bundled", default=str(ROOT / "models" / "firebim-yolov8n-seg.onnx"))
+    ap.add_argument("--bundled", default=str(resources.default_model()))
     ap.add_argument("--scene", default="smoke")
     ap.add_argument("--json", help="write both models' figures here")
     a = ap.parse_args(argv)
