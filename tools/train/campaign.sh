@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Continue the bundled model's training campaign in the background, niced, in its own process group
 # (so tools/train/ctl.sh can pause it with its data loaders). HOURS (default 10) bounds this run;
-# FACES is the dataset (default ~/.cache/firebim/faces-v2, made by `make faces` if missing).
+# FACES is the dataset (default ~/.cache/firebim/faces-v2, made by `make faces` if missing; faces-v3 adds the
+# real photos' train split: tools/train/mix_data.py). TRAIN_ARGS go to train.py as they are, e.g. the
+# schedule: TRAIN_ARGS="--lr0 0.004 --planned-images 160000".
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 HOURS=${HOURS:-10}
@@ -17,7 +19,7 @@ if [ -f build/train.pid ] && kill -0 "$(cat build/train.pid)" 2>/dev/null; then
   echo "a campaign is already running (pid $(cat build/train.pid)); tools/train/ctl.sh status"; exit 0
 fi
 RESUME=""; [ -f models/firebim-yolov8n-seg.pt ] && RESUME=--resume
-setsid nice -n 15 .venv-train/bin/python tools/train/train.py --data "$FACES" $RESUME $GUARD_ARG $PROMOTE_ARG --hours "$HOURS" \
+setsid nice -n 15 .venv-train/bin/python tools/train/train.py --data "$FACES" $RESUME $GUARD_ARG $PROMOTE_ARG --hours "$HOURS" ${TRAIN_ARGS:-} \
   > build/train.log 2>&1 < /dev/null &
 echo $! > build/train.pid
 echo "training in the background (pid $!, log build/train.log); tools/train/ctl.sh status|pause|resume|stop"
