@@ -22,6 +22,7 @@ help:
 	@echo "make model  - continue the bundled model's training campaign for HOURS (default 10; optional deps)"
 	@echo "make model-bg - the same in the background, niced (tools/train/ctl.sh status|pause|resume|stop)"
 	@echo "make eval-real - the bundled model on real photos in ../shared/data (as photographed, survey scale)"
+	@echo "make eval-align - the automatic alignment on walks rendered in the real models of ../shared/data (SfM: ~1 h)"
 
 setup: $(STAMP) $(PROTO_STAMP)
 
@@ -96,7 +97,16 @@ eval-real: setup
 clean:
 	rm -rf build .pytest_cache
 
-.PHONY: eval-localisers measure-sfm int8
+.PHONY: eval-localisers measure-sfm int8 eval-align
+# the automatic alignment on walks in the shared real models (scenes/shared/*.yaml; rendered and reconstructed
+# once, cached in ~/.cache/firebim), then the reference scenes with disturbed starts
+eval-align: setup
+	$(BIN)/python tools/measure_alignment.py scenes/shared/fzk-haus.yaml
+	$(BIN)/python tools/measure_alignment.py scenes/shared/duplex-level-1.yaml
+	$(BIN)/python tools/measure_alignment.py scenes/shared/duplex-level-1.yaml --spaces 'A1*'
+	$(BIN)/python tools/measure_alignment.py scenes/shared/duplex-level-2.yaml --spaces 'A2*'
+	$(BIN)/python tools/measure_alignment.py case-one case-two --trials 4
+
 measure-sfm: setup
 	$(BIN)/python tools/measure_sfm.py case-one case-two --subsets 50 --stack-cache
 

@@ -14,6 +14,7 @@ import pathlib
 from firebim.bim_writer.align import AlignmentError, read_control_frames, stem
 from firebim.ingest.stage import frame_header, survey_size
 from firebim.runtime.ifcfile import IfcFileError, check_complete
+from firebim.runtime.ifcmodel import space_label, space_matches
 from firebim.runtime.surveys import SurveyError, list_frames, option_problems
 
 
@@ -42,9 +43,10 @@ def check_frames(folder) -> tuple[list[str], list[str]]:
     return [], [stem(n) for n in usable]
 
 
-def check_model(path, has_control_frames: bool) -> list[str]:
+def check_model(path, has_control_frames: bool, storey: str | None = None, spaces=()) -> list[str]:
     """Problems of the IFC model: not an IFC, cut short, unreadable, no storeys; no walls when the alignment
-    is to be automatic (it fits the reconstruction to the walls)."""
+    is to be automatic (it fits the reconstruction to the walls); a `storey` it does not have, `spaces`
+    patterns that match none of its spaces (on that storey, when one is named)."""
     p = pathlib.Path(path)
     if not p.is_file():
         return [f"IFC model {p} does not exist"]
@@ -63,6 +65,20 @@ def check_model(path, has_control_frames: bool) -> list[str]:
     if not has_control_frames and not f.by_type("IfcWall"):
         out.append(f"IFC model {p} has no walls (IfcWall), which the automatic alignment fits the walk to: "
                    f"give --control-frames CSV")
+    levels = {s.Name: s for s in f.by_type("IfcBuildingStorey")}
+    if storey and storey not in levels:
+        out.append(f"IFC model {p}: no storey named {storey!r} (storeys: {', '.join(map(str, levels))})")
+    if spaces:
+        import ifcopenshell.util.element
+        pool = [s for s in f.by_type("IfcSpace") if not storey or storey not in levels
+                or ifcopenshell.util.element.get_aggregate(s) == levels[storey]
+                or ifcopenshell.util.element.get_container(s) == levels[storey]]
+        labels = sorted(space_label(s) for s in pool)
+        if not any(space_matches(x, spaces) for x in labels):
+            where = f" on storey {storey!r}" if storey in levels else ""
+            out.append(f"IFC model {p}: no space{where} matches --spaces {','.join(spaces)} "
+                       + (f"(spaces: {', '.join(labels[:20])}{' ...' if len(labels) > 20 else ''})" if labels
+                          else "(it has no IfcSpace)"))
     return out
 
 
@@ -102,7 +118,7 @@ def check_out(path) -> list[str]:
 
 
 def check_survey(*, frames=None, video=None, ifc, control_frames=None, camera_height_m: float = 1.6,
-                 sample_fps: float = 3.0, out=None) -> list[str]:
+                 sample_fps: float = 3.0, out=None, storey: str | None = None, spaces=()) -> list[str]:
     """Every problem that would stop the survey, each naming its input; empty when it can run."""
     problems = list(option_problems(camera_height_m, sample_fps))
     stems: list[str] | None = None
@@ -111,7 +127,7 @@ def check_survey(*, frames=None, video=None, ifc, control_frames=None, camera_he
         problems += found
     elif video and not pathlib.Path(video).is_file():
         problems.append(f"video {video} does not exist")
-    problems += check_model(ifc, bool(control_frames))
+    problems += check_model(ifc, bool(control_frames), storey, spaces)
     if control_frames:
         problems += check_control_frames(control_frames, camera_height_m, stems if frames else None)
     if out:

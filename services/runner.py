@@ -22,13 +22,13 @@ from firebim import stack
 from firebim.stack import StackError
 from firebim.runtime.stage import StageContext, StageInputError, stage_spec
 from firebim.runtime.store import LocalBlobStore
-from firebim.runtime.surveys import list_frames
+from firebim.runtime.surveys import list_frames, set_alignment_hints
 
 log = logging.getLogger(__name__)
 
 
 def build_request(store, survey_id: str, frames=None, video=None, ifc=None, camera_height_m=1.6,
-                  control_frames=None, sample_fps=3.0) -> survey_pb2.SurveyRequest:
+                  control_frames=None, sample_fps=3.0, storey=None, spaces=()) -> survey_pb2.SurveyRequest:
     req = survey_pb2.SurveyRequest(survey_id=survey_id, submitted_unix_nano=time.time_ns())
     p = pathlib.Path(ifc)
     req.ifc.CopyFrom(store.put(p.read_bytes(), "application/x-step", p.name))
@@ -40,6 +40,7 @@ def build_request(store, survey_id: str, frames=None, video=None, ifc=None, came
         req.video.CopyFrom(store.put(vp.read_bytes(), "video/mp4", vp.name))
     req.options.camera_height_m = camera_height_m
     req.options.sample_fps = sample_fps
+    set_alignment_hints(req.options, storey, spaces)
     if control_frames:
         req.options.control_frames_csv = pathlib.Path(control_frames).read_bytes()
     return req
@@ -117,16 +118,15 @@ def main_cli(a) -> int:
     from firebim.runtime.surveys import SurveyError
     from firebim.preflight import check_survey, refusal
     sid = a.survey_id or f"run-{time.strftime('%Y%m%d-%H%M%S')}"
-    problems = check_survey(frames=a.frames, video=a.video, ifc=a.ifc, control_frames=a.control_frames,
-                            camera_height_m=a.camera_height_m, sample_fps=a.sample_fps, out=a.out)
+    opts = stack.survey_options(a)
+    problems = check_survey(frames=a.frames, video=a.video, ifc=a.ifc, out=a.out, **opts)
     if problems:  # in seconds, before any work
         print(refusal("run", problems), file=sys.stderr)
         return 2
     try:
         if a.in_process:
             def builder(store):
-                return build_request(store, sid, a.frames, a.video, a.ifc, a.camera_height_m, a.control_frames,
-                                     a.sample_fps)
+                return build_request(store, sid, a.frames, a.video, a.ifc, **opts)
 
             def progress(stage, task_id):
                 print(f"[{sid}] done {task_id}", file=sys.stderr, flush=True)
@@ -151,8 +151,7 @@ def main_cli(a) -> int:
             stack.ensure()
             with stack.client_session() as s:
                 stack.wait_ready(s)
-                submit(s, frames=a.frames, video=a.video, ifc=a.ifc, survey_id=sid,
-                       camera_height_m=a.camera_height_m, control_frames=a.control_frames, sample_fps=a.sample_fps)
+                submit(s, frames=a.frames, video=a.video, ifc=a.ifc, survey_id=sid, **opts)
                 st = wait(s, sid, None, a.timeout_s, on_poll=stack.heal)
                 if st is None:
                     return 1
@@ -168,8 +167,9 @@ def main_cli(a) -> int:
         return 1
     if st.state == survey_pb2.SURVEY_STATE_NEEDS_CONTROL_FRAMES and a.in_process:
         print(f"survey {sid} needs control frames: {st.failure.message}. An in-process run keeps nothing: run it "
-              f"again with --control-frames CSV (frame,x_m,y_m[,z_m], 3 or more frames), or through the local "
-              f"stack, where the survey waits for them with its work kept", file=sys.stderr)
+              f"again with --control-frames CSV (frame,x_m,y_m[,z_m], 3 or more frames)"
+              + (" or with --spaces as the reason says" if "--spaces" in st.failure.message else "")
+              + ", or through the local stack, where the survey waits for them with its work kept", file=sys.stderr)
         return 1
     if st.state != survey_pb2.SURVEY_STATE_SUCCEEDED:
         if a.in_process:  # through the stack, `wait` has said it already

@@ -391,17 +391,15 @@ def _cmd_submit(a) -> int:
     from firebim.preflight import check_survey, refusal
 
     from firebim.runtime.surveys import submit
-    problems = check_survey(frames=a.frames, video=a.video, ifc=a.ifc, control_frames=a.control_frames,
-                            camera_height_m=a.camera_height_m, sample_fps=a.sample_fps)
+    opts = survey_options(a)
+    problems = check_survey(frames=a.frames, video=a.video, ifc=a.ifc, **opts)
     if problems:
         print(refusal("submit", problems), file=sys.stderr)
         return 2
     ensure()
     with client_session() as s:
         wait_ready(s)
-        sid = submit(s, frames=a.frames, video=a.video, ifc=a.ifc, survey_id=a.survey_id,
-                     camera_height_m=a.camera_height_m, control_frames=a.control_frames,
-                     sample_fps=a.sample_fps)
+        sid = submit(s, frames=a.frames, video=a.video, ifc=a.ifc, survey_id=a.survey_id, **opts)
     print(sid)
     return 0
 
@@ -425,6 +423,18 @@ def add_survey_arguments(p) -> None:
     p.add_argument("--control-frames", help="CSV frame,x_m,y_m[,z_m]: where the camera stood at >= 3 frames "
                                             "(default: automatic alignment to the model's walls)")
     p.add_argument("--sample-fps", type=float, default=3.0, help="video sampling rate (default 3, as the paper)")
+    p.add_argument("--storey", help="the storey walked (its IFC Name; default: the automatic alignment tries each)")
+    p.add_argument("--spaces", help="the spaces walked, comma-separated glob patterns of IfcSpace names or long "
+                                    "names (e.g. 'A1*' or 'Kitchen,Foyer'): the automatic alignment keeps the "
+                                    "walk inside them (needed where flats mirror each other)")
+
+
+def survey_options(a) -> dict:
+    """The options of a survey parsed by add_survey_arguments, as check_survey, submit and build_request
+    take them."""
+    from firebim.runtime.ifcmodel import parse_spaces
+    return {"camera_height_m": a.camera_height_m, "control_frames": a.control_frames, "sample_fps": a.sample_fps,
+            "storey": a.storey or None, "spaces": parse_spaces(a.spaces)}
 
 
 @contextlib.contextmanager
@@ -444,10 +454,14 @@ def register_add_control(ssub) -> None:
                         description="A survey whose automatic alignment was refused waits in state "
                                     "needs_control_frames with its work kept. This gives it control frames (CSV "
                                     "frame,x_m,y_m[,z_m]: frames whose camera position in the model is known, at "
-                                    "least 3, not on one line): the alignment runs again with them and the survey "
-                                    "completes; segmentation, reconstruction and projection are not redone.")
+                                    "least 3, not on one line), or says where the walk was (--storey, --spaces: "
+                                    "the refusal names the spaces each candidate placement puts it in): the "
+                                    "alignment runs again and the survey completes; segmentation, reconstruction "
+                                    "and projection are not redone.")
     q.add_argument("survey_id")
-    q.add_argument("csv", help="control frames CSV")
+    q.add_argument("csv", nargs="?", help="control frames CSV (optional with --storey or --spaces)")
+    q.add_argument("--storey", help="the storey walked (its IFC Name)")
+    q.add_argument("--spaces", help="the spaces walked: comma-separated glob patterns of IfcSpace names ('A1*')")
     q.add_argument("--wait", action="store_true", help="then wait for the survey to finish, showing progress")
     q.add_argument("--out", help="with --wait: folder for enriched.ifc, inventory.json, report.html")
     q.add_argument("--timeout-s", type=float, default=3600)
@@ -458,8 +472,10 @@ def register_add_control(ssub) -> None:
 def _cmd_add_control(a) -> int:
     from firebim.runtime.surveys import add_control, wait
     with running_stack("no local stack: the survey's work lives in it (firebim up starts it again)") as s:
-        add_control(s, a.survey_id, a.csv)
-        print(f"survey {a.survey_id}: control frames accepted; aligning again")
+        from firebim.runtime.ifcmodel import parse_spaces
+        add_control(s, a.survey_id, a.csv, a.storey, parse_spaces(a.spaces))
+        what = "control frames" if a.csv else "where the walk was"
+        print(f"survey {a.survey_id}: {what} accepted; aligning again")
         if not a.wait:
             return 0
         st = wait(s, a.survey_id, a.out, a.timeout_s, on_poll=heal)

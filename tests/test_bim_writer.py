@@ -237,3 +237,77 @@ def test_an_asset_far_outside_the_model_is_flagged_in_the_deliverables(tmp_path)
     inv = {a["id"]: a for a in json.loads((tmp_path / "out" / "inventory.json").read_text())["assets"]}
     assert "flag" not in inv["in1"] and "outside the model's extent by 48" in inv["far1"]["flag"]
     assert "outside the model&#x27;s extent by 48" in (tmp_path / "out" / "report.html").read_text()
+
+
+def _simulated_walk(ifc: pathlib.Path, storey: str, path_m, clutter: bool = True, seed: int = 1):
+    """What SfM gives for a walk in a real model, without the SfM: the points the cameras' rays meet on the
+    storey's surfaces (1 cm noise), a quarter more on clutter the model does not hold (boxes, people by the
+    walk), all in an arbitrary frame (turned 70°, moved) with the floor at z = 0. Returns (poses in that
+    frame, points, true camera centres in the model)."""
+    import open3d as o3d
+    from firebim.bim_writer.align import Similarity
+    from firebim.runtime.ifcmodel import choose_storey, open_model, tessellate
+    from firebim.world.synth import walk_poses
+    f = open_model(str(ifc))
+    _st, z0, z1 = choose_storey(f, storey)
+    scene = o3d.t.geometry.RaycastingScene()
+    for e in tessellate(f, z_range=(z0, z1)):
+        scene.add_triangles(o3d.core.Tensor(e.verts.astype(np.float32)), o3d.core.Tensor(e.tris.astype(np.uint32)))
+    C = np.array([T[:3, 3] for T in walk_poses(path_m, 1.0, z0, 1.6, 0.0, 0.0, np.random.default_rng(0))])
+    rng = np.random.default_rng(seed)
+    pts = []
+    for c in C:
+        d = rng.normal(size=(1200, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        t = scene.cast_rays(o3d.core.Tensor(np.c_[np.repeat(c[None], len(d), 0), d].astype(np.float32)))["t_hit"].numpy()
+        ok = np.isfinite(t) & (t < 8)
+        pts.append(c + d[ok] * t[ok, None])
+    P = np.concatenate(pts) + rng.normal(0, 0.01, (sum(map(len, pts)), 3))
+    if clutter:
+        n, centres = len(P) // 4, C[rng.integers(0, len(C), 12), :2] + rng.normal(0, 0.8, (12, 2))
+        j = rng.integers(0, 12, n)
+        P = np.concatenate([P, np.c_[centres[j] + rng.uniform(-0.4, 0.4, (n, 2)), z0 + rng.uniform(0, 1.8, n)]])
+    a = np.radians(70.0)
+    D = Similarity(1.0, np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]]),
+                   np.array([5.0, 3.0, -z0]))
+    poses = {f"frame_{i:04d}": np.r_[np.c_[np.eye(3), D.apply(C[i:i + 1])[0]], [[0, 0, 0, 1]]] for i in range(len(C))}
+    return poses, D.apply(P), C
+
+
+REAL_WALKS = {  # the walks of scenes/shared/*.yaml, through four to six rooms each
+    "fzk": ("AC20-FZK-Haus.ifc", "Erdgeschoss", [[1.5, 1.5], [3.0, 2.5], [4.6, 3.3], [5.66, 4.9], [5.66, 7.6],
+                                                 [5.66, 4.9], [2.05, 4.9], [2.05, 7.9], [2.05, 4.9], [8.0, 5.0],
+                                                 [9.6, 7.0]]),
+    "duplex-1": ("duplex.ifc", "Level 1", [[2.0, -16.0], [4.5, -15.0], [5.5, -13.3], [6.9, -13.0], [6.9, -9.67],
+                                           [5.4, -9.2], [6.9, -9.67], [6.9, -11.5], [1.5, -11.5]]),
+    "duplex-2": ("duplex.ifc", "Level 2", [[6.0, -14.5], [6.89, -12.4], [6.89, -11.0], [6.85, -8.38], [5.6, -8.38],
+                                           [5.6, -9.8], [5.6, -8.38], [6.85, -8.38], [6.91, -6.9], [6.91, -6.19],
+                                           [6.6, -4.0], [6.0, -2.0]]),
+}
+
+
+@pytest.mark.skipif(not SHARED.exists(), reason="../shared/data is absent")
+@pytest.mark.parametrize("walk,given,expect", [
+    ("fzk", {}, "accepted"),                            # six rooms; the storey found among both by the fit
+    ("duplex-2", {"storey": "Level 2"}, "mirrored"),    # flat A's upper floor is flat B's turned 180°: refused
+    ("duplex-1", {"spaces": ["A1*"]}, "accepted"),      # ... and accepted once the survey names the spaces walked
+    ("duplex-2", {"spaces": ["A2*"]}, "accepted"),      # (the storey follows from the spaces)
+])
+def test_automatic_alignment_in_real_models(walk, given, expect):
+    """The automatic alignment on the shared real models: the walk is found on its storey to within 5 cm
+    despite clutter the model does not hold; in the duplex, whose two flats mirror each other, it is
+    refused with both candidate flats named and the --spaces that would settle it."""
+    from firebim.bim_writer.stage import align
+    name, storey, path = REAL_WALKS[walk]
+    poses, pts, C = _simulated_walk(SHARED / name, storey, path)
+    spaces = given.get("spaces", [])
+    if expect == "mirrored":
+        with pytest.raises(AlignmentError) as e:
+            align(str(SHARED / name), poses, pts, **given)
+        msg = str(e.value)
+        assert "ambiguous" in msg and "A201 Hallway" in msg and "B201 Hallway" in msg and "--spaces" in msg, msg
+        return
+    sim, doc = align(str(SHARED / name), poses, pts, **given)
+    err = np.linalg.norm(sim.apply(np.array([T[:3, 3] for T in poses.values()])) - C, axis=1)
+    assert doc["storey"] == storey and err.max() < 0.05, (doc, err.max())
+    assert doc["walk_in"] and (not spaces or all(n.startswith(spaces[0][0]) for n in doc["walk_in"].split(", "))), doc

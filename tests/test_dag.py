@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import dataclasses
 
+import pytest
+
 from firebim.coordinator.pipeline import PIPELINE_STAGES
 from firebim.runner import run_in_process
 from firebim.runtime.stage import StageInputError, stage_spec
@@ -14,7 +16,7 @@ from firebim.v1 import stages_pb2, survey_pb2
 N_FRAMES, N_FACES = 3, 4
 
 
-def fakes(log: list[str], align_ok=lambda n: True, bad_face=None) -> dict:
+def fakes(log: list[str], align_ok=lambda n: True, bad_face=None, align_inputs: list | None = None) -> dict:
     def ingest(msg, ctx):
         return stages_pb2.IngestOutput(frames=[stages_pb2.Frame(name=f"f{i}.jpg", index=i, image=msg.images[i])
                                                for i in range(N_FRAMES)])
@@ -30,6 +32,8 @@ def fakes(log: list[str], align_ok=lambda n: True, bad_face=None) -> dict:
                                        model=stages_pb2.ModelIdentity(name="m.onnx", sha256="ab" * 32))
 
     def align(msg, ctx):
+        if align_inputs is not None:
+            align_inputs.append(msg)
         ok = align_ok(len([x for x in log if x.startswith("align")]))
         return stages_pb2.AlignResult(accepted=ok, method="control" if msg.control_frames_csv else "automatic",
                                       reason="" if ok else "symmetric room")
@@ -74,19 +78,28 @@ def test_fan_out_and_fan_in(tmp_path):
     assert pos["bim-writer:"] > pos["cluster:"] and pos["bim-writer:"] > pos["align:"]
 
 
-def test_a_refused_alignment_waits_and_control_frames_finish_only_the_writer(tmp_path):
+@pytest.mark.parametrize("given", ["control frames", "spaces"])
+def test_a_refused_alignment_waits_and_control_frames_finish_only_the_writer(tmp_path, given):
+    """A refused alignment is finished by control frames, or by naming the spaces walked (the refusal of a
+    building of mirrored flats asks for them): either way only the alignment and the writer run again."""
     from firebim.coordinator.pipeline import Pipeline
     from firebim.runtime.queue import TaskQueue
     from firebim.runtime.store import LocalBlobStore
     log: list[str] = []
-    handlers = fakes(log, align_ok=lambda n: n > 1)   # the first (automatic) attempt is refused
+    inputs: list = []
+    handlers = fakes(log, align_ok=lambda n: n > 1, align_inputs=inputs)   # the first (automatic) attempt is refused
     st = run_in_process(request, str(tmp_path / "out"), work_dir=str(tmp_path / "w"), handlers=handlers)
     assert st.state == survey_pb2.SURVEY_STATE_NEEDS_CONTROL_FRAMES
     assert "symmetric room" in st.failure.message and "cluster:" in log and "bim-writer:" not in log
     # control frames: one new alignment attempt, then the writer; nothing upstream runs again
     q = TaskQueue(str(tmp_path / "w" / "queue.sqlite"))
     p = Pipeline(q, LocalBlobStore(tmp_path / "w" / "store"))
-    assert p.add_control(survey_pb2.AddControlRequest(survey_id="dag", control_frames_csv=b"f0,0,0\nf1,1,0\nf2,1,1\n")).accepted
+    if given == "spaces":
+        assert not p.add_control(survey_pb2.AddControlRequest(survey_id="dag")).accepted  # nothing given
+        req = survey_pb2.AddControlRequest(survey_id="dag", spaces=["A1*", " "], storey="Level 1")
+    else:
+        req = survey_pb2.AddControlRequest(survey_id="dag", control_frames_csv=b"f0,0,0\nf1,1,0\nf2,1,1\n")
+    assert p.add_control(req).accepted
     before = len(log)
     for stage in ("align", "bim-writer"):
         for t in q.lease(stage, "test", 8, lease_s=60):
@@ -97,7 +110,14 @@ def test_a_refused_alignment_waits_and_control_frames_finish_only_the_writer(tmp
             q.complete(t.task_id, t.lease_id, res.SerializeToString(), res.DESCRIPTOR.full_name, 0.0,
                        follow_up=p.follow_up)
     assert log[before:] == ["align:", "bim-writer:"]
-    assert p.status("dag").surveys[0].state == survey_pb2.SURVEY_STATE_SUCCEEDED
+    st = p.status("dag").surveys[0]
+    assert st.state == survey_pb2.SURVEY_STATE_SUCCEEDED
+    again = inputs[-1]
+    if given == "spaces":  # the new attempt is automatic, on the storey and within the spaces given
+        assert not again.control_frames_csv and list(again.spaces) == ["A1*"] and again.storey == "Level 1"
+        assert any("spaces A1* given" in n for n in st.notes), list(st.notes)
+    else:
+        assert again.control_frames_csv and not again.spaces
     q.close()
 
 

@@ -191,6 +191,8 @@ def test_a_survey_that_cannot_run_is_refused_in_seconds_with_every_problem_named
         (["--ifc", str(model_ifc / "model.ifc"), "--control-frames", str(tmp_path / "ctl.csv")],
          "f9, walk_0001 are not usable frames of the survey"),
         (["--ifc", str(model_ifc / "model.ifc"), "--out", str(tmp_path / "taken")], "taken is a file"),
+        (["--ifc", str(model_ifc / "model.ifc"), "--storey", "Level 9"], "no storey named 'Level 9' (storeys: "),
+        (["--ifc", str(model_ifc / "model.ifc"), "--spaces", "Z9*,Attic"], "no space matches --spaces Z9*,Attic"),
     ]
     for args, says in cases:
         out = ["--out", str(tmp_path / "out")] if "--out" not in args else []

@@ -408,3 +408,18 @@ def test_three_buildings_two_surveys_each_dropped_together(backend, stack, walks
         assert ifc.exists()
     finally:
         portfolio.stop()
+
+
+def test_an_upload_can_say_where_the_walk_was(tmp_path):
+    """survey.yaml's storey and spaces reach the survey (the automatic alignment's hints); a malformed
+    one is set aside with a reason, not submitted."""
+    from firebim.portfolio.intake import UploadError, check
+    walk = _frames(tmp_path / "walk", 3)
+    (walk / "survey.yaml").write_text("storey: Level 1\nspaces: [A1*, ' Kitchen ']\n")
+    u = check("hq", walk, "0" * 64, decode=False)
+    assert u.storey == "Level 1" and u.spaces == ("A1*", "Kitchen")
+    (walk / "survey.yaml").write_text("spaces: A101,A102\n")
+    assert check("hq", walk, "0" * 64, decode=False).spaces == ("A101", "A102")
+    (walk / "survey.yaml").write_text("spaces: {A101: yes}\n")
+    with pytest.raises(UploadError, match="spaces must be a list"):
+        check("hq", walk, "0" * 64, decode=False)

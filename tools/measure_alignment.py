@@ -2,6 +2,12 @@
 assets from the truth when it does? Uses the SfM of tools/measure_sfm.py.
 
     python tools/measure_alignment.py case-one case-two [--trials N]
+    python tools/measure_alignment.py scenes/shared/fzk-haus.yaml     # a scene file: a walk in a real model
+    python tools/measure_alignment.py scenes/shared/duplex-level-1.yaml --spaces 'A1*'
+
+Each scene is aligned as a survey is (bim_writer.stage.align: every storey tried unless --storey, the
+walk kept inside --spaces), and the first row says whether that accepted, on which storey, and the camera
+RMS against the rendered truth; the candidates listed are the raw fit to the scene's own storey.
 
 With --trials N, each scene is also aligned N more times from a disturbed start: the
 reconstruction turned by a random yaw, moved, and thinned to a random 70 % of its points
@@ -25,7 +31,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenes", nargs="+")
     ap.add_argument("--trials", type=int, default=0, help="extra runs per scene from a disturbed start")
+    ap.add_argument("--storey", help="the storey walked, as a survey's --storey (default: chosen by the fit)")
+    ap.add_argument("--spaces", default="", help="the spaces walked, as a survey's --spaces (glob patterns, comma-separated)")
     args = ap.parse_args()
+    from firebim.bim_writer.align import AlignmentError
+    from firebim.bim_writer.stage import align
+    import yaml
     from firebim.bim_writer.align import Similarity, auto_align, umeyama
     from sfmcache import scene_sfm
     from firebim.runtime.ifcmodel import choose_storey, open_model, tessellate
@@ -33,15 +44,26 @@ def main() -> int:
     for scene in args.scenes:
         d, res, cam_h = scene_sfm(scene)
         f = open_model(str(d / "model.ifc"))
-        st, z0, z1 = choose_storey(f, None)
+        storey = (yaml.safe_load((d / "scene.yaml").read_text()).get("building") or {}).get("storey")
+        st, z0, z1 = choose_storey(f, storey)
         elements = tessellate(f, z_range=(z0, z1))   # once per scene: every trial aligns to the same model
         C = np.array([fr.world_from_camera[:3, 3] for fr in res.frames if fr.registered])
         names = [fr.name for fr in res.frames if fr.registered]
         gt = {fr["name"]: np.array(fr["world_from_camera"])[:3, 3] for fr in json.loads((d / "poses.json").read_text())["frames"]}
         G = np.array([gt[n] for n in names])
+        poses = {fr.name: fr.world_from_camera for fr in res.frames if fr.registered}
+        try:
+            sim, rep = align(str(d / "model.ifc"), poses, res.xyz, storey=args.storey, spaces=args.spaces.split(","))
+            survey = {"accepted": True, "storey": rep["storey"], "right_storey": rep["storey"] == st.Name,
+                      "storeys": rep["storeys"], "reason": rep["reason"], "walk_in": rep.get("walk_in"),
+                      "camera_rms_m": float(np.sqrt(np.mean(np.sum((sim.apply(C) - G) ** 2, 1))))}
+        except AlignmentError as exc:
+            survey = {"accepted": False, "reason": str(exc)}
+        print(f"{scene}: " + (f"accepted on {survey['storey']}, camera RMS {survey['camera_rms_m']:.3f} m"
+                              if survey["accepted"] else f"refused: {survey['reason']}"), flush=True)
         auto = auto_align(res.xyz, C, elements, z0)
-        row = {"scene": scene, "accepted": auto.accepted, "reason": auto.reason, "fitness": auto.fitness,
-               "ambiguity": auto.ambiguity}
+        row = {"scene": scene, "survey": survey, "accepted": auto.accepted, "reason": auto.reason,
+               "fitness": auto.fitness, "ambiguity": auto.ambiguity}
         best = umeyama(C, G)
         row["best_possible_camera_rms_m"] = float(np.sqrt(np.mean(np.sum((best.apply(C) - G) ** 2, 1))))
         if auto.similarity is not None:

@@ -16,8 +16,14 @@ STACK_SFM_CACHE = ROOT / ".firebim" / "cache" / "work" / "reconstruct"   # the l
 def scene_sfm_dir(frames: list[pathlib.Path], stack_cache: bool = True) -> pathlib.Path:
     from firebim.reconstruct.service import frames_digest
     digest = frames_digest([(p.name, hashlib.sha256(p.read_bytes()).hexdigest()) for p in frames])
-    base = STACK_SFM_CACHE if stack_cache else pathlib.Path("/tmp") / "firebim-sfm"
+    base = STACK_SFM_CACHE if stack_cache else pathlib.Path.home() / ".cache" / "firebim" / "sfm"   # kept across reboots
     return base / digest
+
+
+def scene_yaml(scene: str) -> pathlib.Path:
+    """A bundled scene's name (case-one) or a scene file's path (scenes/shared/fzk-haus.yaml)."""
+    p = pathlib.Path(scene)
+    return p.resolve() if p.suffix in (".yaml", ".yml") else ROOT / "scenes" / f"{scene}.yaml"
 
 
 def scene_sfm(scene: str):
@@ -25,7 +31,7 @@ def scene_sfm(scene: str):
     import yaml
     from firebim.demo import ensure_scene
     from firebim.reconstruct.stage import ReconstructParams, reconstruct
-    d = ensure_scene(ROOT / "scenes" / f"{scene}.yaml")
+    d = ensure_scene(scene_yaml(scene))
     frames = sorted((d / "frames").glob("*.jpg"))
     base = scene_sfm_dir(frames)
     if not (base / "frames").exists():

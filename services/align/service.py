@@ -30,6 +30,7 @@ def run(msg: stages_pb2.AlignInput, ctx: StageContext) -> stages_pb2.AlignResult
         ifc_path.write_bytes(ctx.store.get(msg.ifc))
         try:
             sim, doc = align(str(ifc_path), poses, xyz, csv, msg.camera_height_m or 1.6,
+                             storey=msg.storey or None, spaces=list(msg.spaces),
                              auto_params=ctx.params.get("align") or None)
         except AlignmentError as exc:  # what control frames can mend: a refusal, the survey waits for them
             return stages_pb2.AlignResult(accepted=False, method=method, reason=str(exc))

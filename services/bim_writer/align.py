@@ -230,9 +230,9 @@ def _occupancy(xy: np.ndarray, origin: np.ndarray, shape: tuple, res: float) -> 
     return flat.reshape(shape).astype(np.float32)
 
 
-def _see_through(xyz: np.ndarray, centres: np.ndarray, T: np.ndarray, scene, n: int = 4000,
+def _see_through(pts: np.ndarray, centres: np.ndarray, T: np.ndarray, scene,
                  margin_m: float = 0.15, k: int = 4) -> np.ndarray:
-    """Per point of a fixed sample of the reconstruction: does the model say it is hidden behind a
+    """Per point of a fixed sample `pts` of the reconstruction: does the model say it is hidden behind a
     surface from each of its `k` nearest cameras? A wrong placement (e.g. a symmetric building turned
     180°) puts points seen through open doorways behind solid walls. One camera is not enough: the
     nearest one may stand on the far side of a partition from the point the others saw. The sample
@@ -240,8 +240,6 @@ def _see_through(xyz: np.ndarray, centres: np.ndarray, T: np.ndarray, scene, n: 
     import open3d as o3d
     from scipy.spatial import cKDTree
 
-    rng = np.random.default_rng(0)
-    pts = xyz[rng.choice(len(xyz), min(n, len(xyz)), replace=False)]
     sim = Similarity.from_matrix(T)
     P = sim.apply(pts)
     C = sim.apply(centres)
@@ -262,15 +260,29 @@ def _see_through(xyz: np.ndarray, centres: np.ndarray, T: np.ndarray, scene, n: 
     return hidden
 
 
-def _evidence(a_on_wall, a_hidden, b_on_wall, b_hidden) -> tuple[float, float]:
+# The evidence's cells: the points that favour a placement counted by the 25 cm cells they fall in, so
+# that a lead means some amount of asymmetric structure, not a share of however many points the walk has.
+EVIDENCE_CELL_M = 0.25
+
+
+def _evidence(a_on_wall, a_hidden, b_on_wall, b_hidden, wall_xyz=None, sample_xyz=None) -> tuple:
     """Of the points on which placements A and B disagree, the share of all points that favour A and
     the share that favour B: a wall point explained by one and not the other, a sample point hidden
     behind a model surface under one and not the other. Points that neither explains (clutter the
     model does not hold: furniture, the assets themselves) or both explain say nothing about which
-    placement is right, so they are left out."""
-    for_a = np.mean(a_on_wall & ~b_on_wall) + np.mean(b_hidden & ~a_hidden)
-    for_b = np.mean(b_on_wall & ~a_on_wall) + np.mean(a_hidden & ~b_hidden)
-    return float(for_a), float(for_b)
+    placement is right, so they are left out. With the points' positions (in one frame, e.g. under A),
+    also the number of EVIDENCE_CELL_M cells that hold points favouring A, and B."""
+    fa_wall, fb_wall = a_on_wall & ~b_on_wall, b_on_wall & ~a_on_wall
+    fa_hid, fb_hid = b_hidden & ~a_hidden, a_hidden & ~b_hidden
+    for_a = float(np.mean(fa_wall) + np.mean(fa_hid))
+    for_b = float(np.mean(fb_wall) + np.mean(fb_hid))
+    if wall_xyz is None:
+        return for_a, for_b
+
+    def cells(wall_sel, hid_sel):
+        pts = np.concatenate([wall_xyz[wall_sel], sample_xyz[hid_sel]])
+        return len(np.unique(np.floor(pts / EVIDENCE_CELL_M).astype(np.int64), axis=0)) if len(pts) else 0
+    return for_a, for_b, cells(fa_wall, fa_hid), cells(fb_wall, fb_hid)
 
 
 # Reconstruction points the last ICP level fits (a random subset): 7 parameters need far fewer than
@@ -287,7 +299,7 @@ class AutoAlignParams:
     inlier_m: float = 0.05
     min_fitness: float = 0.35
     min_evidence_ratio: float = 3.0
-    min_evidence_gap: float = 0.02
+    min_evidence_cells: int = 40
 
 
 _AUTO = AutoAlignParams()
@@ -296,8 +308,14 @@ _AUTO = AutoAlignParams()
 def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floor_z_m: float = 0.0,
                yaw_step_deg: float = 2.0, res_m: float = 0.2, inlier_m: float = _AUTO.inlier_m,
                min_fitness: float = _AUTO.min_fitness, min_evidence_ratio: float = _AUTO.min_evidence_ratio,
-               min_evidence_gap: float = _AUTO.min_evidence_gap, max_candidates: int = 4) -> AutoAlignment:
+               min_evidence_cells: int = _AUTO.min_evidence_cells, max_candidates: int = 4,
+               inside=None, search_only: bool = False) -> AutoAlignment:
     """Align a gravity-aligned metric reconstruction (floor at z = 0) to the model's walls.
+
+    `inside` (optional): a function of model xy points -> bool per point, where the walk may stand
+    (the spaces the survey names): only placements that put the walk there are considered, so a
+    building of mirrored flats is aligned to the flat the survey says it walked. `search_only`: stop
+    after the yaw and xy search; `fitness` is then its best score (a cheap first look at a storey).
 
     A search over yaw and xy translation scores how well the reconstruction's wall
     points fall on the model's walls (2-D, FFT correlation with a distance-based
@@ -310,8 +328,12 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
     (clutter the model does not hold), are no evidence either way. A corridor loop whose
     only asymmetry is a row of doorways fits 95 % of its points either way round; of the
     points that tell the two apart, most favour the right one. The best must be favoured
-    by at least `min_evidence_ratio` times as many points as the runner-up, and by at
-    least `min_evidence_gap` (share of all points) more."""
+    by at least `min_evidence_ratio` times as many points as the runner-up, and its points
+    must fill at least `min_evidence_cells` more 25 cm cells than the runner-up's: a lead in
+    asymmetric structure (a stair, a partition, a doorway) that a few stray points cannot give.
+    A share of all points would not do: in a large survey of a near-symmetric building
+    (a duplex's two mirrored flats) the structure that tells the placements apart is a small
+    share of everything seen, however clear it is."""
     import cv2
     import open3d as o3d
     from scipy import fft as sfft
@@ -348,11 +370,24 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
         r_img = np.minimum(r_img, 3.0)
         full = sfft.irfft2(score_f * sfft.rfft2(r_img[::-1, ::-1].astype(np.float32), fshape), fshape)
         corr = full[rshape[0] - 1:shape[0], rshape[1] - 1:shape[1]]   # the "valid" part
+        if inside is not None:  # only offsets that put the walk's centre near where it may stand
+            cc = (camera_centres[:, :2].mean(0) - rc) @ R2.T - rlo
+            gy, gx = np.mgrid[0:corr.shape[0], 0:corr.shape[1]]
+            pos = np.c_[lo[0] + gx.ravel() * res_m + cc[0], lo[1] + gy.ravel() * res_m + cc[1]]
+            ok = inside(pos, near_m=1.5).reshape(corr.shape)
+            if not ok.any():
+                continue
+            corr = np.where(ok, corr, -np.inf)
         k = int(np.argmax(corr))
         iy, ix = np.unravel_index(k, corr.shape)
         t = lo + np.array([ix, iy]) * res_m - rlo  # xy offset after rotation about rc
         cands.append((float(corr[iy, ix] / r_img.sum()), yaw, t))
     cands.sort(key=lambda c: -c[0])
+    if search_only:
+        return AutoAlignment(None, cands[0][0] if cands else 0.0, 0.0, 1.0, False, "search only", [])
+    if not cands:
+        return AutoAlignment(None, 0.0, 0.0, 1.0, False, "no placement puts the walk inside the given spaces"
+                             if inside is not None else "the reconstruction is larger than the model", [])
     model_pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(model))
     scene = o3d.t.geometry.RaycastingScene()          # every surface: what hides what
     walls_scene = o3d.t.geometry.RaycastingScene()    # what the points are fitted to (as _sample_walls)
@@ -373,6 +408,8 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
         rec[rng.choice(len(rec), min(len(rec), 15_000), replace=False)]))
     rec_fine = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
         rec[rng.choice(len(rec), min(len(rec), FINE_POINTS), replace=False)]))
+    # the see-through test's sample: the same points for every placement
+    sample = recon_xyz[np.random.default_rng(0).choice(len(recon_xyz), min(4000, len(recon_xyz)), replace=False)]
 
     def near(pcd, T, margin_m=1.0):
         moved = Similarity.from_matrix(T).apply(rec)
@@ -403,11 +440,18 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
         dist = walls_scene.compute_distance(
             o3d.core.Tensor(Similarity.from_matrix(T).apply(rec).astype(np.float32))).numpy()
         on_wall = dist < inlier_m
-        hidden = _see_through(recon_xyz, camera_centres, T, scene)
+        hidden = _see_through(sample, camera_centres, T, scene)
         fit, seen = float(on_wall.mean()), 1.0 - float(hidden.mean())
         rms = float(np.sqrt(np.mean(dist[on_wall] ** 2))) if on_wall.any() else 0.0
         refined.append({"score": fit * seen, "rms": rms, "T": T, "yaw": yaw, "search": score, "fit": fit,
                         "seen": seen, "on_wall": on_wall, "hidden": hidden})
+    if inside is not None:  # the refined placement, camera by camera: at least 80 % where they may stand
+        for r in refined:
+            r["in_spaces"] = float(inside(Similarity.from_matrix(r["T"]).apply(camera_centres)).mean())
+        refined = [r for r in refined if r["in_spaces"] >= 0.8]
+        if not refined:
+            return AutoAlignment(None, 0.0, 0.0, 1.0, False,
+                                 "no placement puts the walk inside the given spaces", [])
     refined.sort(key=lambda r: -r["score"])
     best = refined[0]
     sim = Similarity.from_matrix(best["T"])
@@ -419,32 +463,39 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
         return d > 0.5 or ang > 5.0
 
     runner = next((r for r in refined[1:] if differs(r["T"])), None)
+    moved_rec, moved_sample = sim.apply(rec), sim.apply(sample)
     alt = runner["score"] if runner else 0.0
     ambiguity = alt / best["score"] if best["score"] > 0 else 1.0
-    for_best, for_alt = (_evidence(best["on_wall"], best["hidden"], runner["on_wall"], runner["hidden"])
-                         if runner else (1.0, 0.0))
+    for_best, for_alt, cells_best, cells_alt = (
+        _evidence(best["on_wall"], best["hidden"], runner["on_wall"], runner["hidden"], moved_rec, moved_sample)
+        if runner else (1.0, 0.0, len(rec), 0))
     evidence_ratio = for_best / max(for_alt, 1e-6)
+    ratio_txt = f"{evidence_ratio:.1f}:1" if for_alt > 0 else "none for the other"
     tilt = np.degrees(np.arccos(np.clip(sim.rotation[2, 2], -1, 1)))
     accepted, reason = True, "ok"
     if best["score"] < min_fitness:
         accepted, reason = False, (f"best fit too weak: {best['score']:.2f} of wall points within {inlier_m} m "
                                    f"(< {min_fitness})")
-    elif evidence_ratio < min_evidence_ratio or for_best - for_alt < min_evidence_gap:
+    elif evidence_ratio < min_evidence_ratio or cells_best - cells_alt < min_evidence_cells:
         accepted, reason = False, (f"ambiguous: of the points that tell the best placement from a different one "
                                    f"(fitting {ambiguity:.0%} as well), {for_best:.1%} of all points favour the best and "
-                                   f"{for_alt:.1%} the other ({evidence_ratio:.1f}:1, needs {min_evidence_ratio:.0f}:1 "
-                                   f"and a {min_evidence_gap:.0%} lead; symmetric layout?); give control frames")
+                                   f"{for_alt:.1%} the other ({evidence_ratio:.1f}:1, needs {min_evidence_ratio:.0f}:1; "
+                                   f"{cells_best} cells of 25 cm against {cells_alt}, needs a lead of "
+                                   f"{min_evidence_cells}; symmetric layout?); give control frames")
     elif tilt > 3.0 or abs(np.log(sim.scale)) > 0.1:
         accepted, reason = False, f"implausible correction (tilt {tilt:.1f}°, scale {sim.scale:.3f})"
     cand_doc = [{"score": r["score"], "wall_fitness": r["fit"], "visible_share": r["seen"], "rms_m": r["rms"],
                  "search_yaw_deg": float(r["yaw"]),
                  "yaw_deg": float(np.degrees(np.arctan2(r["T"][1, 0], r["T"][0, 0]))),
                  "translation_m": np.round(r["T"][:3, 3], 3).tolist(), "different": bool(differs(r["T"])),
-                 "evidence_vs_best": _evidence(best["on_wall"], best["hidden"], r["on_wall"], r["hidden"]),
+                 **({"in_spaces": r["in_spaces"]} if "in_spaces" in r else {}),
+                 # (share of points for the best, for this one, cells for the best, for this one)
+                 "evidence_vs_best": _evidence(best["on_wall"], best["hidden"], r["on_wall"], r["hidden"],
+                                               moved_rec, moved_sample),
                  "matrix": np.round(r["T"], 6).tolist()}
                 for r in refined]
     if accepted:
         reason = (f"ok: {best['score']:.1%} of the points explained; of the points that tell it from the best "
                   f"different placement, {for_best:.1%} of all points favour it and {for_alt:.1%} the other "
-                  f"({evidence_ratio:.1f}:1)")
+                  f"({ratio_txt}; {cells_best} cells of 25 cm against {cells_alt})")
     return AutoAlignment(sim if accepted else None, best["score"], best["rms"], ambiguity, accepted, reason, cand_doc)

@@ -16,7 +16,7 @@ import pathlib
 import numpy as np
 
 from firebim.runtime.config import build
-from firebim.runtime.ifcmodel import choose_storey, open_model, tessellate
+from firebim.runtime.ifcmodel import choose_storey, open_model, space_map, storey_elements, storey_levels, tessellate
 
 from .align import AlignmentError, AutoAlignParams, Similarity, auto_align, from_control_frames, read_control_frames
 from .report import evidence_crop, floor_plan_svg, render_report, wall_footprints
@@ -26,29 +26,101 @@ from .writer import EnrichError, enrich
 log = logging.getLogger(__name__)
 
 
+# Storeys whose first look (the search, before ICP) scores below this share of the best storey's are not
+# fitted: ICP is most of the alignment's cost, and a tower has many storeys.
+STOREY_SCREEN = 0.6
+# Two storeys whose best fits are this close (runner-up / best) cannot be told apart by their walls (the
+# typical floors of an office block): the survey must say which it walked.
+STOREY_AMBIGUITY = 0.9
+
+
+def _where(sm, sim: Similarity, centres: np.ndarray, top: int = 4) -> str:
+    """The spaces a placement puts the walk in, most cameras first."""
+    if sm is None:
+        return "?"
+    idx = sm.at(sim.apply(centres))
+    idx = idx[idx >= 0]
+    if not len(idx):
+        return "no space"
+    names = [sm.names[i] for i, _ in sorted(zip(*np.unique(idx, return_counts=True)), key=lambda t: -t[1])]
+    return ", ".join(names[:top]) + (f" and {len(names) - top} more" if len(names) > top else "")
+
+
 def align(ifc_path: str, poses: dict[str, np.ndarray], points_xyz: np.ndarray | None, control_csv=None,
-          camera_height_m: float = 1.6, storey: str | None = None,
+          camera_height_m: float = 1.6, storey: str | None = None, spaces=(),
           auto_params: dict | None = None) -> tuple[Similarity, dict]:
     """model_from_reconstruction and a report of how it was found. `auto_params`: thresholds of the
-    automatic alignment (AutoAlignParams fields; an unknown or ill-typed one is a ConfigError)."""
+    automatic alignment (AutoAlignParams fields; an unknown or ill-typed one is a ConfigError).
+
+    The automatic alignment fits the walk to each storey that has walls (or only to `storey`) and keeps
+    the storey that explains it best; storeys that fit alike are refused as ambiguous. `spaces` (glob
+    patterns of IfcSpace names or long names, e.g. "A1*") keeps the walk inside those spaces: in a
+    building of mirrored flats, the only way to tell which flat was walked."""
     thresholds = dataclasses.asdict(build(AutoAlignParams, dict(auto_params or {}), "stage.align"))
     f = open_model(ifc_path)
-    st, z0, z1 = choose_storey(f, storey, ifc_path)
     centres = {n: T[:3, 3] for n, T in poses.items()}
     if control_csv:
+        st, z0, z1 = choose_storey(f, storey, ifc_path)
         rows = read_control_frames(control_csv, camera_height_m, z0)
         sim, res = from_control_frames(rows, centres)
         rms = float(np.sqrt(np.mean(np.square(list(res.values())))))
-        return sim, {"method": "control frames", "frames": len(rows), "rms_m": round(rms, 4),
+        return sim, {"method": "control frames", "storey": st.Name, "frames": len(rows), "rms_m": round(rms, 4),
                      "residuals_m": {k: round(v, 4) for k, v in res.items()}, "scale": round(sim.scale, 5)}
     if points_xyz is None or len(points_xyz) == 0:
         raise AlignmentError("automatic alignment needs the reconstruction's points")
-    elements = tessellate(f, z_range=(z0, z1))
-    auto = auto_align(points_xyz, np.array(list(centres.values())), elements, z0, **thresholds)
-    doc = {"method": "automatic", "fitness": round(auto.fitness, 4), "rms_m": round(auto.rms_m, 4),
-           "ambiguity": round(auto.ambiguity, 4), "accepted": auto.accepted, "reason": auto.reason}
+    spaces = [p for p in (spaces or ()) if p.strip()]
+    levels = [choose_storey(f, storey, ifc_path)] if storey else storey_levels(f)
+    # one tessellation for every storey tried (a named storey: only its height range)
+    span = (levels[0][1], levels[0][2]) if storey else None
+    everything = tessellate(f, z_range=span)
+    space_meshes = tessellate(f, classes=("IfcSpace",), z_range=span)
+    C = np.array(list(centres.values()))
+    looks = []
+    for st, z0, z1 in levels:
+        elements = storey_elements(everything, z0, z1)
+        if not any(e.kind == "wall" for e in elements):
+            continue
+        sm = space_map(f, z0, z1, meshes=space_meshes)
+        inside = None
+        if spaces:
+            idx = sm.select(spaces) if sm is not None else []
+            if not len(idx):
+                continue
+            inside = sm.region(idx)
+        first = (auto_align(points_xyz, C, elements, z0, inside=inside, search_only=True, **thresholds).fitness
+                 if len(levels) > 1 else 1.0)
+        looks.append((first, st, z0, elements, sm, inside))
+    top = max((x[0] for x in looks), default=0.0)
+    tried = [(st, sm, auto_align(points_xyz, C, elements, z0, inside=inside, **thresholds))
+             for first, st, z0, elements, sm, inside in looks if first >= STOREY_SCREEN * top]
+    if not tried:
+        what = f"storey {storey!r}" if storey else "any storey"
+        raise AlignmentError(f"no space of {what} matches --spaces {' '.join(spaces)}" if spaces
+                             else f"{ifc_path}: {what} has no walls to align to")
+    tried.sort(key=lambda t: -t[2].fitness)
+    st, sm, auto = tried[0]
+    doc = {"method": "automatic", "storey": st.Name, "fitness": round(auto.fitness, 4), "rms_m": round(auto.rms_m, 4),
+           "ambiguity": round(auto.ambiguity, 4), "accepted": auto.accepted, "reason": auto.reason,
+           "storeys": {t[0].Name: round(t[2].fitness, 4) for t in tried},
+           "storeys_screened_out": [x[1].Name for x in looks if x[0] < STOREY_SCREEN * top]}
+    if spaces:
+        doc["spaces"] = spaces
+    if len(tried) > 1 and tried[1][2].fitness >= STOREY_AMBIGUITY * auto.fitness > 0:
+        raise AlignmentError(f"automatic alignment refused: the walk fits storey {st.Name!r} ({auto.fitness:.2f}) "
+                             f"and {tried[1][0].Name!r} ({tried[1][2].fitness:.2f}) alike: say which with --storey, "
+                             f"or give control frames")
     if not auto.accepted:
-        raise AlignmentError(f"automatic alignment refused: {auto.reason}")
+        hint = ""
+        other = next((c for c in auto.candidates if c.get("different")), None)
+        if "ambiguous" in auto.reason and other is not None and sm is not None:
+            best = Similarity.from_matrix(np.array(auto.candidates[0]["matrix"]))
+            a, b = _where(sm, best, C), _where(sm, Similarity.from_matrix(np.array(other["matrix"])), C)
+            if a != b:
+                ids = ",".join(n.split(" ")[0] for n in a.split(", ")[:4] if n and " more" not in n)
+                hint = (f"; the best placement puts the walk in {a}, the other in {b}: name the spaces walked "
+                        f"with --spaces (e.g. --spaces '{ids}')")
+        raise AlignmentError(f"automatic alignment refused on storey {st.Name!r}: {auto.reason}{hint}")
+    doc["walk_in"] = _where(sm, auto.similarity, C)
     return auto.similarity, doc
 
 

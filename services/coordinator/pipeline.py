@@ -276,7 +276,8 @@ class Pipeline:
         return [_task("align", sid, stages_pb2.AlignInput(
             survey_id=sid, ifc=req.ifc, poses=r.poses, point_chunks=r.point_chunks,
             control_frames_csv=req.options.control_frames_csv,
-            camera_height_m=req.options.camera_height_m or 1.6), n)]
+            camera_height_m=req.options.camera_height_m or 1.6,
+            storey=req.options.storey, spaces=req.options.spaces), n)]
 
     def _alignment(self, sid: str) -> stages_pb2.AlignResult | None:
         """The latest alignment attempt's result, when it is done."""
@@ -341,8 +342,12 @@ class Pipeline:
             return survey_pb2.SubmitReply(accepted=False, error=common_pb2.Error(
                 code=common_pb2.ERROR_CODE_INVALID_INPUT, message=msg, input_name=req.survey_id))
         rows = [r for r in req.control_frames_csv.decode("utf-8", "replace").splitlines() if r.strip()]
-        if len(rows) < 3:
+        hints = bool(req.storey or [p for p in req.spaces if p.strip()])
+        if not hints and len(rows) < 3:
             return refuse(f"control frames: need at least 3 rows frame,x_m,y_m[,z_m], got {len(rows)}")
+        if hints and rows and len(rows) < 3:
+            return refuse(f"control frames: need at least 3 rows frame,x_m,y_m[,z_m], got {len(rows)} "
+                          f"(or none, to align automatically on the storey or spaces given)")
         with self.q._tx():
             row = self.db.execute("SELECT state, request FROM surveys WHERE survey_id=?", (req.survey_id,)).fetchone()
             if row is None:
@@ -355,13 +360,22 @@ class Pipeline:
             if alignment is not None and alignment.accepted:
                 return refuse(f"survey {req.survey_id} is aligned already ({alignment.method})")
             sreq = _parse(survey_pb2.SurveyRequest, row[1])
-            sreq.options.control_frames_csv = req.control_frames_csv
+            if rows:
+                sreq.options.control_frames_csv = req.control_frames_csv
+            if req.storey:
+                sreq.options.storey = req.storey
+            if hints and [p for p in req.spaces if p.strip()]:
+                del sreq.options.spaces[:]
+                sreq.options.spaces.extend(p for p in req.spaces if p.strip())
             self.db.execute("UPDATE surveys SET request=?, failure=NULL WHERE survey_id=?",
                             (sreq.SerializeToString(), req.survey_id))
             if state == survey_pb2.SURVEY_STATE_NEEDS_CONTROL_FRAMES:
                 self.db.execute("UPDATE surveys SET state=? WHERE survey_id=?",
                                 (survey_pb2.SURVEY_STATE_RUNNING, req.survey_id))
-            self._note(req.survey_id, f"control frames given ({len(rows)} rows)")
+            given = ([f"control frames ({len(rows)} rows)"] if rows else []) + (
+                [f"storey {req.storey!r}"] if req.storey else []) + (
+                [f"spaces {', '.join(sreq.options.spaces)}"] if req.spaces else [])
+            self._note(req.survey_id, f"{' and '.join(given)} given; aligning again")
             self.q._insert(self._align_task(req.survey_id))
         return survey_pb2.SubmitReply(accepted=True)
 

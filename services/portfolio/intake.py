@@ -5,7 +5,8 @@
 An upload is a 360° video file (any container ffmpeg/OpenCV reads: .mp4 .mov .mkv .avi .m4v .webm
 .insv) or a folder holding either equirectangular frames (.jpg/.png, walk order = name order) or one
 video, plus optionally `control_frames.csv` (frame,x_m,y_m[,z_m]) and `survey.yaml`
-(`camera_height_m`, `sample_fps`, `face_res_px`). It is taken once nothing in it has changed for `settle_s`
+(`camera_height_m`, `sample_fps`, `face_res_px`; `storey` and `spaces`, where the walk was, for the
+automatic alignment: `spaces: [A1*]`). It is taken once nothing in it has changed for `settle_s`
 seconds (a copy in progress is left alone).
 
 Each upload is identified by the SHA-256 of its content (media and control file, not its name), per
@@ -42,7 +43,7 @@ VIDEO_SUFFIXES = {".mp4", ".mov", ".mkv", ".avi", ".m4v", ".webm", ".insv"}
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png"}
 CONTROL_NAME = "control_frames.csv"
 OPTIONS_NAME = "survey.yaml"
-OPTION_KEYS = {"camera_height_m", "sample_fps", "face_res_px"}
+OPTION_KEYS = {"camera_height_m", "sample_fps", "face_res_px", "storey", "spaces"}
 ACCEPTED, REJECTED_DIR, DUPLICATES_DIR = ".accepted", ".rejected", ".duplicates"
 
 
@@ -63,6 +64,8 @@ class Upload:
     camera_height_m: float
     sample_fps: float
     face_res_px: int = 0
+    storey: str | None = None
+    spaces: tuple = ()
 
 
 def _files(entry: pathlib.Path) -> list[pathlib.Path]:
@@ -150,6 +153,15 @@ def check(building_id: str, entry: pathlib.Path, sha: str, min_frames: int = 3,
         face_res = int(opts.get("face_res_px", 0))
     except (TypeError, ValueError) as exc:
         raise UploadError(f"{OPTIONS_NAME}: {exc}") from None
+    storey = opts.get("storey")
+    if storey is not None and (not isinstance(storey, (str, int, float)) or not str(storey).strip()):
+        raise UploadError(f"{OPTIONS_NAME}: storey must be a storey's name")
+    spaces = opts.get("spaces", [])
+    if isinstance(spaces, str):
+        spaces = spaces.split(",")
+    if not isinstance(spaces, list) or not all(isinstance(x, (str, int)) for x in spaces):
+        raise UploadError(f"{OPTIONS_NAME}: spaces must be a list of space names or patterns (e.g. [A1*])")
+    spaces = tuple(str(x).strip() for x in spaces if str(x).strip())
     if face_res and not 128 <= face_res <= 2048:
         raise UploadError(f"{OPTIONS_NAME}: face_res_px {face_res} outside 128-2048")
     from firebim.runtime.surveys import option_problems
@@ -179,7 +191,7 @@ def check(building_id: str, entry: pathlib.Path, sha: str, min_frames: int = 3,
         except (AlignmentError, UnicodeDecodeError) as exc:
             raise UploadError(f"{CONTROL_NAME}: {exc}") from None
     return Upload(building_id, entry.name, entry, sha, entry if frames else None, video, control, cam_h, fps,
-                  face_res)
+                  face_res, str(storey).strip() if storey is not None else None, spaces)
 
 
 def _move_aside(entry: pathlib.Path, folder: pathlib.Path, reason: str | None = None) -> pathlib.Path:

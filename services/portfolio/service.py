@@ -111,6 +111,7 @@ class Portfolio:
                 submit(self.session, frames=u.frames_dir, video=u.video, ifc=ifc, survey_id=s.survey_id,
                        camera_height_m=u.camera_height_m, control_frames=u.control_frames,
                        sample_fps=u.sample_fps, face_res_px=u.face_res_px, building_id=s.building_id,
+                       storey=u.storey, spaces=u.spaces,
                        cache_root=self.client_cache)
             except BusError as exc:
                 log.warning("survey %s: coordinator not reachable (%s); retrying next tick", s.survey_id, exc)

@@ -120,3 +120,99 @@ def tessellate(f: ifcopenshell.file, classes=RENDERED, z_range: tuple | None = N
             break
     out.sort(key=lambda m: m.guid)
     return out
+
+
+def storey_elements(elements: list[ElementMesh], z0: float, z1: float) -> list[ElementMesh]:
+    """The elements of one storey's height range (as tessellate's z_range keeps them)."""
+    return [e for e in elements if e.verts[:, 2].max() > z0 - 0.3 and e.verts[:, 2].min() < z1 + 0.3]
+
+
+def storey_levels(f: ifcopenshell.file) -> list[tuple]:
+    """(storey, z0, z1) of every storey, by elevation: the range a survey on it sees."""
+    levels = storeys(f)
+    return [(s, z, levels[i + 1][0] if i + 1 < len(levels) else z + 4.0) for i, (z, s) in enumerate(levels)]
+
+
+@dataclasses.dataclass
+class SpaceMap:
+    """The storey's IfcSpaces rasterised on a plan grid: `labels[row, col]` is an index into `names`
+    (-1: no space), row = y. Used to say where a walk stands and to keep it inside named spaces."""
+    labels: np.ndarray
+    origin: np.ndarray   # xy of cell (0, 0)'s corner, metres
+    res_m: float
+    names: list          # "A101 Foyer" (Name and LongName)
+
+    def at(self, xy: np.ndarray) -> np.ndarray:
+        """Space index per point (-1 outside every space or the grid)."""
+        ij = np.floor((np.asarray(xy, np.float64)[:, :2] - self.origin) / self.res_m).astype(np.int64)
+        ok = (ij[:, 0] >= 0) & (ij[:, 1] >= 0) & (ij[:, 0] < self.labels.shape[1]) & (ij[:, 1] < self.labels.shape[0])
+        out = np.full(len(ij), -1, np.int64)
+        out[ok] = self.labels[ij[ok, 1], ij[ok, 0]]
+        return out
+
+    def region(self, indices):
+        """A function xy -> bool per point: in one of these spaces (`near_m`: or within that distance)."""
+        import cv2
+        allowed = np.isin(self.labels, np.asarray(indices)).astype(np.uint8)
+        grown = {}
+
+        def inside(xy, near_m: float = 0.0):
+            r = int(np.ceil(near_m / self.res_m))
+            if r not in grown:
+                grown[r] = allowed if r == 0 else cv2.dilate(allowed, cv2.getStructuringElement(
+                    cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+            ij = np.floor((np.asarray(xy, np.float64)[:, :2] - self.origin) / self.res_m).astype(np.int64)
+            ok = (ij[:, 0] >= 0) & (ij[:, 1] >= 0) & (ij[:, 0] < allowed.shape[1]) & (ij[:, 1] < allowed.shape[0])
+            out = np.zeros(len(ij), bool)
+            out[ok] = grown[r][ij[ok, 1], ij[ok, 0]] > 0
+            return out
+        return inside
+
+    def select(self, patterns) -> np.ndarray:
+        """Indices of the spaces that match one of the glob patterns (space_matches)."""
+        return np.array([i for i, n in enumerate(self.names) if space_matches(n, patterns)], np.int64)
+
+
+def space_label(space) -> str:
+    """An IfcSpace as a survey names it: its Name and LongName ("A101 Foyer")."""
+    return " ".join(str(x) for x in (space.Name, getattr(space, "LongName", None)) if x)
+
+
+def space_matches(label: str, patterns) -> bool:
+    """Whether a space label ("A101 Foyer") matches one of the glob patterns, case-insensitive: the whole
+    label, its Name or its LongName ("A1*", "foyer", "A101 Foyer" all match)."""
+    import fnmatch
+    low = label.lower()
+    parts = [low] + low.split(" ", 1)
+    return any(fnmatch.fnmatch(x, p.strip().lower()) for p in patterns if p.strip() for x in parts)
+
+
+def parse_spaces(text: str | None) -> list[str]:
+    """--spaces 'A1*,Kitchen' -> ['A1*', 'Kitchen']."""
+    return [p.strip() for p in (text or "").split(",") if p.strip()]
+
+
+def space_map(f: ifcopenshell.file, z0: float, z1: float, res_m: float = 0.1,
+              meshes: list[ElementMesh] | None = None) -> SpaceMap | None:
+    """The IfcSpaces of the storey from z0 to z1 (those whose floor lies in it), or None when it has none.
+    `meshes`: the model's IfcSpace meshes, tessellated once for several storeys."""
+    import cv2
+    if meshes is None:
+        meshes = tessellate(f, classes=("IfcSpace",))
+    spaces = [m for m in meshes if z0 - 0.3 <= m.verts[:, 2].min() < z1 - 0.3]
+    if not spaces:
+        return None
+    names = [space_label(f.by_guid(m.guid)) for m in spaces]
+    lo = np.min([m.verts[:, :2].min(0) for m in spaces], axis=0) - 1.0
+    hi = np.max([m.verts[:, :2].max(0) for m in spaces], axis=0) + 1.0
+    shape = (int(np.ceil((hi[1] - lo[1]) / res_m)) + 1, int(np.ceil((hi[0] - lo[0]) / res_m)) + 1)
+    labels = np.full(shape, -1, np.int32)
+    # smaller spaces last: where footprints overlap (a stair's shaft in a hall), the smaller one names the cell
+    for k in sorted(range(len(spaces)), key=lambda i: -np.ptp(spaces[i].verts[:, 0]) * np.ptp(spaces[i].verts[:, 1])):
+        m = spaces[k]
+        poly = np.round((m.verts[:, :2] - lo) / res_m * 8).astype(np.int32)   # 3 bits of sub-cell precision
+        layer = np.zeros(shape, np.uint8)
+        for tri in poly[m.tris]:   # one by one: fillPoly's even-odd rule would cancel a floor by its ceiling
+            cv2.fillConvexPoly(layer, tri, 1, shift=3)
+        labels[layer > 0] = k
+    return SpaceMap(labels, lo, res_m, names)

@@ -47,8 +47,16 @@ def option_problems(camera_height_m: float | None = None, sample_fps: float | No
     return out
 
 
+def set_alignment_hints(options: survey_pb2.SurveyOptions, storey=None, spaces=()) -> None:
+    """The storey and spaces walked, for the automatic alignment (SurveyOptions.storey, .spaces)."""
+    if storey:
+        options.storey = storey
+    options.spaces.extend(p for p in (spaces or ()) if p.strip())
+
+
 def submit(session, *, frames=None, video=None, ifc, survey_id=None, camera_height_m=1.6,
-           control_frames=None, sample_fps=3.0, face_res_px=0, building_id="", cache_root=None) -> str:
+           control_frames=None, sample_fps=3.0, face_res_px=0, building_id="", cache_root=None,
+           storey=None, spaces=()) -> str:
     """Upload the survey's artefacts to the stack's store and queue the survey."""
     problems = option_problems(camera_height_m, sample_fps)
     if problems:
@@ -74,6 +82,7 @@ def submit(session, *, frames=None, video=None, ifc, survey_id=None, camera_heig
     req.options.camera_height_m = camera_height_m
     req.options.sample_fps = sample_fps
     req.options.face_res_px = face_res_px
+    set_alignment_hints(req.options, storey, spaces)
     if control_frames:
         req.options.control_frames_csv = pathlib.Path(control_frames).read_bytes()
     reply = Client(session, keys.SURVEY_SUBMIT, survey_pb2.SubmitReply, 30.0).call(req)
@@ -87,21 +96,29 @@ def status(session, survey_id: str = "", timeout_s: float = 10.0) -> survey_pb2.
         survey_pb2.StatusRequest(survey_id=survey_id))
 
 
-def add_control(session, survey_id: str, csv_path) -> None:
-    """Give control frames to a survey that waits for them (its work is kept; the alignment runs again)."""
-    path = pathlib.Path(csv_path)
-    if not path.is_file():
-        raise SurveyError(f"control frames file {path} does not exist")
-    reply = Client(session, keys.SURVEY_ADD_CONTROL, survey_pb2.SubmitReply, 30.0).call(
-        survey_pb2.AddControlRequest(survey_id=survey_id, control_frames_csv=path.read_bytes()))
+def add_control(session, survey_id: str, csv_path=None, storey=None, spaces=()) -> None:
+    """Give control frames, or the storey or spaces walked, to a survey that waits for its alignment (its work
+    is kept; the alignment runs again)."""
+    req = survey_pb2.AddControlRequest(survey_id=survey_id, storey=storey or "",
+                                       spaces=[p for p in (spaces or ()) if p.strip()])
+    if csv_path is not None:
+        path = pathlib.Path(csv_path)
+        if not path.is_file():
+            raise SurveyError(f"control frames file {path} does not exist")
+        req.control_frames_csv = path.read_bytes()
+    elif not (req.storey or req.spaces):
+        raise SurveyError("give control frames (CSV), or the storey or spaces walked (--storey, --spaces)")
+    reply = Client(session, keys.SURVEY_ADD_CONTROL, survey_pb2.SubmitReply, 30.0).call(req)
     if not reply.accepted:
-        raise SurveyError(f"control frames refused: {reply.error.message}")
+        raise SurveyError(f"refused: {reply.error.message}")
 
 
 def needs_control_line(st: survey_pb2.SurveyStatus) -> str:
     return (f"survey {st.survey_id} NEEDS CONTROL FRAMES: {st.failure.message}. Its work is kept and goes on; "
             f"give 3 or more frames with known positions (CSV frame,x_m,y_m[,z_m]) and it completes: "
-            f"firebim survey add-control {st.survey_id} CSV")
+            f"firebim survey add-control {st.survey_id} CSV"
+            + (f" (or, as the reason says, name the spaces walked: firebim survey add-control {st.survey_id} "
+               f"--spaces PATTERNS)" if "--spaces" in st.failure.message else ""))
 
 
 def _print_notes(st: survey_pb2.SurveyStatus, stream, skip: str | None = None) -> None:

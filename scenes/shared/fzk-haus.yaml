@@ -1,0 +1,18 @@
+# FZK-Haus (KIT, IFC4; ../shared/data/ifc, see its README for the licence), ground floor: a walk through
+# six rooms — kitchen, hall, bathroom, office, bedroom, living room — through the interior doorways (doors
+# are not rendered: open, as a surveyor leaves them). For measuring the automatic alignment on a real model
+# (issue 22: tools/measure_alignment.py scenes/shared/fzk-haus.yaml); needs ../shared, so not bundled.
+name: fzk-haus
+building:
+  ifc: ../../../shared/data/ifc/AC20-FZK-Haus.ifc
+  storey: Erdgeschoss
+survey:
+  path_m: [[1.5, 1.5], [3.0, 2.5], [4.6, 3.3], [5.66, 4.9], [5.66, 7.6], [5.66, 4.9], [2.05, 4.9], [2.05, 7.9],
+           [2.05, 4.9], [8.0, 5.0], [9.6, 7.0], [8.0, 5.0], [6.8, 4.7], [6.4, 3.4], [8.5, 2.4], [10.5, 1.6]]
+  camera_height_m: 1.6
+  spacing_m: 0.5
+  resolution: [2048, 1024]
+  surveyor: true
+render: {look: real, wall_texture: 0.4}
+assets: []
+seed: 21
