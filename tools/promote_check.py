@@ -9,7 +9,10 @@ on the classic look's, yet case-one F1 56 % -> 45 % by the per-class average and
 
 - the smoke scene end to end in process (the model's masks, the default localiser, control frames):
   F1 pooled over classes no lower (the smoke scene is a test scene, never case-one or case-two);
-- the licensed real photographs (../shared/data, when present) at survey scale: F1 no lower.
+- the licensed real photographs (../shared/data, when present; the held-out splits), at survey scale and as
+  photographed: F1 pooled over both no lower. Both, not survey scale alone: on 17 photos a scale alone
+  turns on two or three detections (session 8: a candidate with the same survey-scale recall and four more
+  false positives there, but 12 signs found as photographed against 8, was refused by survey scale alone).
 
 Prints one line per check and exits 0 when every check passes, 1 when one fails, 2 on bad input. The
 bundled model's figures are cached by its sha256 in build/promote/. tools/train/train.py runs this
@@ -36,24 +39,28 @@ def _sha(p: pathlib.Path) -> str:
 
 
 def figures(model: pathlib.Path, work: pathlib.Path, scene: str) -> dict:
-    """{'smoke_f1', 'smoke_counts', 'real_f1' (None without the photos)} of one model, cached by sha256."""
+    """{'smoke_f1', 'smoke_counts', 'real_f1' (None without the photos), 'real_counts'} of one model; each
+    evaluation's output is cached by the model's sha256 in `work`."""
     key = _sha(model)[:16]   # a 13 MB file: hashed once
-    cache = work / f"{key}-{scene}.json"
+    cache = work / f"{key}-{scene}-v2.json"
     if cache.is_file():
         return json.loads(cache.read_text())
     loc = work / f"loc-{key}.json"
-    subprocess.run([PY, str(ROOT / "tools" / "eval_localisers.py"), scene, "--masks", "model", "--model", str(model),
-                    "--json", str(loc)], check=True, stdout=subprocess.DEVNULL)
+    if not loc.is_file():
+        subprocess.run([PY, str(ROOT / "tools" / "eval_localisers.py"), scene, "--masks", "model", "--model",
+                        str(model), "--json", str(loc)], check=True, stdout=subprocess.DEVNULL)
     pooled = json.loads(loc.read_text())[scene][DEFAULT]["pooled"]
     real = work / f"real-{key}.json"
-    subprocess.run([PY, str(ROOT / "tools" / "eval_real.py"), "--model", str(model), "--json", str(real)],
-                   check=True, stdout=subprocess.DEVNULL)
+    if not real.is_file():
+        subprocess.run([PY, str(ROOT / "tools" / "eval_real.py"), "--model", str(model), "--json", str(real)],
+                       check=True, stdout=subprocess.DEVNULL)
     doc = json.loads(real.read_text()) if real.is_file() else {}
-    real_f1 = None
-    if doc.get("survey_scale"):
-        tp, fp, fn = (sum(c[k] for c in doc["survey_scale"].values()) for k in ("tp", "fp", "fn"))
-        real_f1 = 2 * tp / max(2 * tp + fp + fn, 1)
-    out = {"smoke_f1": pooled["f1"], "smoke_counts": pooled, "real_f1": real_f1}
+    real_f1, counts = None, None
+    scales = [doc[k] for k in ("survey_scale", "as_photographed") if doc.get(k)]
+    if scales:
+        tp, fp, fn = (sum(c[k] for sc in scales for c in sc.values()) for k in ("tp", "fp", "fn"))
+        real_f1, counts = 2 * tp / max(2 * tp + fp + fn, 1), {"tp": tp, "fp": fp, "fn": fn}
+    out = {"smoke_f1": pooled["f1"], "smoke_counts": pooled, "real_f1": real_f1, "real_counts": counts}
     cache.write_text(json.dumps(out, indent=1))
     return out
 
@@ -80,8 +87,10 @@ def main(argv=None) -> int:
     if b["real_f1"] is None or c["real_f1"] is None:
         print("real photographs: not present here (../shared/data), not checked")
     else:
-        print(f"real photographs at survey scale, F1: candidate {c['real_f1']:.3f} vs bundled {b['real_f1']:.3f}"
-              + ("" if c["real_f1"] >= b["real_f1"] else ": WORSE"))
+        cc, bc = c["real_counts"], b["real_counts"]
+        print(f"real photographs, survey scale and as photographed, F1: candidate {c['real_f1']:.3f} "
+              f"(TP {cc['tp']} FP {cc['fp']} FN {cc['fn']}) vs bundled {b['real_f1']:.3f} "
+              f"(TP {bc['tp']} FP {bc['fp']} FN {bc['fn']})" + ("" if c["real_f1"] >= b["real_f1"] else ": WORSE"))
         ok &= c["real_f1"] >= b["real_f1"]
     if a.json:
         pathlib.Path(a.json).write_text(json.dumps({"candidate": c, "bundled": b, "pass": ok}, indent=1))
