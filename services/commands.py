@@ -147,6 +147,9 @@ def register_stage_commands(sub) -> None:
     p.add_argument("--ifc", required=True)
     p.add_argument("--control-frames")
     p.add_argument("--camera-height-m", type=float, default=1.6)
+    p.add_argument("--storey", help="the storey walked (default: the automatic alignment tries each)")
+    p.add_argument("--spaces", help="comma-separated glob patterns of the IfcSpaces walked ('A1*'): the walk is "
+                                    "kept inside them")
     p.add_argument("--out", required=True)
     p.set_defaults(func=_align)
 
@@ -266,12 +269,13 @@ def _align(a) -> int:
     import open3d as o3d
     from firebim.bim_writer.align import AlignmentError
     from firebim.bim_writer.stage import align
+    from firebim.runtime.ifcmodel import parse_spaces
     doc = json.loads(open(a.poses).read())
     poses = {f["name"]: np.array(f["world_from_camera"]) for f in doc["frames"] if f.get("registered", True)}
     pts = np.asarray(o3d.io.read_point_cloud(a.points).points)
     try:
         sim, info = align(a.ifc, poses, pts, open(a.control_frames).read() if a.control_frames else None,
-                          a.camera_height_m)
+                          a.camera_height_m, storey=a.storey, spaces=parse_spaces(a.spaces))
     except AlignmentError as exc:
         print(f"firebim align: {exc}", file=sys.stderr)
         return 2

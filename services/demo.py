@@ -79,7 +79,7 @@ def run_scene(scene: str, out: pathlib.Path, in_process: bool = False, timeout_s
     d = ensure_scene(scene_path)
     ctl = None if auto_align else control_frames(d)
     out.mkdir(parents=True, exist_ok=True)
-    sid = f"{scene}-{time.strftime('%Y%m%d-%H%M%S')}"
+    sid = f"{scene_path.stem}-{time.strftime('%Y%m%d-%H%M%S')}"
     t0 = time.time()
     if in_process:
         from firebim.runner import build_request, run_in_process
@@ -143,7 +143,7 @@ def eval_main(a) -> int:
     try:
         rows = []
         for scene in a.scenes:
-            r = run_scene(scene, pathlib.Path(a.out) / scene, a.in_process, auto_align=a.auto_align)
+            r = run_scene(scene, pathlib.Path(a.out) / pathlib.Path(scene).stem, a.in_process, auto_align=a.auto_align)
             rows.append((scene, r["result"]["average"], PAPER.get(scene)))
         print(f"\n{'scene':<10}{'':>6}{'P':>7}{'R':>7}{'F1':>7}{'d (m)':>9}")
         for scene, ours, paper in rows:
@@ -170,7 +170,8 @@ def register(sub) -> None:
                        description="Render (once, cached) each benchmark scene, run it through the local stack "
                                    "(started if not running, stopped afterwards), score its inventory with the "
                                    "paper's Eqs. (4)-(7) and print it beside the paper's Table 5 / 6.")
-    p.add_argument("--scenes", nargs="*", default=["case-one", "case-two"], help="scenes under scenes/")
+    p.add_argument("--scenes", nargs="*", default=["case-one", "case-two"],
+                   help="bundled scene names or scene files (e.g. scenes/shared/fzk-haus-survey.yaml)")
     p.add_argument("--out", default="out/eval", help="output folder, one sub-folder per scene (default out/eval)")
     p.add_argument("--workers", nargs="*", default=["segment=2"], metavar="STAGE=N",
                    help="workers per stage when the stack is started here (default segment=2)")
