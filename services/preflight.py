@@ -11,6 +11,8 @@ from __future__ import annotations
 import os
 import pathlib
 
+import numpy as np
+
 from firebim.bim_writer.align import AlignmentError, read_control_frames, stem
 from firebim.ingest.stage import frame_header, survey_size
 from firebim.runtime.ifcfile import IfcFileError, check_complete
@@ -43,7 +45,8 @@ def check_frames(folder) -> tuple[list[str], list[str]]:
     return [], [stem(n) for n in usable]
 
 
-def check_model(path, has_control_frames: bool, storey: str | None = None, spaces=()) -> list[str]:
+def check_model(path, has_control_frames: bool, storey: str | None = None, spaces=(),
+                control_without_z: bool = False) -> list[str]:
     """Problems of the IFC model: not an IFC, cut short, unreadable, no storeys; no walls when the alignment
     is to be automatic (it fits the reconstruction to the walls); a `storey` it does not have, `spaces`
     patterns that match none of its spaces (on that storey, when one is named)."""
@@ -68,6 +71,15 @@ def check_model(path, has_control_frames: bool, storey: str | None = None, space
     levels = {s.Name: s for s in f.by_type("IfcBuildingStorey")}
     if storey and storey not in levels:
         out.append(f"IFC model {p}: no storey named {storey!r} (storeys: {', '.join(map(str, levels))})")
+    if control_without_z and not storey:
+        # a control frame without z stands at the storey's floor plus the camera height: on the wrong storey
+        # every asset would be written a floor off, silently
+        import ifcopenshell.util.element
+        lived = [n for n, s in levels.items()
+                 if any(o.is_a("IfcSpace") for o in ifcopenshell.util.element.get_decomposition(s))]
+        if len(lived) > 1:
+            out.append(f"IFC model {p} has {len(lived)} storeys with spaces ({', '.join(map(str, lived))}) and the "
+                       f"control frames give no z_m: say which storey was walked with --storey")
     if spaces:
         import ifcopenshell.util.element
         pool = [s for s in f.by_type("IfcSpace") if not storey or storey not in levels
@@ -102,6 +114,17 @@ def check_control_frames(path, camera_height_m: float, frame_stems: list[str] | 
     return []
 
 
+def _without_z(control_frames) -> bool:
+    """Whether a control-frames CSV has a row without z_m (unreadable: False, check_control_frames says why)."""
+    if not control_frames:
+        return False
+    try:
+        rows = read_control_frames(pathlib.Path(control_frames).read_bytes(), 1.6, floor_z_m=float("nan"))
+    except (OSError, AlignmentError, UnicodeDecodeError):
+        return False
+    return any(not np.isfinite(q[2]) for _, q in rows)
+
+
 def check_out(path) -> list[str]:
     """An output folder that is a file or cannot be written (checked without creating anything)."""
     p = pathlib.Path(path).absolute()
@@ -127,7 +150,7 @@ def check_survey(*, frames=None, video=None, ifc, control_frames=None, camera_he
         problems += found
     elif video and not pathlib.Path(video).is_file():
         problems.append(f"video {video} does not exist")
-    problems += check_model(ifc, bool(control_frames), storey, spaces)
+    problems += check_model(ifc, bool(control_frames), storey, spaces, _without_z(control_frames))
     if control_frames:
         problems += check_control_frames(control_frames, camera_height_m, stems if frames else None)
     if out:

@@ -263,3 +263,19 @@ def test_skipped_frames_are_said_on_the_console_not_only_in_timings_json(model_i
                  "--out", str(tmp_path / "out")]) == 1         # noise frames: SfM finds nothing
     err = capsys.readouterr().err
     assert "note: skipped f9.jpg: unreadable image" in err and "SfM registered 0 of 3 frames" in err, err[-1500:]
+
+
+def test_control_frames_without_height_on_a_building_of_several_storeys_need_the_storey(tmp_path):
+    """A control frame without z_m stands at its storey's floor plus the camera height: in a model of several
+    storeys with spaces, guessing the storey would write every asset a floor off. Refused at submission,
+    naming the storeys; fine once --storey says which (or the frames carry z_m)."""
+    from firebim.preflight import check_model, check_survey
+    duplex = ROOT.parent / "shared" / "data" / "ifc" / "duplex.ifc"
+    if not duplex.is_file():
+        pytest.skip("../shared/data is not here")
+    (tmp_path / "xy.csv").write_text("frame,x_m,y_m\nf0,1,-16\nf1,3,-15\nf2,5,-13\n")
+    (tmp_path / "xyz.csv").write_text("frame,x_m,y_m,z_m\nf0,1,-16,4.7\nf1,3,-15,4.7\nf2,5,-13,4.7\n")
+    found = check_survey(ifc=duplex, control_frames=tmp_path / "xy.csv")
+    assert any("storeys with spaces (Level 1, Level 2, Roof)" in p and "--storey" in p for p in found), found
+    assert check_model(duplex, True, "Level 2", (), True) == []
+    assert not any("--storey" in p for p in check_survey(ifc=duplex, control_frames=tmp_path / "xyz.csv"))
