@@ -95,7 +95,7 @@ def align(ifc_path: str, poses: dict[str, np.ndarray], points_xyz: np.ndarray | 
              for first, st, z0, elements, sm, inside in looks if first >= STOREY_SCREEN * top]
     if not tried:
         what = f"storey {storey!r}" if storey else "any storey"
-        raise AlignmentError(f"no space of {what} matches --spaces {' '.join(spaces)}" if spaces
+        raise AlignmentError(f"no space of {what} matches --spaces {','.join(spaces)}" if spaces
                              else f"{ifc_path}: {what} has no walls to align to")
     tried.sort(key=lambda t: -t[2].fitness)
     st, sm, auto = tried[0]

@@ -342,7 +342,8 @@ class Pipeline:
             return survey_pb2.SubmitReply(accepted=False, error=common_pb2.Error(
                 code=common_pb2.ERROR_CODE_INVALID_INPUT, message=msg, input_name=req.survey_id))
         rows = [r for r in req.control_frames_csv.decode("utf-8", "replace").splitlines() if r.strip()]
-        hints = bool(req.storey or [p for p in req.spaces if p.strip()])
+        spaces = [p.strip() for p in req.spaces if p.strip()]
+        hints = bool(req.storey or spaces)
         if not hints and len(rows) < 3:
             return refuse(f"control frames: need at least 3 rows frame,x_m,y_m[,z_m], got {len(rows)}")
         if hints and rows and len(rows) < 3:
@@ -364,9 +365,9 @@ class Pipeline:
                 sreq.options.control_frames_csv = req.control_frames_csv
             if req.storey:
                 sreq.options.storey = req.storey
-            if hints and [p for p in req.spaces if p.strip()]:
+            if spaces:
                 del sreq.options.spaces[:]
-                sreq.options.spaces.extend(p for p in req.spaces if p.strip())
+                sreq.options.spaces.extend(spaces)
             self.db.execute("UPDATE surveys SET request=?, failure=NULL WHERE survey_id=?",
                             (sreq.SerializeToString(), req.survey_id))
             if state == survey_pb2.SURVEY_STATE_NEEDS_CONTROL_FRAMES:
@@ -374,7 +375,7 @@ class Pipeline:
                                 (survey_pb2.SURVEY_STATE_RUNNING, req.survey_id))
             given = ([f"control frames ({len(rows)} rows)"] if rows else []) + (
                 [f"storey {req.storey!r}"] if req.storey else []) + (
-                [f"spaces {', '.join(sreq.options.spaces)}"] if req.spaces else [])
+                [f"spaces {', '.join(spaces)}"] if spaces else [])
             self._note(req.survey_id, f"{' and '.join(given)} given; aligning again")
             self.q._insert(self._align_task(req.survey_id))
         return survey_pb2.SubmitReply(accepted=True)
