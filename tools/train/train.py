@@ -430,7 +430,14 @@ def main(argv=None) -> int:
                 exported = rc == 0
                 if not exported:
                     state["promote_refused_at"] = state["image_iterations"]
-                    print("train: refused by the end-to-end check: the bundled model stays", flush=True)
+                    # kept (not in git): a refused candidate may still be promoted by hand, and the next chunk
+                    # overwrites the checkpoint (session 8 lost chunk 20's .pt that way)
+                    keep = REPO / "build" / "candidates"
+                    keep.mkdir(parents=True, exist_ok=True)
+                    shutil.copyfile(ckpt, keep / f"chunk-{chunk}.pt")
+                    shutil.copyfile(candidate, keep / f"chunk-{chunk}.onnx")
+                    print(f"train: refused by the end-to-end check: the bundled model stays (candidate kept in "
+                          f"{keep}/chunk-{chunk}.pt, .onnx)", flush=True)
         row = {"chunk": chunk, "utc": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
                "data_version": version, "arch": arch, "imgsz": a.imgsz, "image_iterations": state["image_iterations"],
                "train_hours": round(state["train_seconds"] / 3600, 3),
