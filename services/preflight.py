@@ -16,7 +16,7 @@ import numpy as np
 from firebim.bim_writer.align import AlignmentError, read_control_frames, stem
 from firebim.ingest.stage import frame_header, survey_size
 from firebim.runtime.ifcfile import IfcFileError, check_complete
-from firebim.runtime.ifcmodel import space_label, space_matches
+from firebim.runtime.ifcmodel import space_count, space_label, space_matches
 from firebim.runtime.surveys import SurveyError, list_frames, option_problems
 
 
@@ -74,9 +74,7 @@ def check_model(path, has_control_frames: bool, storey: str | None = None, space
     if control_without_z and not storey:
         # a control frame without z stands at the storey's floor plus the camera height: on the wrong storey
         # every asset would be written a floor off, silently
-        import ifcopenshell.util.element
-        lived = [n for n, s in levels.items()
-                 if any(o.is_a("IfcSpace") for o in ifcopenshell.util.element.get_decomposition(s))]
+        lived = [n for n, s in levels.items() if space_count(s)]
         if len(lived) > 1:
             out.append(f"IFC model {p} has {len(lived)} storeys with spaces ({', '.join(map(str, lived))}) and the "
                        f"control frames give no z_m: say which storey was walked with --storey")

@@ -36,6 +36,7 @@ def main() -> int:
     args = ap.parse_args()
     from firebim.bim_writer.align import AlignmentError
     from firebim.bim_writer.stage import align
+    from firebim.runtime.ifcmodel import parse_spaces
     import yaml
     from firebim.bim_writer.align import Similarity, auto_align, umeyama
     from sfmcache import scene_sfm
@@ -53,7 +54,7 @@ def main() -> int:
         G = np.array([gt[n] for n in names])
         poses = {fr.name: fr.world_from_camera for fr in res.frames if fr.registered}
         try:
-            sim, rep = align(str(d / "model.ifc"), poses, res.xyz, storey=args.storey, spaces=args.spaces.split(","))
+            sim, rep = align(str(d / "model.ifc"), poses, res.xyz, storey=args.storey, spaces=parse_spaces(args.spaces))
             survey = {"accepted": True, "storey": rep["storey"], "right_storey": rep["storey"] == st.Name,
                       "storeys": rep["storeys"], "reason": rep["reason"], "walk_in": rep.get("walk_in"),
                       "camera_rms_m": float(np.sqrt(np.mean(np.sum((sim.apply(C) - G) ** 2, 1))))}

@@ -156,12 +156,13 @@ def check(building_id: str, entry: pathlib.Path, sha: str, min_frames: int = 3,
     storey = opts.get("storey")
     if storey is not None and (not isinstance(storey, (str, int, float)) or not str(storey).strip()):
         raise UploadError(f"{OPTIONS_NAME}: storey must be a storey's name")
+    from firebim.runtime.ifcmodel import parse_spaces
     spaces = opts.get("spaces", [])
-    if isinstance(spaces, str):
-        spaces = spaces.split(",")
+    if isinstance(spaces, str):   # "A101,A102", as on the command line
+        spaces = parse_spaces(spaces)
     if not isinstance(spaces, list) or not all(isinstance(x, (str, int)) for x in spaces):
         raise UploadError(f"{OPTIONS_NAME}: spaces must be a list of space names or patterns (e.g. [A1*])")
-    spaces = tuple(str(x).strip() for x in spaces if str(x).strip())
+    spaces = tuple(parse_spaces(",".join(map(str, spaces))))
     if face_res and not 128 <= face_res <= 2048:
         raise UploadError(f"{OPTIONS_NAME}: face_res_px {face_res} outside 128-2048")
     from firebim.runtime.surveys import option_problems

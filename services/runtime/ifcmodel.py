@@ -70,6 +70,11 @@ def storeys(f: ifcopenshell.file) -> list:
     return sorted(out, key=lambda t: t[0])
 
 
+def space_count(storey) -> int:
+    """How many IfcSpaces a storey holds (decomposes into)."""
+    return sum(1 for rel in (storey.IsDecomposedBy or ()) for o in rel.RelatedObjects if o.is_a("IfcSpace"))
+
+
 def choose_storey(f: ifcopenshell.file, name: str | None, path: str = "model"):
     """The storey to survey: by name, else the one holding the most spaces (the lowest of
     equals; foundation levels hold none); with its z range (metres)."""
@@ -77,8 +82,7 @@ def choose_storey(f: ifcopenshell.file, name: str | None, path: str = "model"):
     if not levels:
         raise ModelError(f"IFC model {path} has no IfcBuildingStorey: cannot tell which floor to survey")
     if name is None:
-        spaces = [sum(1 for rel in (s.IsDecomposedBy or ()) for o in rel.RelatedObjects if o.is_a("IfcSpace"))
-                  for _, s in levels]
+        spaces = [space_count(s) for _, s in levels]
         idx = int(np.argmax(spaces))
     else:
         names = [s.Name for _, s in levels]
@@ -142,10 +146,15 @@ class SpaceMap:
     res_m: float
     names: list          # "A101 Foyer" (Name and LongName)
 
-    def at(self, xy: np.ndarray) -> np.ndarray:
-        """Space index per point (-1 outside every space or the grid)."""
+    def _cells(self, xy) -> tuple[np.ndarray, np.ndarray]:
+        """(column, row) of each point's cell, and whether it lies on the grid."""
         ij = np.floor((np.asarray(xy, np.float64)[:, :2] - self.origin) / self.res_m).astype(np.int64)
         ok = (ij[:, 0] >= 0) & (ij[:, 1] >= 0) & (ij[:, 0] < self.labels.shape[1]) & (ij[:, 1] < self.labels.shape[0])
+        return ij, ok
+
+    def at(self, xy: np.ndarray) -> np.ndarray:
+        """Space index per point (-1 outside every space or the grid)."""
+        ij, ok = self._cells(xy)
         out = np.full(len(ij), -1, np.int64)
         out[ok] = self.labels[ij[ok, 1], ij[ok, 0]]
         return out
@@ -161,8 +170,7 @@ class SpaceMap:
             if r not in grown:
                 grown[r] = allowed if r == 0 else cv2.dilate(allowed, cv2.getStructuringElement(
                     cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
-            ij = np.floor((np.asarray(xy, np.float64)[:, :2] - self.origin) / self.res_m).astype(np.int64)
-            ok = (ij[:, 0] >= 0) & (ij[:, 1] >= 0) & (ij[:, 0] < allowed.shape[1]) & (ij[:, 1] < allowed.shape[0])
+            ij, ok = self._cells(xy)
             out = np.zeros(len(ij), bool)
             out[ok] = grown[r][ij[ok, 1], ij[ok, 0]] > 0
             return out
