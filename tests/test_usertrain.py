@@ -60,3 +60,38 @@ def test_the_licensed_exit_sign_photos_convert(tmp_path):
     assert doc["left_out"] == ["exit"]  # that set's 'exit' is the exit door
     assert doc["images"]["train"] + doc["images"]["val"] == 57
     assert doc["instances"]["train"]["fire_exit_sign"] + doc["instances"]["val"]["fire_exit_sign"] == 56
+
+
+def test_survey_scale_composites_put_a_real_sign_at_survey_size_on_a_rendered_crop():
+    """tools/train/mix_data.py's survey pastes: the photo's sign lands 40-120 px across, inside the crop, with
+    its pixels where its label says; the rendered crop's assets the photo covers lose their labels."""
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(
+        "mix_data", pathlib.Path(__file__).resolve().parents[1] / "tools" / "train" / "mix_data.py")
+    mix = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mix)
+    photo = np.full((240, 200, 3), 200, np.uint8)
+    photo[100:130, 60:120] = (0, 255, 0)                   # a green sign 60 px wide
+    photo_lbl = f"1 {60 / 200} {100 / 240} {120 / 200} {100 / 240} {120 / 200} {130 / 240} {60 / 200} {130 / 240}\n"
+    bg = np.full((320, 320, 3), 40, np.uint8)
+    bg_lbl = "0 0.02 0.02 0.06 0.02 0.06 0.06 0.02 0.06\n6 0.5 0.5 0.1 0.1\n"  # a corner extinguisher; a centre box (YOLO box line)
+    rng = np.random.default_rng(3)
+    kept_corner = dropped_centre = 0
+    for _ in range(30):
+        made = mix.survey_paste(photo, photo_lbl, bg, bg_lbl, rng)
+        assert made is not None
+        img, text = made
+        lines = [ln.split() for ln in text.splitlines() if ln.strip()]
+        signs = [np.array(v[1:], float).reshape(-1, 2) * 320 for v in lines if v[0] == "1"]
+        assert len(signs) == 1
+        lo, hi = signs[0].min(0), signs[0].max(0)
+        assert 40 - 1 <= (hi - lo).max() <= 120 + 1
+        assert (lo >= 0).all() and (hi <= 320).all()
+        inner = img[int(lo[1]) + 2:int(hi[1]) - 2, int(lo[0]) + 2:int(hi[0]) - 2].reshape(-1, 3)
+        assert len(inner) and np.median(inner, 0).tolist() == [0, 255, 0]   # the label is on the sign
+        kept_corner += any(v[0] == "0" for v in lines)
+        centre = any(v[0] == "6" for v in lines)
+        covered = (img[150:170, 150:170] != 40).any()
+        dropped_centre += covered and not centre
+        assert not centre or not (img[144:176, 144:176] != 40).all()   # a wholly covered asset keeps no label
+    assert kept_corner > 0 and dropped_centre > 0

@@ -2,11 +2,24 @@
 
     .venv/bin/python tools/train/mix_data.py --faces ~/.cache/firebim/faces-v2 \
         --real ../shared/data/real/exit-signs-ccby --repeat 20 --out ~/.cache/firebim/faces-v3
+    .venv/bin/python tools/train/mix_data.py --faces ~/.cache/firebim/faces-v2 \
+        --real ../shared/data/real/exit-signs-ccby --repeat 10 --survey-pastes 10 --version v4-mix \
+        --out ~/.cache/firebim/faces-v4
 
 Why: training on rendered faces alone drifts away from real assets (session 7: the campaign's best face
 score was the worst on real exit-sign photos), and a fine-tune on the photos alone forgets the rest. The
 campaign's class-balanced sampler draws each chunk from the union, so a real photo linked `--repeat` times
 is drawn about that many times more often than one rendered face of its class.
+
+`--survey-pastes K` adds, per real photo, K composites at survey scale: the photo scaled so its median
+labelled asset is 40-120 px across (a cube-map face's asset 2-3 m away is ~100 px of 640; the campaign's
+training images are 320² crops of faces at their native scale, so the pasted sign has the size it would have
+in a survey) and pasted at a random place onto a random rendered training crop, whose own labels the photo
+covers (by 30 % of their box or more) are dropped. Why: the photos' signs are 19-75 px across (median 33)
+in ~240 px photos, which the trainer letterboxes to 320 px: as linked they teach one scale (~45 px) and no
+surroundings but the photo's, while a survey sees a sign at ~100 px of a 640² face beside other structure
+(and `make eval-real` scores the held-out photos scaled that way); session 8's weak point was real signs at
+survey scale (recall 0.53, precision 0.47).
 
 Only the real set's *train* split is used: its valid and test splits stay held out for
 tools/promote_check.py and `make eval-real`. Validation stays the rendered faces' own (the learning curve
@@ -21,6 +34,9 @@ import pathlib
 import sys
 import tempfile
 
+import cv2
+import numpy as np
+
 from firebim.usertrain import NAMES, TrainDataError, build_dataset
 
 
@@ -30,7 +46,74 @@ def _link(src: pathlib.Path, dst: pathlib.Path) -> None:
     dst.symlink_to(src.resolve())
 
 
-def mix(faces: pathlib.Path, real: pathlib.Path, out: pathlib.Path, repeat: int, version: str) -> dict:
+def _polygons(text: str) -> list[tuple[int, np.ndarray]]:
+    """(class, N x 2 normalised points) of a YOLO label file; a box line (5 values) becomes its 4 corners."""
+    out = []
+    for ln in text.splitlines():
+        v = ln.split()
+        if len(v) < 5:
+            continue
+        xy = np.array(v[1:], np.float64)
+        if len(v) == 5:
+            cx, cy, w, h = xy
+            xy = np.array([cx - w / 2, cy - h / 2, cx + w / 2, cy - h / 2, cx + w / 2, cy + h / 2, cx - w / 2, cy + h / 2])
+        out.append((int(v[0]), xy.reshape(-1, 2)))
+    return out
+
+
+def _line(c: int, pts: np.ndarray) -> str:
+    return f"{c} " + " ".join(f"{x:.6f}" for x in np.clip(pts, 0.0, 1.0).ravel())
+
+
+def _box_area(pts: np.ndarray) -> float:
+    lo, hi = pts.min(0), pts.max(0)
+    return float(np.prod(np.maximum(hi - lo, 0.0)))
+
+
+def _clipped_area(pts: np.ndarray, lo, hi) -> float:
+    a, b = np.maximum(pts.min(0), lo), np.minimum(pts.max(0), hi)
+    return float(np.prod(np.maximum(b - a, 0.0)))
+
+
+def survey_paste(photo: np.ndarray, photo_labels: str, bg: np.ndarray, bg_labels: str,
+                 rng: np.random.Generator, px=(40.0, 120.0)) -> tuple[np.ndarray, str] | None:
+    """The photo scaled so its median labelled asset is `px` (uniform) pixels across, pasted at a random place
+    on the background crop; labels of both in the composite's normalised coordinates. None if no asset of the
+    photo stays at least 60 % inside the crop."""
+    H, W = bg.shape[:2]
+    ph, pw = photo.shape[:2]
+    polys = _polygons(photo_labels)
+    if not polys:
+        return None
+    size = np.median([max(*(p.max(0) - p.min(0)) * [pw, ph]) for _, p in polys])
+    s = rng.uniform(*px) / max(size, 1.0)
+    img = cv2.resize(photo, None, fx=s, fy=s, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
+    h, w = img.shape[:2]
+    # a place where the photo's first asset lies inside the crop (the photo itself may overhang it)
+    c = polys[0][1].mean(0) * [w, h]
+    x0 = int(rng.uniform(-c[0] + 0.1 * W, W * 0.9 - c[0]))
+    y0 = int(rng.uniform(-c[1] + 0.1 * H, H * 0.9 - c[1]))
+    xa, ya, xb, yb = max(x0, 0), max(y0, 0), min(x0 + w, W), min(y0 + h, H)
+    if xb <= xa or yb <= ya:
+        return None
+    out = bg.copy()
+    out[ya:yb, xa:xb] = img[ya - y0:yb - y0, xa - x0:xb - x0]
+    lo, hi = np.array([xa / W, ya / H]), np.array([xb / W, yb / H])
+    lines = []
+    for k, p in _polygons(bg_labels):  # the background's assets the photo does not cover
+        if _clipped_area(p, lo, hi) < 0.3 * max(_box_area(p), 1e-12):
+            lines.append(_line(k, p))
+    kept = 0
+    for k, p in polys:
+        q = (p * [w, h] + [x0, y0]) / [W, H]
+        if _clipped_area(q, 0.0, 1.0) >= 0.6 * max(_box_area(q), 1e-12):
+            lines.append(_line(k, q))
+            kept += 1
+    return (out, "\n".join(lines) + "\n") if kept else None
+
+
+def mix(faces: pathlib.Path, real: pathlib.Path, out: pathlib.Path, repeat: int, version: str,
+        pastes: int = 0, seed: int = 0) -> dict:
     counts = json.loads((faces / "counts.json").read_text())
     for split in ("train", "val"):
         for kind in ("images", "labels"):
@@ -43,13 +126,27 @@ def mix(faces: pathlib.Path, real: pathlib.Path, out: pathlib.Path, repeat: int,
     with tempfile.TemporaryDirectory(prefix="firebim-mix-") as tmp:
         doc = build_dataset(real, pathlib.Path(tmp) / "real")
         # build_dataset puts the source's valid/test splits into val: only its train split is mixed in
-        n_real, inst = 0, {n: 0 for n in NAMES}
+        n_real, n_paste, inst = 0, 0, {n: 0 for n in NAMES}
+        rng = np.random.default_rng(seed)
+        backgrounds = sorted((faces / "images" / "train").iterdir())
         for img in sorted((pathlib.Path(tmp) / "real" / "images" / "train").iterdir()):
             text = (pathlib.Path(tmp) / "real" / "labels" / "train" / f"{img.stem}.txt").read_text()
             for k in range(repeat):
                 name = f"real{k:02d}_{img.stem}"
                 _link(img.resolve(), out / "images" / "train" / f"{name}{img.suffix}")
                 (out / "labels" / "train" / f"{name}.txt").write_text(text)
+            photo = cv2.imread(str(img)) if pastes else None
+            for k in range(pastes):
+                bg_path = backgrounds[int(rng.integers(len(backgrounds)))]
+                bg_lbl = faces / "labels" / "train" / f"{bg_path.stem}.txt"
+                made = survey_paste(photo, text, cv2.imread(str(bg_path)),
+                                    bg_lbl.read_text() if bg_lbl.is_file() else "", rng)
+                if made is None:
+                    continue
+                name = f"paste{k:02d}_{img.stem}"
+                cv2.imwrite(str(out / "images" / "train" / f"{name}.jpg"), made[0], [cv2.IMWRITE_JPEG_QUALITY, 92])
+                (out / "labels" / "train" / f"{name}.txt").write_text(made[1])
+                n_paste += 1
             for ln in text.splitlines():
                 if ln.strip():
                     inst[NAMES[int(ln.split()[0])]] += 1
@@ -59,8 +156,9 @@ def mix(faces: pathlib.Path, real: pathlib.Path, out: pathlib.Path, repeat: int,
     counts = dict(counts)
     counts["data_version"] = version
     counts["mixed_in"] = {"source": str(real.resolve()), "split": "train", "photos": n_real, "repeat": repeat,
+                          "survey_pastes": n_paste, "paste_px": [40, 120],
                           "instances": {k: v for k, v in inst.items() if v}, "class_map": doc["class_map"]}
-    counts["images"] = dict(counts["images"], train=counts["images"]["train"] + n_real * repeat)
+    counts["images"] = dict(counts["images"], train=counts["images"]["train"] + n_real * repeat + n_paste)
     (out / "counts.json").write_text(json.dumps(counts, indent=1))
     return counts
 
@@ -72,22 +170,26 @@ def main(argv=None) -> int:
     ap.add_argument("--real", required=True, help="a YOLO dataset of real photos (its train split is mixed in)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--repeat", type=int, default=20, help="links per real photo (its weight in the sampler)")
+    ap.add_argument("--survey-pastes", type=int, default=0,
+                    help="composites per real photo at survey scale on rendered crops (default 0)")
+    ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--version", default="v3-mix", help="the data version the learning curve records")
     a = ap.parse_args(argv)
     faces, real = pathlib.Path(a.faces).expanduser(), pathlib.Path(a.real)
     if not (faces / "counts.json").is_file():
         print(f"mix_data: {faces}: no counts.json (make it with `firebim synth-faces`)", file=sys.stderr)
         return 2
-    if a.repeat < 1:
-        print("mix_data: --repeat must be at least 1", file=sys.stderr)
+    if a.repeat < 1 or a.survey_pastes < 0:
+        print("mix_data: --repeat must be at least 1 and --survey-pastes at least 0", file=sys.stderr)
         return 2
     try:
-        doc = mix(faces, real, pathlib.Path(a.out).expanduser(), a.repeat, a.version)
+        doc = mix(faces, real, pathlib.Path(a.out).expanduser(), a.repeat, a.version, a.survey_pastes, a.seed)
     except TrainDataError as exc:
         print(f"mix_data: {exc}", file=sys.stderr)
         return 2
     print(f"{a.out}: {doc['images']['train']} training images ({doc['mixed_in']['photos']} real photos x "
-          f"{a.repeat}), {doc['images']['val']} validation; data version {a.version}")
+          f"{a.repeat}, {doc['mixed_in']['survey_pastes']} survey-scale composites), {doc['images']['val']} "
+          f"validation; data version {a.version}")
     return 0
 
 
