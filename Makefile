@@ -8,7 +8,7 @@ GEN := services/v1
 PROTOS := $(wildcard proto/firebim/v1/*.proto)
 PROTO_STAMP := $(GEN)/.stamp
 
-.PHONY: setup proto test test-fast test-all demo bench bench-queue eval lint model model-bg faces train-setup eval-real clean help
+.PHONY: setup proto test test-fast test-all demo bench bench-queue bench-tls eval lint model model-bg faces train-setup eval-real clean help
 
 help:
 	@echo "make demo   - set up if needed, synthesise the demo scene, run it through the local stack, print results"
@@ -16,6 +16,7 @@ help:
 	@echo "make test-fast - the first tier: units and in-process pipelines, no services on a bus (a few minutes)"
 	@echo "make bench  - stage benchmarks (ratios against baselines measured in the same run)"
 	@echo "make bench-queue - the task queue's lease and enqueue rates from 2,000 to 200,000 tasks queued"
+	@echo "make bench-tls - mutual TLS + access rules vs plain TCP on the bus (4 MB blob puts, small requests)"
 	@echo "make eval   - case-one and case-two against the paper's Tables 5 and 6"
 	@echo "make lint   - proto lint, byte-compile, pyflakes, the layers (import-linter)"
 	@echo "make proto  - regenerate protobuf code into $(GEN) (firebim.v1)"
@@ -54,6 +55,9 @@ bench: setup
 
 bench-queue: setup
 	$(BIN)/python tools/bench_queue.py
+
+bench-tls: setup
+	$(BIN)/python tools/bench_tls.py
 
 eval: setup
 	$(BIN)/firebim eval

@@ -21,6 +21,7 @@ def register(sub) -> None:
     from firebim import review, usertrain
     usertrain.register(sub)
     review.register(sub)
+    _register_certs(sub)
 
     p = sub.add_parser("synth", help="render a synthetic 360° survey with ground truth from a scene file",
                        description="Render a benchmark-world survey: frames/, instances/, poses.json, gt.json, "
@@ -106,6 +107,56 @@ def _synth(a) -> int:
         print(f"firebim synth: {exc}", file=sys.stderr)
         return 2
     return main_cli(str(scene), a.out, a.video, a.spacing_m, a.resolution)
+
+
+def _register_certs(sub) -> None:
+    from firebim.runtime import security
+    p = sub.add_parser("certs", help="the bus's certificates: a CA and one identity per service (mutual TLS)",
+                       description="firebim certs init [FOLDER]: make the deployment's CA and a certificate per "
+                                   "identity (router, coordinator, portfolio, submitter, operator and each stage; "
+                                   "the common name is the identity the router's access rules know), and the "
+                                   "portfolio database's password. Existing files are kept unless expired or "
+                                   "named with --renew. Give each service its own three files (ca.pem, ID.pem, "
+                                   "ID.key) as secrets (deploy/docker-compose.yml reads deploy/certs; Kubernetes: "
+                                   "one Secret firebim-certs-ID each) and set bus.certs to their folder; keep "
+                                   "ca.key off the service hosts once the certificates are made.")
+    csub = p.add_subparsers(dest="certs_command", metavar="ACTION", required=True)
+    c = csub.add_parser("init", help="make (or complete) a certificates folder",
+                        description="Make the CA (once) and every identity's certificate and key in FOLDER "
+                                    "(default $FIREBIM_HOME/certs, the local stack's). Keys are written 0600.")
+    c.add_argument("folder", nargs="?", help="certificates folder (default $FIREBIM_HOME/certs)")
+    c.add_argument("--hosts", default=",".join(security.DEFAULT_HOSTS),
+                   help="comma-separated host names and IP addresses the router is reached at "
+                        f"(default {','.join(security.DEFAULT_HOSTS)})")
+    c.add_argument("--days", type=int, default=825, help="validity of the identities' certificates (default 825)")
+    c.add_argument("--renew", default="", help="comma-separated identities to issue again (e.g. segment)")
+    c.add_argument("--identity", action="append", default=[],
+                   help="an extra identity to issue (repeatable), e.g. a second submitter's name")
+    c.set_defaults(func=_certs_init)
+
+
+def _certs_init(a) -> int:
+    from firebim import stack
+    from firebim.runtime import security
+    folder = pathlib.Path(a.folder) if a.folder else stack.home() / "certs"
+    hosts = tuple(h.strip() for h in a.hosts.split(",") if h.strip())
+    renew = tuple(x.strip() for x in a.renew.split(",") if x.strip())
+    unknown = [x for x in renew if x not in security.IDENTITIES + tuple(a.identity)]
+    if a.days < 1 or not hosts or unknown:
+        print(f"firebim certs init: {'unknown identity ' + ', '.join(unknown) if unknown else ''}"
+              f"{'--days must be at least 1' if a.days < 1 else ''}{'' if hosts else '--hosts is empty'}",
+              file=sys.stderr)
+        return 2
+    try:
+        made = security.make_certs(folder, security.IDENTITIES + tuple(a.identity), hosts, a.days, renew)
+        db = security.make_db_secret(folder)
+    except ValueError as exc:
+        print(f"firebim certs init: {exc}", file=sys.stderr)
+        return 2
+    print(f"{folder}: CA and {len(security.IDENTITIES) + len(a.identity)} identities"
+          f" ({'issued ' + ', '.join(made) if made else 'all current, none issued'}); hosts {', '.join(hosts)}"
+          f"{'; the portfolio database password (postgres-password, portfolio-db-url)' if db else ''}")
+    return 0
 
 
 def register_stage_commands(sub) -> None:

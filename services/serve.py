@@ -38,14 +38,26 @@ def parse_sets(sets: list[str]) -> dict:
 
 
 def run_router(cfg) -> int:
-    from firebim.runtime.bus import open_router
+    from prometheus_client import Counter
+
+    from firebim.runtime import security
+    from firebim.runtime.bus import enable_zenoh_log, open_router
     from firebim.runtime.config import BusConfig
 
     stop = lifecycle.install_stop_event()
-    bus = BusConfig(mode="router", connect=[], listen=cfg.bus.listen or ["tcp/127.0.0.1:7447"])
-    session = open_router(bus)
-    log.info("router listening on %s", ", ".join(bus.listen))
+    bus = BusConfig(mode="router", connect=[], listen=cfg.bus.listen or ["tcp/127.0.0.1:7447"], certs=cfg.bus.certs,
+                    identity=cfg.bus.identity or "router", acl=cfg.bus.acl, acl_extra_stages=cfg.bus.acl_extra_stages)
     metrics = ServiceMetrics("router")
+    secure = any(e.startswith("tls/") for e in bus.listen)
+    if secure and bus.acl:
+        denied = Counter("firebim_router_denied_messages_total", "Messages the access rules refused, by the "
+                         "sender's identity and the message kind", ["identity", "message"], registry=metrics.registry)
+        security.DenialCounter(denied).start()
+        enable_zenoh_log(security.ACL_LOG_FILTER)
+    session = open_router(bus)
+    log.info("router listening on %s%s", ", ".join(bus.listen),
+             (" (mutual TLS, access rules " + ("on" if bus.acl else "OFF") + ")") if secure else
+             " (plain TCP: no authentication, anyone who reaches it may do anything)")
     metrics.serve(cfg.metrics_port)
     try:
         while not stop.wait(0.5):
@@ -64,8 +76,7 @@ def main(stage: str, config_path: str | None, sets: list[str], validate_only: bo
         if handler is None:  # a custom handler (--handler) owns its stage parameters
             from firebim.stageparams import validate as validate_stage
             validate_stage(cfg.stage, config_path)
-        if stage not in ("router", "coordinator", "portfolio"):
-            spec = stage_spec(stage, handler)
+        spec = stage_spec(stage, handler) if stage not in ("router", "coordinator", "portfolio") else None
     except (config_mod.ConfigError, ImportError, AttributeError) as exc:
         print(f"firebim serve {stage}: invalid configuration: {exc}", file=sys.stderr)
         return 2
@@ -73,9 +84,19 @@ def main(stage: str, config_path: str | None, sets: list[str], validate_only: bo
         print(f"configuration for {stage} is valid")
         return 0
     logs.setup(stage, cfg.log_level)
-    if stage == "router":
-        return run_router(cfg)
+    if not cfg.bus.identity:
+        cfg.bus.identity = stage
+    from firebim.runtime.security import SecurityError
+    try:
+        if stage == "router":
+            return run_router(cfg)
+        return _serve(stage, cfg, spec)
+    except SecurityError as exc:
+        log.error("%s cannot start: %s", stage, exc)
+        return 2
 
+
+def _serve(stage: str, cfg, spec) -> int:
     from firebim.runtime.bus import open_session
 
     stop = lifecycle.install_stop_event()

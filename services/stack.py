@@ -1,8 +1,9 @@
 """The local stack: a Zenoh router, the coordinator and every stage as processes on 127.0.0.1.
 
 State lives in $FIREBIM_HOME (default ./.firebim): stack.json (pids, ports),
-logs/, the coordinator's queue and store. A stack a client command starts listens on $FIREBIM_PORT
-(default 7447).
+logs/, the coordinator's queue and store, certs/ (made on first `firebim up`: every link is mutual TLS
+and each process has its own identity, as deployed; runtime/security.py). A stack a client command starts
+listens on $FIREBIM_PORT (default 7447).
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ import uuid
 
 import psutil
 
-from firebim.runtime import keys
+from firebim.runtime import keys, security
 
 STAGES = keys.STAGES
 ROUTER_PORT = 7447
@@ -100,8 +101,13 @@ def up(workers: dict[str, int], port: int = ROUTER_PORT, config: str | None = No
     (h / "logs").mkdir(parents=True, exist_ok=True)
     state = load_state() or {"port": port, "procs": []}
     state["procs"] = [p for p in state["procs"] if _alive(p)]
-    endpoint = f"tcp/127.0.0.1:{state['port']}"
-    common = [f"bus.connect=[\"{endpoint}\"]", f"queue.db_path={h}/coordinator/queue.sqlite"]
+    if not state["procs"]:  # a fresh stack is a secure one (a stack.json of an older, plain one is replaced)
+        state["endpoint"] = f"tls/localhost:{state['port']}"
+    endpoint = _endpoint_of(state)
+    certs = certs_dir()
+    if endpoint.startswith("tls/"):
+        security.make_certs(certs)  # the first time, or an identity's certificate has expired
+    common = [f"bus.connect=[\"{endpoint}\"]", f"bus.certs={certs}", f"queue.db_path={h}/coordinator/queue.sqlite"]
     used_ports = {p["metrics_port"] for p in state["procs"]}
 
     def next_port() -> int:
@@ -116,7 +122,8 @@ def up(workers: dict[str, int], port: int = ROUTER_PORT, config: str | None = No
 
     if not have("router"):
         mp = next_port()
-        pr = _spawn("router", "router", [f"bus.listen=[\"{endpoint}\"]", f"metrics_port={mp}"], h / "logs", config)
+        pr = _spawn("router", "router", [f"bus.listen=[\"{endpoint}\"]", f"bus.certs={certs}", f"metrics_port={mp}"],
+                    h / "logs", config)
         state["procs"].append(_entry("router", "router", pr, mp))
         time.sleep(0.5)
     if not have("coordinator"):
@@ -212,10 +219,18 @@ def down(timeout_s: float = 15.0) -> int:
     return len(order)
 
 
+def certs_dir() -> pathlib.Path:
+    return home() / "certs"
+
+
+def _endpoint_of(state: dict) -> str:
+    # a state file without an endpoint is a plain-TCP stack of an older firebim
+    return state.get("endpoint") or f"tcp/127.0.0.1:{state['port']}"
+
+
 def endpoint() -> str:
     state = load_state()
-    port = state["port"] if state else ROUTER_PORT
-    return f"tcp/127.0.0.1:{port}"
+    return _endpoint_of(state) if state else f"tls/localhost:{ROUTER_PORT}"
 
 
 def _metrics_ok(port: int) -> bool:
@@ -280,7 +295,8 @@ def _cmd_up(a) -> int:
     time.sleep(1.0)
     for p in state["procs"]:
         print(f"{p['name']:<28} pid {p['pid']:<8} metrics :{p['metrics_port']}")
-    print(f"stack on tcp/127.0.0.1:{state['port']}; logs in {home() / 'logs'}")
+    print(f"stack on {_endpoint_of(state)} (mutual TLS, one identity per process; certificates in {certs_dir()}); "
+          f"logs in {home() / 'logs'}")
     return 0
 
 
@@ -300,7 +316,10 @@ def client_session(timeout_s: float = 60.0):
     timer.daemon = True
     timer.start()
     try:
-        session = open_session(BusConfig(mode="client", connect=[endpoint()]), stop, report_every_s=1e9)
+        session = open_session(BusConfig(mode="client", connect=[endpoint()], certs=str(certs_dir()),
+                                         identity=security.SUBMITTER), stop, report_every_s=1e9)
+    except security.SecurityError as exc:
+        raise StackError(f"the local stack's certificates: {exc}") from None
     finally:
         timer.cancel()
     if session is None:

@@ -58,17 +58,27 @@ class Proc:
 
 
 class LocalBus:
-    """A router plus services on 127.0.0.1 with their own ports and folders."""
+    """A router plus services on 127.0.0.1 with their own ports and folders; secure as deployed (mutual TLS,
+    one identity per service, the router's access rules), unless `secure=False`. `stages`: test stages
+    beyond the product's (e.g. "echo"), given worker identities and rules."""
 
-    def __init__(self, tmp_path, extra_env: dict | None = None):
+    def __init__(self, tmp_path, extra_env: dict | None = None, secure: bool = True, stages: tuple = (),
+                 router_metrics_port: int = 0):
+        from firebim.runtime import security
         self.tmp = tmp_path
         self.port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.secure = secure
+        self.endpoint = f"tls/localhost:{self.port}" if secure else f"tcp/127.0.0.1:{self.port}"
+        self.certs = tmp_path / "certs"
+        if secure:
+            security.make_certs(self.certs, security.IDENTITIES + tuple(stages))
         self.procs: list[Proc] = []
         self.env = dict(os.environ)
         self.env["PYTHONPATH"] = ROOT + os.pathsep + self.env.get("PYTHONPATH", "")
         self.env.update(extra_env or {})
-        self.router = self.start("router", [f"bus.listen=[\"{self.endpoint}\"]"])
+        self.router = self.start("router", [f"bus.listen=[\"{self.endpoint}\"]"] +
+                                 ([f"bus.acl_extra_stages={list(stages)}"] if stages else []),
+                                 metrics_port=router_metrics_port)
         self._wait_port()
 
     def _wait_port(self) -> None:
@@ -89,7 +99,7 @@ class LocalBus:
               name: str | None = None, metrics_port: int = 0) -> Proc:
         name = name or f"{stage}-{len(self.procs)}"
         args = [sys.executable, "-m", "firebim.cli", "serve", stage]
-        all_sets = list(sets or [])
+        all_sets = ([f"bus.certs={self.certs}"] if self.secure else []) + list(sets or [])
         if stage != "router":
             all_sets = self.common_sets() + all_sets
             if stage != "coordinator":
@@ -120,10 +130,13 @@ class LocalBus:
                 out[-1].replaces = proc
         return out
 
-    def session(self):
+    def session(self, identity: str = "operator"):
+        """A client session of the test itself, on `identity` (default operator: a submitter that may also
+        enqueue raw tasks and read task results)."""
         from firebim.runtime.bus import open_session
         from firebim.runtime.config import BusConfig
-        return open_session(BusConfig(mode="client", connect=[self.endpoint]))
+        return open_session(BusConfig(mode="client", connect=[self.endpoint], certs=str(self.certs),
+                                      identity=identity))
 
     def close(self) -> None:
         for p in reversed(self.procs):

@@ -43,14 +43,12 @@ def test_every_dashboard_query_names_an_exported_metric():
     assert set(re.findall(r"firebim_[a-z0-9_]+", q)) <= exported
 
 
-def test_compose_runs_every_service_with_the_tested_entrypoint():
+def test_compose_runs_every_service_with_the_tested_entrypoint_on_its_own_identity():
     compose = yaml.safe_load((DEPLOY / "docker-compose.yml").read_text())
     svcs = compose["services"]
-    assert svcs["zenoh"]["image"] == "eclipse/zenoh:1.10.2"  # pinned to the wheel's version
-    from importlib.metadata import version
-    assert version("eclipse-zenoh") == "1.10.2"
     commands = {name: s["command"] for name, s in svcs.items() if s.get("image") == "firebim:latest"}
-    assert set(commands) == set(keys.STAGES) | {"coordinator", "portfolio"}
+    assert set(commands) == set(keys.STAGES) | {"coordinator", "portfolio", "zenoh"}
+    assert commands.pop("zenoh") == ["serve", "router"]   # firebim's router: the access rules the tests run
     for name, cmd in commands.items():
         assert cmd == ["serve", name]          # with ENTRYPOINT firebim: `firebim serve <name>`, as the tests run
     docker = (DEPLOY / "Dockerfile").read_text()
@@ -58,6 +56,23 @@ def test_compose_runs_every_service_with_the_tested_entrypoint():
     prom = yaml.safe_load((DEPLOY / "prometheus" / "prometheus.yml").read_text())
     names = prom["scrape_configs"][0]["dns_sd_configs"][0]["names"]
     assert set(names) == set(commands)
+    # mutual TLS everywhere, and each service holds only its own key (plus the CA)
+    assert svcs["zenoh"]["environment"]["FIREBIM__BUS__LISTEN"] == '["tls/0.0.0.0:7447"]'
+    for name, svc in svcs.items():
+        if svc.get("image") != "firebim:latest":
+            continue
+        ident = "router" if name == "zenoh" else name
+        env = svc["environment"]
+        assert name == "zenoh" or env["FIREBIM__BUS__CONNECT"] == '["tls/zenoh:7447"]', name
+        mounted = {x["source"]: x["target"] for x in svc["secrets"] if isinstance(x, dict)}
+        assert mounted == {"ca": "ca.pem", f"{ident}-cert": f"{ident}.pem", f"{ident}-key": f"{ident}.key"}, name
+        assert env["FIREBIM__BUS__CERTS"] == "/run/secrets"
+        assert not any("PASSWORD" in k or "postgresql://" in str(v) for k, v in env.items()), name
+    assert "portfolio-db-url" in svcs["portfolio"]["secrets"]
+    assert svcs["portfolio"]["environment"]["FIREBIM__PORTFOLIO__DB_FILE"] == "/run/secrets/portfolio-db-url"
+    assert svcs["postgres"]["environment"]["POSTGRES_PASSWORD_FILE"] == "/run/secrets/postgres-password"
+    for sec in compose["secrets"].values():
+        assert sec["file"].startswith("./certs/")       # made by `firebim certs init deploy/certs`, not in git
 
 
 def test_kubernetes_manifests_have_probes_limits_and_run_as_non_root():
@@ -72,8 +87,14 @@ def test_kubernetes_manifests_have_probes_limits_and_run_as_non_root():
         for c in d["spec"]["template"]["spec"]["containers"]:
             assert "livenessProbe" in c and c["resources"]["limits"] and c["resources"]["requests"]
             assert c["securityContext"]["runAsNonRoot"] is True
-            if d["metadata"]["name"] != "zenoh":
-                assert c["args"] == ["serve", d["metadata"]["name"]] and "readinessProbe" in c
+            name = d["metadata"]["name"]
+            assert c["args"] == ["serve", "router" if name == "zenoh" else name]
+            assert name == "zenoh" or "readinessProbe" in c
+            env = {e["name"]: e.get("value") for e in c.get("env", [])}
+            assert env.get("FIREBIM__BUS__CONNECT", '["tls/zenoh:7447"]') == '["tls/zenoh:7447"]', name
+            assert env["FIREBIM__BUS__CERTS"] == "/etc/firebim/certs"
+            secrets = [v["secret"]["secretName"] for v in d["spec"]["template"]["spec"]["volumes"] if "secret" in v]
+            assert f"firebim-certs-{'router' if name == 'zenoh' else name}" in secrets, name
     kust = yaml.safe_load((DEPLOY / "k8s" / "kustomization.yaml").read_text())
     assert kust["resources"] == ["firebim.yaml"]
     for p in (DEPLOY / "grafana" / "provisioning").rglob("*.yml"):

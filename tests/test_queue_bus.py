@@ -24,7 +24,7 @@ HANDLER = "tests.queue_handlers:SPEC"
 
 @pytest.fixture
 def bus(tmp_path):
-    b = LocalBus(tmp_path)
+    b = LocalBus(tmp_path, stages=("echo",))
     yield b
     b.close()
 
@@ -165,9 +165,9 @@ def test_malformed_and_oversized_rejected_and_counted(bus):
     port = free_port()
     start_coordinator(bus, metrics_port=port)
     bus.procs[-1].p  # noqa: B018
-    with bus.session() as s:
+    with bus.session() as s, bus.session("echo") as as_worker:   # only an echo worker may pull echo tasks
         time.sleep(1.5)
-        pull = Client(s, keys.queue_pull("echo"), queue_pb2.PullReply, 5)
+        pull = Client(as_worker, keys.queue_pull("echo"), queue_pb2.PullReply, 5)
         with pytest.raises(RemoteError, match="not a valid firebim.v1.PullRequest"):
             pull.call_raw(b"\xff\xff\xff\x00garbage")
         big = Client(s, keys.BLOB_PUT, queue_pb2.AckReply, 10)
@@ -237,9 +237,13 @@ def test_service_waiting_for_an_absent_router_stops_on_sigterm(tmp_path):
     SIGUSR1, and still honours SIGTERM."""
     port = free_port()
     p = Proc("split", [sys.executable, "-m", "firebim.cli", "serve", "split", "--set",
-                       f'bus.connect=["tcp/127.0.0.1:{port}"]'], str(tmp_path / "split.log"),
-             dict(os.environ, PYTHONPATH=ROOT))
-    time.sleep(2.5)
+                       f'bus.connect=["tcp/127.0.0.1:{port}"]', "--set", f"metrics_port={free_port()}"],
+             str(tmp_path / "split.log"), dict(os.environ, PYTHONPATH=ROOT))
+    # its signal handlers are in place once it serves /metrics (start-up takes 0.2 s idle, >10 s under load)
+    deadline = time.time() + 60
+    while "metrics on" not in p.output() and p.alive() and time.time() < deadline:
+        time.sleep(0.2)
+    time.sleep(1.0)
     assert p.alive(), p.output()
     p.signal(signal.SIGUSR1)   # an operator asks where it is waiting: every thread's stack, and it goes on
     time.sleep(0.5)

@@ -1,5 +1,12 @@
 # firebim on Kubernetes: router, coordinator (StatefulSet), a Deployment per stage, KEDA for segment.
 # Generated from deploy/k8s (edit here; keep one name for folder = image = deployment = service).
+# Every bus link is mutual TLS, one identity per service (its certificate's common name), checked by the
+# router's access rules (firebim/runtime/security.py). Make the certificates once and give each workload
+# only its own (a Secret firebim-certs-ID holding ca.pem, ID.pem, ID.key):
+#   firebim certs init certs --hosts zenoh,zenoh.firebim.svc,localhost
+#   for id in router coordinator portfolio ingest split segment merge reconstruct align project cluster bim-writer; do
+#     kubectl -n firebim create secret generic firebim-certs-$id --from-file=certs/ca.pem \
+#       --from-file=certs/$id.pem --from-file=certs/$id.key; done
 apiVersion: v1
 kind: Namespace
 metadata:
@@ -21,16 +28,21 @@ spec:
     metadata:
       labels:
         app: zenoh
+      annotations:
+        prometheus.io/scrape: 'true'
+        prometheus.io/port: '9464'
     spec:
       containers:
       - name: zenoh
-        image: eclipse/zenoh:1.10.2
+        image: firebim:latest
         args:
-        - -c
-        - /etc/zenoh/router.json5
+        - serve
+        - router
         ports:
         - containerPort: 7447
           name: zenoh
+        - containerPort: 9464
+          name: metrics
         livenessProbe:
           tcpSocket:
             port: 7447
@@ -48,23 +60,24 @@ spec:
           readOnlyRootFilesystem: true
           allowPrivilegeEscalation: false
         volumeMounts:
-        - name: config
-          mountPath: /etc/zenoh
+        - name: certs
+          mountPath: /etc/firebim/certs
+          readOnly: true
+        env:
+        - name: FIREBIM__BUS__CERTS
+          value: /etc/firebim/certs
+        - name: FIREBIM__BUS__LISTEN
+          value: '["tls/0.0.0.0:7447"]'
+        - name: FIREBIM__METRICS_PORT
+          value: '9464'
       volumes:
-      - name: config
-        configMap:
-          name: zenoh-router
----
-apiVersion: v1
-kind: ConfigMap
-metadata:
-  name: zenoh-router
-  namespace: firebim
-data:
-  router.json5: "// zenohd router for the compose/k8s deployment: explicit endpoints,\
-    \ multicast off\n// (multicast scouting does not cross Docker networks).\n{\n\
-    \  mode: \"router\",\n  listen: { endpoints: [\"tcp/0.0.0.0:7447\"] },\n  scouting:\
-    \ { multicast: { enabled: false } },\n}\n"
+      - name: certs
+        secret:
+          secretName: firebim-certs-router
+          defaultMode: 288
+      securityContext:
+        runAsNonRoot: true
+        fsGroup: 10001
 ---
 apiVersion: v1
 kind: Service
@@ -110,7 +123,9 @@ spec:
         - coordinator
         env:
         - name: FIREBIM__BUS__CONNECT
-          value: '["tcp/zenoh:7447"]'
+          value: '["tls/zenoh:7447"]'
+        - name: FIREBIM__BUS__CERTS
+          value: /etc/firebim/certs
         - name: FIREBIM__METRICS_PORT
           value: '9464'
         - name: FIREBIM__QUEUE__DB_PATH
@@ -153,11 +168,18 @@ spec:
           mountPath: /tmp
         - name: cache
           mountPath: /var/lib/firebim/cache
+        - name: certs
+          mountPath: /etc/firebim/certs
+          readOnly: true
       volumes:
       - name: tmp
         emptyDir: {}
       - name: cache
         emptyDir: {}
+      - name: certs
+        secret:
+          secretName: firebim-certs-coordinator
+          defaultMode: 288
   volumeClaimTemplates:
   - metadata:
       name: state
@@ -212,7 +234,9 @@ spec:
         - ingest
         env:
         - name: FIREBIM__BUS__CONNECT
-          value: '["tcp/zenoh:7447"]'
+          value: '["tls/zenoh:7447"]'
+        - name: FIREBIM__BUS__CERTS
+          value: /etc/firebim/certs
         - name: FIREBIM__METRICS_PORT
           value: '9464'
         - name: FIREBIM__STORE__ROOT
@@ -251,11 +275,18 @@ spec:
           mountPath: /tmp
         - name: cache
           mountPath: /var/lib/firebim/cache
+        - name: certs
+          mountPath: /etc/firebim/certs
+          readOnly: true
       volumes:
       - name: tmp
         emptyDir: {}
       - name: cache
         emptyDir: {}
+      - name: certs
+        secret:
+          secretName: firebim-certs-ingest
+          defaultMode: 288
 ---
 apiVersion: apps/v1
 kind: Deployment
@@ -289,7 +320,9 @@ spec:
         - split
         env:
         - name: FIREBIM__BUS__CONNECT
-          value: '["tcp/zenoh:7447"]'
+          value: '["tls/zenoh:7447"]'
+        - name: FIREBIM__BUS__CERTS
+          value: /etc/firebim/certs
         - name: FIREBIM__METRICS_PORT
           value: '9464'
         - name: FIREBIM__STORE__ROOT
@@ -328,11 +361,18 @@ spec:
           mountPath: /tmp
         - name: cache
           mountPath: /var/lib/firebim/cache
+        - name: certs
+          mountPath: /etc/firebim/certs
+          readOnly: true
       volumes:
       - name: tmp
         emptyDir: {}
       - name: cache
         emptyDir: {}
+      - name: certs
+        secret:
+          secretName: firebim-certs-split
+          defaultMode: 288
 ---
 apiVersion: apps/v1
 kind: Deployment
@@ -366,7 +406,9 @@ spec:
         - segment
         env:
         - name: FIREBIM__BUS__CONNECT
-          value: '["tcp/zenoh:7447"]'
+          value: '["tls/zenoh:7447"]'
+        - name: FIREBIM__BUS__CERTS
+          value: /etc/firebim/certs
         - name: FIREBIM__METRICS_PORT
           value: '9464'
         - name: FIREBIM__STORE__ROOT
@@ -405,11 +447,18 @@ spec:
           mountPath: /tmp
         - name: cache
           mountPath: /var/lib/firebim/cache
+        - name: certs
+          mountPath: /etc/firebim/certs
+          readOnly: true
       volumes:
       - name: tmp
         emptyDir: {}
       - name: cache
         emptyDir: {}
+      - name: certs
+        secret:
+          secretName: firebim-certs-segment
+          defaultMode: 288
 ---
 apiVersion: apps/v1
 kind: Deployment
@@ -443,7 +492,9 @@ spec:
         - merge
         env:
         - name: FIREBIM__BUS__CONNECT
-          value: '["tcp/zenoh:7447"]'
+          value: '["tls/zenoh:7447"]'
+        - name: FIREBIM__BUS__CERTS
+          value: /etc/firebim/certs
         - name: FIREBIM__METRICS_PORT
           value: '9464'
         - name: FIREBIM__STORE__ROOT
@@ -482,11 +533,18 @@ spec:
           mountPath: /tmp
         - name: cache
           mountPath: /var/lib/firebim/cache
+        - name: certs
+          mountPath: /etc/firebim/certs
+          readOnly: true
       volumes:
       - name: tmp
         emptyDir: {}
       - name: cache
         emptyDir: {}
+      - name: certs
+        secret:
+          secretName: firebim-certs-merge
+          defaultMode: 288
 ---
 apiVersion: apps/v1
 kind: Deployment
@@ -520,7 +578,9 @@ spec:
         - reconstruct
         env:
         - name: FIREBIM__BUS__CONNECT
-          value: '["tcp/zenoh:7447"]'
+          value: '["tls/zenoh:7447"]'
+        - name: FIREBIM__BUS__CERTS
+          value: /etc/firebim/certs
         - name: FIREBIM__METRICS_PORT
           value: '9464'
         - name: FIREBIM__STORE__ROOT
@@ -559,11 +619,18 @@ spec:
           mountPath: /tmp
         - name: cache
           mountPath: /var/lib/firebim/cache
+        - name: certs
+          mountPath: /etc/firebim/certs
+          readOnly: true
       volumes:
       - name: tmp
         emptyDir: {}
       - name: cache
         emptyDir: {}
+      - name: certs
+        secret:
+          secretName: firebim-certs-reconstruct
+          defaultMode: 288
 ---
 apiVersion: apps/v1
 kind: Deployment
@@ -597,7 +664,9 @@ spec:
         - align
         env:
         - name: FIREBIM__BUS__CONNECT
-          value: '["tcp/zenoh:7447"]'
+          value: '["tls/zenoh:7447"]'
+        - name: FIREBIM__BUS__CERTS
+          value: /etc/firebim/certs
         - name: FIREBIM__METRICS_PORT
           value: '9464'
         - name: FIREBIM__STORE__ROOT
@@ -636,11 +705,18 @@ spec:
           mountPath: /tmp
         - name: cache
           mountPath: /var/lib/firebim/cache
+        - name: certs
+          mountPath: /etc/firebim/certs
+          readOnly: true
       volumes:
       - name: tmp
         emptyDir: {}
       - name: cache
         emptyDir: {}
+      - name: certs
+        secret:
+          secretName: firebim-certs-align
+          defaultMode: 288
 ---
 apiVersion: apps/v1
 kind: Deployment
@@ -674,7 +750,9 @@ spec:
         - project
         env:
         - name: FIREBIM__BUS__CONNECT
-          value: '["tcp/zenoh:7447"]'
+          value: '["tls/zenoh:7447"]'
+        - name: FIREBIM__BUS__CERTS
+          value: /etc/firebim/certs
         - name: FIREBIM__METRICS_PORT
           value: '9464'
         - name: FIREBIM__STORE__ROOT
@@ -713,11 +791,18 @@ spec:
           mountPath: /tmp
         - name: cache
           mountPath: /var/lib/firebim/cache
+        - name: certs
+          mountPath: /etc/firebim/certs
+          readOnly: true
       volumes:
       - name: tmp
         emptyDir: {}
       - name: cache
         emptyDir: {}
+      - name: certs
+        secret:
+          secretName: firebim-certs-project
+          defaultMode: 288
 ---
 apiVersion: apps/v1
 kind: Deployment
@@ -751,7 +836,9 @@ spec:
         - cluster
         env:
         - name: FIREBIM__BUS__CONNECT
-          value: '["tcp/zenoh:7447"]'
+          value: '["tls/zenoh:7447"]'
+        - name: FIREBIM__BUS__CERTS
+          value: /etc/firebim/certs
         - name: FIREBIM__METRICS_PORT
           value: '9464'
         - name: FIREBIM__STORE__ROOT
@@ -790,11 +877,18 @@ spec:
           mountPath: /tmp
         - name: cache
           mountPath: /var/lib/firebim/cache
+        - name: certs
+          mountPath: /etc/firebim/certs
+          readOnly: true
       volumes:
       - name: tmp
         emptyDir: {}
       - name: cache
         emptyDir: {}
+      - name: certs
+        secret:
+          secretName: firebim-certs-cluster
+          defaultMode: 288
 ---
 apiVersion: apps/v1
 kind: Deployment
@@ -828,7 +922,9 @@ spec:
         - bim-writer
         env:
         - name: FIREBIM__BUS__CONNECT
-          value: '["tcp/zenoh:7447"]'
+          value: '["tls/zenoh:7447"]'
+        - name: FIREBIM__BUS__CERTS
+          value: /etc/firebim/certs
         - name: FIREBIM__METRICS_PORT
           value: '9464'
         - name: FIREBIM__STORE__ROOT
@@ -867,11 +963,18 @@ spec:
           mountPath: /tmp
         - name: cache
           mountPath: /var/lib/firebim/cache
+        - name: certs
+          mountPath: /etc/firebim/certs
+          readOnly: true
       volumes:
       - name: tmp
         emptyDir: {}
       - name: cache
         emptyDir: {}
+      - name: certs
+        secret:
+          secretName: firebim-certs-bim-writer
+          defaultMode: 288
 ---
 apiVersion: keda.sh/v1alpha1
 kind: ScaledObject
@@ -924,7 +1027,9 @@ spec:
         - portfolio
         env:
         - name: FIREBIM__BUS__CONNECT
-          value: '["tcp/zenoh:7447"]'
+          value: '["tls/zenoh:7447"]'
+        - name: FIREBIM__BUS__CERTS
+          value: /etc/firebim/certs
         - name: FIREBIM__METRICS_PORT
           value: '9464'
         - name: FIREBIM__STORE__ROOT
@@ -974,6 +1079,9 @@ spec:
           mountPath: /tmp
         - name: cache
           mountPath: /var/lib/firebim/cache
+        - name: certs
+          mountPath: /etc/firebim/certs
+          readOnly: true
       volumes:
       - name: inbox
         persistentVolumeClaim:
@@ -982,6 +1090,10 @@ spec:
         emptyDir: {}
       - name: cache
         emptyDir: {}
+      - name: certs
+        secret:
+          secretName: firebim-certs-portfolio
+          defaultMode: 288
 ---
 apiVersion: v1
 kind: PersistentVolumeClaim

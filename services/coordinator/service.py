@@ -98,7 +98,15 @@ class Coordinator:
                 lease_id=t.lease_id, lease_seconds=t.lease_s, payload=t.payload, payload_type=t.payload_type)
         return reply
 
+    def _own_stage(self, key, task_id: str, what: str) -> None:
+        """A worker confirms or renews only its own stage's tasks (the router's access rules let a stage's
+        identity reach only its own stage's keys; this holds the key to the task)."""
+        rec = self.queue.get(task_id)
+        if rec is not None and rec.stage != keys.tail(key):
+            raise ValueError(f"{what} on {key} of {task_id}, a {rec.stage} task: refused")
+
     def _ack(self, key, req: queue_pb2.AckRequest):
+        self._own_stage(key, req.task_id, "ack")
         if req.outcome == queue_pb2.TASK_OUTCOME_SUCCEEDED:
             res = self.queue.complete(req.task_id, req.lease_id, req.result, req.result_type,
                                       req.duration_seconds, follow_up=self.pipeline.follow_up)
@@ -114,6 +122,7 @@ class Coordinator:
         return queue_pb2.AckReply(accepted=res.accepted, duplicate=res.duplicate, reason=res.reason)
 
     def _renew(self, key, req: queue_pb2.LeaseRenewal):
+        self._own_stage(key, req.task_id, "renewal")
         ok = self.queue.renew(req.task_id, req.lease_id)
         return queue_pb2.AckReply(accepted=ok, reason="" if ok else "lease no longer held")
 

@@ -18,7 +18,7 @@ from typing import Callable
 import zenoh
 from google.protobuf.message import DecodeError, Message
 
-from . import keys
+from . import keys, security
 from .config import BusConfig
 from .metrics import ServiceMetrics
 
@@ -46,7 +46,8 @@ class RejectedMessage(ValueError):
 
 
 def session_config(cfg: BusConfig) -> zenoh.Config:
-    """Zenoh config from ours: explicit endpoints, multicast scouting off."""
+    """Zenoh config from ours: explicit endpoints, multicast scouting off; with tls/ endpoints mutual TLS on
+    this process's identity (and, for a router, the access rules: runtime/security.py)."""
     conf = {
         "mode": cfg.mode,
         "connect": {"endpoints": list(cfg.connect)},
@@ -56,6 +57,13 @@ def session_config(cfg: BusConfig) -> zenoh.Config:
     }
     if cfg.mode == "client":
         conf["connect"]["timeout_ms"] = -1
+    if any(str(e).startswith("tls/") for e in (*cfg.connect, *cfg.listen)):
+        if not cfg.identity:
+            raise BusError("a TLS session needs an identity (bus.identity)")
+        security.check_certs(cfg.certs, cfg.identity)
+        conf["transport"]["link"]["tls"] = security.tls_link(cfg.certs, cfg.identity)
+        if cfg.mode == "router" and cfg.acl:
+            conf["access_control"] = security.acl_config(cfg.acl_extra_stages)
     return zenoh.Config.from_json5(json.dumps(conf))
 
 
@@ -93,6 +101,12 @@ def open_session(cfg: BusConfig, stop: threading.Event | None = None,
         raise BusError(f"cannot open a Zenoh session ({cfg.mode}, {', '.join(cfg.connect or cfg.listen)}): "
                        f"{box['error']}")
     return box["session"]
+
+
+def enable_zenoh_log(spec: str) -> None:
+    """Zenoh's own (Rust) log to stderr with this filter, e.g. security.ACL_LOG_FILTER (a RUST_LOG set in the
+    environment wins)."""
+    zenoh.init_log_from_env_or(spec)
 
 
 def open_router(cfg: BusConfig) -> zenoh.Session:

@@ -37,6 +37,17 @@ class BusConfig:
     max_payload_bytes: int = 64 * 1024 * 1024
     # Seconds a request to another service waits for its reply.
     request_timeout_s: float = 10.0
+    # Folder of the deployment's certificates (ca.pem, IDENTITY.pem, IDENTITY.key; `firebim certs init`):
+    # needed by tls/ endpoints, which are mutual TLS (runtime/security.py).
+    certs: str = ""
+    # The name this process's certificate carries, which the router's access rules know it by (default: the
+    # service's stage, e.g. segment; client commands: submitter).
+    identity: str = ""
+    # Routers only: enforce the access rules (each identity only its own job) on TLS links.
+    acl: bool = True
+    # Routers only: stage names beyond the product's whose workers the access rules let pull, renew and
+    # acknowledge their own tasks (a custom stage served with --handler; its certificate's name is the stage).
+    acl_extra_stages: list[str] = field(default_factory=list)
 
 
 @dataclass
@@ -195,12 +206,20 @@ def _merge(base: dict, over: dict) -> dict:
 
 
 def env_overrides(environ: typing.Mapping[str, str] | None = None) -> dict:
-    """Nested mapping from FIREBIM__A__B=value variables."""
+    """Nested mapping from FIREBIM__A__B=value variables. FIREBIM__A__B_FILE=PATH sets a.b to the file's
+    text (stripped), the way container secrets are passed (e.g. the portfolio's database URL with its
+    password: FIREBIM__PORTFOLIO__DB_FILE=/run/secrets/portfolio-db-url), so no secret sits in the environment."""
     environ = os.environ if environ is None else environ
     out: dict = {}
     for key, raw in environ.items():
         if not key.startswith(ENV_PREFIX):
             continue
+        if key.endswith("_FILE"):
+            try:
+                raw = pathlib.Path(raw).read_text().strip()
+            except OSError as exc:
+                raise ConfigError(f"environment {key}: {raw}: {exc.strerror}") from None
+            key = key[:-len("_FILE")]
         parts = [p.lower() for p in key[len(ENV_PREFIX):].split("__") if p]
         node = out
         for p in parts[:-1]:
@@ -271,6 +290,9 @@ def check_values(cfg, source: str = "config", lines: dict | None = None, prefix:
         if f.name == "log_level" and str(v).upper() not in _LOG_LEVELS:
             raise ConfigError(f"{where}: {v!r} is not a log level ({', '.join(_LOG_LEVELS)})")
         if f.name in ("connect", "listen"):
+            if any(str(e).startswith("tls/") for e in v) and not getattr(cfg, "certs", ""):
+                raise ConfigError(f"{where}: a tls/ endpoint needs bus.certs, the certificates folder "
+                                  f"(make one with `firebim certs init FOLDER`)")
             for e in v:
                 proto, sep, addr = str(e).partition("/")
                 if not sep or not addr or proto not in _ENDPOINT_PROTOCOLS:
