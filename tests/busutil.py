@@ -175,3 +175,63 @@ def wait_coordinator(session, timeout_s: float = 30.0) -> None:
             if time.time() > deadline:
                 raise
             time.sleep(0.2)
+
+
+class Hosts:
+    """Separate network namespaces joined to a router namespace by veth links, one /30 each: several hosts
+    on one machine (`ip netns`, root). `hosts[name]` is the address the router has on that host's link; the
+    test process itself stays in the root namespace, linked like any other host ("client")."""
+
+    def __init__(self, names: list[str], tag: str | None = None):
+        self.tag = tag or f"fb{os.getpid() % 10000}"
+        self.router_ns = f"{self.tag}-router"
+        self.names = list(names)
+        self.made: list[str] = []
+        self.router_ip: dict[str, str] = {}
+        self.host_ip: dict[str, str] = {}
+        net = 200 + os.getpid() % 50
+        try:
+            self._ns(self.router_ns)
+            for k, name in enumerate(["client"] + self.names):
+                a, b = f"10.{net}.{k}.1", f"10.{net}.{k}.2"   # router side, host side
+                ra, hb = f"{self.tag}r{k}", f"{self.tag}h{k}"
+                self._ip("link", "add", ra, "type", "veth", "peer", "name", hb)
+                self._ip("link", "set", ra, "netns", self.router_ns)
+                self._ip("-n", self.router_ns, "addr", "add", f"{a}/30", "dev", ra)
+                self._ip("-n", self.router_ns, "link", "set", ra, "up")
+                if name != "client":
+                    self._ns(self.ns(name))
+                    self._ip("link", "set", hb, "netns", self.ns(name))
+                    self._ip("-n", self.ns(name), "addr", "add", f"{b}/30", "dev", hb)
+                    self._ip("-n", self.ns(name), "link", "set", hb, "up")
+                else:
+                    self._ip("addr", "add", f"{b}/30", "dev", hb)
+                    self._ip("link", "set", hb, "up")
+                self.router_ip[name], self.host_ip[name] = a, b
+        except Exception:
+            self.close()
+            raise
+
+    def ns(self, name: str) -> str:
+        return f"{self.tag}-{name}"
+
+    def _ns(self, name: str) -> None:
+        self._ip("netns", "add", name)
+        self.made.append(name)
+        self._ip("-n", name, "link", "set", "lo", "up")
+
+    @staticmethod
+    def _ip(*args: str) -> None:
+        out = subprocess.run(["ip", *args], capture_output=True, text=True)
+        if out.returncode != 0:
+            raise OSError(f"ip {' '.join(args)}: {out.stderr.strip()}")
+
+    def prefix(self, name: str) -> list[str]:
+        """Command prefix that runs a program on host `name` (the router's: "router")."""
+        return ["ip", "netns", "exec", self.router_ns if name == "router" else self.ns(name)]
+
+    def close(self) -> None:
+        for name in reversed(self.made):   # deleting a namespace deletes its veth ends, and their peers
+            subprocess.run(["ip", "netns", "del", name], capture_output=True)
+        self.made.clear()
+        subprocess.run(["ip", "link", "del", f"{self.tag}h0"], capture_output=True)

@@ -2,10 +2,12 @@
 from __future__ import annotations
 
 import json
+import os
 import pathlib
 import shutil
 import signal
 import subprocess
+import sys
 import time
 import urllib.parse
 import urllib.request
@@ -15,7 +17,7 @@ import pytest
 
 from firebim.segment.service import DEFAULT_MODEL
 
-from .busutil import LocalBus, free_port, scrape
+from .busutil import Hosts, LocalBus, Proc, free_port, scrape
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 STAGES = ["ingest", "split", "segment", "merge", "reconstruct", "align", "project", "cluster", "bim-writer"]
@@ -355,3 +357,76 @@ def test_person_suppression_removes_detections_on_the_surveyor(survey):
           f"on the surveyor: {before} before, {after} after person suppression, {left} with the nadir cone too")
     assert surveyor > 0
     assert after <= before and (before < 6 or after <= before // 2) and left == 0
+
+
+class HostsBus:
+    """The services on separate hosts (Hosts: network namespaces), for run_survey: the test's own session is a
+    submitter on the client host's link."""
+
+    def __init__(self, tmp: pathlib.Path, hosts: Hosts, certs: pathlib.Path, port: int):
+        self.tmp, self.hosts, self.certs, self.port = tmp, hosts, certs, port
+        self.stage_procs: dict[str, Proc] = {}
+        self.procs: list[Proc] = []
+
+    def start(self, host: str, stage: str, sets: list[str], name: str) -> Proc:
+        link = "0.0.0.0" if host == "router" else self.hosts.router_ip[host]
+        endpoint = f"tls/{link}:{self.port}"
+        bus_sets = [f'bus.listen=["{endpoint}"]'] if host == "router" else [f'bus.connect=["{endpoint}"]']
+        args = self.hosts.prefix(host) + [sys.executable, "-m", "firebim.cli", "serve", stage]
+        for x in bus_sets + [f"bus.certs={self.certs}"] + sets:
+            args += ["--set", x]
+        proc = Proc(name, args, str(self.tmp / f"{name}.log"), dict(os.environ, PYTHONPATH=str(ROOT)))
+        self.procs.append(proc)
+        return proc
+
+    def session(self, identity: str = "submitter"):
+        from firebim.runtime.bus import open_session
+        from firebim.runtime.config import BusConfig
+        return open_session(BusConfig(mode="client", connect=[f"tls/{self.hosts.router_ip['client']}:{self.port}"],
+                                      certs=str(self.certs), identity=identity))
+
+    def restart_stuck(self) -> list:
+        return []
+
+    def close(self) -> None:
+        for p in reversed(self.procs):
+            p.stop()
+
+
+def test_a_survey_across_three_hosts_each_service_on_its_own_identity(survey, reference, tmp_path):
+    """#19: the router, the coordinator and the nine stage workers on three hosts (network namespaces joined by
+    veth links, made here), every link mutual TLS, every service on its own certificate, the router's access
+    rules on: the smoke survey gives the in-process inventory."""
+    from firebim.runtime import security
+    if os.geteuid() != 0:
+        pytest.skip("network namespaces need root")
+    try:
+        hosts = Hosts(["coordinator", "workers"])
+    except OSError as exc:
+        pytest.skip(f"network namespaces are not available here: {exc}")
+    bus = None
+    try:
+        certs = tmp_path / "certs"
+        security.make_certs(certs, hosts=security.DEFAULT_HOSTS + tuple(hosts.router_ip.values()))
+        bus = HostsBus(tmp_path, hosts, certs, 7447)
+        bus.start("router", "router", [], "router")
+        bus.start("coordinator", "coordinator", [f"queue.db_path={tmp_path}/coordinator/queue.sqlite",
+                                                 f"store.root={tmp_path}/store", "queue.lease_s=20"], "coordinator")
+        for s in STAGES:
+            bus.stage_procs[s] = bus.start("workers", s, [STUCK_AFTER, f"store.root={tmp_path}/cache-{s}",
+                                                          f"worker_id={s}-0"], f"{s}-0")
+        # separate hosts indeed: the coordinator's host has no route to the workers' host, only to the router
+        probe = ("import socket, sys\ntry:\n    socket.create_connection((sys.argv[1], 7447), 2)\n"
+                 "except OSError as e:\n    print(e.errno)")
+        reach = subprocess.run(hosts.prefix("coordinator") + [sys.executable, "-c", probe, hosts.host_ip["workers"]],
+                               capture_output=True, text=True)
+        import errno
+        assert reach.stdout.strip() == str(errno.ENETUNREACH), (reach.stdout, reach.stderr)
+        (tmp_path / "out").mkdir()
+        inv, st = run_survey(bus, survey, "hosts-1", tmp_path / "out", timeout=900)
+        assert reference and same_inventory(inv, reference)
+        assert "mutual TLS, access rules on" in bus.procs[0].output()
+    finally:
+        if bus is not None:
+            bus.close()
+        hosts.close()
