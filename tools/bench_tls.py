@@ -4,7 +4,9 @@ Starts a router and a coordinator as processes (`firebim serve`) twice on loopba
 access control, then mutual TLS with the access rules on (as every deployment runs), and times from a
 client process:
   - 4 MB blob puts (distinct content, so each is stored): MB/s, median of --puts;
-  - small requests (survey status, ~50 bytes each way): round-trip ms, median of --requests.
+  - small requests (survey status, ~50 bytes each way): round-trip ms, median of --requests;
+  - with --survey, one smoke survey (the bus tests' small version: 11 frames of 1024x512, the bundled model,
+    control frames) through the nine stage workers as processes: wall seconds from submission to success.
 The two configurations alternate --repeat times so that machine noise hits both alike; the table gives the
 median of the per-repeat medians and the TLS / plain ratio. Writes build/bench_tls.json.
 """
@@ -42,7 +44,37 @@ def _serve(stage: str, sets: list[str], log: pathlib.Path) -> subprocess.Popen:
     return subprocess.Popen(args, stdout=open(log, "ab"), stderr=subprocess.STDOUT, cwd=ROOT)
 
 
-def run_once(tmp: pathlib.Path, secure: bool, puts: int, requests: int, blob_mb: int) -> dict:
+def smoke_survey(tmp: pathlib.Path) -> pathlib.Path:
+    from firebim.demo import control_frames
+    from firebim.world.scene import load_scene
+    from firebim.world.synth import synth
+    d = tmp / "smoke"
+    sc = load_scene(ROOT / "scenes" / "smoke.yaml")
+    sc.survey.resolution = (1024, 512)
+    sc.survey.path_m = [[1.0, 1.1], [8.0, 1.1]]
+    sc.survey.spacing_m = 0.7
+    synth(sc, d)
+    control_frames(d)
+    return d
+
+
+def survey_seconds(session, survey: pathlib.Path, sid: str, cache: pathlib.Path, timeout_s: float = 1800) -> float:
+    from firebim.runtime.surveys import status, submit
+    t0 = time.perf_counter()
+    submit(session, frames=survey / "frames", ifc=survey / "model.ifc", survey_id=sid, camera_height_m=1.6,
+           control_frames=survey / "control_frames.csv", cache_root=cache)
+    while time.perf_counter() - t0 < timeout_s:
+        st = status(session, sid).surveys[0]
+        if st.state == survey_pb2.SURVEY_STATE_SUCCEEDED:
+            return time.perf_counter() - t0
+        if st.state == survey_pb2.SURVEY_STATE_FAILED:
+            raise BusError(f"survey {sid} failed: {st.failure.message}")
+        time.sleep(0.5)
+    raise BusError(f"survey {sid} did not finish in {timeout_s:.0f} s")
+
+
+def run_once(tmp: pathlib.Path, secure: bool, puts: int, requests: int, blob_mb: int,
+             survey: pathlib.Path | None = None) -> dict:
     port = _port()
     endpoint = f"tls/localhost:{port}" if secure else f"tcp/127.0.0.1:{port}"
     certs = tmp / "certs"
@@ -52,6 +84,10 @@ def run_once(tmp: pathlib.Path, secure: bool, puts: int, requests: int, blob_mb:
     procs = [_serve("router", common + [f'bus.listen=["{endpoint}"]'], work / "router.log")]
     procs.append(_serve("coordinator", common + [f'bus.connect=["{endpoint}"]', f"queue.db_path={work}/q.sqlite",
                                                  f"store.root={work}/store"], work / "coordinator.log"))
+    if survey is not None:
+        for stage in keys.STAGES:
+            procs.append(_serve(stage, common + [f'bus.connect=["{endpoint}"]', f"store.root={work}/cache-{stage}",
+                                                 f"worker_id={stage}-0"], work / f"{stage}.log"))
     try:
         cfg = BusConfig(mode="client", connect=[endpoint], certs=str(certs) if secure else "",
                         identity=security.SUBMITTER if secure else "")
@@ -70,7 +106,10 @@ def run_once(tmp: pathlib.Path, secure: bool, puts: int, requests: int, blob_mb:
                 t0 = time.perf_counter()
                 status.call(survey_pb2.StatusRequest(survey_id="-"))
                 rtts.append(1000 * (time.perf_counter() - t0))
-        return {"put_mb_s": statistics.median(rates), "request_ms": statistics.median(rtts)}
+            out = {"put_mb_s": statistics.median(rates), "request_ms": statistics.median(rtts)}
+            if survey is not None:
+                out["survey_s"] = survey_seconds(s, survey, f"bench-{work.name}", work / "client")
+        return out
     finally:
         for p in procs:
             p.terminate()
@@ -88,6 +127,7 @@ def main(argv=None) -> int:
     ap.add_argument("--requests", type=int, default=200, help="small requests per run (default 200)")
     ap.add_argument("--repeat", type=int, default=3, help="runs of each configuration, alternated (default 3)")
     ap.add_argument("--blob-mb", type=int, default=4)
+    ap.add_argument("--survey", action="store_true", help="also time one smoke survey per run (~2-4 min each)")
     ap.add_argument("--json", default=str(ROOT / "build" / "bench_tls.json"))
     a = ap.parse_args(argv)
     if min(a.puts, a.requests, a.repeat, a.blob_mb) < 1:
@@ -97,21 +137,27 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory(prefix="firebim-bench-tls-") as tmp:
         tmp = pathlib.Path(tmp)
         security.make_certs(tmp / "certs")
+        survey = smoke_survey(tmp) if a.survey else None
         try:
             for r in range(a.repeat):
                 for kind in ("tcp", "tls"):
-                    runs[kind].append(run_once(tmp, kind == "tls", a.puts, a.requests, a.blob_mb))
-                    print(f"  run {r + 1}/{a.repeat} {kind}: {runs[kind][-1]['put_mb_s']:.0f} MB/s, "
-                          f"{runs[kind][-1]['request_ms']:.2f} ms", flush=True)
+                    runs[kind].append(run_once(tmp, kind == "tls", a.puts, a.requests, a.blob_mb, survey))
+                    last = runs[kind][-1]
+                    print(f"  run {r + 1}/{a.repeat} {kind}: {last['put_mb_s']:.0f} MB/s, {last['request_ms']:.2f} ms"
+                          + (f", survey {last['survey_s']:.1f} s" if survey else ""), flush=True)
         except BusError as exc:
             print(f"bench_tls: {exc}", file=sys.stderr)
             return 1
-    med = {k: {m: statistics.median(x[m] for x in v) for m in ("put_mb_s", "request_ms")} for k, v in runs.items()}
+    metrics = ("put_mb_s", "request_ms") + (("survey_s",) if a.survey else ())
+    med = {k: {m: statistics.median(x[m] for x in v) for m in metrics} for k, v in runs.items()}
     print(f"\n{'':28s}{'plain TCP':>12s}{'mutual TLS + ACL':>18s}{'TLS / plain':>13s}")
     print(f"{f'{a.blob_mb} MB blob put, MB/s':28s}{med['tcp']['put_mb_s']:12.0f}{med['tls']['put_mb_s']:18.0f}"
           f"{med['tls']['put_mb_s'] / med['tcp']['put_mb_s']:13.2f}")
     print(f"{'status request, ms':28s}{med['tcp']['request_ms']:12.2f}{med['tls']['request_ms']:18.2f}"
           f"{med['tls']['request_ms'] / med['tcp']['request_ms']:13.2f}")
+    if a.survey:
+        print(f"{'smoke survey, s':28s}{med['tcp']['survey_s']:12.1f}{med['tls']['survey_s']:18.1f}"
+              f"{med['tls']['survey_s'] / med['tcp']['survey_s']:13.2f}")
     pathlib.Path(a.json).parent.mkdir(parents=True, exist_ok=True)
     pathlib.Path(a.json).write_text(json.dumps({"runs": runs, "median": med, "args": vars(a)}, indent=1))
     return 0
