@@ -18,6 +18,7 @@ import time
 import numpy as np
 
 from firebim import resources
+from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 CACHE = pathlib.Path(os.environ.get("FIREBIM_CACHE", pathlib.Path.home() / ".cache" / "firebim"))
 
@@ -66,7 +67,8 @@ def control_frames(d: pathlib.Path, n: int = 4, noise_m: float = 0.02, seed: int
 
 def camera_height(d: pathlib.Path) -> float:
     import yaml
-    return float(yaml.safe_load((d / "scene.yaml").read_text())["survey"].get("camera_height_m", 1.6))
+    survey = yaml.safe_load((d / "scene.yaml").read_text())["survey"]
+    return float(survey.get("camera_height_m", DEFAULT_CAMERA_HEIGHT_M))
 
 
 def run_scene(scene: str, out: pathlib.Path, in_process: bool = False, timeout_s: float = 7200,

@@ -18,6 +18,7 @@ from firebim.ingest.stage import frame_header, survey_size
 from firebim.runtime.ifcfile import IfcFileError, check_complete
 from firebim.runtime.ifcmodel import space_count, space_label, space_matches
 from firebim.runtime.surveys import SurveyError, list_frames, option_problems
+from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 
 def check_frames(folder) -> tuple[list[str], list[str]]:
@@ -117,7 +118,8 @@ def _without_z(control_frames) -> bool:
     if not control_frames:
         return False
     try:
-        rows = read_control_frames(pathlib.Path(control_frames).read_bytes(), 1.6, floor_z_m=float("nan"))
+        rows = read_control_frames(pathlib.Path(control_frames).read_bytes(), DEFAULT_CAMERA_HEIGHT_M,
+                                   floor_z_m=float("nan"))
     except (OSError, AlignmentError, UnicodeDecodeError):
         return False
     return any(not np.isfinite(q[2]) for _, q in rows)
@@ -138,7 +140,7 @@ def check_out(path) -> list[str]:
     return []
 
 
-def check_survey(*, frames=None, video=None, ifc, control_frames=None, camera_height_m: float = 1.6,
+def check_survey(*, frames=None, video=None, ifc, control_frames=None, camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M,
                  sample_fps: float = 3.0, out=None, storey: str | None = None, spaces=()) -> list[str]:
     """Every problem that would stop the survey, each naming its input; empty when it can run."""
     problems = list(option_problems(camera_height_m, sample_fps))

@@ -23,11 +23,12 @@ from firebim.stack import StackError
 from firebim.runtime.stage import StageContext, StageInputError, stage_spec
 from firebim.runtime.store import LocalBlobStore
 from firebim.runtime.surveys import list_frames, set_alignment_hints
+from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 log = logging.getLogger(__name__)
 
 
-def build_request(store, survey_id: str, frames=None, video=None, ifc=None, camera_height_m=1.6,
+def build_request(store, survey_id: str, frames=None, video=None, ifc=None, camera_height_m=DEFAULT_CAMERA_HEIGHT_M,
                   control_frames=None, sample_fps=3.0, storey=None, spaces=()) -> survey_pb2.SurveyRequest:
     req = survey_pb2.SurveyRequest(survey_id=survey_id, submitted_unix_nano=time.time_ns())
     p = pathlib.Path(ifc)

@@ -21,6 +21,7 @@ import uuid
 import psutil
 
 from firebim.runtime import keys, security
+from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 STAGES = keys.STAGES
 ROUTER_PORT = 7447
@@ -438,7 +439,8 @@ def add_survey_arguments(p) -> None:
     src.add_argument("--video", help="360° video file (mp4/mov)")
     p.add_argument("--ifc", required=True, help="the building's IFC model (never modified)")
     p.add_argument("--survey-id", help="survey id (default: generated)")
-    p.add_argument("--camera-height-m", type=float, default=1.6, help="camera height above the floor (m)")
+    p.add_argument("--camera-height-m", type=float, default=DEFAULT_CAMERA_HEIGHT_M,
+                   help="camera height above the floor (m)")
     p.add_argument("--control-frames", help="CSV frame,x_m,y_m[,z_m]: where the camera stood at >= 3 frames "
                                             "(default: automatic alignment to the model's walls)")
     p.add_argument("--sample-fps", type=float, default=3.0, help="video sampling rate (default 3, as the paper)")

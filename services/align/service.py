@@ -18,6 +18,7 @@ from firebim.bim_writer.stage import align
 from firebim.runtime.codec import load_point_chunks, matrix_to_proto, proto_to_matrix
 from firebim.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
 from firebim.runtime.ifcmodel import ModelError
+from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 
 def run(msg: stages_pb2.AlignInput, ctx: StageContext) -> stages_pb2.AlignResult:
@@ -29,7 +30,7 @@ def run(msg: stages_pb2.AlignInput, ctx: StageContext) -> stages_pb2.AlignResult
         ifc_path = pathlib.Path(tmp) / (msg.ifc.name or "model.ifc")
         ifc_path.write_bytes(ctx.store.get(msg.ifc))
         try:
-            sim, doc = align(str(ifc_path), poses, xyz, csv, msg.camera_height_m or 1.6,
+            sim, doc = align(str(ifc_path), poses, xyz, csv, msg.camera_height_m or DEFAULT_CAMERA_HEIGHT_M,
                              storey=msg.storey or None, spaces=list(msg.spaces),
                              auto_params=ctx.params.get("align") or None)
         except AlignmentError as exc:  # what control frames can mend: a refusal, the survey waits for them

@@ -15,6 +15,7 @@ from firebim.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, 
 from .align import AlignmentError, Similarity
 from .stage import SURFACE_CLASSES, align, place_on_surfaces, write_outputs
 from .writer import EnrichError
+from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 
 def assets_from_inventory(inv: stages_pb2.AssetInventory) -> list[dict]:
@@ -35,7 +36,7 @@ def run(msg: stages_pb2.BimInput, ctx: StageContext) -> stages_pb2.BimResult:
         else:
             try:
                 sim, doc = align(str(ifc_path), poses, xyz, msg.control_frames_csv or None,
-                                 msg.camera_height_m or 1.6)
+                                 msg.camera_height_m or DEFAULT_CAMERA_HEIGHT_M)
             except AlignmentError as exc:
                 raise StageInputError(f"survey {msg.survey_id}: {exc}") from None
         assets = assets_from_inventory(msg.inventory)

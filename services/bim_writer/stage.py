@@ -22,6 +22,7 @@ from .align import AlignmentError, AutoAlignParams, Similarity, auto_align, from
 from .report import evidence_crop, floor_plan_svg, render_report, wall_footprints
 from .review_page import review_data
 from .writer import EnrichError, enrich
+from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +48,7 @@ def _where(sm, sim: Similarity, centres: np.ndarray, top: int = 4) -> str:
 
 
 def align(ifc_path: str, poses: dict[str, np.ndarray], points_xyz: np.ndarray | None, control_csv=None,
-          camera_height_m: float = 1.6, storey: str | None = None, spaces=(),
+          camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M, storey: str | None = None, spaces=(),
           auto_params: dict | None = None) -> tuple[Similarity, dict]:
     """model_from_reconstruction and a report of how it was found. `auto_params`: thresholds of the
     automatic alignment (AutoAlignParams fields; an unknown or ill-typed one is a ConfigError).

@@ -21,6 +21,7 @@ from firebim.v1 import common_pb2, stages_pb2, survey_pb2
 from firebim.runtime.queue import DONE, RECORD_SELECT, NewTask, TaskQueue, TaskRecord
 from firebim.runtime.store import LocalBlobStore
 from firebim.stageparams import SplitSection
+from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 log = logging.getLogger(__name__)
 
@@ -221,7 +222,7 @@ class Pipeline:
         tasks = [_task("split", sid, stages_pb2.SplitInput(survey_id=sid, frame=f, params=params), f.index)
                  for f in out.frames]
         tasks.append(_task("reconstruct", sid, stages_pb2.ReconstructInput(
-            survey_id=sid, frames=out.frames, camera_height_m=req.options.camera_height_m or 1.6)))
+            survey_id=sid, frames=out.frames, camera_height_m=req.options.camera_height_m or DEFAULT_CAMERA_HEIGHT_M)))
         return tasks
 
     def _after_split(self, rec: TaskRecord) -> list[NewTask]:
@@ -276,7 +277,7 @@ class Pipeline:
         return [_task("align", sid, stages_pb2.AlignInput(
             survey_id=sid, ifc=req.ifc, poses=r.poses, point_chunks=r.point_chunks,
             control_frames_csv=req.options.control_frames_csv,
-            camera_height_m=req.options.camera_height_m or 1.6,
+            camera_height_m=req.options.camera_height_m or DEFAULT_CAMERA_HEIGHT_M,
             storey=req.options.storey, spaces=req.options.spaces), n)]
 
     def _alignment(self, sid: str) -> stages_pb2.AlignResult | None:
@@ -332,7 +333,7 @@ class Pipeline:
         return [_task("bim-writer", sid, stages_pb2.BimInput(models=list(models.values()),
             survey_id=sid, ifc=req.ifc, inventory=inv, poses=loc.reconstruction.poses,
             control_frames_csv=req.options.control_frames_csv,
-            camera_height_m=req.options.camera_height_m or 1.6,
+            camera_height_m=req.options.camera_height_m or DEFAULT_CAMERA_HEIGHT_M,
             point_chunks=loc.reconstruction.point_chunks, frames=ingest.frames, alignment=alignment))]
 
     def add_control(self, req: survey_pb2.AddControlRequest) -> survey_pb2.SubmitReply:

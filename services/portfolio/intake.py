@@ -36,6 +36,7 @@ import cv2
 import yaml
 
 from .store import PENDING, REJECTED, PortfolioError, PortfolioStore
+from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 log = logging.getLogger(__name__)
 
@@ -130,7 +131,8 @@ def content_hash(entry: pathlib.Path) -> str:
 
 
 def check(building_id: str, entry: pathlib.Path, sha: str, min_frames: int = 3,
-          default_camera_height_m: float = 1.6, default_fps: float = 3.0, decode: bool = True) -> Upload:
+          default_camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M, default_fps: float = 3.0,
+          decode: bool = True) -> Upload:
     """Open everything the survey will need, as the ingest stage would; UploadError says what is wrong.
     `decode=False` re-reads the layout and options of an upload checked before."""
     from firebim.bim_writer.align import AlignmentError, read_control_frames

@@ -11,6 +11,7 @@ from firebim.runtime.config import build
 from firebim.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
 
 from .stage import ReconstructionError, ReconstructParams, Result, reconstruct
+from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 
 def to_proto(res: Result, store) -> stages_pb2.Reconstruction:
@@ -53,7 +54,8 @@ def run(msg: stages_pb2.ReconstructInput, ctx: StageContext) -> stages_pb2.Recon
             p.write_bytes(ctx.store.get(f.image))
         paths.append(p)
     try:
-        res = reconstruct(frames_dir, work / "sfm", msg.camera_height_m or 1.6, params, ctx.progress, paths)
+        res = reconstruct(frames_dir, work / "sfm", msg.camera_height_m or DEFAULT_CAMERA_HEIGHT_M, params,
+                          ctx.progress, paths)
     except ReconstructionError as exc:
         raise StageInputError(str(exc)) from None
     ctx.log.info("reconstructed %s: %d/%d frames, %d points, %s", msg.survey_id,

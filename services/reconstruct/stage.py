@@ -36,6 +36,8 @@ import time
 import cv2
 import numpy as np
 
+from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
+
 log = logging.getLogger(__name__)
 
 
@@ -369,7 +371,8 @@ def to_metric_frame(poses: dict[str, np.ndarray], order: list[str], xyz: np.ndar
     return moved, xyz_m, info
 
 
-def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path, camera_height_m: float = 1.6,
+def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
+                camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M,
                 params: ReconstructParams = ReconstructParams(), progress=lambda r: None,
                 frame_paths: list[pathlib.Path] | None = None) -> Result:
     frames_dir = pathlib.Path(frames_dir)
@@ -451,7 +454,7 @@ def write_outputs(res: Result, out_dir: str | pathlib.Path) -> None:
     o3d.io.write_point_cloud(str(out / "points.ply"), pcd, write_ascii=False)
 
 
-def import_colmap_model(model_dir: str | pathlib.Path, camera_height_m: float = 1.6) -> Result:
+def import_colmap_model(model_dir: str | pathlib.Path, camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M) -> Result:
     """An existing COLMAP reconstruction (text or binary model folder), gravity-aligned and scaled."""
     import pycolmap
 

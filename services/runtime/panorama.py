@@ -27,6 +27,10 @@ import math
 
 import numpy as np
 
+# The survey camera's height above the floor when a survey does not say (a person holding a 360° camera on a
+# pole at about head height); 0 in a protobuf message means this.
+DEFAULT_CAMERA_HEIGHT_M = 1.6
+
 
 def rot_yaw(yaw_rad: float) -> np.ndarray:
     c, s = math.cos(yaw_rad), math.sin(yaw_rad)

@@ -12,6 +12,7 @@ from firebim.v1 import survey_pb2
 from . import keys
 from .bus import BusError, Client
 from .store import BusBlobStore
+from .panorama import DEFAULT_CAMERA_HEIGHT_M
 
 IMAGE_SUFFIXES = {".jpg", ".jpeg", ".png"}
 
@@ -54,7 +55,7 @@ def set_alignment_hints(options: survey_pb2.SurveyOptions, storey=None, spaces=(
     options.spaces.extend(p for p in (spaces or ()) if p.strip())
 
 
-def submit(session, *, frames=None, video=None, ifc, survey_id=None, camera_height_m=1.6,
+def submit(session, *, frames=None, video=None, ifc, survey_id=None, camera_height_m=DEFAULT_CAMERA_HEIGHT_M,
            control_frames=None, sample_fps=3.0, face_res_px=0, building_id="", cache_root=None,
            storey=None, spaces=()) -> str:
     """Upload the survey's artefacts to the stack's store and queue the survey."""

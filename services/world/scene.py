@@ -7,6 +7,7 @@ import pathlib
 import yaml
 
 from firebim.runtime.classes import CLASS_NAMES, UnknownClassError, normalise
+from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 
 # "classic": flat colours under a soft headlight (the reference scenes' look, kept byte-identical);
@@ -40,7 +41,7 @@ class Building:
 @dataclasses.dataclass
 class Survey:
     path_m: list
-    camera_height_m: float = 1.6
+    camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M
     spacing_m: float = 0.4
     resolution: tuple = (2048, 1024)
     surveyor: bool = True
