@@ -1,7 +1,7 @@
 """Cluster service: LocaliseInput (labelled reconstruction + masks) -> AssetInventory.
 
 The localiser is chosen by `stage.cluster.localiser`: "triangulation" (default:
-measured best, see README), "projection" (the paper's labelled points + DBSCAN)
+measured best, see docs/results.md), "projection" (the paper's labelled points + DBSCAN)
 or "both" (triangulated assets, plus projected ones with no triangulated asset
 of their class within `merge_m`). With `arbitrate` (default) the project stage's
 point labels decide the class where triangulation found two at one place

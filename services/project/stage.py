@@ -32,7 +32,7 @@ UNSEEN = -1
 @dataclasses.dataclass
 class ProjectParams:
     # Eq. (1) radius, metres; 0 = unlimited. (The paper: 5 m and no depth test; the defaults, 8 m with
-    # the depth test, were measured better as the class arbiter of triangulation: README, Results.)
+    # the depth test, were measured better as the class arbiter of triangulation: docs/results.md.)
     radius_m: float = 8.0
     # Weight of a background vote (label 0).
     background_weight: float = 1.0

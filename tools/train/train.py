@@ -207,7 +207,7 @@ def model_card_markdown(card: dict, names: list[str], curve: pathlib.Path | None
   looks: {card.get('looks', '?')}). Train: {ds.get('images', {}).get('train', '?')} native-scale
   {ds.get('crop_px', '?')}² crops of 640² faces (class-balanced, hard negatives); validation:
   {card['val_images']} whole 640² faces of the held-out scenes. Not trained on real photographs or Fire-ART:
-  see the README's real-photo check; `firebim train --data YOUR_DATASET` trains on your own data."""
+  see docs/recognition.md's real-photo check; `firebim train --data YOUR_DATASET` trains on your own data."""
     return f"""# Model card: {card['model']}
 
 - Architecture: {card['architecture']} (no pretrained weights); ONNX input 640² (whole cube-map faces),
