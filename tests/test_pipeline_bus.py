@@ -31,14 +31,10 @@ STUCK_AFTER = "worker.task_timeout_s=240"
 @pytest.fixture(scope="module")
 def survey(tmp_path_factory):
     from firebim.demo import control_frames
-    from firebim.world.scene import load_scene
+    from firebim.world.scene import quick_smoke
     from firebim.world.synth import synth
     d = tmp_path_factory.mktemp("survey")
-    sc = load_scene(ROOT / "scenes" / "smoke.yaml")
-    sc.survey.resolution = (1024, 512)
-    sc.survey.path_m = [[1.0, 1.1], [8.0, 1.1]]
-    sc.survey.spacing_m = 0.7
-    synth(sc, d)
+    synth(quick_smoke(), d)
     control_frames(d)
     return d
 

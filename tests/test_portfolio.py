@@ -249,16 +249,13 @@ EXPECTED = {"a": {"removed": ["fire_door_sign"], "moved": ["fire_extinguisher"],
 def walks(tmp_path_factory):
     """Per building: (first walk, second walk) rendered folders, and an oracle index for both backends."""
     from firebim.demo import control_frames
-    from firebim.world.scene import load_scene, resurvey
+    from firebim.world.scene import quick_smoke, resurvey
     from firebim.world.synth import synth
     base = tmp_path_factory.mktemp("walks")
     out = {}
     for k, bld in enumerate("abc"):
-        sc = load_scene(ROOT / "scenes" / "smoke.yaml")
+        sc = quick_smoke(8.0, 0.8)
         sc.seed = 11 + k
-        sc.survey.resolution = (1024, 512)
-        sc.survey.path_m = [[1.0, 1.1], [8.0, 1.1]]
-        sc.survey.spacing_m = 0.8
         sc.survey.surveyor = False
         pair = []
         for j, scene in enumerate((sc, resurvey(sc, **EDITS[bld]))):

@@ -10,7 +10,7 @@ import pytest
 
 from firebim.bim_writer.align import residuals, umeyama
 from firebim.reconstruct.stage import ReconstructionError, ReconstructParams, reconstruct, write_outputs
-from firebim.world.scene import load_scene
+from firebim.world.scene import load_scene, quick_smoke
 from firebim.world.synth import synth
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -20,11 +20,7 @@ FLAT = ROOT.parent / "shared" / "data" / "pano" / "openmvg-360-flat"
 @pytest.fixture(scope="module")
 def small_survey(tmp_path_factory):
     d = tmp_path_factory.mktemp("survey")
-    sc = load_scene(ROOT / "scenes" / "smoke.yaml")
-    sc.survey.resolution = (1024, 512)
-    sc.survey.path_m = [[1.0, 1.1], [9.0, 1.1]]
-    sc.survey.spacing_m = 0.6
-    synth(sc, d)
+    synth(quick_smoke(9.0, 0.6), d)
     return d
 
 

@@ -20,14 +20,10 @@ CHROMIUM, DRIVER = shutil.which("chromium"), shutil.which("chromedriver")
 def smoke_report(tmp_path_factory):
     """A smoke-scene survey's deliverables written from its ground truth, plus one false positive."""
     from firebim.bim_writer.stage import write_outputs
-    from firebim.world.scene import load_scene
+    from firebim.world.scene import quick_smoke
     from firebim.world.synth import synth
     d = tmp_path_factory.mktemp("smoke")
-    sc = load_scene(ROOT / "scenes" / "smoke.yaml")
-    sc.survey.resolution = (1024, 512)
-    sc.survey.path_m = [[1.0, 1.1], [8.0, 1.1]]
-    sc.survey.spacing_m = 1.0
-    synth(sc, d / "survey")
+    synth(quick_smoke(8.0, 1.0), d / "survey")
     gt = json.loads((d / "survey" / "gt.json").read_text())["assets"]
     poses = {f["name"]: np.array(f["world_from_camera"]) for f in
              json.loads((d / "survey" / "poses.json").read_text())["frames"]}

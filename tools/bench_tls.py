@@ -46,14 +46,10 @@ def _serve(stage: str, sets: list[str], log: pathlib.Path) -> subprocess.Popen:
 
 def smoke_survey(tmp: pathlib.Path) -> pathlib.Path:
     from firebim.demo import control_frames
-    from firebim.world.scene import load_scene
+    from firebim.world.scene import quick_smoke
     from firebim.world.synth import synth
     d = tmp / "smoke"
-    sc = load_scene(ROOT / "scenes" / "smoke.yaml")
-    sc.survey.resolution = (1024, 512)
-    sc.survey.path_m = [[1.0, 1.1], [8.0, 1.1]]
-    sc.survey.spacing_m = 0.7
-    synth(sc, d)
+    synth(quick_smoke(), d)
     control_frames(d)
     return d
 

@@ -212,3 +212,14 @@ def resurvey(scene: Scene, remove=(), move=None, reclassify=None, add=(), path_m
     assets += list(add)
     survey = dataclasses.replace(scene.survey, path_m=path_m or scene.survey.path_m)
     return dataclasses.replace(scene, assets=assets, survey=survey, seed=scene.seed if seed is None else seed)
+
+
+def quick_smoke(end_x_m: float = 8.0, spacing_m: float = 0.7) -> Scene:
+    """The smoke scene as the quick tests and benchmarks walk it: 1024x512 frames every `spacing_m` along the
+    corridor's axis from x = 1 m to `end_x_m` (0.7 m to 8 m: 11 frames; seconds to render, ~30 s of SfM)."""
+    from firebim import resources
+    sc = load_scene(resources.scene_path("smoke"))
+    sc.survey.resolution = (1024, 512)
+    sc.survey.path_m = [[1.0, 1.1], [end_x_m, 1.1]]
+    sc.survey.spacing_m = spacing_m
+    return sc
