@@ -4,11 +4,12 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.firebim-setup
+STAMP_RUN := $(VENV)/.firebim-setup-run
 GEN := services/v1
 PROTOS := $(wildcard proto/firebim/v1/*.proto)
 PROTO_STAMP := $(GEN)/.stamp
 
-.PHONY: setup proto test test-fast test-all demo bench bench-queue bench-tls eval lint model model-bg faces train-setup eval-real clean help
+.PHONY: setup setup-run proto test test-fast test-all demo bench bench-queue bench-tls eval lint model model-bg faces train-setup eval-real clean help
 
 help:
 	@echo "make demo   - set up if needed, synthesise the demo scene, run it through the local stack, print results"
@@ -25,15 +26,22 @@ help:
 	@echo "make eval-real - the bundled model on real photos in ../shared/data (as photographed, survey scale)"
 	@echo "make eval-align - the automatic alignment on walks rendered in the real models of ../shared/data (SfM: ~1 h)"
 
+# setup: everything the tests need; setup-run: only what running firebim needs (make demo)
 setup: $(STAMP) $(PROTO_STAMP)
 
-$(STAMP): requirements.txt pyproject.toml tools/setup.sh
-	bash tools/setup.sh
+setup-run: $(STAMP_RUN) $(PROTO_STAMP)
+
+$(STAMP_RUN): requirements.txt pyproject.toml tools/setup.sh
+	bash tools/setup.sh demo
+	touch $@
+
+$(STAMP): $(STAMP_RUN) requirements-dev.txt
+	bash tools/setup.sh test
 	touch $@
 
 proto: $(PROTO_STAMP)
 
-$(PROTO_STAMP): $(PROTOS) tools/gen_proto.py $(STAMP)
+$(PROTO_STAMP): $(PROTOS) tools/gen_proto.py $(STAMP_RUN)
 	$(BIN)/python tools/gen_proto.py
 	touch $@
 
@@ -46,7 +54,7 @@ test-fast: setup
 test-all: setup
 	$(BIN)/python -m pytest -q tests
 
-demo: setup
+demo: setup-run
 	$(BIN)/firebim demo
 
 bench: setup

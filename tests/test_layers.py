@@ -23,7 +23,7 @@ def _lint(cwd: pathlib.Path, pythonpath: str | None = None) -> subprocess.Comple
 def test_the_tree_keeps_every_contract():
     r = _lint(ROOT)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-2000:]
-    assert "4 kept, 0 broken" in r.stdout
+    assert "5 kept, 0 broken" in r.stdout
 
 
 def test_a_planted_upward_import_breaks_the_layers(tmp_path):
