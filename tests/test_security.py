@@ -45,6 +45,13 @@ def test_certs_init_makes_a_ca_and_one_identity_per_service(tmp_path):
     again = subprocess.run(run + ["--renew", "segment"], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert again.returncode == 0 and "issued segment)" in again.stdout, again.stdout
     assert (d / "segment.pem").read_bytes() != before[0] and (d / "split.pem").read_bytes() == before[1]
+    # a router reached by another name: every certificate is issued again for it
+    moved = subprocess.run(run + ["--hosts", "localhost,127.0.0.1,zenoh,10.9.8.7"], capture_output=True, text=True,
+                           cwd=ROOT, timeout=60)
+    assert moved.returncode == 0 and "issued router," in moved.stdout, moved.stdout
+    router = x509.load_pem_x509_certificate((d / "router.pem").read_bytes())
+    names = router.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    assert "10.9.8.7" in [str(ip) for ip in names.get_values_for_type(x509.IPAddress)]
     bad = subprocess.run(run + ["--renew", "sgement"], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert bad.returncode == 2 and "unknown identity sgement" in bad.stderr
     # a service whose certificate is missing says so at start, naming the file and the command

@@ -104,7 +104,7 @@ def open_session(cfg: BusConfig, stop: threading.Event | None = None,
 
 
 def enable_zenoh_log(spec: str) -> None:
-    """Zenoh's own (Rust) log to stderr with this filter, e.g. security.ACL_LOG_FILTER (a RUST_LOG set in the
+    """Zenoh's own (Rust) log to stdout with this filter, e.g. security.ACL_LOG_FILTER (a RUST_LOG set in the
     environment wins)."""
     zenoh.init_log_from_env_or(spec)
 

@@ -161,7 +161,7 @@ def issue(folder: str | os.PathLike, identity: str, hosts=DEFAULT_HOSTS, days: i
 def make_certs(folder: str | os.PathLike, identities=IDENTITIES, hosts=DEFAULT_HOSTS, days: int = 825,
                renew: tuple[str, ...] = ()) -> list[str]:
     """The CA (made once) and a certificate per identity in `folder`; existing ones are kept unless named in
-    `renew` or expired. Returns the identities it (re)issued."""
+    `renew`, expired, or missing one of `hosts`. Returns the identities it (re)issued."""
     d = pathlib.Path(folder)
     d.mkdir(parents=True, exist_ok=True)
     os.chmod(d, 0o700)
@@ -170,14 +170,27 @@ def make_certs(folder: str | os.PathLike, identities=IDENTITIES, hosts=DEFAULT_H
     made = []
     for ident in identities:
         keys._seg(ident)  # an identity is a file name and a key segment: no slashes or wildcards
-        try:
-            fresh = ident not in renew and check_certs(d, ident) is None
-        except SecurityError:
-            fresh = False
-        if not fresh:
+        if ident in renew or not _current(d, ident, hosts):
             issue(d, ident, hosts, days)
             made.append(ident)
     return made
+
+
+def _current(folder: pathlib.Path, identity: str, hosts) -> bool:
+    """The identity's certificate is there, valid, its own, and names every host asked for."""
+    from cryptography import x509
+    try:
+        check_certs(folder, identity)
+    except SecurityError:
+        return False
+    cert = x509.load_pem_x509_certificate(cert_paths(folder, identity)[1].read_bytes())
+    try:
+        sans = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
+    except x509.ExtensionNotFound:
+        return False
+    named = {str(v) for v in sans.get_values_for_type(x509.DNSName)}
+    named |= {str(v) for v in sans.get_values_for_type(x509.IPAddress)}
+    return set(hosts) <= named
 
 
 def make_db_secret(folder: str | os.PathLike, host: str = "postgres", user: str = "firebim",
