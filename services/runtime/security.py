@@ -303,7 +303,8 @@ class DenialCounter:
             self.counter.labels(ident, message).inc()
             if (ident, message, key) not in self._seen and len(self._seen) < 10000:
                 self._seen.add((ident, message, key))
-                log.warning("denied: %s may not send %s on %s", ident, what.lower(), key)
+                log.warning("denied: %s %s %s on %s", ident, "may not send" if flow == "ingress" else "may not receive",
+                            what.lower(), key)
         elif " TRACE " not in line:
             self._out.write(raw)
 
