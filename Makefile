@@ -9,12 +9,13 @@ GEN := services/v1
 PROTOS := $(wildcard proto/firebim/v1/*.proto)
 PROTO_STAMP := $(GEN)/.stamp
 
-.PHONY: setup setup-run proto test test-fast test-all demo bench bench-queue bench-tls eval lint model model-bg faces train-setup eval-real clean help
+.PHONY: setup setup-run proto test test-fast test-all test-hosts demo bench bench-queue bench-tls eval lint model model-bg faces train-setup eval-real clean help
 
 help:
 	@echo "make demo   - set up if needed, synthesise the demo scene, run it through the local stack, print results"
 	@echo "make test   - set up if needed, run the test suite (under 15 min)"
 	@echo "make test-fast - the first tier: units and in-process pipelines, no services on a bus (a few minutes)"
+	@echo "make test-hosts - a survey across three hosts (network namespaces, root), every service on its own identity"
 	@echo "make bench  - stage benchmarks (ratios against baselines measured in the same run)"
 	@echo "make bench-queue - the task queue's lease and enqueue rates from 2,000 to 200,000 tasks queued"
 	@echo "make bench-tls - mutual TLS + access rules vs plain TCP on the bus (4 MB blob puts, small requests)"
@@ -53,6 +54,10 @@ test-fast: setup
 
 test-all: setup
 	$(BIN)/python -m pytest -q tests
+
+# the router, the coordinator and the workers on three hosts (network namespaces; root), mutual TLS
+test-hosts: setup
+	$(BIN)/python -m pytest -q tests/test_pipeline_bus.py -k three_hosts
 
 demo: setup-run
 	$(BIN)/firebim demo

@@ -389,6 +389,7 @@ class HostsBus:
             p.stop()
 
 
+@pytest.mark.slow   # ~2-3 min: `make test-all` or `make test-hosts` (the default run stays under 15 minutes)
 def test_a_survey_across_three_hosts_each_service_on_its_own_identity(survey, reference, tmp_path):
     """#19: the router, the coordinator and the nine stage workers on three hosts (network namespaces joined by
     veth links, made here), every link mutual TLS, every service on its own certificate, the router's access

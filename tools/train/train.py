@@ -191,6 +191,18 @@ def curve_table(curve: pathlib.Path, max_rows: int = 40) -> str:
     return ("| chunk | image-iterations | hours | data | lr | mask mAP50 |\n|---|---|---|---|---|---|\n" + body)
 
 
+def _mixed_in(ds: dict) -> str:
+    """What real photos a campaign dataset mixes in (tools/train/mix_data.py), in the card's words."""
+    m = ds.get("mixed_in")
+    if not m:
+        return " No real photographs."
+    inst = ", ".join(f"{k} {v}" for k, v in (m.get("instances") or {}).items())
+    return (f"\n  Mixed in: the {m.get('split', 'train')} split of `{m.get('source')}` ({m.get('photos')} photos, {inst}),"
+            f" each linked {m.get('repeat')} times, plus {m.get('survey_pastes', 0)} survey-scale composites"
+            f" (the photo scaled so its sign is {m.get('paste_px', '?')} px, pasted on a rendered crop); the set's other"
+            f" splits stay held out.")
+
+
 def model_card_markdown(card: dict, names: list[str], curve: pathlib.Path | None = None) -> str:
     ds = card.get("dataset") or {}
     inst = ds.get("instances", {})
@@ -206,7 +218,7 @@ def model_card_markdown(card: dict, names: list[str], curve: pathlib.Path | None
   scenes, {ds.get('scenes', '?')} scenes of which {ds.get('val_scenes', '?')} held out for validation;
   looks: {card.get('looks', '?')}). Train: {ds.get('images', {}).get('train', '?')} native-scale
   {ds.get('crop_px', '?')}² crops of 640² faces (class-balanced, hard negatives); validation:
-  {card['val_images']} whole 640² faces of the held-out scenes. Not trained on real photographs or Fire-ART:
+  {card['val_images']} whole 640² faces of the held-out scenes.{_mixed_in(ds)} Not trained on Fire-ART:
   see docs/recognition.md's real-photo check; `firebim train --data YOUR_DATASET` trains on your own data."""
     return f"""# Model card: {card['model']}
 
