@@ -48,7 +48,7 @@ def run_router(cfg) -> int:
     bus = BusConfig(mode="router", connect=[], listen=cfg.bus.listen or ["tcp/127.0.0.1:7447"], certs=cfg.bus.certs,
                     identity=cfg.bus.identity or "router", acl=cfg.bus.acl, acl_extra_stages=cfg.bus.acl_extra_stages)
     metrics = ServiceMetrics("router")
-    secure = any(e.startswith("tls/") for e in bus.listen)
+    secure = bus.uses_tls
     if secure and bus.acl:
         denied = Counter("firebim_router_denied_messages_total", "Messages the access rules refused, by the "
                          "sender's identity and the message kind", ["identity", "message"], registry=metrics.registry)

@@ -57,7 +57,7 @@ def session_config(cfg: BusConfig) -> zenoh.Config:
     }
     if cfg.mode == "client":
         conf["connect"]["timeout_ms"] = -1
-    if any(str(e).startswith("tls/") for e in (*cfg.connect, *cfg.listen)):
+    if cfg.uses_tls:
         if not cfg.identity:
             raise BusError("a TLS session needs an identity (bus.identity)")
         security.check_certs(cfg.certs, cfg.identity)

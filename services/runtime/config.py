@@ -49,6 +49,11 @@ class BusConfig:
     # acknowledge their own tasks (a custom stage served with --handler; its certificate's name is the stage).
     acl_extra_stages: list[str] = field(default_factory=list)
 
+    @property
+    def uses_tls(self) -> bool:
+        """Any endpoint is tls/: the session is mutual TLS on this process's identity."""
+        return any(str(e).startswith("tls/") for e in (*self.connect, *self.listen))
+
 
 @dataclass
 class QueueConfig:
@@ -290,7 +295,7 @@ def check_values(cfg, source: str = "config", lines: dict | None = None, prefix:
         if f.name == "log_level" and str(v).upper() not in _LOG_LEVELS:
             raise ConfigError(f"{where}: {v!r} is not a log level ({', '.join(_LOG_LEVELS)})")
         if f.name in ("connect", "listen"):
-            if any(str(e).startswith("tls/") for e in v) and not getattr(cfg, "certs", ""):
+            if any(str(e).startswith("tls/") for e in v) and not cfg.certs:
                 raise ConfigError(f"{where}: a tls/ endpoint needs bus.certs, the certificates folder "
                                   f"(make one with `firebim certs init FOLDER`)")
             for e in v:

@@ -59,8 +59,9 @@ def cert_paths(folder: str | os.PathLike, identity: str) -> tuple[pathlib.Path, 
     return d / CA_CERT, d / f"{identity}.pem", d / f"{identity}.key"
 
 
-def check_certs(folder: str | os.PathLike, identity: str) -> None:
-    """SecurityError unless `folder` holds the CA and a current certificate for `identity`."""
+def check_certs(folder: str | os.PathLike, identity: str):
+    """The identity's certificate (x509); SecurityError unless `folder` holds the CA and a current certificate
+    for `identity`."""
     from cryptography import x509
     ca, cert, key = cert_paths(folder, identity)
     for p in (ca, cert, key):
@@ -77,6 +78,7 @@ def check_certs(folder: str | os.PathLike, identity: str) -> None:
     cn = c.subject.get_attributes_for_oid(x509.NameOID.COMMON_NAME)
     if not cn or cn[0].value != identity:
         raise SecurityError(f"{cert}: its common name is {cn[0].value if cn else None!r}, not {identity!r}")
+    return c
 
 
 def _name(cn: str):
@@ -180,10 +182,9 @@ def _current(folder: pathlib.Path, identity: str, hosts) -> bool:
     """The identity's certificate is there, valid, its own, and names every host asked for."""
     from cryptography import x509
     try:
-        check_certs(folder, identity)
+        cert = check_certs(folder, identity)
     except SecurityError:
         return False
-    cert = x509.load_pem_x509_certificate(cert_paths(folder, identity)[1].read_bytes())
     try:
         sans = cert.extensions.get_extension_for_class(x509.SubjectAlternativeName).value
     except x509.ExtensionNotFound:
