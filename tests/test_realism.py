@@ -157,6 +157,36 @@ def test_campaign_schedule_and_sampling():
     assert tr.fixed_subset(rows, 10) == tr.fixed_subset(rows, 10) and len(tr.fixed_subset(rows, 10)) == 10
 
 
+def test_model_card_credits_the_photos_and_says_what_promoted_it(tmp_path):
+    """A dataset whose licence asks for credit is credited in the card, and the card says how the model did
+    against the one it replaced (the figures a reviewer needs before trusting the new model)."""
+    tr = _module(ROOT / "tools" / "train" / "train.py", "firebim_train")
+    (tmp_path / "README.dataset.txt").write_text(
+        "# Exit-Sign > 2025-09-07 6:26pm\nhttps://universe.roboflow.com/someone/exit-sign-abc\n\n"
+        "Provided by a Roboflow user\nLicense: CC BY 4.0\n")
+    assert tr.dataset_credit(tmp_path) == ('"Exit-Sign" by Roboflow user someone, CC BY 4.0, '
+                                           "https://universe.roboflow.com/someone/exit-sign-abc")
+    assert tr.dataset_credit(tmp_path / "nothing") is None and tr.dataset_credit(None) is None
+    fig = {"scenes": {"smoke": {"tp": 12, "fp": 0, "fn": 0}}, "synthetic_counts": {"tp": 12, "fp": 0, "fn": 0},
+           "real_counts": {"tp": 25, "fp": 17, "fn": 9},
+           "real_scales": {"survey_scale": {"tp": 13, "fp": 11, "fn": 4}}, "real_credit": "Photos by X, CC BY 4.0"}
+    old = dict(fig, scenes={"smoke": {"tp": 11, "fp": 1, "fn": 1}}, real_scales={"survey_scale": {"tp": 14, "fp": 12,
+                                                                                                 "fn": 3}})
+    names = list(CLASS_NAMES)
+    card = {"model": "m.onnx", "checkpoint": "m.pt", "architecture": "yolov8n-seg", "data_version": "v", "chunks": 1,
+            "image_iterations": 10, "imgsz": 320, "train_hours": 0.1, "lr": 0.001, "mask_map50": 0.5,
+            "mask_map50_95": 0.2, "box_map50": 0.5, "per_class": {n: 0.5 for n in names}, "val_images": 3,
+            "credits": [tr.dataset_credit(tmp_path)],
+            "promotion": {"candidate": fig, "bundled": old, "scenes": ["smoke"], "tolerance": 1,
+                          "bundled_sha256": "ab" * 32}}
+    md = tr.model_card_markdown(card, names)
+    assert "Training data: \"Exit-Sign\" by Roboflow user someone, CC BY 4.0" in md
+    assert "smoke end to end" in md and "F1 1.000 (TP 12, FP 0, FN 0); before 0.917" in md
+    assert "survey scale: TP 13, FP 11, FN 4, recall 0.76, precision 0.54; before TP 14" in md
+    assert "Photos: Photos by X, CC BY 4.0." in md and "abababababab" in md
+    assert "## Promotion" not in tr.model_card_markdown(dict(card, promotion=None), names)
+
+
 def test_real_photo_check_scores_signs_and_leaves_out_exit_doors(tmp_path):
     ev = _module(ROOT / "tools" / "eval_real.py", "firebim_eval_real")
     (tmp_path / "test" / "images").mkdir(parents=True)

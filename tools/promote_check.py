@@ -60,7 +60,7 @@ def figures(model: pathlib.Path, work: pathlib.Path, scenes: list[str]) -> dict:
     """{'scenes': {scene: pooled counts}, 'synthetic_counts', 'real_counts' (None without the photos)} of one
     model; each evaluation's output is cached by the model's sha256 and scene in `work`."""
     key = _sha(model)[:16]   # a 13 MB file: hashed once
-    cache = work / f"{key}-{'+'.join(scenes)}-v3.json"
+    cache = work / f"{key}-{'+'.join(scenes)}-v4.json"
     if cache.is_file():
         return json.loads(cache.read_text())
     per_scene = {}
@@ -78,10 +78,12 @@ def figures(model: pathlib.Path, work: pathlib.Path, scenes: list[str]) -> dict:
                        check=True, stdout=subprocess.DEVNULL)
     doc = json.loads(real.read_text()) if real.is_file() else {}
     counts = None
-    scales = [doc[k] for k in ("survey_scale", "as_photographed") if doc.get(k)]
-    if scales:
-        counts = {k: sum(c[k] for sc in scales for c in sc.values()) for k in ("tp", "fp", "fn")}
-    out = {"scenes": per_scene, "synthetic_counts": synthetic, "real_counts": counts}
+    by_scale = {s: {k: sum(c[k] for c in doc[s].values()) for k in ("tp", "fp", "fn")}
+                for s in ("survey_scale", "as_photographed") if doc.get(s)}
+    if by_scale:
+        counts = {k: sum(c[k] for c in by_scale.values()) for k in ("tp", "fp", "fn")}
+    out = {"scenes": per_scene, "synthetic_counts": synthetic, "real_counts": counts, "real_scales": by_scale,
+           "real_credit": doc.get("credit")}
     cache.write_text(json.dumps(out, indent=1))
     return out
 
@@ -125,7 +127,10 @@ def main(argv=None) -> int:
     else:
         ok &= check("real photographs, survey scale and as photographed", c["real_counts"], b["real_counts"])
     if a.json:
-        pathlib.Path(a.json).write_text(json.dumps({"candidate": c, "bundled": b, "pass": ok}, indent=1))
+        # the model card's promotion section is rendered from this (tools/train/train.py)
+        pathlib.Path(a.json).write_text(json.dumps(
+            {"candidate": c, "bundled": b, "pass": ok, "tolerance": a.tolerance, "scenes": scenes,
+             "candidate_sha256": _sha(cand), "bundled_sha256": _sha(bund)}, indent=1))
     print("promote: yes" if ok else "promote: no")
     return 0 if ok else 1
 

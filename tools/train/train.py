@@ -177,6 +177,15 @@ def export(weights: str, out: pathlib.Path, name: str) -> pathlib.Path:
     return dst
 
 
+def last_curve_lr(curve: pathlib.Path, default: float) -> float:
+    """The learning rate of the curve's last chunk (what --export-only's checkpoint was trained at)."""
+    if not curve.is_file():
+        return default
+    with curve.open() as fh:
+        rows = list(csv.DictReader(fh))
+    return float(rows[-1]["lr"]) if rows else default
+
+
 def curve_table(curve: pathlib.Path, max_rows: int = 40) -> str:
     """The learning curve as a markdown table (image-iterations -> mask mAP50), thinned to max_rows."""
     if not curve.is_file():
@@ -189,6 +198,56 @@ def curve_table(curve: pathlib.Path, max_rows: int = 40) -> str:
     body = "\n".join(f"| {r['chunk']} | {int(r['image_iterations']):,} | {float(r['train_hours']):.2f} | {r['data_version']} | "
                      f"{float(r['lr']):.4f} | {float(r['mask_map50']):.3f} |" for r in rows)
     return ("| chunk | image-iterations | hours | data | lr | mask mAP50 |\n|---|---|---|---|---|---|\n" + body)
+
+
+def dataset_credit(folder) -> str | None:
+    """The credit line a dataset's licence asks for, from a Roboflow export's README.dataset.txt (its first
+    lines: "# NAME", the URL, "Provided by ...", "License: ..."); None when the folder has none."""
+    readme = pathlib.Path(folder) / "README.dataset.txt" if folder else None
+    if readme is None or not readme.is_file():
+        return None
+    lines = [x.strip() for x in readme.read_text(errors="replace").splitlines() if x.strip()]
+    name = next((x.lstrip("# ").split(" > ")[0] for x in lines if x.startswith("#")), readme.parent.name)
+    url = next((x for x in lines if x.startswith("http")), "")
+    by = next((x for x in lines if x.lower().startswith("provided by")), "")
+    lic = next((x.split(":", 1)[1].strip() for x in lines if x.lower().startswith("license:")), "licence unstated")
+    owner = url.rstrip("/").split("/")[-2] if url.count("/") >= 4 else ""
+    who = f"{by[0].lower()}{by[1:]}" if by else "its author"
+    if owner and "roboflow user" in who.lower():
+        who = f"by Roboflow user {owner}"
+    return f'"{name}" {who}, {lic}' + (f", {url}" if url else "")
+
+
+def promotion_markdown(promo: dict) -> str:
+    """The card's promotion section from tools/promote_check.py's --json (both models measured in one run)."""
+    def f1(c):
+        return 2 * c["tp"] / max(2 * c["tp"] + c["fp"] + c["fn"], 1)
+
+    def counts(c):
+        return f"TP {c['tp']}, FP {c['fp']}, FN {c['fn']}"
+
+    def rp(c):
+        return f"recall {c['tp'] / max(c['tp'] + c['fn'], 1):.2f}, precision {c['tp'] / max(c['tp'] + c['fp'], 1):.2f}"
+
+    c, b = promo["candidate"], promo["bundled"]
+    lines = [f"## Promotion (tools/promote_check.py, against the model it replaced, sha256 "
+             f"{promo.get('bundled_sha256', '?')[:12]}, in the same run)", ""]
+    for scene in promo.get("scenes", c["scenes"]):
+        cs, bs = c["scenes"][scene], b["scenes"][scene]
+        lines.append(f"- {scene} end to end (its masks, the default localiser, control frames): F1 {f1(cs):.3f} "
+                     f"({counts(cs)}); before {f1(bs):.3f} ({counts(bs)}).")
+    lines.append(f"- Synthetic pooled: {f1(c['synthetic_counts']):.3f} against {f1(b['synthetic_counts']):.3f} "
+                 f"(one check allows {promo.get('tolerance', 1)} asset).")
+    for scale, label in (("survey_scale", "survey scale"), ("as_photographed", "as photographed")):
+        cc, bc = (c.get("real_scales") or {}).get(scale), (b.get("real_scales") or {}).get(scale)
+        if cc and bc:
+            lines.append(f"- Held-out real photographs, {label}: {counts(cc)}, {rp(cc)}; before {counts(bc)}, {rp(bc)}.")
+    if c.get("real_counts") and b.get("real_counts"):
+        lines.append(f"- Real photographs pooled over both scales: F1 {f1(c['real_counts']):.3f} against "
+                     f"{f1(b['real_counts']):.3f}.")
+    if c.get("real_credit"):
+        lines.append(f"\nPhotos: {c['real_credit']}.")
+    return "\n".join(lines) + "\n"
 
 
 def _mixed_in(ds: dict) -> str:
@@ -220,6 +279,9 @@ def model_card_markdown(card: dict, names: list[str], curve: pathlib.Path | None
   {ds.get('crop_px', '?')}² crops of 640² faces (class-balanced, hard negatives); validation:
   {card['val_images']} whole 640² faces of the held-out scenes.{_mixed_in(ds)} Not trained on Fire-ART:
   see docs/recognition.md's real-photo check; `firebim train --data YOUR_DATASET` trains on your own data."""
+    promo = card.get("promotion")
+    promotion = "\n" + promotion_markdown(promo) if promo else ""
+    credits = "".join(f"\nTraining data: {c}.\n" for c in card.get("credits") or [])
     return f"""# Model card: {card['model']}
 
 - Architecture: {card['architecture']} (no pretrained weights); ONNX input 640² (whole cube-map faces),
@@ -239,7 +301,7 @@ def model_card_markdown(card: dict, names: list[str], curve: pathlib.Path | None
 ## Learning curve (`models/training/curve.csv`)
 
 {curve_table(curve) if curve else "(not recorded)"}
-"""
+{promotion}{credits}"""
 
 
 def chunk_train(init: str, yaml_path: pathlib.Path, work: pathlib.Path, a, lr: float, seed: int) -> pathlib.Path:
@@ -399,6 +461,7 @@ def main(argv=None) -> int:
         t0 = clock.active
         if a.export_only:  # judge the checkpoint as it is: no images trained, no new curve row's worth of work
             chunk, n_img = state["chunks"], 0
+            lr = last_curve_lr(curve, lr)
             state["chunks"] -= 1
         else:
             print(f"train: chunk {chunk}: {n_img} images, lr {lr:.5f}, from {init}", flush=True)
@@ -437,8 +500,10 @@ def main(argv=None) -> int:
                 exported = False
             else:
                 candidate = export(str(ckpt), work, "candidate")
+                promo_json = work / "promotion.json"
                 rc = subprocess.run([str(REPO / ".venv" / "bin" / "python"), str(REPO / "tools" / "promote_check.py"),
-                                     str(candidate), "--bundled", str(out / f"{a.name}.onnx")]).returncode
+                                     str(candidate), "--bundled", str(out / f"{a.name}.onnx"),
+                                     "--json", str(promo_json)]).returncode
                 exported = rc == 0
                 if not exported:
                     state["promote_refused_at"] = state["image_iterations"]
@@ -473,7 +538,11 @@ def main(argv=None) -> int:
                     "image_iterations": state["image_iterations"], "train_hours": state["train_seconds"] / 3600,
                     "machine": f"{os.cpu_count()} CPU cores, no GPU", "lr": lr, "val_images": n_val,
                     "mask_map50": m["mask_map50"], "mask_map50_95": m["mask_map50_95"], "box_map50": m["box_map50"],
-                    "per_class": m["per_class"]}
+                    "per_class": m["per_class"],
+                    "credits": [c for c in (dataset_credit((counts.get("mixed_in") or {}).get("source")),
+                                            dataset_credit(counts.get("source"))) if c]}
+            if candidate is not None and (work / "promotion.json").is_file():
+                card["promotion"] = json.loads((work / "promotion.json").read_text())
             atomic_write(out / f"{a.name}.card.json", json.dumps(card, indent=1))
             if not a.export_only:  # the chunk's row is in the curve already
                 append_curve(curve, row, names)
