@@ -22,4 +22,17 @@ RESUME=""; [ -f models/firebim-yolov8n-seg.pt ] && RESUME=--resume
 setsid nice -n 15 .venv-train/bin/python tools/train/train.py --data "$FACES" $RESUME $GUARD_ARG $PROMOTE_ARG --hours "$HOURS" ${TRAIN_ARGS:-} \
   > build/train.log 2>&1 < /dev/null &
 echo $! > build/train.pid
-echo "training in the background (pid $!, log build/train.log); tools/train/ctl.sh status|pause|resume|stop"
+# `nice` alone does not make the campaign yield: with the kernel's autogroup scheduling (on here) nice ranks
+# processes only within their session, and setsid gave the campaign a session of its own, so it took a full half of
+# the machine from the tests and benchmarks beside it (session 10: SIFT on 6 frames took 17.2 s wall with it
+# running, 9.2 s paused). The session's own niceness is what ranks it against other sessions.
+# (Only once the child has its own session: before setsid runs, its group is this shell's.)
+pid=$!
+for _ in $(seq 20); do
+  [ -r "/proc/$pid/autogroup" ] || break
+  if [ "$(cut -d' ' -f1 "/proc/$pid/autogroup")" != "$(cut -d' ' -f1 /proc/$$/autogroup)" ]; then
+    echo 19 > "/proc/$pid/autogroup" 2>/dev/null || true; break
+  fi
+  sleep 0.1
+done
+echo "training in the background (pid $pid, log build/train.log); tools/train/ctl.sh status|pause|resume|stop"

@@ -16,6 +16,8 @@ case "${1:-status}" in
   status)
     if g=$(pgid); then
       st=$(ps -o stat= -p "$(cat "$PIDFILE")"); case "$st" in T*) echo "paused (pid $(cat "$PIDFILE"))";; *) echo "running (pid $(cat "$PIDFILE"))";; esac
+      # the session's niceness (campaign.sh sets 19): what ranks the campaign against other work
+      [ -r "/proc/$(cat "$PIDFILE")/autogroup" ] && echo "scheduling group: $(cat "/proc/$(cat "$PIDFILE")/autogroup")"
     else echo "not running"; fi
     [ -f models/training/curve.csv ] && tail -n 1 models/training/curve.csv | cut -d, -f1-15 || true;;
   *) echo "usage: $0 pause|resume|status|stop" >&2; exit 2;;
