@@ -68,9 +68,13 @@ def test_unreconstructable_frames_fail_with_a_reason(tmp_path):
 
 @pytest.mark.skipif(not FLAT.exists(), reason="../shared/data is absent")
 def test_real_openmvg_flat_frames_all_register(tmp_path):
-    res = reconstruct(FLAT, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=2048))
+    """Real 5376x2688 frames of a flat, with the settings a survey uses: every frame registers on its own points,
+    not a handful (session 10: 1,319-2,428 points per frame, 4,800 in all; at 1600 px with global positioning
+    on 1,000 tracks per frame 997-1,779 and 3,553, for 0.58x the CPU)."""
+    res = reconstruct(FLAT, tmp_path / "work", 1.6, ReconstructParams())
     assert res.stats["frames_registered"] == 11
     assert res.stats["mode"] == "equirectangular-global"
+    assert min(res.stats["frame_points"].values()) >= 500
 
 
 def test_quality_gates_refuse_a_degenerate_reconstruction_and_drop_weak_frames():
@@ -88,6 +92,18 @@ def test_quality_gates_refuse_a_degenerate_reconstruction_and_drop_weak_frames()
     # a second model with a good share of the frames: the walk does not connect
     kept, weak, refusal = judge(names + ["g0.jpg", "g1.jpg"], names, rich, [set(names), {"g0.jpg", "g1.jpg"}], p)
     assert refusal and "2 separate reconstructions (5, 2 frames)" in refusal
+    # frames inside the walk that see too little, many in a row: the parts either side are not really joined
+    # (case-one with plain walls: 21 in a row, the camera path 8 m wrong, every other gate passed)
+    walk = [f"w{i:02d}.jpg" for i in range(14)]
+    thin = [walk[3:10] for _ in range(5)]                              # frames 3-9: 5 points each
+    good = [[walk[i], walk[i + 1]] for i in (0, 1, 10, 11, 12) for _ in range(60)]
+    kept, weak, refusal = judge(walk, walk, good + thin, [set(walk)], p)
+    assert refusal and "7 consecutive frames inside the walk (w03.jpg to w09.jpg)" in refusal
+    assert "plain walls" in refusal
+    # the same run at the walk's end only shortens it
+    tail = [[walk[i], walk[i + 1]] for i in range(6) for _ in range(60)]
+    kept, weak, refusal = judge(walk, walk, tail, [set(walk)], p)
+    assert refusal is None and kept == walk[:7]
 
 
 def test_frames_of_two_unrelated_places_are_refused_with_a_reason(small_survey, tmp_path):
@@ -107,3 +123,19 @@ def test_frames_of_two_unrelated_places_are_refused_with_a_reason(small_survey, 
         (d / f"zz_other_{p.name}").symlink_to(p)
     with pytest.raises(ReconstructionError, match=r"reconstruction refused: the frames form \d separate reconstructions"):
         reconstruct(d, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=1024, rig_fallback=False))
+
+
+def test_a_cached_reconstruction_survives_settings_added_later(tmp_path):
+    """Hours of SfM are cached under a digest of the frames and the settings. Settings added later (SIFT's first
+    octave, positioning on a subset of tracks), left at what was done before them, and the quality gates leave
+    the digest as it was before they existed (eb010eb15a8dbbc1 for this frame, from session 9's code);
+    changing one is a new reconstruction."""
+    import os
+    from firebim.reconstruct.stage import _digest
+    p = tmp_path / "f.jpg"
+    p.write_bytes(b"x" * 100)
+    os.utime(p, (1700000000, 1700000000))
+    assert _digest([p], ReconstructParams()) == "eb010eb15a8dbbc1"
+    assert _digest([p], ReconstructParams(max_gap_frames=9, min_points=10)) == "eb010eb15a8dbbc1"
+    assert _digest([p], ReconstructParams(first_octave=0)) != "eb010eb15a8dbbc1"
+    assert _digest([p], ReconstructParams(positioning_tracks_per_frame=1000)) != "eb010eb15a8dbbc1"

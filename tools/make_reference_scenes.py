@@ -8,6 +8,11 @@ case-one: a close-loop corridor of 136.76 m² (24 m x 11.48 m outside, 2.2 m wid
 case-two: a loop corridor of 394.06 m² (52 m x 31.81 m outside, 2.5 m wide), camera 1.75 m,
 134 assets of 10 types (Table 6's GT column; the text's "124" does not match it), with many ceiling
 sprinklers and smoke detectors.
+
+Both use the classic look: flat colours and multi-octave noise textures on every wall, rich in SIFT features
+(what got SfM working at all). Real corridors are mostly plain paint, so each also comes as `*-plain`: the
+same building, walk and assets in the "real" look (lights with fall-off, a consumer camera) with plain painted
+walls (wall_texture 0), where SfM has only doors, signs, fixtures and the assets themselves to hold on to.
 """
 from __future__ import annotations
 
@@ -132,6 +137,10 @@ def main() -> None:
                   f"{dict(counts)} ({sum(counts.values())} assets)\n")
         (ROOT / "scenes" / f"{doc['name']}.yaml").write_text(header + yaml.safe_dump(doc, sort_keys=False))
         print(doc["name"], sum(counts.values()), dict(counts))
+        plain = dict(doc, name=f"{doc['name']}-plain", render={"look": "real", "wall_texture": 0.0})
+        (ROOT / "scenes" / f"{plain['name']}.yaml").write_text(
+            f"# {plain['name']}: {doc['name']} with plain painted walls in the real look (tools/make_reference_scenes.py)"
+            f"\n" + yaml.safe_dump(plain, sort_keys=False))
 
 
 if __name__ == "__main__":

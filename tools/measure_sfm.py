@@ -1,7 +1,7 @@
 """Measure SfM on benchmark scenes (issue 5): registration, camera-centre RMSE after Sim(3), metric scale,
 time per frame, and growth with the number of frames.
 
-    python tools/measure_sfm.py case-one case-two [--subsets 50,100] [--stack-cache]
+    python tools/measure_sfm.py case-one case-two [--subsets 50,100] [--stack-cache] [--set overlap=6 ...]
 
 --stack-cache runs in the folder the local stack's reconstruct service uses for the same frames, so a later
 `make eval` resumes from these features and matches instead of recomputing them.
@@ -21,11 +21,13 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tools"))
 
 
-def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False) -> dict:
+def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False, settings: dict | None = None) -> dict:
     import yaml
     from firebim.bim_writer.align import residuals, umeyama
     from firebim.demo import ensure_scene
-    from firebim.reconstruct.stage import ReconstructParams, reconstruct
+    from firebim.reconstruct.stage import ReconstructionError, ReconstructParams, reconstruct
+    from firebim.runtime.config import build
+    params = build(ReconstructParams, dict(settings or {}), "--set")
     d = ensure_scene(ROOT / "scenes" / f"{scene}.yaml")
     frames = sorted((d / "frames").glob("*.jpg"))[:n] if n else sorted((d / "frames").glob("*.jpg"))
     cam_h = float(yaml.safe_load((d / "scene.yaml").read_text())["survey"].get("camera_height_m", 1.6))
@@ -41,7 +43,11 @@ def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False) -
             shutil.copyfile(p, q)
         paths.append(q)
     t0, c0 = time.perf_counter(), time.process_time()
-    res = reconstruct(base / "frames", base / "sfm", cam_h, ReconstructParams(), frame_paths=paths)
+    try:
+        res = reconstruct(base / "frames", base / "sfm", cam_h, params, frame_paths=paths)
+    except ReconstructionError as exc:   # the quality gates at work (e.g. plain walls): a result in its own right
+        return {"scene": scene, "settings": settings or {}, "frames": len(frames), "refused": str(exc),
+                "seconds": round(time.perf_counter() - t0, 1), "cpu_seconds": round(time.process_time() - c0, 1)}
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     gt = {f["name"]: np.array(f["world_from_camera"]) for f in json.loads((d / "poses.json").read_text())["frames"]}
     reg = [f for f in res.frames if f.registered]
@@ -49,7 +55,7 @@ def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False) -
     B = np.array([gt[f.name][:3, 3] for f in reg])
     sim = umeyama(A, B)
     r = residuals(sim, A, B)
-    return {"scene": scene, "frames": len(frames), "registered": len(reg), "registered_ratio": len(reg) / len(frames),
+    return {"scene": scene, "settings": settings or {}, "frames": len(frames), "registered": len(reg), "registered_ratio": len(reg) / len(frames),
             "rmse_m": float(np.sqrt(np.mean(r ** 2))), "max_err_m": float(r.max()),
             "scale_error": float(abs(sim.scale - 1.0)), "seconds": round(wall, 1),
             "seconds_per_frame": round(wall / len(frames), 2),
@@ -66,11 +72,20 @@ def main() -> int:
     ap.add_argument("--subsets", default="", help="also run on the first N frames, e.g. 50,100")
     ap.add_argument("--stack-cache", action="store_true")
     ap.add_argument("--fresh", action="store_true", help="discard cached features/matches first (for timings)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a stage.reconstruct setting for this run (e.g. overlap=6), checked as the config is")
     a = ap.parse_args()
+    import yaml
+    settings = {}
+    for kv in a.set:
+        k, sep, v = kv.partition("=")
+        if not sep:
+            ap.error(f"--set {kv}: expected KEY=VALUE")
+        settings[k] = yaml.safe_load(v)
     rows = []
     for s in a.scenes:
         for n in [int(v) for v in a.subsets.split(",") if v] + [None]:
-            row = measure(s, n, a.stack_cache and n is None, a.fresh)
+            row = measure(s, n, a.stack_cache and n is None, a.fresh, settings)
             rows.append(row)
             print(json.dumps(row), flush=True)
     (ROOT / "build").mkdir(exist_ok=True)

@@ -49,13 +49,21 @@ class ReconstructionError(RuntimeError):
 class ReconstructParams:
     # "global" (default, registers sparse indoor tours) or "incremental".
     mapper: str = "global"
-    # Longest image side given to SIFT; larger frames are downscaled by COLMAP.
+    # Longest image side given to SIFT; larger frames are downscaled by COLMAP. 1600 costs 0.6x the extraction
+    # but loses accuracy on a long loop (case-two 3.1 cm against 2.6) and a quarter of the points on real frames.
     max_image_size_px: int = 2048
     # Sequential matching window: each frame is matched to this many following ones.
     overlap: int = 10
     # Lower SIFT peak threshold finds features on low-contrast (white) walls.
     peak_threshold: float = 0.004
     max_num_features: int = 8192
+    # SIFT's first octave: -1 upsamples the image 2x before the pyramid (finds the smallest blobs, at about
+    # 4x the extraction cost), 0 starts at the image's own size.
+    first_octave: int = -1
+    # Global positioning solves on a subset of the tracks, enough that each frame keeps this many (0: all);
+    # retriangulation afterwards restores the full point cloud. 1,000 halves the mapping on 40 frames but on
+    # case-two's 197-frame loop the poses get worse (4.7 cm against 3.1), and 3,000 saves nothing: off.
+    positioning_tracks_per_frame: int = 0
     # Blank the cap within this angle of the nadir (the surveyor); 0 disables.
     nadir_mask_deg: float = 35.0
     # Below this share of registered frames, the perspective-rig fallback runs.
@@ -69,6 +77,10 @@ class ReconstructParams:
     min_points: int = 150
     min_frame_points: int = 40
     max_second_model_share: float = 0.25
+    # The longest run of consecutive frames (walk order) inside the walk that may be unregistered or weak: the
+    # parts on either side are joined only through frames that see too little, so the walk's shape is not known
+    # (case-one with plain walls: frames 37-57 weak, every gate above passed, and the camera path was 8 m wrong).
+    max_gap_frames: int = 5
     random_seed: int = 0
     num_threads: int = -1
 
@@ -123,12 +135,18 @@ def nadir_mask(width: int, height: int, deg: float) -> np.ndarray:
     return m
 
 
-_GATES = ("min_points", "min_frame_points", "max_second_model_share")
+_GATES = ("min_points", "min_frame_points", "max_second_model_share", "max_gap_frames")
+
+
+# Settings added after reconstructions were cached, with the value that does what was done before them: at that
+# value they stay out of the digest, so caches made before they existed (hours of SfM) stay valid.
+_ADDED_LATER = {"first_octave": -1, "positioning_tracks_per_frame": 0}
 
 
 def _digest(paths: list[pathlib.Path], params: ReconstructParams) -> str:
     # the quality gates judge a finished reconstruction: they do not change it, so they are not in its digest
-    sfm = {k: v for k, v in dataclasses.asdict(params).items() if k not in _GATES}
+    sfm = {k: v for k, v in dataclasses.asdict(params).items()
+           if k not in _GATES and not (k in _ADDED_LATER and v == _ADDED_LATER[k])}
     h = hashlib.sha256(json.dumps(sfm, sort_keys=True).encode())
     for p in paths:
         st = p.stat()
@@ -151,6 +169,7 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
                                                 num_threads=params.num_threads, use_gpu=False)
         ext.sift.peak_threshold = params.peak_threshold
         ext.sift.max_num_features = params.max_num_features
+        ext.sift.first_octave = params.first_octave
         pycolmap.extract_features(db, image_dir, image_names=names, reader_options=reader,
                                   camera_mode=pycolmap.CameraMode.SINGLE, extraction_options=ext)
         (work / "extracted.stamp").write_text("ok")
@@ -178,6 +197,8 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
     sparse.mkdir()
     if params.mapper == "global":
         opts = pycolmap.GlobalPipelineOptions(num_threads=params.num_threads, random_seed=params.random_seed)
+        if params.positioning_tracks_per_frame > 0:
+            opts.mapper.track_required_tracks_per_view = params.positioning_tracks_per_frame
         recs = pycolmap.global_mapping(db, image_dir, sparse, opts)
     else:
         opts = pycolmap.IncrementalPipelineOptions(num_threads=params.num_threads, random_seed=params.random_seed)
@@ -245,7 +266,8 @@ def judge(names: list[str], registered: list[str], observers: list[list[str]], m
 
     Judged by what a degenerate reconstruction lacks: enough 3-D points, enough points seen from each frame,
     and one connected walk (a second model holding a good share of the frames means the walk broke, or the
-    frames show two unrelated places)."""
+    frames show two unrelated places; a long run of frames inside the walk that see too little means its two
+    parts are joined through almost nothing)."""
     seen = seen if seen is not None else collections.Counter(n for obs in observers for n in obs)
     weak = {n: f"sees only {seen[n]} 3-D points (< {params.min_frame_points})" for n in registered
             if seen[n] < params.min_frame_points}
@@ -256,6 +278,12 @@ def judge(names: list[str], registered: list[str], observers: list[list[str]], m
         return kept, weak, (f"the frames form {1 + len(others)} separate reconstructions ({sizes} frames): the walk "
                             f"does not connect (frames of unrelated places, or a gap with no overlap between "
                             f"{', '.join(sorted(others[0])[:3])}... and the rest)")
+    gap = _longest_inner_gap(names, set(kept))
+    if gap is not None and len(gap) > params.max_gap_frames:
+        return kept, weak, (f"{len(gap)} consecutive frames inside the walk ({gap[0]} to {gap[-1]}) are not registered "
+                            f"or see fewer than {params.min_frame_points} 3-D points: the walk is not connected "
+                            f"through them, so its shape is unknown (too little texture there: plain walls? Walk "
+                            f"closer to doors, signs and fixtures, or add frames)")
     if len(observers) < params.min_points:
         return kept, weak, (f"only {len(observers)} 3-D points for {len(registered)} registered frames "
                             f"(< {params.min_points}): a reconstruction this sparse cannot be trusted (too little "
@@ -263,6 +291,20 @@ def judge(names: list[str], registered: list[str], observers: list[list[str]], m
     if len(kept) < 2:
         return kept, weak, f"only {len(kept)} of {len(names)} frames see enough of the scene ({params.min_frame_points}+ points)"
     return kept, weak, None
+
+
+def _longest_inner_gap(names: list[str], kept: set[str]) -> list[str] | None:
+    """The longest run of frames not kept with kept frames on both sides (a run at the walk's start or end only
+    shortens the walk), or None."""
+    best, run, seen_kept = None, [], False
+    for n in names:
+        if n in kept:
+            if seen_kept and run and (best is None or len(run) > len(best)):
+                best = run
+            run, seen_kept = [], True
+        elif seen_kept:
+            run = run + [n]
+    return best
 
 
 def _points(rec) -> tuple:
