@@ -28,7 +28,8 @@ def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False, s
     from firebim.reconstruct.stage import ReconstructionError, ReconstructParams, reconstruct
     from firebim.runtime.config import build
     params = build(ReconstructParams, dict(settings or {}), "--set")
-    d = ensure_scene(ROOT / "scenes" / f"{scene}.yaml")
+    from sfmcache import scene_yaml
+    d = ensure_scene(scene_yaml(scene))
     frames = sorted((d / "frames").glob("*.jpg"))[:n] if n else sorted((d / "frames").glob("*.jpg"))
     cam_h = float(yaml.safe_load((d / "scene.yaml").read_text())["survey"].get("camera_height_m", 1.6))
     from sfmcache import scene_sfm_dir

@@ -103,11 +103,12 @@ class World:
     """A building, its assets and the textures; renders panoramas."""
 
     def __init__(self, elements: list[ElementMesh], assets: list[PlacedAsset], seed: int = 0, look: str = "classic",
-                 wall_texture: float = 1.0, lights: np.ndarray | None = None):
+                 wall_texture: float = 1.0, lights: np.ndarray | None = None, floor_texture: float | None = None):
         if look not in LOOKS:
             raise ValueError(f"unknown look {look!r} (one of {', '.join(LOOKS)})")
         self.look = look
         self.wall_texture = float(wall_texture)
+        self.floor_texture = self.wall_texture if floor_texture is None else float(floor_texture)
         self.lights = np.zeros((0, 4), np.float32) if lights is None else np.asarray(lights, np.float32).reshape(-1, 4)
         rng = np.random.default_rng(seed)
         self.textures = [noise_texture(rng) for _ in range(3)]
@@ -165,7 +166,8 @@ class World:
             sel = np.flatnonzero((gids == gid) & hit & ~sv)
             info = self.geom[int(gid)]
             if info[0] == "building":
-                colour[sel] = self._surface(p[sel], normals[sel], info[1], info[2])
+                colour[sel] = self._surface(p[sel], normals[sel], info[1], info[2],
+                                            self.floor_texture if info[3] == "slab" else self.wall_texture)
             else:
                 a, part, part_from_world = info[1], info[2], info[3]
                 colour[sel] = _asset_colour(part, part_from_world, p[sel], normals[sel])
@@ -237,7 +239,7 @@ class World:
         s = 1.0 / 0.004
         return self._lookup(self.fine, (p[:, 0] + p[:, 2]) * s, (p[:, 1] - p[:, 2]) * s)
 
-    def _surface(self, p, n, base, offset) -> np.ndarray:
+    def _surface(self, p, n, base, offset, a: float) -> np.ndarray:
         axis = np.abs(n).argmax(axis=1)
         val = np.zeros(len(p), np.float32)
         s = 1.0 / TEX_M_PER_PX
@@ -248,7 +250,7 @@ class World:
             u_ax, v_ax = [(1, 2), (0, 2), (0, 1)][ax]
             val[sel] = self._lookup(self.textures[ax], p[sel, u_ax] * s + offset[0], p[sel, v_ax] * s + offset[1])
         fine = self._fine(p)
-        a = self.wall_texture  # 1: the multi-octave noise walls; towards 0: plain paint with a faint grain
+        # a (the surface's texture): 1, the multi-octave noise walls; towards 0, plain paint with a faint grain
         if a == 1.0:
             tone = 0.55 + 0.7 * val * (0.8 + 0.4 * fine)
         else:

@@ -79,6 +79,8 @@ class Render:
     (exposure, white balance, glow, vignetting, motion blur, noise, JPEG quality; `camera: false` turns it off)."""
     look: str = "classic"
     wall_texture: float = 1.0
+    # the floor's own texture (vinyl, tiles, carpet are rarely plain even where the walls are); default: as the walls
+    floor_texture: float | None = None
     camera: bool | None = None     # default: on for "real", off for "classic"
     light_spacing_m: float = 3.0   # "real": a ceiling light every this many metres along the walk
 
@@ -141,6 +143,10 @@ def parse_scene(raw: dict, where: str = "scene", base_dir: str = ".", name: str 
     if not (isinstance(render.light_spacing_m, (int, float)) and render.light_spacing_m > 0.5):
         raise SceneError(f"{where}: render.light_spacing_m must be a number above 0.5")
     render.wall_texture = float(render.wall_texture)
+    if render.floor_texture is not None:
+        if not (isinstance(render.floor_texture, (int, float)) and 0.0 <= render.floor_texture <= 1.0):
+            raise SceneError(f"{where}: render.floor_texture must be a number from 0 (plain) to 1 (noise), or absent")
+        render.floor_texture = float(render.floor_texture)
     b = dict(top.get("building") or {})
     gen = b.get("generate")
     if gen is not None:

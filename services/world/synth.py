@@ -238,7 +238,7 @@ def synth(scene: Scene, out_dir: str | pathlib.Path, video: bool = False, progre
         lights = ceiling_lights(_Probe(elements), scene.survey.path_m, z0, look.light_spacing_m, others,
                                 np.random.default_rng([scene.seed, 77]))
     world = World(elements, placed + others, scene.seed, look=look.look, wall_texture=look.wall_texture,
-                  lights=lights)
+                  floor_texture=look.floor_texture, lights=lights)
     camera_on = look.camera if look.camera is not None else look.look == "real"
     cam_rng = np.random.default_rng([scene.seed, 78])
     rng = np.random.default_rng(scene.seed)
