@@ -100,6 +100,25 @@ def test_real_look_is_lit_glossy_through_a_camera_and_deterministic(tmp_path):
     assert np.abs(real - classic).mean() > 5
 
 
+def test_a_floor_can_be_textured_under_plain_walls(tmp_path):
+    """Plain painted walls over a vinyl or tiled floor: the floor's own texture (render.floor_texture); absent, the
+    floor is as the walls (so scenes written before it render as they did)."""
+    from firebim.world.synth import synth
+    for name, floor in (("plain", None), ("floor", 1.0)):
+        sc = tiny("classic", wall_texture=0.0, floor_texture=floor)
+        sc.survey.surveyor = False
+        synth(sc, tmp_path / name)
+    img = {n: cv2.imread(str(tmp_path / n / "frames" / "frame_0002.jpg"), cv2.IMREAD_GRAYSCALE).astype(np.float32)
+           for n in ("plain", "floor")}
+    h = img["plain"].shape[0]
+    lap = {n: np.abs(cv2.Laplacian(im, cv2.CV_32F)) for n, im in img.items()}
+    below, walls = slice(int(0.8 * h), h), slice(int(0.4 * h), int(0.6 * h))   # the floor; around the horizon
+    assert lap["floor"][below].mean() > 2 * lap["plain"][below].mean()
+    assert np.abs(lap["floor"][walls].mean() - lap["plain"][walls].mean()) < 0.2 * lap["plain"][walls].mean() + 0.5
+    with pytest.raises(SceneError, match="floor_texture"):
+        parse_scene({**load_scene(ROOT / "scenes" / "smoke.yaml").raw, "render": {"floor_texture": 2}}, "x.yaml")
+
+
 def test_camera_effects_are_seeded_and_visible():
     from firebim.world import camera
     img = np.full((128, 256, 3), 120, np.uint8)
