@@ -6,6 +6,7 @@ import json
 import pathlib
 
 import ifcopenshell
+import ifcopenshell.api.root
 import ifcopenshell.validate
 import numpy as np
 import pytest
@@ -112,7 +113,7 @@ def test_second_survey_reports_exactly_the_changes(tmp_path, models):
 
 def test_model_without_storeys_is_refused(tmp_path):
     f = ifcopenshell.file(schema="IFC4")
-    ifcopenshell.api.run("root.create_entity", f, ifc_class="IfcProject", name="empty")
+    ifcopenshell.api.root.create_entity(f, ifc_class="IfcProject", name="empty")
     f.write(str(tmp_path / "empty.ifc"))
     with pytest.raises(EnrichError, match="no IfcBuildingStorey"):
         enrich(str(tmp_path / "empty.ifc"), str(tmp_path / "o.ifc"), all_classes(), "s")

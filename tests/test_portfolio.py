@@ -17,7 +17,7 @@ import time
 
 import cv2
 import ifcopenshell
-import ifcopenshell.api
+import ifcopenshell.api.root
 import numpy as np
 import pytest
 
@@ -90,7 +90,7 @@ def test_buildings_models_and_schedule(db_url, small_ifc, tmp_path):
     with pytest.raises(PortfolioError, match="building id 'a b'"):
         store.add_building("a b", "", data, "model.ifc")
     empty = ifcopenshell.file(schema="IFC4")
-    ifcopenshell.api.run("root.create_entity", empty, ifc_class="IfcProject", name="empty")
+    ifcopenshell.api.root.create_entity(empty, ifc_class="IfcProject", name="empty")
     empty.write(str(tmp_path / "empty.ifc"))
     with pytest.raises(PortfolioError, match="empty.ifc: the model has no IfcBuildingStorey"):
         store.add_building("depot", "", (tmp_path / "empty.ifc").read_bytes(), "empty.ifc")

@@ -22,7 +22,15 @@ import logging
 import pathlib
 
 import ifcopenshell
-import ifcopenshell.api
+import ifcopenshell.api.context
+import ifcopenshell.api.geometry
+import ifcopenshell.api.group
+import ifcopenshell.api.owner
+import ifcopenshell.api.pset
+import ifcopenshell.api.root
+import ifcopenshell.api.spatial
+import ifcopenshell.api.system
+import ifcopenshell.api.type
 import ifcopenshell.util.element
 import ifcopenshell.util.placement
 import ifcopenshell.util.unit
@@ -59,10 +67,6 @@ class Change:
         return {k: v for k, v in dataclasses.asdict(self).items() if v is not None} | {"class": self.cls}
 
 
-def _run(f, usecase, **kw):
-    return ifcopenshell.api.run(usecase, f, **kw)
-
-
 def element_position_m(el) -> np.ndarray:
     f = el.file if hasattr(el, "file") else None
     scale = ifcopenshell.util.unit.calculate_unit_scale(f) if f is not None else 1.0
@@ -88,12 +92,12 @@ def ifc2x3_owner(f):
     """(person and organisation, application) for IFC2X3, which needs an owner history."""
     pao = (f.by_type("IfcPersonAndOrganization") or [None])[0]
     if pao is None:
-        person = _run(f, "owner.add_person", identification="firebim", family_name="firebim")
-        org = _run(f, "owner.add_organisation", identification="firebim", name="firebim")
-        pao = _run(f, "owner.add_person_and_organisation", person=person, organisation=org)
+        person = ifcopenshell.api.owner.add_person(f, identification="firebim", family_name="firebim")
+        org = ifcopenshell.api.owner.add_organisation(f, identification="firebim", name="firebim")
+        pao = ifcopenshell.api.owner.add_person_and_organisation(f, person=person, organisation=org)
     app = next((a for a in f.by_type("IfcApplication") if a.ApplicationIdentifier == "firebim"), None)
     if app is None:
-        app = _run(f, "owner.add_application", application_developer=pao.TheOrganization,
+        app = ifcopenshell.api.owner.add_application(f, application_developer=pao.TheOrganization,
                    version="0.1", application_full_name="firebim", application_identifier="firebim")
     return pao, app
 
@@ -122,8 +126,8 @@ class _Writer:
         model = next((c for c in self.f.by_type("IfcGeometricRepresentationContext")
                       if not c.is_a("IfcGeometricRepresentationSubContext") and c.ContextType == "Model"), None)
         if model is None:
-            model = _run(self.f, "context.add_context", context_type="Model")
-        return _run(self.f, "context.add_context", context_type="Model", context_identifier="Body",
+            model = ifcopenshell.api.context.add_context(self.f, context_type="Model")
+        return ifcopenshell.api.context.add_context(self.f, context_type="Model", context_identifier="Body",
                     target_view="MODEL_VIEW", parent=model)
 
     def _system(self):
@@ -131,7 +135,7 @@ class _Writer:
             if s.Name == SYSTEM_NAME:
                 return s
         sys_cls = "IfcSystem" if self.is2x3 else "IfcDistributionSystem"
-        s = _run(self.f, "system.add_system", ifc_class=sys_cls)
+        s = ifcopenshell.api.system.add_system(self.f, ifc_class=sys_cls)
         s.Name = SYSTEM_NAME
         if not self.is2x3:
             s.PredefinedType = "FIREPROTECTION"
@@ -170,13 +174,14 @@ class _Writer:
         name = f"firebim {cls}"
         typ = next((t for t in self.f.by_type(type_cls) if t.Name == name), None) if type_cls else None
         if type_cls and typ is None:
-            typ = _run(self.f, "root.create_entity", ifc_class=type_cls, name=name,
+            typ = ifcopenshell.api.root.create_entity(self.f, ifc_class=type_cls, name=name,
                        predefined_type=predefined if predefined else None)
             if user and hasattr(typ, "ElementType"):
                 typ.ElementType = user
             if cls in TOGGLE_SWITCH_TYPE and not self.is2x3:
-                ps = _run(self.f, "pset.add_pset", product=typ, name="Pset_SwitchingDeviceTypeToggleSwitch")
-                _run(self.f, "pset.edit_pset", pset=ps, properties={"ToggleSwitchType": [TOGGLE_SWITCH_TYPE[cls]]})
+                ps = ifcopenshell.api.pset.add_pset(self.f, product=typ, name="Pset_SwitchingDeviceTypeToggleSwitch")
+                ifcopenshell.api.pset.edit_pset(self.f, pset=ps,
+                                                properties={"ToggleSwitchType": [TOGGLE_SWITCH_TYPE[cls]]})
         self.types[cls] = typ
         return typ
 
@@ -196,47 +201,49 @@ class _Writer:
     def add(self, asset: dict, survey_id: str, detected_at: str):
         cls = asset["class"]
         occ, type_cls, predefined, user = resolve(cls, self.schema)
-        el = _run(self.f, "root.create_entity", ifc_class=occ, name=f"{cls} {asset['id']}",
+        el = ifcopenshell.api.root.create_entity(self.f, ifc_class=occ, name=f"{cls} {asset['id']}",
                   predefined_type=None if self.is2x3 or occ in ("IfcFlowTerminal",) else predefined)
         typ = self.element_type(cls)
         if typ is not None:
-            _run(self.f, "type.assign_type", related_objects=[el], relating_type=typ, should_map_representations=False)
+            ifcopenshell.api.type.assign_type(self.f, related_objects=[el], relating_type=typ,
+                                              should_map_representations=False)
         elif user:
             el.ObjectType = user
         p = np.asarray(asset["position_m"], np.float64)
         storey = self.storey_for(float(p[2]))
-        _run(self.f, "spatial.assign_container", products=[el], relating_structure=storey)
+        ifcopenshell.api.spatial.assign_container(self.f, products=[el], relating_structure=storey)
         self.place(el, p)
-        _run(self.f, "geometry.assign_representation", product=el, representation=self.body_rep(cls))
+        ifcopenshell.api.geometry.assign_representation(self.f, product=el, representation=self.body_rep(cls))
         space = self.space_for(p)
         if space is not None:
-            _run(self.f, "spatial.reference_structure", products=[el], relating_structure=space)
+            ifcopenshell.api.spatial.reference_structure(self.f, products=[el], relating_structure=space)
         if el.is_a("IfcDistributionElement"):
-            _run(self.f, "system.assign_system", products=[el], system=self.system)
+            ifcopenshell.api.system.assign_system(self.f, products=[el], system=self.system)
         else:  # signs and proxies are not distribution elements: plain group membership
-            _run(self.f, "group.assign_group", products=[el], group=self.system)
+            ifcopenshell.api.group.assign_group(self.f, products=[el], group=self.system)
         self.write_pset(el, asset, survey_id, detected_at, "PRESENT")
         common = MAPPING[cls].common_pset
         if common and not self.is2x3 and typ is not None:
-            ps = _run(self.f, "pset.add_pset", product=el, name=common)
-            _run(self.f, "pset.edit_pset", pset=ps, properties={"Reference": str(asset["id"]), "Status": ["NEW"]})
+            ps = ifcopenshell.api.pset.add_pset(self.f, product=el, name=common)
+            ifcopenshell.api.pset.edit_pset(self.f, pset=ps,
+                                            properties={"Reference": str(asset["id"]), "Status": ["NEW"]})
         return el, storey, space
 
     def place(self, el, p_m: np.ndarray) -> None:
         M = np.eye(4)
         M[:3, 3] = p_m
-        _run(self.f, "geometry.edit_object_placement", product=el, matrix=M, is_si=True)
+        ifcopenshell.api.geometry.edit_object_placement(self.f, product=el, matrix=M, is_si=True)
 
     def write_pset(self, el, asset: dict, survey_id: str, detected_at: str, status: str) -> None:
         ps = ifcopenshell.util.element.get_pset(el, PSET)
-        pset = self.f.by_id(ps["id"]) if ps else _run(self.f, "pset.add_pset", product=el, name=PSET)
+        pset = self.f.by_id(ps["id"]) if ps else ifcopenshell.api.pset.add_pset(self.f, product=el, name=PSET)
         props = {"FireArtClass": asset["class"], "Confidence": float(asset.get("confidence", 0.0)),
                  "SurveyId": survey_id, "Observations": int(asset.get("observations", len(asset.get("frames", [])))),
                  "DetectedAt": detected_at, "Method": str(asset.get("method", "")), "AssetId": str(asset["id"]),
                  "Status": status}
         if asset.get("model"):
             props["Model"] = str(asset["model"])  # the recognition model: file name and sha256
-        _run(self.f, "pset.edit_pset", pset=pset, properties=props)
+        ifcopenshell.api.pset.edit_pset(self.f, pset=pset, properties=props)
 
 
 def o3d_tensor(p):

@@ -31,8 +31,8 @@ class PortfolioError(ValueError):
 def read_storeys(ifc_bytes: bytes, name: str) -> list[dict]:
     """Storeys (name, elevation in metres) of an IFC model; a model without storeys is refused."""
     import ifcopenshell
-    import ifcopenshell.util.unit
     from firebim.runtime.ifcfile import IfcFileError, check_complete
+    from firebim.runtime.ifcmodel import storeys as storeys_by_elevation
     with tempfile.NamedTemporaryFile(suffix=".ifc") as tmp:
         tmp.write(ifc_bytes)
         tmp.flush()
@@ -43,9 +43,8 @@ def read_storeys(ifc_bytes: bytes, name: str) -> list[dict]:
             raise PortfolioError(str(exc)) from None
         except (OSError, RuntimeError, ifcopenshell.Error) as exc:
             raise PortfolioError(f"{name}: not a readable IFC model ({exc})") from None
-        scale = ifcopenshell.util.unit.calculate_unit_scale(f)
-        storeys = [{"name": s.Name or f"#{s.id()}", "elevation_m": round(float(s.Elevation or 0.0) * scale, 4)}
-                   for s in f.by_type("IfcBuildingStorey")]
+        # the elevation the bim-writer places assets at (the storey's placement, else its Elevation attribute)
+        storeys = [{"name": s.Name or f"#{s.id()}", "elevation_m": round(z, 4)} for z, s in storeys_by_elevation(f)]
     if not storeys:
         raise PortfolioError(f"{name}: the model has no IfcBuildingStorey; firebim places assets in storeys")
     return sorted(storeys, key=lambda s: s["elevation_m"])

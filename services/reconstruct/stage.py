@@ -35,6 +35,7 @@ import time
 
 import cv2
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
@@ -374,14 +375,9 @@ def gravity_and_scale(centres: np.ndarray, down_axes: np.ndarray, xyz: np.ndarra
 
 
 def _rotation_to(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    a = a / np.linalg.norm(a)
-    b = b / np.linalg.norm(b)
-    v = np.cross(a, b)
-    c = float(a @ b)
-    if np.linalg.norm(v) < 1e-12:
-        return np.eye(3) if c > 0 else np.diag([1.0, -1.0, -1.0])
-    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
-    return np.eye(3) + vx + vx @ vx * (1 / (1 + c))
+    """The smallest rotation taking direction a onto direction b (scipy; a half turn when they are opposite)."""
+    a, b = a / np.linalg.norm(a), b / np.linalg.norm(b)
+    return Rotation.align_vectors(b[None], a[None])[0].as_matrix()
 
 
 def _heading_align(T: np.ndarray, R0_world: np.ndarray) -> np.ndarray:

@@ -17,7 +17,13 @@ import random
 import uuid
 
 import ifcopenshell
-import ifcopenshell.api
+import ifcopenshell.api.aggregate
+import ifcopenshell.api.context
+import ifcopenshell.api.feature
+import ifcopenshell.api.geometry
+import ifcopenshell.api.root
+import ifcopenshell.api.spatial
+import ifcopenshell.api.unit
 import ifcopenshell.guid
 import numpy as np
 from ifcopenshell.util.shape_builder import ShapeBuilder
@@ -32,37 +38,33 @@ DOOR_W, DOOR_H = 0.9, 2.1
 class Model:
     def __init__(self, schema: str = "IFC4X3_ADD2", units: str = "m"):
         self.f = ifcopenshell.file(schema=schema)
-        run = self.run
-        self.project = run("root.create_entity", ifc_class="IfcProject", name="firebim corridor loop")
+        self.project = ifcopenshell.api.root.create_entity(self.f, ifc_class="IfcProject", name="firebim corridor loop")
         if units == "mm":
-            length = run("unit.add_si_unit", unit_type="LENGTHUNIT", prefix="MILLI")
+            length = ifcopenshell.api.unit.add_si_unit(self.f, unit_type="LENGTHUNIT", prefix="MILLI")
         else:
-            length = run("unit.add_si_unit", unit_type="LENGTHUNIT")
-        area = run("unit.add_si_unit", unit_type="AREAUNIT")
-        volume = run("unit.add_si_unit", unit_type="VOLUMEUNIT")
-        run("unit.assign_unit", units=[length, area, volume])
+            length = ifcopenshell.api.unit.add_si_unit(self.f, unit_type="LENGTHUNIT")
+        area = ifcopenshell.api.unit.add_si_unit(self.f, unit_type="AREAUNIT")
+        volume = ifcopenshell.api.unit.add_si_unit(self.f, unit_type="VOLUMEUNIT")
+        ifcopenshell.api.unit.assign_unit(self.f, units=[length, area, volume])
         self.scale = 1000.0 if units == "mm" else 1.0  # project units per metre
-        model = run("context.add_context", context_type="Model")
-        self.body = run("context.add_context", context_type="Model", context_identifier="Body",
+        model = ifcopenshell.api.context.add_context(self.f, context_type="Model")
+        self.body = ifcopenshell.api.context.add_context(self.f, context_type="Model", context_identifier="Body",
                         target_view="MODEL_VIEW", parent=model)
-        self.site = run("root.create_entity", ifc_class="IfcSite", name="Site")
-        self.building = run("root.create_entity", ifc_class="IfcBuilding", name="Building")
-        self.storey = run("root.create_entity", ifc_class="IfcBuildingStorey", name="Level 1")
-        run("aggregate.assign_object", products=[self.site], relating_object=self.project)
-        run("aggregate.assign_object", products=[self.building], relating_object=self.site)
-        run("aggregate.assign_object", products=[self.storey], relating_object=self.building)
+        self.site = ifcopenshell.api.root.create_entity(self.f, ifc_class="IfcSite", name="Site")
+        self.building = ifcopenshell.api.root.create_entity(self.f, ifc_class="IfcBuilding", name="Building")
+        self.storey = ifcopenshell.api.root.create_entity(self.f, ifc_class="IfcBuildingStorey", name="Level 1")
+        ifcopenshell.api.aggregate.assign_object(self.f, products=[self.site], relating_object=self.project)
+        ifcopenshell.api.aggregate.assign_object(self.f, products=[self.building], relating_object=self.site)
+        ifcopenshell.api.aggregate.assign_object(self.f, products=[self.storey], relating_object=self.building)
         self.storey.Elevation = 0.0
         self.builder = ShapeBuilder(self.f)
-
-    def run(self, usecase: str, **kw):
-        return ifcopenshell.api.run(usecase, self.f, **kw)
 
     def place(self, element, x: float, y: float, z: float = 0.0, yaw_rad: float = 0.0) -> None:
         m = np.eye(4)
         c, s = np.cos(yaw_rad), np.sin(yaw_rad)
         m[:2, :2] = [[c, -s], [s, c]]
         m[:3, 3] = [x, y, z]
-        self.run("geometry.edit_object_placement", product=element, matrix=m, is_si=True)
+        ifcopenshell.api.geometry.edit_object_placement(self.f, product=element, matrix=m, is_si=True)
 
     def box(self, element, dx: float, dy: float, dz: float, ox: float = 0.0, oy: float = 0.0, oz: float = 0.0):
         """A box body in the element's local frame (metres), from (ox, oy, oz)."""
@@ -70,14 +72,14 @@ class Model:
         curve = self.builder.rectangle(size=(dx * k, dy * k), position=(ox * k, oy * k))
         solid = self.builder.extrude(curve, magnitude=dz * k, position=(0.0, 0.0, oz * k))
         rep = self.builder.get_representation(self.body, [solid])
-        self.run("geometry.assign_representation", product=element, representation=rep)
+        ifcopenshell.api.geometry.assign_representation(self.f, product=element, representation=rep)
         return rep
 
     def element(self, ifc_class: str, name: str, x0, y0, x1, y1, z0, z1, predefined: str | None = None,
                 container=None):
-        e = self.run("root.create_entity", ifc_class=ifc_class, name=name, predefined_type=predefined)
+        e = ifcopenshell.api.root.create_entity(self.f, ifc_class=ifc_class, name=name, predefined_type=predefined)
         if container is not False:
-            self.run("spatial.assign_container", products=[e], relating_structure=container or self.storey)
+            ifcopenshell.api.spatial.assign_container(self.f, products=[e], relating_structure=container or self.storey)
         self.place(e, x0, y0, z0)
         self.box(e, x1 - x0, y1 - y0, z1 - z0)
         return e
@@ -120,27 +122,29 @@ def _corridor_loop(gen: Generate, seed: int, schema: str) -> ifcopenshell.file:
         m.element("IfcWall", f"Partition {i + 1}", x - t / 2, w + t, x + t / 2, D - w - t, 0.0, H, "PARTITIONING")
     for i in range(n):
         cx = (edges[i] + edges[i + 1]) / 2
-        opening = m.run("root.create_entity", ifc_class="IfcOpeningElement", name=f"Door opening {i + 1}")
+        opening = ifcopenshell.api.root.create_entity(m.f, ifc_class="IfcOpeningElement", name=f"Door opening {i + 1}")
         m.place(opening, cx - DOOR_W / 2, w - 0.05, 0.0)
         m.box(opening, DOOR_W, t + 0.1, DOOR_H)
-        m.run("feature.add_feature", feature=opening, element=wall_el["Inner S"])
-        door = m.run("root.create_entity", ifc_class="IfcDoor", name=f"Door {i + 1}", predefined_type="DOOR")
-        m.run("spatial.assign_container", products=[door], relating_structure=m.storey)
+        ifcopenshell.api.feature.add_feature(m.f, feature=opening, element=wall_el["Inner S"])
+        door = ifcopenshell.api.root.create_entity(m.f, ifc_class="IfcDoor", name=f"Door {i + 1}",
+                                                   predefined_type="DOOR")
+        ifcopenshell.api.spatial.assign_container(m.f, products=[door], relating_structure=m.storey)
         m.place(door, cx - DOOR_W / 2, w, 0.0)
         m.box(door, DOOR_W, 0.05, DOOR_H, oy=t / 2 - 0.025)
         door.OverallWidth, door.OverallHeight = DOOR_W * m.scale, DOOR_H * m.scale
-        m.run("feature.add_filling", opening=opening, element=door)
-        sp = m.run("root.create_entity", ifc_class="IfcSpace", name=f"Room {i + 1}", predefined_type="INTERNAL")
-        m.run("aggregate.assign_object", products=[sp], relating_object=m.storey)
+        ifcopenshell.api.feature.add_filling(m.f, opening=opening, element=door)
+        sp = ifcopenshell.api.root.create_entity(m.f, ifc_class="IfcSpace", name=f"Room {i + 1}",
+                                                 predefined_type="INTERNAL")
+        ifcopenshell.api.aggregate.assign_object(m.f, products=[sp], relating_object=m.storey)
         x0 = edges[i] + (t / 2 if i else 0)
         x1 = edges[i + 1] - (t / 2 if i < n - 1 else 0)
         m.place(sp, x0, w + t, 0.0)
         m.box(sp, x1 - x0, D - 2 * w - 2 * t, H)
     for name, (x0, y0, x1, y1) in {"Corridor S": (0, 0, L, w), "Corridor N": (0, D - w, L, D),
                                    "Corridor W": (0, w, w, D - w), "Corridor E": (L - w, w, L, D - w)}.items():
-        sp = m.run("root.create_entity", ifc_class="IfcSpace", name=name, predefined_type="INTERNAL")
+        sp = ifcopenshell.api.root.create_entity(m.f, ifc_class="IfcSpace", name=name, predefined_type="INTERNAL")
         sp.LongName = "Corridor"
-        m.run("aggregate.assign_object", products=[sp], relating_object=m.storey)
+        ifcopenshell.api.aggregate.assign_object(m.f, products=[sp], relating_object=m.storey)
         m.place(sp, x0, y0, 0.0)
         m.box(sp, x1 - x0, y1 - y0, H)
     m.element("IfcSlab", "Floor", -t, -t, L + t, D + t, -0.2, 0.0, "FLOOR")
