@@ -97,8 +97,9 @@ def ifc2x3_owner(f):
         pao = ifcopenshell.api.owner.add_person_and_organisation(f, person=person, organisation=org)
     app = next((a for a in f.by_type("IfcApplication") if a.ApplicationIdentifier == "firebim"), None)
     if app is None:
-        app = ifcopenshell.api.owner.add_application(f, application_developer=pao.TheOrganization,
-                   version="0.1", application_full_name="firebim", application_identifier="firebim")
+        app = ifcopenshell.api.owner.add_application(
+            f, application_developer=pao.TheOrganization, version="0.1", application_full_name="firebim",
+            application_identifier="firebim")
     return pao, app
 
 
@@ -128,7 +129,7 @@ class _Writer:
         if model is None:
             model = ifcopenshell.api.context.add_context(self.f, context_type="Model")
         return ifcopenshell.api.context.add_context(self.f, context_type="Model", context_identifier="Body",
-                    target_view="MODEL_VIEW", parent=model)
+                                                    target_view="MODEL_VIEW", parent=model)
 
     def _system(self):
         for s in self.f.by_type("IfcSystem"):
@@ -175,7 +176,7 @@ class _Writer:
         typ = next((t for t in self.f.by_type(type_cls) if t.Name == name), None) if type_cls else None
         if type_cls and typ is None:
             typ = ifcopenshell.api.root.create_entity(self.f, ifc_class=type_cls, name=name,
-                       predefined_type=predefined if predefined else None)
+                                                      predefined_type=predefined if predefined else None)
             if user and hasattr(typ, "ElementType"):
                 typ.ElementType = user
             if cls in TOGGLE_SWITCH_TYPE and not self.is2x3:
@@ -201,8 +202,9 @@ class _Writer:
     def add(self, asset: dict, survey_id: str, detected_at: str):
         cls = asset["class"]
         occ, type_cls, predefined, user = resolve(cls, self.schema)
-        el = ifcopenshell.api.root.create_entity(self.f, ifc_class=occ, name=f"{cls} {asset['id']}",
-                  predefined_type=None if self.is2x3 or occ in ("IfcFlowTerminal",) else predefined)
+        el = ifcopenshell.api.root.create_entity(
+            self.f, ifc_class=occ, name=f"{cls} {asset['id']}",
+            predefined_type=None if self.is2x3 or occ in ("IfcFlowTerminal",) else predefined)
         typ = self.element_type(cls)
         if typ is not None:
             ifcopenshell.api.type.assign_type(self.f, related_objects=[el], relating_type=typ,

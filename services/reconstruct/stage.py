@@ -80,7 +80,7 @@ class ReconstructParams:
     max_second_model_share: float = 0.25
     # The longest run of consecutive frames (walk order) inside the walk that may be unregistered or weak: the
     # parts on either side are joined only through frames that see too little, so the walk's shape is not known
-    # (case-one with plain walls: frames 37-57 weak, every gate above passed, and the camera path was 8 m wrong).
+    # (case-one with plain walls: frames 36-57 unregistered or weak, every gate above passed, the path 8 m wrong).
     max_gap_frames: int = 5
     random_seed: int = 0
     num_threads: int = -1

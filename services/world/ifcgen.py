@@ -49,7 +49,7 @@ class Model:
         self.scale = 1000.0 if units == "mm" else 1.0  # project units per metre
         model = ifcopenshell.api.context.add_context(self.f, context_type="Model")
         self.body = ifcopenshell.api.context.add_context(self.f, context_type="Model", context_identifier="Body",
-                        target_view="MODEL_VIEW", parent=model)
+                                                         target_view="MODEL_VIEW", parent=model)
         self.site = ifcopenshell.api.root.create_entity(self.f, ifc_class="IfcSite", name="Site")
         self.building = ifcopenshell.api.root.create_entity(self.f, ifc_class="IfcBuilding", name="Building")
         self.storey = ifcopenshell.api.root.create_entity(self.f, ifc_class="IfcBuildingStorey", name="Level 1")
