@@ -12,7 +12,8 @@ sprinklers and smoke detectors.
 Both use the classic look: flat colours and multi-octave noise textures on every wall, rich in SIFT features
 (what got SfM working at all). Real corridors are mostly plain paint, so each also comes as `*-plain`: the
 same building, walk and assets in the "real" look (lights with fall-off, a consumer camera) with plain painted
-walls (wall_texture 0), where SfM has only doors, signs, fixtures and the assets themselves to hold on to.
+walls (wall_texture 0), where SfM has only doors, signs, fixtures and the assets themselves to hold on to;
+and as `*-plain-floor`: plain walls over a textured floor (vinyl, tiles: floor_texture 1).
 """
 from __future__ import annotations
 
@@ -141,6 +142,11 @@ def main() -> None:
         (ROOT / "scenes" / f"{plain['name']}.yaml").write_text(
             f"# {plain['name']}: {doc['name']} with plain painted walls in the real look (tools/make_reference_scenes.py)"
             f"\n" + yaml.safe_dump(plain, sort_keys=False))
+        floor = dict(doc, name=f"{doc['name']}-plain-floor", render={"look": "real", "wall_texture": 0.0,
+                                                                      "floor_texture": 1.0})
+        (ROOT / "scenes" / f"{floor['name']}.yaml").write_text(
+            f"# {floor['name']}: {doc['name']} with plain painted walls over a textured floor, in the real look "
+            f"(tools/make_reference_scenes.py)\n" + yaml.safe_dump(floor, sort_keys=False))
 
 
 if __name__ == "__main__":
