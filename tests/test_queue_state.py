@@ -47,6 +47,9 @@ def test_hot_path_and_sweeps_never_scan_the_task_table(tmp_path):
     assert _scans(q, lambda: q.expire(time.time() + 60)) == []
     assert _scans(q, lambda: q.release_workers_not_in({"w1"})) == []
     assert _scans(q, lambda: q.overdue(time.time_ns())) == []
+    # the coordinator asks every ack's task stage (a worker may confirm only its own stage's tasks)
+    assert _scans(q, lambda: q.stage_of(t.task_id)) == []
+    assert q.stage_of(t.task_id) == "segment" and q.stage_of("no-such-task") is None
     # merge task from the follow-up, the failed one and the done one are all counted
     d = q.depth()
     assert d[("segment", "done")] == 1 and d[("segment", "failed")] == 1 and d[("merge", "queued")] == 1

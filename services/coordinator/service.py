@@ -101,9 +101,9 @@ class Coordinator:
     def _own_stage(self, key, task_id: str, what: str) -> None:
         """A worker confirms or renews only its own stage's tasks (the router's access rules let a stage's
         identity reach only its own stage's keys; this holds the key to the task)."""
-        rec = self.queue.get(task_id)
-        if rec is not None and rec.stage != keys.tail(key):
-            raise ValueError(f"{what} on {key} of {task_id}, a {rec.stage} task: refused")
+        stage = self.queue.stage_of(task_id)   # not the whole record: its payload and result may be megabytes
+        if stage is not None and stage != keys.tail(key):
+            raise ValueError(f"{what} on {key} of {task_id}, a {stage} task: refused")
 
     def _ack(self, key, req: queue_pb2.AckRequest):
         self._own_stage(key, req.task_id, "ack")

@@ -259,6 +259,12 @@ class TaskQueue:
                                   (time.time() + lease_s, task_id, lease_id, LEASED))
             return cur.rowcount == 1
 
+    def stage_of(self, task_id: str) -> str | None:
+        """The stage a task belongs to (a primary-key seek on one column: cheap enough for every ack)."""
+        with self._lock:
+            row = self.db.execute("SELECT stage FROM tasks WHERE task_id=?", (task_id,)).fetchone()
+        return row[0] if row else None
+
     def get(self, task_id: str) -> TaskRecord | None:
         with self._lock:
             r = self.db.execute(RECORD_SELECT + " WHERE task_id=?", (task_id,)).fetchone()
