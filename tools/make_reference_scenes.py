@@ -138,15 +138,14 @@ def main() -> None:
                   f"{dict(counts)} ({sum(counts.values())} assets)\n")
         (ROOT / "scenes" / f"{doc['name']}.yaml").write_text(header + yaml.safe_dump(doc, sort_keys=False))
         print(doc["name"], sum(counts.values()), dict(counts))
-        plain = dict(doc, name=f"{doc['name']}-plain", render={"look": "real", "wall_texture": 0.0})
-        (ROOT / "scenes" / f"{plain['name']}.yaml").write_text(
-            f"# {plain['name']}: {doc['name']} with plain painted walls in the real look (tools/make_reference_scenes.py)"
-            f"\n" + yaml.safe_dump(plain, sort_keys=False))
-        floor = dict(doc, name=f"{doc['name']}-plain-floor", render={"look": "real", "wall_texture": 0.0,
-                                                                      "floor_texture": 1.0})
-        (ROOT / "scenes" / f"{floor['name']}.yaml").write_text(
-            f"# {floor['name']}: {doc['name']} with plain painted walls over a textured floor, in the real look "
-            f"(tools/make_reference_scenes.py)\n" + yaml.safe_dump(floor, sort_keys=False))
+        for suffix, render, what in (
+                ("plain", {"look": "real", "wall_texture": 0.0}, "with plain painted walls in the real look"),
+                ("plain-floor", {"look": "real", "wall_texture": 0.0, "floor_texture": 1.0},
+                 "with plain painted walls over a textured floor, in the real look")):
+            variant = dict(doc, name=f"{doc['name']}-{suffix}", render=render)
+            (ROOT / "scenes" / f"{variant['name']}.yaml").write_text(
+                f"# {variant['name']}: {doc['name']} {what} (tools/make_reference_scenes.py)\n"
+                + yaml.safe_dump(variant, sort_keys=False))
 
 
 if __name__ == "__main__":

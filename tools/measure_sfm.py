@@ -76,13 +76,12 @@ def main() -> int:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a stage.reconstruct setting for this run (e.g. overlap=6), checked as the config is")
     a = ap.parse_args()
-    import yaml
-    settings = {}
-    for kv in a.set:
-        k, sep, v = kv.partition("=")
-        if not sep:
-            ap.error(f"--set {kv}: expected KEY=VALUE")
-        settings[k] = yaml.safe_load(v)
+    from firebim.runtime.config import ConfigError
+    from firebim.serve import parse_sets
+    try:
+        settings = parse_sets(a.set)
+    except ConfigError as exc:
+        ap.error(str(exc))
     rows = []
     for s in a.scenes:
         for n in [int(v) for v in a.subsets.split(",") if v] + [None]:

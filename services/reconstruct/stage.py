@@ -297,15 +297,12 @@ def judge(names: list[str], registered: list[str], observers: list[list[str]], m
 def _longest_inner_gap(names: list[str], kept: set[str]) -> list[str] | None:
     """The longest run of frames not kept with kept frames on both sides (a run at the walk's start or end only
     shortens the walk), or None."""
-    best, run, seen_kept = None, [], False
-    for n in names:
-        if n in kept:
-            if seen_kept and run and (best is None or len(run) > len(best)):
-                best = run
-            run, seen_kept = [], True
-        elif seen_kept:
-            run = run + [n]
-    return best
+    at = [i for i, n in enumerate(names) if n in kept]
+    gaps = [(b - a, a) for a, b in zip(at, at[1:]) if b - a > 1]   # (gap + 1, index of the kept frame before it)
+    if not gaps:
+        return None
+    width, a = max(gaps, key=lambda g: (g[0], -g[1]))                 # the longest; the first of equals
+    return names[a + 1:a + width]
 
 
 def _points(rec) -> tuple:
