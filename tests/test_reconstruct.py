@@ -1,6 +1,7 @@
 """SfM with pycolmap: registration, accuracy after Sim(3), metric scale, bad frames, failure with a reason."""
 from __future__ import annotations
 
+import collections
 import json
 import pathlib
 
@@ -137,5 +138,37 @@ def test_a_cached_reconstruction_survives_settings_added_later(tmp_path):
     os.utime(p, (1700000000, 1700000000))
     assert _digest([p], ReconstructParams()) == "eb010eb15a8dbbc1"
     assert _digest([p], ReconstructParams(max_gap_frames=9, min_points=10)) == "eb010eb15a8dbbc1"
+    # the revisit pass stamps its own folder: changing it keeps the features, matches and first mapping
+    assert _digest([p], ReconstructParams(revisit_radius_steps=0, revisit_pairs_per_frame=2)) == "eb010eb15a8dbbc1"
     assert _digest([p], ReconstructParams(first_octave=0)) != "eb010eb15a8dbbc1"
     assert _digest([p], ReconstructParams(positioning_tracks_per_frame=1000)) != "eb010eb15a8dbbc1"
+
+
+def test_revisit_pairs_close_a_loop_that_sequential_matching_leaves_open():
+    """A walk round a 6 x 4 m block and back to its start (0.5 m steps): the frames where it returns are paired
+    with the frames of its start, even with the first mapping's loop drifted open by a metre; a straight walk,
+    and frames the sequential matching already pairs, give none; no frame gets more than its quota."""
+    from firebim.reconstruct.stage import revisit_pairs
+    corners = np.array([[0, 0], [6, 0], [6, 4], [0, 4], [0, 0.0]])
+    pts = []
+    for a, b in zip(corners, corners[1:]):
+        n = int(round(np.linalg.norm(b - a) / 0.5))
+        pts += [a + (b - a) * k / n for k in range(n)]
+    pts.append(corners[-1])
+    names = [f"f{i:03d}.jpg" for i in range(len(pts))]           # 41 frames, the last at the first's place
+    drift = np.linspace(0, 1.0, len(pts))[:, None] * [0.7, 0.7]  # the loop does not close by 1 m
+    centres = {n: np.array([*p + d, 1.6]) for n, p, d in zip(names, pts, drift)}
+    pairs = revisit_pairs(centres, names, overlap=10, radius_steps=4, per_frame=3)
+    assert pairs and all(abs(names.index(a) - names.index(b)) > 10 for a, b in pairs)
+    assert ("f000.jpg", "f040.jpg") in pairs or ("f001.jpg", "f040.jpg") in pairs
+    assert all(names.index(a) < names.index(b) for a, b in pairs) and len(set(pairs)) == len(pairs)
+    # every pair joins the walk's start to its end (the only place it comes back to)
+    assert all(names.index(a) <= 6 and names.index(b) >= 34 for a, b in pairs)
+    per = collections.Counter(n for p in pairs for n in p)
+    assert max(per.values()) <= 2 * 3
+    straight = {n: np.array([0.5 * i, 0.0, 1.6]) for i, n in enumerate(names)}
+    assert revisit_pairs(straight, names, overlap=10, radius_steps=4, per_frame=3) == []
+    assert revisit_pairs(centres, names, overlap=10, radius_steps=0, per_frame=3) == []
+    # unregistered frames (no centre) take no part
+    part = {n: c for n, c in centres.items() if n not in ("f000.jpg", "f001.jpg", "f040.jpg")}
+    assert not any({"f000.jpg", "f001.jpg", "f040.jpg"} & set(p) for p in revisit_pairs(part, names, 10, 4, 3))

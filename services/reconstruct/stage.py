@@ -6,7 +6,10 @@ mapper — what registered every frame here where the incremental mapper found
 no initial pair (DESIGN §3.5). Fallback when too few frames register: a rig of
 virtual pinhole views per panorama (`pycolmap.panorama`). Options that hazard
 the run are never used: guided matching aborts the process with a spherical
-camera; loop detection and vocabulary trees need a download.
+camera; loop detection and vocabulary trees need a download. Loops are closed
+without them: the first mapping's camera centres say where the walk comes back
+to a place it has been, those frames are matched too, and the mapping runs
+again (`revisit_radius_steps`).
 
 The surveyor stands at the nadir: a camera mask blanks the cap within
 `nadir_mask_deg` of straight down.
@@ -65,6 +68,14 @@ class ReconstructParams:
     # retriangulation afterwards restores the full point cloud. 1,000 halves the mapping on 40 frames but on
     # case-two's 197-frame loop the poses get worse (4.7 cm against 3.1), and 3,000 saves nothing: off.
     positioning_tracks_per_frame: int = 0
+    # Revisits (loop closure without a vocabulary tree): after a first mapping, frames that sit within this many
+    # walking steps (median distance between consecutive frames) of each other but more than `overlap` frames
+    # apart in the walk are matched too (at most `revisit_pairs_per_frame` nearest per frame), and the mapping
+    # runs again with those matches. Sequential matching alone lets a loop drift on plain walls (case-two with
+    # plain walls and a textured floor: 1.01 m RMSE; with revisits 0.065 m), at the cost of the second mapping.
+    # 0 disables.
+    revisit_radius_steps: float = 12.0
+    revisit_pairs_per_frame: int = 8
     # Blank the cap within this angle of the nadir (the surveyor); 0 disables.
     nadir_mask_deg: float = 35.0
     # Below this share of registered frames, the perspective-rig fallback runs.
@@ -137,6 +148,9 @@ def nadir_mask(width: int, height: int, deg: float) -> np.ndarray:
 
 
 _GATES = ("min_points", "min_frame_points", "max_second_model_share", "max_gap_frames")
+# Settings of the revisit pass only: they do not change the features, sequential matches or first mapping, so they
+# are kept out of that digest (a cached first pass stays valid) and stamp the revisit pass's own folder.
+_REVISIT = ("revisit_radius_steps", "revisit_pairs_per_frame")
 
 
 # Settings added after reconstructions were cached, with the value that does what was done before them: at that
@@ -147,7 +161,7 @@ _ADDED_LATER = {"first_octave": -1, "positioning_tracks_per_frame": 0}
 def _digest(paths: list[pathlib.Path], params: ReconstructParams) -> str:
     # the quality gates judge a finished reconstruction: they do not change it, so they are not in its digest
     sfm = {k: v for k, v in dataclasses.asdict(params).items()
-           if k not in _GATES and not (k in _ADDED_LATER and v == _ADDED_LATER[k])}
+           if k not in _GATES and k not in _REVISIT and not (k in _ADDED_LATER and v == _ADDED_LATER[k])}
     h = hashlib.sha256(json.dumps(sfm, sort_keys=True).encode())
     for p in paths:
         st = p.stat()
@@ -193,6 +207,16 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
         if recs:
             timings["map_seconds"] = time.perf_counter() - t0
             return recs, timings
+    recs = _map(db, image_dir, sparse, params)
+    (work / "mapped.stamp").write_text("ok")
+    timings["map_seconds"] = time.perf_counter() - t0
+    return recs, timings
+
+
+def _map(db: pathlib.Path, image_dir: pathlib.Path, sparse: pathlib.Path, params) -> dict:
+    """Map the matches in `db` into models written under `sparse` (emptied first)."""
+    import pycolmap
+
     if sparse.exists():
         shutil.rmtree(sparse)
     sparse.mkdir()
@@ -206,9 +230,101 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
         recs = pycolmap.incremental_mapping(db, image_dir, sparse, opts)
     for idx, rec in recs.items():
         rec.write(str(sparse / str(idx)))
-    (work / "mapped.stamp").write_text("ok")
-    timings["map_seconds"] = time.perf_counter() - t0
-    return recs, timings
+    return recs
+
+
+def revisit_pairs(centres: dict[str, np.ndarray], names: list[str], overlap: int, radius_steps: float,
+                  per_frame: int) -> list[tuple[str, str]]:
+    """Pairs of frames the walk brings back to the same place: within `radius_steps` walking steps (the median
+    distance between frames consecutive in the walk) of each other by the first mapping's camera centres, and more
+    than `overlap` frames apart in the walk (closer ones the sequential matching has paired already); at most
+    `per_frame` nearest for each frame. Sorted, each pair once, in walk order."""
+    at = {n: i for i, n in enumerate(names)}
+    reg = sorted((n for n in centres if n in at), key=at.get)
+    if len(reg) < 3 or radius_steps <= 0 or per_frame <= 0:
+        return []
+    P = np.array([centres[n] for n in reg], np.float64)
+    steps = [np.linalg.norm(P[k + 1] - P[k]) for k in range(len(reg) - 1) if at[reg[k + 1]] - at[reg[k]] == 1]
+    if not steps or np.median(steps) <= 0:
+        return []
+    radius = radius_steps * float(np.median(steps))
+    idx = np.array([at[n] for n in reg])
+    pairs = set()
+    for k in range(len(reg)):
+        d = np.linalg.norm(P - P[k], axis=1)
+        ok = (np.abs(idx - idx[k]) > overlap) & (d < radius)
+        for m in [m for m in np.argsort(d, kind="stable") if ok[m]][:per_frame]:
+            pairs.add((min(idx[k], idx[m]), max(idx[k], idx[m])))
+    return [(names[i], names[j]) for i, j in sorted(pairs)]
+
+
+def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs: dict, params, timings: dict,
+             stats: dict) -> dict:
+    """The revisit pass (see ReconstructParams.revisit_radius_steps): the first mapping's models, or the models
+    mapped again with the revisit pairs matched too, when those register no fewer frames. Works on a copy of the
+    database, so the first pass's cache stays as it was; resumable by its own stamp."""
+    import pycolmap
+
+    if params.revisit_radius_steps <= 0 or not recs:
+        return recs
+    t0 = time.perf_counter()
+    folder = work / "revisit"
+    key = json.dumps({"inputs": (work / "inputs.digest").read_text(), **{k: getattr(params, k) for k in _REVISIT}},
+                     sort_keys=True)
+    stamp = folder / "done.stamp"
+    if stamp.exists() and json.loads(stamp.read_text()).get("key") == key:
+        done = json.loads(stamp.read_text())
+        if done["used"]:
+            recs = {int(d.name): pycolmap.Reconstruction(str(d)) for d in sorted((folder / "sparse").iterdir())
+                    if d.is_dir()}
+    else:
+        best = max(recs.values(), key=lambda r: r.num_reg_images())
+        pairs = revisit_pairs(_poses_centres(best), names, params.overlap, params.revisit_radius_steps,
+                              params.revisit_pairs_per_frame)
+        done = {"key": key, "pairs": len(pairs), "verified": 0, "used": False}
+        if pairs:
+            if folder.exists():
+                shutil.rmtree(folder)
+            folder.mkdir()
+            db = folder / "database.db"
+            shutil.copyfile(work / "database.db", db)
+            (folder / "pairs.txt").write_text("".join(f"{a} {b}\n" for a, b in pairs))
+            matching = pycolmap.FeatureMatchingOptions(num_threads=params.num_threads, use_gpu=False)
+            matching.guided_matching = False  # aborts the process with a spherical camera
+            pycolmap.match_image_pairs(db, matching_options=matching,
+                                       pairing_options=pycolmap.ImportedPairingOptions(
+                                           match_list_path=str(folder / "pairs.txt")))
+            done["verified"] = _verified(db, pairs)
+            if done["verified"]:
+                again = _map(db, image_dir, folder / "sparse", params)
+                n_before = best.num_reg_images()
+                n_after = max((r.num_reg_images() for r in again.values()), default=0)
+                if n_after >= n_before:
+                    recs, done["used"] = again, True
+                else:
+                    log.warning("revisit pass registered %d frames against %d without it: not used", n_after, n_before)
+        folder.mkdir(exist_ok=True)
+        stamp.write_text(json.dumps(done))
+    stats.update(revisit_pairs=done["pairs"], revisit_pairs_verified=done["verified"], revisit_used=done["used"])
+    timings["revisit_seconds"] = time.perf_counter() - t0
+    return recs
+
+
+def _verified(db_path: pathlib.Path, pairs: list[tuple[str, str]], min_inliers: int = 15) -> int:
+    """How many of the pairs have a verified two-view geometry (at least `min_inliers` inlier matches)."""
+    import pycolmap
+
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        ids = {im.name: im.image_id for im in db.read_all_images()}
+        return sum(len(db.read_two_view_geometry(ids[a], ids[b]).inlier_matches) >= min_inliers
+                   for a, b in pairs if a in ids and b in ids)
+    finally:
+        db.close()
+
+
+def _poses_centres(rec) -> dict[str, np.ndarray]:
+    return {n: T[:3, 3] for n, T in _poses_from_native(rec, []).items()}
 
 
 def _rig_fallback(image_dir: pathlib.Path, work: pathlib.Path, params):
@@ -435,6 +551,8 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
     names = [p.name for p in good]
     t_all = time.perf_counter()
     recs, timings = _run_native(image_dir, work, names, size, params, progress)
+    revisit_stats: dict = {}
+    recs = _revisit(work, image_dir, names, recs, params, timings, revisit_stats)
     mode = f"equirectangular-{params.mapper}"
     rig_recs: dict = {}
     best = max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None
@@ -468,7 +586,7 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
     stats = {"frames_total": len(paths), "frames_usable": len(good), "frames_registered": len(poses),
              "frame_points": {n: int(seen[n]) for n in names}, "weak_frames": weak,
              "skipped": [{"name": n, "reason": w} for n, w in bad], "points": int(len(xyz)),
-             "mean_reprojection_error_px": err, "mode": mode, **{k: round(v, 3) for k, v in timings.items()},
+             "mean_reprojection_error_px": err, "mode": mode, **revisit_stats, **{k: round(v, 3) for k, v in timings.items()},
              "total_seconds": round(time.perf_counter() - t_all, 3), **info}
     progress(1.0)
     return Result(out_frames, xyz_m, rgb, tl, observers, stats)
