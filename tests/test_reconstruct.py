@@ -172,3 +172,27 @@ def test_revisit_pairs_close_a_loop_that_sequential_matching_leaves_open():
     # unregistered frames (no centre) take no part
     part = {n: c for n, c in centres.items() if n not in ("f000.jpg", "f001.jpg", "f040.jpg")}
     assert not any({"f000.jpg", "f001.jpg", "f040.jpg"} & set(p) for p in revisit_pairs(part, names, 10, 4, 3))
+
+
+def test_a_revisit_pass_that_reshapes_the_walk_is_told_from_one_that_closes_its_loop():
+    """The revisit pass is kept only when it changes the walk as closing a loop does (the drift spread along it),
+    not when a wrong pair folds it: the change is measured after the best similarity, so a reconstruction merely
+    moved, turned and scaled has changed nothing."""
+    from scipy.spatial.transform import Rotation
+    from firebim.reconstruct.stage import REVISIT_MAX_PATH_CHANGE, REVISIT_MAX_STEP_CHANGE, path_change
+    t = np.linspace(0, 2 * np.pi, 120, endpoint=False)
+    loop = np.c_[20 * np.cos(t), 12 * np.sin(t), np.full_like(t, 1.6)]           # a 40 x 24 m loop, ~1 m steps
+    names = [f"f{i:03d}.jpg" for i in range(len(t))]
+    closed = {n: p for n, p in zip(names, loop)}
+    drifted = {n: p + [1.0 * k / len(t), 0.6 * k / len(t), 0] for k, (n, p) in enumerate(zip(names, loop))}
+    moved = {n: 0.3 * Rotation.from_euler("z", 70, degrees=True).apply(p) + [5, -3, 2] for n, p in drifted.items()}
+    folded = dict(drifted)
+    for n in names[60:]:                                                          # the second half flipped over
+        folded[n] = drifted[n] * [1, -1, 1]
+    rms, step = path_change(drifted, closed, names)
+    assert rms < REVISIT_MAX_PATH_CHANGE and step < REVISIT_MAX_STEP_CHANGE
+    rms, step = path_change(drifted, moved, names)
+    assert rms < 1e-9 and step < 1e-9
+    rms, step = path_change(drifted, folded, names)
+    assert rms > REVISIT_MAX_PATH_CHANGE
+    assert path_change(drifted, {names[0]: loop[0]}, names) is None

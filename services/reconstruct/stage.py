@@ -298,16 +298,56 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
             if done["verified"]:
                 again = _map(db, image_dir, folder / "sparse", params)
                 n_before = best.num_reg_images()
-                n_after = max((r.num_reg_images() for r in again.values()), default=0)
-                if n_after >= n_before:
-                    recs, done["used"] = again, True
-                else:
+                after = max(again.values(), key=lambda r: r.num_reg_images()) if again else None
+                n_after = after.num_reg_images() if after is not None else 0
+                change = path_change(_poses_centres(best), _poses_centres(after), names) if after else None
+                if n_after < n_before:
                     log.warning("revisit pass registered %d frames against %d without it: not used", n_after, n_before)
+                elif change is None or change[0] > REVISIT_MAX_PATH_CHANGE or change[1] > REVISIT_MAX_STEP_CHANGE:
+                    # a loop closure spreads the drift along the walk: a bigger change is a wrong pair (two
+                    # look-alike places matched) or a failed mapping, not a correction
+                    log.warning("revisit pass reshaped the walk (%s): not used", change)
+                else:
+                    recs, done["used"] = again, True
+                if change is not None:
+                    done["path_change"], done["step_change_p95"] = round(change[0], 5), round(change[1], 4)
         folder.mkdir(exist_ok=True)
         stamp.write_text(json.dumps(done))
-    stats.update(revisit_pairs=done["pairs"], revisit_pairs_verified=done["verified"], revisit_used=done["used"])
+    stats.update(revisit_pairs=done["pairs"], revisit_pairs_verified=done["verified"], revisit_used=done["used"],
+                 **{f"revisit_{k}": done[k] for k in ("path_change", "step_change_p95") if k in done})
     timings["revisit_seconds"] = time.perf_counter() - t0
     return recs
+
+
+# How much the revisit pass may reshape the walk: the RMS change of the camera centres after the best similarity, as
+# a share of the walk's length (case-two-plain-floor closing a metre of drift: 0.65 %), and the 95th percentile of
+# the change of a step between consecutive frames (|log| of the ratio; there 0.08).
+REVISIT_MAX_PATH_CHANGE = 0.03
+REVISIT_MAX_STEP_CHANGE = 0.25
+
+
+def path_change(first: dict[str, np.ndarray], second: dict[str, np.ndarray], names: list[str]
+                ) -> tuple[float, float] | None:
+    """How differently two reconstructions shape one walk: (RMS distance between the frames' centres after the best
+    similarity, as a share of the first's walk length; 95th percentile of |log| of the ratio of the steps between
+    consecutive frames). None when fewer than 3 frames are in both."""
+    common = [n for n in names if n in first and n in second]
+    if len(common) < 3:
+        return None
+    A = np.array([second[n] for n in common], np.float64)
+    B = np.array([first[n] for n in common], np.float64)
+    A0, B0 = A - A.mean(0), B - B.mean(0)
+    rot, _ = Rotation.align_vectors(B0, A0)
+    RA = rot.apply(A0)
+    scale = float(np.sum(B0 * RA) / max(np.sum(A0 * A0), 1e-12))
+    rms = float(np.sqrt(np.mean(np.sum((B0 - scale * RA) ** 2, axis=1))))
+    s1 = np.linalg.norm(np.diff(B, axis=0), axis=1)
+    s2 = np.linalg.norm(np.diff(A, axis=0), axis=1) * abs(scale)
+    length = float(s1.sum())
+    if length <= 0:
+        return None
+    ratio = np.abs(np.log(np.maximum(s2, 1e-12) / np.maximum(s1, 1e-12)))
+    return rms / length, float(np.percentile(ratio, 95))
 
 
 def _verified(db_path: pathlib.Path, pairs: list[tuple[str, str]], min_inliers: int = 15) -> int:
