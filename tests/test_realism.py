@@ -188,9 +188,11 @@ def test_model_card_credits_the_photos_and_says_what_promoted_it(tmp_path):
     assert tr.dataset_credit(tmp_path / "nothing") is None and tr.dataset_credit(None) is None
     fig = {"scenes": {"smoke": {"tp": 12, "fp": 0, "fn": 0}}, "synthetic_counts": {"tp": 12, "fp": 0, "fn": 0},
            "real_counts": {"tp": 25, "fp": 17, "fn": 9},
-           "real_scales": {"survey_scale": {"tp": 13, "fp": 11, "fn": 4}}, "real_credit": "Photos by X, CC BY 4.0"}
+           "real_scales": {"survey_scale": {"tp": 13, "fp": 11, "fn": 4}}, "real_credit": "Photos by X, CC BY 4.0",
+           "real_panoramas": 646}
     old = dict(fig, scenes={"smoke": {"tp": 11, "fp": 1, "fn": 1}}, real_scales={"survey_scale": {"tp": 14, "fp": 12,
-                                                                                                 "fn": 3}})
+                                                                                                 "fn": 3}},
+               real_panoramas=890)
     names = list(CLASS_NAMES)
     card = {"model": "m.onnx", "checkpoint": "m.pt", "architecture": "yolov8n-seg", "data_version": "v", "chunks": 1,
             "image_iterations": 10, "imgsz": 320, "train_hours": 0.1, "lr": 0.001, "mask_map50": 0.5,
@@ -203,6 +205,7 @@ def test_model_card_credits_the_photos_and_says_what_promoted_it(tmp_path):
     assert "smoke end to end" in md and "F1 1.000 (TP 12, FP 0, FN 0); before 0.917" in md
     assert "survey scale: TP 13, FP 11, FN 4, recall 0.76, precision 0.54; before TP 14" in md
     assert "Photos: Photos by X, CC BY 4.0." in md and "abababababab" in md
+    assert "only asset is one smoke detector): 646 detections on their faces; before 890." in md
     assert "## Promotion" not in tr.model_card_markdown(dict(card, promotion=None), names)
 
 
@@ -221,6 +224,17 @@ def test_real_photo_check_scores_signs_and_leaves_out_exit_doors(tmp_path):
             ("fire_extinguisher", 0.7, np.array([0, 0, 50, 50.0]))]
     r = ev.score([(gts, dets)])
     assert r == {"fire_exit_sign": {"tp": 1, "fp": 1, "fn": 1, "recall": 0.5, "precision": 0.5}}
+
+
+def test_real_panoramas_without_labels_are_counted_face_by_face_as_a_survey_segments_them(tmp_path, capsys):
+    """The false-detection check on real panoramas: each 2:1 frame gives the survey's 18 faces, whatever is not a
+    panorama is skipped with its name, and a frame with nothing on it gives no detection."""
+    ev = _module(ROOT / "tools" / "eval_real.py", "firebim_eval_real")
+    cv2.imwrite(str(tmp_path / "blank.jpg"), np.full((512, 1024, 3), 128, np.uint8))
+    cv2.imwrite(str(tmp_path / "square.jpg"), np.full((300, 300, 3), 128, np.uint8))
+    r = ev.panorama_detections(str(ROOT / "models" / "firebim-yolov8n-seg.onnx"), tmp_path, width=1024)
+    assert (r["panoramas"], r["faces"], r["detections"], r["by_class"]) == (1, 18, 0, {})
+    assert "square.jpg: not a readable 2:1 panorama, skipped" in capsys.readouterr().err
 
 
 def test_model_check_names_the_class_mapping_and_refuses_a_model_without_names(tmp_path, capsys):

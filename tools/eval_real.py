@@ -15,6 +15,13 @@ unlit_exit_sign are our fire_exit_sign; its class `exit` marks the exit door its
 left out. The data lives outside the project (../shared/data) and is never copied into it; without it
 the tool says so and exits 0 (`--require` makes that an error).
 
+Real panoramas without labels (`--panoramas`, default the shared openMVG flat: 11 Ricoh Theta frames of a
+furnished flat, CC BY-NC 4.0, Pierre Moulon): every frame is split into the survey's 18 faces and segmented as
+a survey segments it (nadir cone and person suppression on), and the detections are counted by class. The flat
+holds one ceiling smoke detector (seen from several frames; the data README) and no other asset of the 15
+classes that we could see in its faces, so nearly
+every detection there is a false one: what a user's first survey of an ordinary furnished interior gets.
+
 The bundled model is fine-tuned on the set's `train` split (40 photos), so by default only its `valid` and
 `test` splits (17 photos, 17 signs), which no model of ours has trained on, are scored (`--splits all`
 scores every photo, training photos included: a figure that flatters such a model).
@@ -36,6 +43,8 @@ from firebim.segment.stage import SegmentModel, SegmentParams, nms
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
 DEFAULT_DATA = REPO.parent / "shared" / "data" / "real" / "exit-signs-ccby"
+DEFAULT_PANORAMAS = REPO.parent / "shared" / "data" / "pano" / "openmvg-360-flat"
+PANORAMA_CREDIT = "openMVG 360_Flat by Pierre Moulon, CC BY-NC 4.0 (openMVG/Image_datasets)"
 # the dataset's class names -> ours (None: not an asset, left out)
 DEFAULT_MAP = {"lit_exit_sign": "fire_exit_sign", "unlit_exit_sign": "fire_exit_sign", "exit": None}
 CREDIT = ('"Exit-Sign v1" by Roboflow user kcw-xuoju, CC BY 4.0, '
@@ -165,6 +174,35 @@ def evaluate(model_path: str, data: pathlib.Path, survey_px: int, table: dict, t
             "as_photographed": score(photographed), "survey_scale": score(survey), "credit": CREDIT}
 
 
+def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096) -> dict:
+    """Detections by class on the 18 faces of each equirectangular frame in `folder`, segmented as a survey
+    segments them (default SegmentParams: nadir cone, person suppression). Frames are resized to `width` x
+    width/2 first (the faces sample a 4096-wide panorama at about their own resolution)."""
+    from firebim.segment.stage import segment_face
+    from firebim.split.stage import split_panorama
+    model = SegmentModel(model_path, SegmentParams())
+    frames = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
+    by_class: dict[str, int] = {}
+    faces = 0
+    top = []
+    for p in frames:
+        img = cv2.imread(str(p))
+        if img is None or img.shape[1] != 2 * img.shape[0]:
+            print(f"eval-real: {p}: not a readable 2:1 panorama, skipped", file=sys.stderr)
+            continue
+        img = cv2.resize(img, (width, width // 2), interpolation=cv2.INTER_AREA)
+        for spec, face in split_panorama(img):
+            faces += 1
+            for d in segment_face(model, face, spec.pitch_deg, spec.yaw_deg, spec.fov_deg).detections:
+                by_class[d.class_name] = by_class.get(d.class_name, 0) + 1
+                top.append((round(float(d.score), 3), d.class_name, spec.name(p.stem)))
+    n = faces // 18 if faces else 0
+    return {"folder": str(folder), "panoramas": n, "faces": faces, "detections": sum(by_class.values()),
+            "per_panorama": sum(by_class.values()) / max(n, 1),
+            "by_class": dict(sorted(by_class.items(), key=lambda kv: -kv[1])),
+            "highest": sorted(top, reverse=True)[:10]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
@@ -174,6 +212,9 @@ def main(argv=None) -> int:
     ap.add_argument("--threshold", type=float, default=None, help="score threshold (default: the stage's 0.25)")
     ap.add_argument("--json", help="write the figures here")
     ap.add_argument("--require", action="store_true", help="fail when the data is absent")
+    ap.add_argument("--panoramas", default=str(DEFAULT_PANORAMAS),
+                    help="a folder of real equirectangular frames without labels whose detections are counted "
+                         "(default: the shared openMVG flat; 'none' skips it)")
     ap.add_argument("--splits", default="valid,test",
                     help="comma-separated splits to score (default valid,test: the photos never trained on), or all")
     a = ap.parse_args(argv)
@@ -192,6 +233,15 @@ def main(argv=None) -> int:
             print(f"  {mode:16s} {c:22s} recall {r['recall']:.2f}  precision {r['precision']:.2f}  "
                   f"(TP {r['tp']}, FP {r['fp']}, FN {r['fn']})")
     print(f"Photos: {CREDIT}")
+    pano_dir = pathlib.Path(a.panoramas)
+    if a.panoramas != "none" and pano_dir.is_dir():
+        pr = panorama_detections(a.model, pano_dir)
+        res["panoramas"] = pr
+        print(f"{pr['panoramas']} real panoramas without labels ({pano_dir.name}; one smoke detector in view): "
+              f"{pr['detections']} detections on {pr['faces']} faces, {pr['per_panorama']:.1f} per panorama: "
+              + ", ".join(f"{c} {k}" for c, k in pr["by_class"].items()))
+        if pano_dir == DEFAULT_PANORAMAS:
+            print(f"Panoramas: {PANORAMA_CREDIT}")
     if a.json:
         pathlib.Path(a.json).write_text(json.dumps(res, indent=1))
     return 0

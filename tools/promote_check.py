@@ -12,7 +12,12 @@ on the classic look's, yet case-one F1 56 % -> 45 % by the per-class average and
 - the licensed real photographs (../shared/data, when present; the held-out splits), at survey scale and as
   photographed: F1 pooled over both no lower. Both, not survey scale alone: on 17 photos a scale alone
   turns on two or three detections (session 8: a candidate with the same survey-scale recall and four more
-  false positives there, but 12 signs found as photographed against 8, was refused by survey scale alone).
+  false positives there, but 12 signs found as photographed against 8, was refused by survey scale alone);
+- real panoramas without labels (the shared openMVG flat: a furnished flat whose only asset is one smoke
+  detector): no more detections on their faces than the bundled model plus `--pano-tolerance` (5 %). Session
+  11 found the campaign's checkpoints calling a floral bedspread a piping system and a hose reel: 544
+  detections on the flat's 198 faces with the session-8 model, 646 with chunk 34, 890 with the bundled chunk
+  31, while every other check held. This check only stops that getting worse; the data must make it better.
 
 "No lower" allows one asset (`--tolerance`, default 1): the candidate's F1 may fall short of the bundled
 model's by at most what one found asset turned missed would cost it. On the smoke scene alone (12 assets)
@@ -60,7 +65,7 @@ def figures(model: pathlib.Path, work: pathlib.Path, scenes: list[str]) -> dict:
     """{'scenes': {scene: pooled counts}, 'synthetic_counts', 'real_counts' (None without the photos)} of one
     model; each evaluation's output is cached by the model's sha256 and scene in `work`."""
     key = _sha(model)[:16]   # a 13 MB file: hashed once
-    cache = work / f"{key}-{'+'.join(scenes)}-v4.json"
+    cache = work / f"{key}-{'+'.join(scenes)}-v5.json"
     if cache.is_file():
         return json.loads(cache.read_text())
     per_scene = {}
@@ -72,7 +77,7 @@ def figures(model: pathlib.Path, work: pathlib.Path, scenes: list[str]) -> dict:
                             str(model), "--json", str(loc)], check=True, stdout=subprocess.DEVNULL)
         per_scene[scene] = {k: json.loads(loc.read_text())[scene][DEFAULT]["pooled"][k] for k in ("tp", "fp", "fn")}
     synthetic = {k: sum(c[k] for c in per_scene.values()) for k in ("tp", "fp", "fn")}
-    real = work / f"real-{key}.json"
+    real = work / f"real2-{key}.json"   # with the panoramas' detections (session 11)
     if not real.is_file():
         subprocess.run([PY, str(ROOT / "tools" / "eval_real.py"), "--model", str(model), "--json", str(real)],
                        check=True, stdout=subprocess.DEVNULL)
@@ -83,7 +88,9 @@ def figures(model: pathlib.Path, work: pathlib.Path, scenes: list[str]) -> dict:
     if by_scale:
         counts = {k: sum(c[k] for c in by_scale.values()) for k in ("tp", "fp", "fn")}
     out = {"scenes": per_scene, "synthetic_counts": synthetic, "real_counts": counts, "real_scales": by_scale,
-           "real_credit": doc.get("credit")}
+           "real_credit": doc.get("credit"),
+           "real_panoramas": (doc.get("panoramas") or {}).get("detections"),
+           "real_panoramas_by_class": (doc.get("panoramas") or {}).get("by_class")}
     cache.write_text(json.dumps(out, indent=1))
     return out
 
@@ -97,6 +104,9 @@ def main(argv=None) -> int:
                          "by tools/measure_sfm.py's cache, ~/.cache/firebim/sfm)")
     ap.add_argument("--tolerance", type=int, default=1,
                     help="assets the candidate may lose against the bundled model in each check (default 1)")
+    ap.add_argument("--pano-tolerance", type=float, default=0.05,
+                    help="share of the bundled model's detections on the real panoramas without labels that the "
+                         "candidate may add (default 0.05)")
     ap.add_argument("--json", help="write both models' figures here")
     a = ap.parse_args(argv)
     cand, bund = pathlib.Path(a.candidate), pathlib.Path(a.bundled)
@@ -126,6 +136,14 @@ def main(argv=None) -> int:
         print("real photographs: not present here (../shared/data), not checked")
     else:
         ok &= check("real photographs, survey scale and as photographed", c["real_counts"], b["real_counts"])
+    if c.get("real_panoramas") is None or b.get("real_panoramas") is None:
+        print("real panoramas without labels: not present here (../shared/data), not checked")
+    else:
+        bar = b["real_panoramas"] * (1 + a.pano_tolerance)
+        passed = c["real_panoramas"] <= bar
+        print(f"real panoramas without labels (nearly every detection false): candidate {c['real_panoramas']} "
+              f"detections vs bundled {b['real_panoramas']} (at most {bar:.0f})" + ("" if passed else ": WORSE"))
+        ok &= passed
     if a.json:
         # the model card's promotion section is rendered from this (tools/train/train.py)
         pathlib.Path(a.json).write_text(json.dumps(

@@ -245,6 +245,9 @@ def promotion_markdown(promo: dict) -> str:
     if c.get("real_counts") and b.get("real_counts"):
         lines.append(f"- Real photographs pooled over both scales: F1 {f1(c['real_counts']):.3f} against "
                      f"{f1(b['real_counts']):.3f}.")
+    if c.get("real_panoramas") is not None and b.get("real_panoramas") is not None:
+        lines.append(f"- Real panoramas without labels (a furnished flat whose only asset is one smoke detector): "
+                     f"{c['real_panoramas']} detections on their faces; before {b['real_panoramas']}.")
     if c.get("real_credit"):
         lines.append(f"\nPhotos: {c['real_credit']}.")
     return "\n".join(lines) + "\n"
