@@ -235,6 +235,11 @@ def register_stage_commands(sub) -> None:
     p.add_argument("--crops-per-face", type=int, default=2)
     p.add_argument("--background-keep", type=float, default=0.04, help="share of faces without assets kept")
     p.add_argument("--spacing-m", type=float, default=2.0, help="frame spacing of the random walks")
+    p.add_argument("--clutter", type=int, default=0,
+                   help="room-scale clutter with busy patterns per scene (textiles, pictures, screens, cabinets: "
+                        "what real interiors have and the model mistook for assets; data version v5-clutter)")
+    p.add_argument("--clutter-crops", type=float, default=0.0,
+                   help="chance that a face with assets and a distractor also gives a crop centred on the distractor")
     p.add_argument("--part", help="K/N: write only scenes with index %% N == K (run N processes, then --merge)")
     p.add_argument("--merge", action="store_true", help="sum the parts' counts into counts.json and write data.yaml")
     p.set_defaults(func=_synth_faces)
@@ -360,6 +365,7 @@ def _synth_faces(a) -> int:
     doc = write_dataset(a.out, a.scenes, a.seed, val_fraction=a.val_fraction, crop_px=a.crop_px,
                         crops_per_face=a.crops_per_face, background_keep=a.background_keep, spacing_m=a.spacing_m,
                         look=a.look, real_share=a.real_share, n_assets=a.assets, scene_ids=ids,
+                        n_clutter=a.clutter, clutter_crops=a.clutter_crops,
                         progress=lambda m: print(m, file=sys.stderr, flush=True))
     print(json.dumps(doc["images"]))
     return 0

@@ -149,6 +149,27 @@ def test_training_set_balances_classes_and_validates_on_whole_faces(tmp_path):
     assert doc["train_kinds"]["asset"] > 0 and set(doc["looks"].values()) == {"real"}
 
 
+def test_clutter_gives_training_crops_on_busy_patterns_and_leaves_the_scene_otherwise_as_it_was(tmp_path):
+    """Real interiors are full of busy patterns the model took for assets (a bedspread for a piping system): the
+    v5 data puts textiles, pictures, screens and cabinets in every scene, and faces showing one give crops centred
+    on it even when they show assets too. Adding clutter changes nothing else in a scene."""
+    from firebim.world.assets import CLUTTER_MOUNT, build_distractor
+    from firebim.world.faces import write_dataset
+    from firebim.world.randomscene import random_scene
+    plain, cluttered = random_scene(11), random_scene(11, n_clutter=5)
+    assert cluttered["assets"] == plain["assets"] and cluttered["distractors"][:-5] == plain["distractors"]
+    assert {d["kind"] for d in cluttered["distractors"][-5:]} <= set(CLUTTER_MOUNT)
+    for kind in CLUTTER_MOUNT:
+        m = build_distractor(kind, np.random.default_rng(1))
+        front = m.parts[0].front
+        assert m.extent[0] >= 0.3 and front is not None and len(np.unique(front.reshape(-1, 3), axis=0)) > 20
+    kw = dict(seed=5, crop_px=256, resolution=(1024, 512), spacing_m=5.0, look="real", progress=lambda m: None)
+    base = write_dataset(tmp_path / "a", 1, **kw)
+    doc = write_dataset(tmp_path / "b", 1, n_clutter=12, clutter_crops=1.0, **kw)
+    assert base["data_version"].startswith("v2") and doc["data_version"] == "v5-clutter"
+    assert doc["train_kinds"]["hard_negative"] > base["train_kinds"]["hard_negative"] + 5
+
+
 def test_crops_go_to_the_classes_seen_least():
     from firebim.world.faces import _pick_targets
     seen = np.zeros(16)

@@ -317,7 +317,112 @@ DISTRACTOR_MOUNT = {"room_sign": WALL, "toilet_sign": WALL, "light_switch": WALL
                     "electrical_box": WALL, "ceiling_light": CEILING, "vent": CEILING, "motion_sensor": CEILING}
 
 
+# Room-scale clutter with busy patterns (session 11: on a real furnished flat the model called a floral bedspread a
+# piping system and a hose reel, a television an exit sign). Wall-mounted like the rest; their own centre heights.
+CLUTTER_MOUNT = {"textile": WALL, "picture": WALL, "screen": WALL, "cabinet": WALL}
+CLUTTER_HEIGHTS = {"textile": (0.35, 0.7), "picture": (1.3, 1.8), "screen": (0.9, 1.5), "cabinet": (0.45, 1.0)}
+DISTRACTOR_MOUNT.update(CLUTTER_MOUNT)
+CLASSIC_DISTRACTORS = ("room_sign", "toilet_sign", "light_switch", "poster", "electrical_box", "ceiling_light", "vent",
+                       "motion_sensor")
+
+
+def _palette(rng: np.random.Generator, n: int) -> list[tuple]:
+    base = rng.integers(0, 256, 3)
+    return [tuple(int(v) for v in np.clip(base + rng.normal(0, 70, 3), 0, 255)) for _ in range(n)]
+
+
+def dead_leaves(w: int, h: int, rng: np.random.Generator, n: int = 400) -> np.ndarray:
+    """Occluding discs with a power-law size distribution: an image with natural images' statistics (edges and
+    blobs at every scale), as in synthetic pre-training work; the stand-in for photographs and prints."""
+    img = _canvas(w, h, _palette(rng, 1)[0])
+    cols = _palette(rng, 12)
+    r_min, r_max = 2.0, max(w, h) / 5
+    u = rng.random(n)
+    radii = (r_min ** -2 + u * (r_max ** -2 - r_min ** -2)) ** -0.5   # density ~ r^-3
+    for r in np.sort(radii)[::-1]:
+        c = cols[int(rng.integers(len(cols)))]
+        cv2.circle(img, (int(rng.integers(0, w)), int(rng.integers(0, h))), max(int(r), 1), c, -1, cv2.LINE_AA)
+    return img
+
+
+def floral(w: int, h: int, rng: np.random.Generator) -> np.ndarray:
+    """A printed floral pattern: flowers of petals and leaves strewn over a ground colour (bedspreads, curtains)."""
+    img = _canvas(w, h, _jitter((225, 225, 235), rng, 30))
+    cols = _palette(rng, 6)
+    leaf = _jitter((70, 130, 60), rng, 40)
+    size = rng.uniform(0.04, 0.12) * max(w, h)
+    for _ in range(int(w * h / (size * size) * 0.9)):
+        cx, cy, s = rng.uniform(0, w), rng.uniform(0, h), size * rng.uniform(0.5, 1.2)
+        for k in range(2):
+            a = rng.uniform(0, 360)
+            cv2.ellipse(img, (int(cx + s * 0.6 * np.cos(np.radians(a))), int(cy + s * 0.6 * np.sin(np.radians(a)))),
+                        (max(int(s * 0.45), 1), max(int(s * 0.18), 1)), a, 0, 360, leaf, -1, cv2.LINE_AA)
+        c = cols[int(rng.integers(len(cols)))]
+        petals = int(rng.integers(5, 9))
+        for k in range(petals):
+            a = 360 * k / petals + rng.uniform(-8, 8)
+            px, py = cx + s * 0.3 * np.cos(np.radians(a)), cy + s * 0.3 * np.sin(np.radians(a))
+            cv2.ellipse(img, (int(px), int(py)), (max(int(s * 0.3), 1), max(int(s * 0.16), 1)), a, 0, 360,
+                        _jitter(c, rng, 25), -1, cv2.LINE_AA)
+        cv2.circle(img, (int(cx), int(cy)), max(int(s * 0.12), 1), _jitter((40, 160, 220), rng, 40), -1, cv2.LINE_AA)
+    return img
+
+
+def woven(w: int, h: int, rng: np.random.Generator) -> np.ndarray:
+    """Stripes and plaid: two sets of bands of random widths and colours, blended."""
+    cols = _palette(rng, 5)
+    img = np.zeros((h, w, 3), np.float32)
+    for axis in (0, 1):
+        n = (w, h)[axis]
+        band = np.zeros((n, 3), np.float32)
+        x = 0
+        while x < n:
+            d = int(rng.integers(3, max(n // 6, 4)))
+            band[x:x + d] = cols[int(rng.integers(len(cols)))]
+            x += d
+        img += (band[None, :, :] if axis == 0 else band[:, None, :]) * 0.5
+    return img.astype(np.uint8)
+
+
+def _clutter(kind: str, rng: np.random.Generator) -> AssetModel:
+    if kind == "textile":   # a bedspread, sofa or curtain seen against the wall: large, low, busy
+        w, h = rng.uniform(1.0, 2.0), rng.uniform(0.4, 0.7)
+        px = (int(300 * w), int(300 * h))
+        pick = rng.integers(3)
+        img = floral(*px, rng) if pick == 0 else woven(*px, rng) if pick == 1 else dead_leaves(*px, rng)
+        return AssetModel(kind, [Part("box", (w, h, 0.25), (0, 0, 0.125), tuple(int(c) for c in img[0, 0]),
+                                      front=_noise_tint(img, rng, 6))], (w, h, 0.25))
+    if kind == "picture":   # a framed print or photograph
+        w, h = rng.uniform(0.3, 1.0), rng.uniform(0.3, 0.8)
+        img = dead_leaves(int(300 * w), int(300 * h), rng) if rng.random() < 0.7 else floral(int(300 * w), int(300 * h), rng)
+        frame = _jitter((60, 60, 60), rng, 50)
+        cv2.rectangle(img, (0, 0), (img.shape[1] - 1, img.shape[0] - 1), frame, max(int(0.04 * img.shape[1]), 3))
+        return AssetModel(kind, [Part("box", (w, h, 0.02), (0, 0, 0.01), frame, front=img)], (w, h, 0.02))
+    if kind == "screen":    # a television or monitor: a dark bezel round bright, busy content
+        w = rng.uniform(0.6, 1.3)
+        h = w * 0.5625
+        img = _canvas(int(400 * w), int(400 * h), (20, 20, 20))
+        content = dead_leaves(img.shape[1] - 20, img.shape[0] - 20, rng, 250)
+        img[10:-10, 10:-10] = cv2.GaussianBlur(content, (5, 5), 0) if rng.random() < 0.7 else (30, 30, 30)
+        return AssetModel(kind, [Part("box", (w, h, 0.05), (0, 0, 0.025), (20, 20, 20), front=img)], (w, h, 0.05))
+    # cabinet: a wardrobe or kitchen unit front: wood grain, panels, handles
+    w, h = rng.uniform(0.6, 1.6), rng.uniform(0.7, 0.9)
+    img = _canvas(int(200 * w), int(200 * h), _jitter((60, 110, 160), rng, 40))
+    for y in range(0, img.shape[0], 3):
+        shade = int(rng.normal(0, 10))
+        img[y:y + 2] = np.clip(img[y:y + 2].astype(int) + shade, 0, 255)
+    doors = int(rng.integers(1, 4))
+    for k in range(doors):
+        x0 = int(k * img.shape[1] / doors)
+        cv2.rectangle(img, (x0 + 4, 4), (int((k + 1) * img.shape[1] / doors) - 4, img.shape[0] - 4), (40, 60, 80), 2)
+        cv2.rectangle(img, (x0 + 12, img.shape[0] // 2 - 12), (x0 + 16, img.shape[0] // 2 + 12), (200, 200, 200), -1)
+    return AssetModel(kind, [Part("box", (w, h, 0.4), (0, 0, 0.2), tuple(int(c) for c in img[5, 5]), front=img)],
+                      (w, h, 0.4))
+
+
 def build_distractor(kind: str, rng: np.random.Generator) -> AssetModel:
+    if kind in CLUTTER_MOUNT:
+        return _clutter(kind, rng)
     if kind == "room_sign":
         img = _canvas(240, 90, _jitter((200, 200, 200), rng, 40))
         _text(img, f"ROOM {rng.integers(1, 400)}", 0.5, _jitter((60, 60, 60), rng, 30), 1.0, 2)

@@ -85,7 +85,8 @@ def write_dataset(out_dir: str | pathlib.Path, n_scenes: int, seed: int = 100, v
                   crop_px: int = 320, crops_per_face: int = 2, background_keep: float = 0.08,
                   resolution=(2048, 1024), spacing_m: float = 1.2, progress=print, look: str = "mix",
                   real_share: float = 0.75, hard_negative_keep: float = 0.35, val_background_keep: float = 0.1,
-                  n_assets: int = 30, scene_ids: list[int] | None = None) -> dict:
+                  n_assets: int = 30, scene_ids: list[int] | None = None, n_clutter: int = 0,
+                  clutter_crops: float = 0.0) -> dict:
     """Training crops and validation faces from random scenes.
 
     Train: native-scale `crop_px` crops of the faces, centred on the instances of the classes seen least
@@ -95,6 +96,10 @@ def write_dataset(out_dir: str | pathlib.Path, n_scenes: int, seed: int = 100, v
     `look`: "classic", "real" or "mix" (each scene real with probability `real_share`).
     `scene_ids` writes only those scene indices (0..n_scenes-1), so that several processes can share
     one dataset; `merge_counts` then sums their counts.
+    `n_clutter` puts room-scale clutter with busy patterns in every scene (textiles, pictures, screens,
+    cabinets; data version v5-clutter), and `clutter_crops` is the chance that a training face showing a
+    distractor also gives a crop centred on it even when the face has assets (labelled as usual): in v4 only faces
+    without assets gave hard negatives, 2 % of the crops.
     """
     out = pathlib.Path(out_dir)
     layout = Layout()
@@ -113,7 +118,7 @@ def write_dataset(out_dir: str | pathlib.Path, n_scenes: int, seed: int = 100, v
         scene_look = look if look != "mix" else ("real" if rng.random() < real_share else "classic")
         looks[seed + k] = scene_look
         raw = random_scene(seed + k, resolution=resolution, spacing_m=spacing_m, look=scene_look, n_assets=n_assets,
-                           class_weights=CLASS_WEIGHTS)
+                           class_weights=CLASS_WEIGHTS, n_clutter=n_clutter)
         scene = parse_scene(raw, raw["name"])
         with tempfile.TemporaryDirectory() as tmp:
             synth(scene, tmp, skip_unmounted=True, distractor_ids=True)
@@ -148,6 +153,10 @@ def write_dataset(out_dir: str | pathlib.Path, n_scenes: int, seed: int = 100, v
                             target = negatives[int(rng.integers(len(negatives)))]
                             x0, y0 = _crop_origin(raw_face == target, crop_px, res, rng)
                             crops.append(("hard_negative", x0, y0, crop_px))
+                        elif has and negatives and clutter_crops > 0 and rng.random() < clutter_crops:
+                            target = negatives[int(rng.integers(len(negatives)))]
+                            x0, y0 = _crop_origin(raw_face == target, crop_px, res, rng)
+                            crops.append(("hard_negative", x0, y0, crop_px))
                         elif not has and rng.random() < background_keep:
                             x0, y0 = (int(v) for v in rng.integers(0, res - crop_px + 1, 2))
                             crops.append(("background", x0, y0, crop_px))
@@ -168,7 +177,8 @@ def write_dataset(out_dir: str | pathlib.Path, n_scenes: int, seed: int = 100, v
         progress(f"scene {k + 1}/{n_scenes} ({split}, {scene_look}): {n_images['train']} train / "
                  f"{n_images['val']} val images")
     write_data_yaml(out)
-    doc = {"data_version": DATA_VERSION, "scenes": n_scenes, "val_scenes": n_val, "images": n_images,
+    doc = {"data_version": DATA_VERSION if not n_clutter else "v5-clutter", "n_clutter": n_clutter,
+           "clutter_crops": clutter_crops, "scenes": n_scenes, "val_scenes": n_val, "images": n_images,
            "instances": counts, "crop_px": crop_px, "val_image": "whole 640 faces", "train_kinds": kinds,
            "looks": looks, "seed": seed}
     name = "counts.json" if scene_ids is None else f"counts.part-{min(scene_ids)}.json"

@@ -5,7 +5,7 @@ import numpy as np
 
 from firebim.runtime.classes import CLASS_NAMES
 
-from .assets import DISTRACTOR_MOUNT
+from .assets import CLASSIC_DISTRACTORS, CLUTTER_HEIGHTS, CLUTTER_MOUNT, DISTRACTOR_MOUNT
 
 # centre height ranges (m) of wall-mounted classes
 HEIGHTS = {
@@ -18,8 +18,11 @@ CEILING_CLASSES = ("smoke_detector", "sprinkler", "piping_system")
 
 
 def random_scene(seed: int, n_assets: int = 30, n_distractors: int = 12, resolution=(2048, 1024),
-                 spacing_m: float = 1.2, look: str = "classic", class_weights: dict | None = None) -> dict:
-    """A random corridor loop; `look: real` also draws the paint (plain to textured) and the light spacing."""
+                 spacing_m: float = 1.2, look: str = "classic", class_weights: dict | None = None,
+                 n_clutter: int = 0) -> dict:
+    """A random corridor loop; `look: real` also draws the paint (plain to textured) and the light spacing;
+    `n_clutter` adds room-scale clutter with busy patterns (textiles, pictures, screens, cabinets) as distractors,
+    drawn from their own random stream so the scene is otherwise the one without them."""
     rng = np.random.default_rng(seed)
     L = float(rng.uniform(14, 26))
     D = float(rng.uniform(8, 14))
@@ -57,7 +60,7 @@ def random_scene(seed: int, n_assets: int = 30, n_distractors: int = 12, resolut
             p = c + off
             assets.append({"class": cls, "position_m": [float(p[0]), float(p[1]), z]})
     distractors = []
-    kinds = list(DISTRACTOR_MOUNT)
+    kinds = list(CLASSIC_DISTRACTORS)   # fixed: the clutter kinds added later leave these scenes as they were
     for _ in range(n_distractors):
         kind = kinds[int(rng.integers(len(kinds)))]
         c, off = point_on_ring()
@@ -66,6 +69,20 @@ def random_scene(seed: int, n_assets: int = 30, n_distractors: int = 12, resolut
         else:
             p = c + off
             distractors.append({"kind": kind, "position_m": [float(p[0]), float(p[1]), float(rng.uniform(1.0, 1.9))]})
+    crng = np.random.default_rng([seed, 7])
+    ckinds = list(CLUTTER_MOUNT)
+    for _ in range(n_clutter):
+        kind = ckinds[int(crng.integers(len(ckinds)))]
+        side = int(crng.integers(4))
+        if side in (0, 2):
+            c = np.array([crng.uniform(1.0, L - 1.0), half if side == 0 else D - half])
+            off = np.array([0, crng.choice([-1, 1]) * (half - 0.05)])
+        else:
+            c = np.array([half if side == 3 else L - half, crng.uniform(1.0, D - 1.0)])
+            off = np.array([crng.choice([-1, 1]) * (half - 0.05), 0])
+        p = c + off
+        distractors.append({"kind": kind, "position_m": [float(p[0]), float(p[1]),
+                                                          float(crng.uniform(*CLUTTER_HEIGHTS[kind]))]})
     render = {"look": look}
     if look == "real":
         lr = np.random.default_rng([seed, 5])
