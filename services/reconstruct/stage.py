@@ -261,8 +261,9 @@ def revisit_pairs(centres: dict[str, np.ndarray], names: list[str], overlap: int
 def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs: dict, params, timings: dict,
              stats: dict) -> dict:
     """The revisit pass (see ReconstructParams.revisit_radius_steps): the first mapping's models, or the models
-    mapped again with the revisit pairs matched too, when those register no fewer frames. Works on a copy of the
-    database, so the first pass's cache stays as it was; resumable by its own stamp."""
+    mapped again with the revisit pairs matched too, when those register no fewer frames and reshape the walk no
+    more than closing a loop does (`path_change`). Works on a copy of the database, so the first pass's cache stays
+    as it was; resumable by its own stamp."""
     import pycolmap
 
     if params.revisit_radius_steps <= 0 or not recs:
@@ -626,7 +627,8 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
     stats = {"frames_total": len(paths), "frames_usable": len(good), "frames_registered": len(poses),
              "frame_points": {n: int(seen[n]) for n in names}, "weak_frames": weak,
              "skipped": [{"name": n, "reason": w} for n, w in bad], "points": int(len(xyz)),
-             "mean_reprojection_error_px": err, "mode": mode, **revisit_stats, **{k: round(v, 3) for k, v in timings.items()},
+             "mean_reprojection_error_px": err, "mode": mode, **revisit_stats,
+             **{k: round(v, 3) for k, v in timings.items()},
              "total_seconds": round(time.perf_counter() - t_all, 3), **info}
     progress(1.0)
     return Result(out_frames, xyz_m, rgb, tl, observers, stats)
