@@ -9,7 +9,7 @@ GEN := services/v1
 PROTOS := $(wildcard proto/firebim/v1/*.proto)
 PROTO_STAMP := $(GEN)/.stamp
 
-.PHONY: setup setup-run proto test test-fast test-all test-hosts demo bench bench-queue bench-tls eval lint model model-bg faces train-setup eval-real clean help
+.PHONY: setup setup-run proto test test-fast test-all test-hosts demo bench bench-queue bench-tls eval lint model model-bg faces faces-v5 train-setup eval-real clean help
 
 help:
 	@echo "make demo   - set up if needed, synthesise the demo scene, run it through the local stack, print results"
@@ -24,6 +24,7 @@ help:
 	@echo "make proto  - regenerate protobuf code into $(GEN) (firebim.v1)"
 	@echo "make model  - continue the bundled model's training campaign for HOURS (default 10; optional deps)"
 	@echo "make model-bg - the same in the background, niced (tools/train/ctl.sh status|pause|resume|stop)"
+	@echo "make faces-v5 - render the v5-clutter training faces (resumable, lowest priority) and mix in the real photos"
 	@echo "make eval-real - the bundled model on real photos in ../shared/data (as photographed, survey scale)"
 	@echo "make eval-align - the automatic alignment on walks rendered in the real models of ../shared/data (SfM: ~1 h)"
 
@@ -96,6 +97,18 @@ faces: setup
 	  $(BIN)/firebim synth-faces --out $(FACES) --part 1/2 & p1=$$!; \
 	  wait $$p0 && wait $$p1 && $(BIN)/firebim synth-faces --out $(FACES) --merge; \
 	else echo "faces: $(FACES) exists"; fi
+
+# data v5-clutter (session 11): v2's 44 scenes plus room-scale clutter (textiles, pictures, screens, cabinets) and
+# crops centred on it; rendered one scene at a time, resumably, at the lowest priority (~2 h on 2 cores), then the
+# real photos' train split mixed in as for v4. Continue the campaign on it: make model-bg FACES=$(FACES_V5)
+FACES_V5 ?= $(HOME)/.cache/firebim/faces-v5
+REAL ?= ../shared/data/real/exit-signs-ccby
+faces-v5: setup
+	OUT=$(FACES_V5)-render SCENES=44 JOBS=2 ARGS="--clutter 10 --clutter-crops 0.5" bash tools/train/render_faces.sh
+	@if [ -f $(FACES_V5)/counts.json ]; then echo "faces-v5: $(FACES_V5) exists"; \
+	elif [ -f $(REAL)/data.yaml ]; then $(BIN)/python tools/train/mix_data.py --faces $(FACES_V5)-render --real $(REAL) \
+	  --repeat 10 --survey-pastes 10 --version v5-clutter --out $(FACES_V5); \
+	else echo "faces-v5: no real photos at $(REAL): use $(FACES_V5)-render as it is"; fi
 
 train-setup:
 	bash tools/train/setup.sh

@@ -11,9 +11,13 @@ if [ "${_FIREBIM_RENDER_SESSION:-}" != 1 ]; then _FIREBIM_RENDER_SESSION=1 exec 
 cd "$(dirname "$0")/../.."
 OUT=${OUT:?OUT: the dataset folder}
 SCENES=${SCENES:-44}
+[ "$SCENES" -ge 1 ] 2>/dev/null || { echo "SCENES=$SCENES: expected a number of scenes >= 1" >&2; exit 2; }
 JOBS=${JOBS:-2}
 ARGS=${ARGS:-}
 mkdir -p "$OUT"
+# one render per dataset: a second would write the same scenes at the same time
+exec 9>"$OUT/.render.lock"
+flock -n 9 || { echo "a render of $OUT is already running"; exit 0; }
 # the session's own autogroup niceness ranks it against tests and other sessions (see campaign.sh)
 echo 19 > /proc/self/autogroup 2>/dev/null || true
 worker() {
@@ -27,7 +31,7 @@ worker() {
 pids=()
 for j in $(seq 0 $((JOBS - 1))); do worker "$j" & pids+=($!); done
 rc=0; for p in "${pids[@]}"; do wait "$p" || rc=1; done
-done_parts=$(ls "$OUT"/counts.part-*.json 2>/dev/null | wc -l)
+done_parts=$(find "$OUT" -maxdepth 1 -name 'counts.part-*.json' | wc -l)
 echo "$done_parts of $SCENES scenes rendered in $OUT"
 if [ "$rc" = 0 ] && [ "$done_parts" = "$SCENES" ]; then .venv/bin/firebim synth-faces --out "$OUT" --merge; fi
 exit $rc
