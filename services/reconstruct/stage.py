@@ -244,11 +244,11 @@ def revisit_pairs(centres: dict[str, np.ndarray], names: list[str], overlap: int
     if len(reg) < 3 or radius_steps <= 0 or per_frame <= 0:
         return []
     P = np.array([centres[n] for n in reg], np.float64)
-    steps = [np.linalg.norm(P[k + 1] - P[k]) for k in range(len(reg) - 1) if at[reg[k + 1]] - at[reg[k]] == 1]
-    if not steps or np.median(steps) <= 0:
+    idx = np.array([at[n] for n in reg])
+    steps = np.linalg.norm(np.diff(P, axis=0), axis=1)[np.diff(idx) == 1]   # between frames consecutive in the walk
+    if not len(steps) or np.median(steps) <= 0:
         return []
     radius = radius_steps * float(np.median(steps))
-    idx = np.array([at[n] for n in reg])
     pairs = set()
     for k in range(len(reg)):
         d = np.linalg.norm(P - P[k], axis=1)
@@ -258,30 +258,30 @@ def revisit_pairs(centres: dict[str, np.ndarray], names: list[str], overlap: int
     return [(names[i], names[j]) for i, j in sorted(pairs)]
 
 
-def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs: dict, params, timings: dict,
-             stats: dict) -> dict:
+def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs: dict, params,
+             timings: dict) -> tuple[dict, dict]:
     """The revisit pass (see ReconstructParams.revisit_radius_steps): the first mapping's models, or the models
     mapped again with the revisit pairs matched too, when those register no fewer frames and reshape the walk no
     more than closing a loop does (`path_change`). Works on a copy of the database, so the first pass's cache stays
-    as it was; resumable by its own stamp."""
+    as it was; resumable by its own stamp. Returns (models, the pass's figures for the stats)."""
     import pycolmap
 
     if params.revisit_radius_steps <= 0 or not recs:
-        return recs
+        return recs, {}
     t0 = time.perf_counter()
     folder = work / "revisit"
     key = json.dumps({"inputs": (work / "inputs.digest").read_text(), **{k: getattr(params, k) for k in _REVISIT}},
                      sort_keys=True)
     stamp = folder / "done.stamp"
-    if stamp.exists() and json.loads(stamp.read_text()).get("key") == key:
-        done = json.loads(stamp.read_text())
+    done = json.loads(stamp.read_text()) if stamp.exists() else {}
+    if done.get("key") == key:
         if done["used"]:
             recs = {int(d.name): pycolmap.Reconstruction(str(d)) for d in sorted((folder / "sparse").iterdir())
                     if d.is_dir()}
     else:
         best = max(recs.values(), key=lambda r: r.num_reg_images())
-        pairs = revisit_pairs(_poses_centres(best), names, params.overlap, params.revisit_radius_steps,
-                              params.revisit_pairs_per_frame)
+        first = _poses_centres(best)
+        pairs = revisit_pairs(first, names, params.overlap, params.revisit_radius_steps, params.revisit_pairs_per_frame)
         done = {"key": key, "pairs": len(pairs), "verified": 0, "used": False}
         if pairs:
             if folder.exists():
@@ -301,7 +301,7 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
                 n_before = best.num_reg_images()
                 after = max(again.values(), key=lambda r: r.num_reg_images()) if again else None
                 n_after = after.num_reg_images() if after is not None else 0
-                change = path_change(_poses_centres(best), _poses_centres(after), names) if after else None
+                change = path_change(first, _poses_centres(after), names) if after else None
                 if n_after < n_before:
                     log.warning("revisit pass registered %d frames against %d without it: not used", n_after, n_before)
                 elif change is None or change[0] > REVISIT_MAX_PATH_CHANGE or change[1] > REVISIT_MAX_STEP_CHANGE:
@@ -314,10 +314,10 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
                     done["path_change"], done["step_change_p95"] = round(change[0], 5), round(change[1], 4)
         folder.mkdir(exist_ok=True)
         stamp.write_text(json.dumps(done))
-    stats.update(revisit_pairs=done["pairs"], revisit_pairs_verified=done["verified"], revisit_used=done["used"],
-                 **{f"revisit_{k}": done[k] for k in ("path_change", "step_change_p95") if k in done})
     timings["revisit_seconds"] = time.perf_counter() - t0
-    return recs
+    return recs, {"revisit_pairs": done["pairs"], "revisit_pairs_verified": done["verified"],
+                  "revisit_used": done["used"],
+                  **{f"revisit_{k}": done[k] for k in ("path_change", "step_change_p95") if k in done}}
 
 
 # How much the revisit pass may reshape the walk: the RMS change of the camera centres after the best similarity, as
@@ -332,18 +332,20 @@ def path_change(first: dict[str, np.ndarray], second: dict[str, np.ndarray], nam
     """How differently two reconstructions shape one walk: (RMS distance between the frames' centres after the best
     similarity, as a share of the first's walk length; 95th percentile of |log| of the ratio of the steps between
     consecutive frames). None when fewer than 3 frames are in both."""
+    from firebim.bim_writer.align import AlignmentError, residuals, umeyama
+
     common = [n for n in names if n in first and n in second]
     if len(common) < 3:
         return None
     A = np.array([second[n] for n in common], np.float64)
     B = np.array([first[n] for n in common], np.float64)
-    A0, B0 = A - A.mean(0), B - B.mean(0)
-    rot, _ = Rotation.align_vectors(B0, A0)
-    RA = rot.apply(A0)
-    scale = float(np.sum(B0 * RA) / max(np.sum(A0 * A0), 1e-12))
-    rms = float(np.sqrt(np.mean(np.sum((B0 - scale * RA) ** 2, axis=1))))
+    try:
+        sim = umeyama(A, B)
+    except AlignmentError:   # every frame at one place
+        return None
+    rms = float(np.sqrt(np.mean(residuals(sim, A, B) ** 2)))
     s1 = np.linalg.norm(np.diff(B, axis=0), axis=1)
-    s2 = np.linalg.norm(np.diff(A, axis=0), axis=1) * abs(scale)
+    s2 = np.linalg.norm(np.diff(A, axis=0), axis=1) * sim.scale
     length = float(s1.sum())
     if length <= 0:
         return None
@@ -592,8 +594,7 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
     names = [p.name for p in good]
     t_all = time.perf_counter()
     recs, timings = _run_native(image_dir, work, names, size, params, progress)
-    revisit_stats: dict = {}
-    recs = _revisit(work, image_dir, names, recs, params, timings, revisit_stats)
+    recs, revisit_stats = _revisit(work, image_dir, names, recs, params, timings)
     mode = f"equirectangular-{params.mapper}"
     rig_recs: dict = {}
     best = max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None

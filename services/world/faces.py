@@ -149,11 +149,9 @@ def write_dataset(out_dir: str | pathlib.Path, n_scenes: int, seed: int = 100, v
                         crops = []
                         for target in _pick_targets(has, cls_of, seen, crops_per_face, rng):
                             crops.append(("asset",) + _crop_origin(inst_face == target, crop_px, res, rng) + (crop_px,))
-                        if not has and negatives and rng.random() < hard_negative_keep:
-                            target = negatives[int(rng.integers(len(negatives)))]
-                            x0, y0 = _crop_origin(raw_face == target, crop_px, res, rng)
-                            crops.append(("hard_negative", x0, y0, crop_px))
-                        elif has and negatives and clutter_crops > 0 and rng.random() < clutter_crops:
+                        # a crop centred on a distractor: on faces without assets, and (clutter_crops) with them
+                        keep_negative = clutter_crops if has else hard_negative_keep
+                        if negatives and (not has or clutter_crops > 0) and rng.random() < keep_negative:
                             target = negatives[int(rng.integers(len(negatives)))]
                             x0, y0 = _crop_origin(raw_face == target, crop_px, res, rng)
                             crops.append(("hard_negative", x0, y0, crop_px))

@@ -33,14 +33,15 @@ def random_scene(seed: int, n_assets: int = 30, n_distractors: int = 12, resolut
     start = int(rng.integers(4))
     path = [ring[(start + k) % 4] for k in range(int(rng.integers(2, 5)))]
 
-    def point_on_ring():
-        side = int(rng.integers(4))
+    def point_on_ring(r=rng, margin=0.5):
+        """A point on the walk's centre line (at least `margin` from the ring's ends) and the offset to a wall."""
+        side = int(r.integers(4))
         if side in (0, 2):
-            x, y = rng.uniform(0.5, L - 0.5), (half if side == 0 else D - half)
-            off = np.array([0, rng.choice([-1, 1]) * (half - 0.05)])
+            x, y = r.uniform(margin, L - margin), (half if side == 0 else D - half)
+            off = np.array([0, r.choice([-1, 1]) * (half - 0.05)])
         else:
-            x, y = (half if side == 3 else L - half), rng.uniform(0.5, D - 0.5)
-            off = np.array([rng.choice([-1, 1]) * (half - 0.05), 0])
+            x, y = (half if side == 3 else L - half), r.uniform(margin, D - margin)
+            off = np.array([r.choice([-1, 1]) * (half - 0.05), 0])
         return np.array([x, y]), off
 
     assets = []
@@ -73,13 +74,7 @@ def random_scene(seed: int, n_assets: int = 30, n_distractors: int = 12, resolut
     ckinds = list(CLUTTER_MOUNT)
     for _ in range(n_clutter):
         kind = ckinds[int(crng.integers(len(ckinds)))]
-        side = int(crng.integers(4))
-        if side in (0, 2):
-            c = np.array([crng.uniform(1.0, L - 1.0), half if side == 0 else D - half])
-            off = np.array([0, crng.choice([-1, 1]) * (half - 0.05)])
-        else:
-            c = np.array([half if side == 3 else L - half, crng.uniform(1.0, D - 1.0)])
-            off = np.array([crng.choice([-1, 1]) * (half - 0.05), 0])
+        c, off = point_on_ring(crng, margin=1.0)   # wide clutter stays clear of the corners
         p = c + off
         distractors.append({"kind": kind, "position_m": [float(p[0]), float(p[1]),
                                                           float(crng.uniform(*CLUTTER_HEIGHTS[kind]))]})
