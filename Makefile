@@ -9,12 +9,13 @@ GEN := services/v1
 PROTOS := $(wildcard proto/firebim/v1/*.proto)
 PROTO_STAMP := $(GEN)/.stamp
 
-.PHONY: setup setup-run proto test test-fast test-all test-hosts demo bench bench-queue bench-tls eval lint model model-bg faces faces-v5 train-setup eval-real clean help
+.PHONY: setup setup-run proto test test-fast test-tier2 test-all test-hosts demo bench bench-queue bench-tls eval lint model model-bg faces faces-v5 train-setup eval-real clean help
 
 help:
 	@echo "make demo   - set up if needed, synthesise the demo scene, run it through the local stack, print results"
 	@echo "make test   - set up if needed, run the test suite (under 15 min)"
-	@echo "make test-fast - the first tier: units and in-process pipelines, no services on a bus (a few minutes)"
+	@echo "make test-fast - the first tier: units and in-process pipelines, no bus, no SfM, no wheel build (under 2 min)"
+	@echo "make test-tier2 - the second tier: services on a bus, SfM, the wheel, real IFC models (make test runs both)"
 	@echo "make test-hosts - a survey across three hosts (network namespaces, root), every service on its own identity"
 	@echo "make bench  - stage benchmarks (ratios against baselines measured in the same run)"
 	@echo "make bench-queue - the task queue's lease and enqueue rates from 2,000 to 200,000 tasks queued"
@@ -51,7 +52,11 @@ test: setup
 	$(BIN)/python -m pytest -q -m "not slow" tests
 
 test-fast: setup
-	$(BIN)/python -m pytest -q -m "not slow and not bus" tests
+	$(BIN)/python -m pytest -q -m "not slow and not bus and not heavy" tests
+
+# the second tier: services on a bus, processes, SfM, the wheel, real IFC models (make test = both tiers)
+test-tier2: setup
+	$(BIN)/python -m pytest -q -m "not slow and (bus or heavy)" tests
 
 test-all: setup
 	$(BIN)/python -m pytest -q tests

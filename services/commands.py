@@ -9,6 +9,10 @@ from firebim import resources
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 
+# Function-local imports here are deliberate: each subcommand loads its implementation (and open3d, pycolmap, the
+# benchmark world) only when it runs, so `firebim --help` and the light subcommands start in a fraction of a second.
+
+
 def register(sub) -> None:
     from firebim import stack
     stack.register(sub)

@@ -16,8 +16,12 @@ import sys
 import time
 
 import numpy as np
+import yaml
 
-from firebim import resources
+from firebim import resources, stack
+from firebim.runner import build_request, run_in_process, write_timings
+from firebim.runtime.surveys import fetch_outcome, submit, wait
+from firebim.v1 import survey_pb2
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 CACHE = pathlib.Path(os.environ.get("FIREBIM_CACHE", pathlib.Path.home() / ".cache" / "firebim"))
@@ -66,7 +70,6 @@ def control_frames(d: pathlib.Path, n: int = 4, noise_m: float = 0.02, seed: int
 
 
 def camera_height(d: pathlib.Path) -> float:
-    import yaml
     survey = yaml.safe_load((d / "scene.yaml").read_text())["survey"]
     return float(survey.get("camera_height_m", DEFAULT_CAMERA_HEIGHT_M))
 
@@ -84,13 +87,9 @@ def run_scene(scene: str, out: pathlib.Path, in_process: bool = False, timeout_s
     sid = f"{scene_path.stem}-{time.strftime('%Y%m%d-%H%M%S')}"
     t0 = time.time()
     if in_process:
-        from firebim.runner import build_request, run_in_process
         st = run_in_process(lambda store: build_request(store, sid, d / "frames", None, d / "model.ifc",
                                                         camera_height(d), ctl), str(out))
     else:
-        from firebim import stack
-        from firebim.runtime.surveys import fetch_outcome, submit, wait
-        from firebim.runner import write_timings
         with stack.client_session() as s:
             stack.wait_ready(s)
             submit(s, frames=d / "frames", ifc=d / "model.ifc", survey_id=sid, camera_height_m=camera_height(d),
@@ -108,7 +107,6 @@ def run_scene(scene: str, out: pathlib.Path, in_process: bool = False, timeout_s
             print("peak memory per service (MiB): " + ", ".join(f"{k} {v:.0f}" for k, v in sorted(peaks.items())),
                   file=sys.stderr)
     wall = time.time() - t0
-    from firebim.v1 import survey_pb2
     if st.state != survey_pb2.SURVEY_STATE_SUCCEEDED:
         raise SystemExit(f"survey {sid} failed: {st.failure.message}")
     res = evaluate_files(out / "inventory.json", d / "gt.json")
@@ -119,7 +117,6 @@ def run_scene(scene: str, out: pathlib.Path, in_process: bool = False, timeout_s
 
 
 def demo_main(a) -> int:
-    from firebim import stack
     started = False
     if not a.in_process:
         started = stack.ensure(stack.parse_workers(a.workers))
@@ -137,7 +134,6 @@ def demo_main(a) -> int:
 
 
 def eval_main(a) -> int:
-    from firebim import stack
     from firebim.world.evaluate import _pct
     started = False
     if not a.in_process:

@@ -12,16 +12,14 @@ import sys
 from collections import Counter
 
 from firebim.portfolio.history import summary
+from firebim.portfolio.db import DatabaseError
+from firebim.portfolio.store import PortfolioError, PortfolioStore
+from firebim.runtime.config import ConfigError, PortfolioConfig, load
+from firebim.stack import home, register_add_control
 
 
 def _store(a, create: bool = False):
     """The portfolio store; only `buildings add` (create=True) may create the database."""
-    from firebim.runtime.config import ConfigError, load
-
-    from firebim.portfolio.db import DatabaseError
-    from firebim.portfolio.store import PortfolioStore
-    from firebim.runtime.config import PortfolioConfig
-    from firebim.stack import home
     try:
         cfg = load(a.config)
     except ConfigError as exc:
@@ -87,7 +85,6 @@ def register(sub) -> None:
 
     p = sub.add_parser("survey", help="surveys (show; add-control for one waiting for control frames)")
     ss = p.add_subparsers(dest="action", metavar="ACTION", required=True)
-    from firebim.stack import register_add_control
     register_add_control(ss)
     q = ss.add_parser("show", help="one survey: state, timings, assets by class, change list")
     q.add_argument("survey_id")
@@ -103,7 +100,6 @@ def _fail(exc) -> int:
 def _guard(fn):
     """Run a command; a PortfolioError (unknown building or survey, bad model) is exit 2 with its message."""
     def run(a) -> int:
-        from firebim.portfolio.store import PortfolioError
         try:
             return fn(a)
         except PortfolioError as exc:

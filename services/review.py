@@ -23,6 +23,7 @@ import numpy as np
 
 from firebim.bim_writer.review_page import SCHEMA
 from firebim.runtime.classes import CLASS_NAMES, PERSON
+from firebim.split.stage import FaceSpec, forward_maps
 
 VIEW_PX = 640
 VIEW_FOV_DEG = 90.0
@@ -43,7 +44,6 @@ class ReviewError(ValueError):
 
 def _view(world_from_camera: np.ndarray, p: np.ndarray):
     """The FaceSpec of a 90° view from a camera centred on world point p."""
-    from firebim.split.stage import FaceSpec
     d = (p - world_from_camera[:3, 3]) @ world_from_camera[:3, :3]
     yaw = math.degrees(math.atan2(d[0], d[2]))
     pitch = -math.degrees(math.atan2(d[1], math.hypot(d[0], d[2])))
@@ -121,7 +121,6 @@ def import_review(review: str | pathlib.Path, frames_dir: str | pathlib.Path, ou
             img = cache[fname]
             if img is None:
                 continue
-            from firebim.split.stage import forward_maps
             T = cams[fname]
             face = _view(T, np.asarray(a["position_m"], np.float64))
             mx, my = forward_maps(img.shape[1], img.shape[0], face)

@@ -16,13 +16,15 @@ import time
 from firebim.v1 import common_pb2, survey_pb2
 
 from firebim.coordinator.pipeline import PIPELINE_STAGES, Pipeline
+from firebim.preflight import check_survey, refusal
 from firebim.runtime.bus import BusError
 from firebim.runtime.queue import TaskQueue
 from firebim import stack
 from firebim.stack import StackError
 from firebim.runtime.stage import StageContext, StageInputError, stage_spec
 from firebim.runtime.store import LocalBlobStore
-from firebim.runtime.surveys import list_frames, set_alignment_hints
+from firebim.runtime.surveys import (SurveyError, fetch_outcome, list_frames, outcome_files, set_alignment_hints,
+                                     submit, wait)
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 log = logging.getLogger(__name__)
@@ -97,7 +99,6 @@ def run_in_process(req_builder, out_dir: str, params: dict | None = None, work_d
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if st.state == survey_pb2.SURVEY_STATE_SUCCEEDED:
-        from firebim.runtime.surveys import outcome_files
         for ref, name in outcome_files(st.outcome):
             (out / name).write_bytes(store.get(ref))
     write_timings(st, out, n_frames=len(req.images))
@@ -116,8 +117,6 @@ def write_timings(st: survey_pb2.SurveyStatus, out: pathlib.Path, n_frames: int 
 
 
 def main_cli(a) -> int:
-    from firebim.runtime.surveys import SurveyError
-    from firebim.preflight import check_survey, refusal
     sid = a.survey_id or f"run-{time.strftime('%Y%m%d-%H%M%S')}"
     opts = stack.survey_options(a)
     problems = check_survey(frames=a.frames, video=a.video, ifc=a.ifc, out=a.out, **opts)
@@ -144,7 +143,6 @@ def main_cli(a) -> int:
             for n in st.notes:  # skipped frames (e.g. a video's), warnings: on the console, not only in timings.json
                 print(f"note: {n}", file=sys.stderr)
         else:
-            from firebim.runtime.surveys import fetch_outcome, submit, wait
             if a.model:
                 print("firebim run: --model needs --in-process; the local stack takes its model from its config: "
                       "firebim up --config C.yaml, with stage: {segment: {model: M.onnx}} in C.yaml", file=sys.stderr)

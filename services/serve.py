@@ -37,6 +37,10 @@ def parse_sets(sets: list[str]) -> dict:
     return out
 
 
+# Each role imports what it runs (function-local on purpose): a split worker does not load the cluster stage's open3d
+# or the portfolio's IFC and database code.
+
+
 def run_router(cfg) -> int:
     from prometheus_client import Counter
 

@@ -14,14 +14,22 @@ import pathlib
 import signal
 import subprocess
 import sys
+import threading
 import time
 import urllib.request
 import uuid
 
 import psutil
+from prometheus_client.parser import text_string_to_metric_families
 
+from firebim.preflight import check_survey, refusal
 from firebim.runtime import keys, security
+from firebim.runtime.bus import BusError, open_session
+from firebim.runtime.config import BusConfig
+from firebim.runtime.ifcmodel import parse_spaces
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
+from firebim.runtime.surveys import SurveyError, add_control, status, submit, wait
+from firebim.v1 import survey_pb2
 
 STAGES = keys.STAGES
 ROUTER_PORT = 7447
@@ -252,7 +260,6 @@ def peak_memory() -> dict[str, float]:
                 text = r.read().decode()
         except OSError:
             continue
-        from prometheus_client.parser import text_string_to_metric_families
         for fam in text_string_to_metric_families(text):
             if fam.name.endswith("_peak_rss_bytes") and fam.samples:
                 out[p["name"]] = round(fam.samples[0].value / 2 ** 20, 1)
@@ -308,10 +315,7 @@ class StackError(RuntimeError):
 def client_session(timeout_s: float = 60.0):
     """A client session on the local stack's router; waits for the router up to timeout_s (a client session
     otherwise waits without limit, which after a crash looks like a hang)."""
-    import threading
 
-    from firebim.runtime.bus import open_session
-    from firebim.runtime.config import BusConfig
     stop = threading.Event()
     timer = threading.Timer(timeout_s, stop.set)
     timer.daemon = True
@@ -351,8 +355,6 @@ def ensure(workers: dict[str, int] | None = None, stream=None) -> bool:
 def wait_ready(session, timeout_s: float = 60.0, stream=None) -> None:
     """Wait until the coordinator answers (it opens its queue and store, then serves); StackError after
     timeout_s naming it and its log."""
-    from firebim.runtime.bus import BusError
-    from firebim.runtime.surveys import status
     stream = stream or sys.stderr
     t0 = time.monotonic()
     try:
@@ -369,8 +371,6 @@ def _expected_errors(name: str):
     is one line on stderr and exit status 1, not a traceback."""
     def wrap(fn):
         def run(a) -> int:
-            from firebim.runtime.bus import BusError
-            from firebim.runtime.surveys import SurveyError
             try:
                 return fn(a)
             except (StackError, BusError, SurveyError) as exc:
@@ -394,7 +394,6 @@ def _cmd_status(a) -> int:
         print("none of the stack's processes is running (left over from a crash or a reboot?): firebim up starts "
               "it again")
         return 1
-    from firebim.runtime.surveys import status
     with client_session(timeout_s=10) as s:
         for st in status(s).surveys:
             print(f"survey {st.survey_id}: {_state_name(st.state)}")
@@ -402,15 +401,12 @@ def _cmd_status(a) -> int:
 
 
 def _state_name(state: int) -> str:
-    from firebim.v1 import survey_pb2
     return survey_pb2.SurveyState.Name(state).removeprefix("SURVEY_STATE_").lower()
 
 
 @_expected_errors("submit")
 def _cmd_submit(a) -> int:
-    from firebim.preflight import check_survey, refusal
 
-    from firebim.runtime.surveys import submit
     opts = survey_options(a)
     problems = check_survey(frames=a.frames, video=a.video, ifc=a.ifc, **opts)
     if problems:
@@ -426,7 +422,6 @@ def _cmd_submit(a) -> int:
 
 @_expected_errors("wait")
 def _cmd_wait(a) -> int:
-    from firebim.runtime.surveys import wait
     with running_stack("no local stack (firebim up starts one; firebim submit starts it too)") as s:
         st = wait(s, a.survey_id, a.out, a.timeout_s, on_poll=heal)
     return 0 if st is not None and _state_name(st.state) == "succeeded" else 1
@@ -453,7 +448,6 @@ def add_survey_arguments(p) -> None:
 def survey_options(a) -> dict:
     """The options of a survey parsed by add_survey_arguments, as check_survey, submit and build_request
     take them."""
-    from firebim.runtime.ifcmodel import parse_spaces
     return {"camera_height_m": a.camera_height_m, "control_frames": a.control_frames, "sample_fps": a.sample_fps,
             "storey": a.storey or None, "spaces": parse_spaces(a.spaces)}
 
@@ -491,9 +485,7 @@ def register_add_control(ssub) -> None:
 
 @_expected_errors("survey add-control")
 def _cmd_add_control(a) -> int:
-    from firebim.runtime.surveys import add_control, wait
     with running_stack("no local stack: the survey's work lives in it (firebim up starts it again)") as s:
-        from firebim.runtime.ifcmodel import parse_spaces
         add_control(s, a.survey_id, a.csv, a.storey, parse_spaces(a.spaces))
         what = "control frames" if a.csv else "where the walk was"
         print(f"survey {a.survey_id}: {what} accepted; aligning again")

@@ -26,7 +26,8 @@ class BimWriterSection:
 
 
 def sections() -> dict:
-    """Section name -> its dataclass."""
+    """Section name -> its dataclass. The stages' modules are imported here, when asked (open3d, onnxruntime and
+    pycolmap load with them), not when this module is."""
     from firebim.bim_writer.align import AutoAlignParams
     from firebim.cluster.service import LocaliseParams
     from firebim.ingest.stage import IngestParams

@@ -79,6 +79,7 @@ def test_enriched_generated_models_are_valid_and_exact(tmp_path, models, key):
 
 @pytest.mark.skipif(not SHARED.exists(), reason="../shared/data is absent")
 @pytest.mark.parametrize("name,offset", [("AC20-FZK-Haus.ifc", (2.0, 5.0, 1.5)), ("duplex.ifc", (1.0, -15.0, 1.5))])
+@pytest.mark.heavy
 def test_enriched_real_models_add_no_errors(tmp_path, name, offset):
     src = SHARED / name
     enrich(str(src), str(tmp_path / "out.ifc"), all_classes(offset), "survey-1")
@@ -185,7 +186,8 @@ def test_automatic_alignment_recovers_an_asymmetric_room_and_refuses_a_symmetric
     stub in one corner the placement is recovered; a plain rectangle fits equally well turned by 180°
     and must be refused, not guessed. Clutter the model does not hold (a fifth of the points on
     free-standing furniture) must not change either answer: it is unexplained under every placement."""
-    from firebim.bim_writer.align import Similarity, _sample_walls, auto_align
+    from firebim.bim_writer.align import _sample_walls, auto_align
+    from firebim.runtime.similarity import Similarity
     walls = [_box(0, 0, 10, 0.2), _box(0, 5.8, 10, 6), _box(0, 0, 0.2, 6), _box(9.8, 0, 10, 6)]
     if stub:
         walls.append(_box(7.0, 0.2, 7.2, 2.2))
@@ -246,7 +248,7 @@ def _simulated_walk(ifc: pathlib.Path, storey: str, path_m, clutter: bool = True
     walk), all in an arbitrary frame (turned 70°, moved) with the floor at z = 0. Returns (poses in that
     frame, points, true camera centres in the model)."""
     import open3d as o3d
-    from firebim.bim_writer.align import Similarity
+    from firebim.runtime.similarity import Similarity
     from firebim.runtime.ifcmodel import choose_storey, open_model, tessellate
     from firebim.world.synth import walk_poses
     f = open_model(str(ifc))
@@ -294,6 +296,7 @@ REAL_WALKS = {  # the walks of scenes/shared/*.yaml, through four to six rooms e
     ("duplex-1", {"spaces": ["A1*"]}, "accepted"),      # ... and accepted once the survey names the spaces walked
     ("duplex-2", {"spaces": ["A2*"]}, "accepted"),      # (the storey follows from the spaces)
 ])
+@pytest.mark.heavy
 def test_automatic_alignment_in_real_models(walk, given, expect):
     """The automatic alignment on the shared real models: the walk is found on its storey to within 5 cm
     despite clutter the model does not hold; in the duplex, whose two flats mirror each other, it is

@@ -254,6 +254,7 @@ def test_split_and_segment_refuse_inputs_whose_outputs_would_overwrite_each_othe
     assert "have the same name (f)" in capsys.readouterr().err
 
 
+@pytest.mark.heavy
 def test_skipped_frames_are_said_on_the_console_not_only_in_timings_json(model_ifc, frames, tmp_path, capsys):
     import shutil
     d = tmp_path / "frames"

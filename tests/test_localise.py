@@ -53,7 +53,7 @@ def test_paired_extinguishers_and_sprinkler_rows_stay_separate(pair_scene):
 def test_surface_rays_put_a_wall_sign_on_the_wall(tmp_path):
     """Rays from five camera positions to a sign on the corridor wall: the asset (triangulated 15 cm
     in front of the wall) is moved onto the wall where the rays meet it; other classes stay."""
-    from firebim.bim_writer.align import Similarity
+    from firebim.runtime.similarity import Similarity
     from firebim.bim_writer.stage import place_on_surfaces
     from firebim.world.ifcgen import corridor_loop
     from firebim.world.scene import Generate

@@ -20,6 +20,7 @@ import zipfile
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
+pytestmark = pytest.mark.heavy   # a wheel build and a survey in a fresh virtualenv: the second tier
 
 
 @pytest.fixture(scope="module")

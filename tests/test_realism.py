@@ -130,6 +130,7 @@ def test_camera_effects_are_seeded_and_visible():
     assert a[100:120, 10:60].std() > 0.5  # sensor noise on a flat grey
 
 
+@pytest.mark.heavy
 def test_training_set_balances_classes_and_validates_on_whole_faces(tmp_path):
     from firebim.world.faces import write_dataset
     doc = write_dataset(tmp_path, 2, seed=5, val_fraction=0.5, crop_px=256, resolution=(1024, 512),

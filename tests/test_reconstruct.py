@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 
-from firebim.bim_writer.align import residuals, umeyama
+from firebim.runtime.similarity import residuals, umeyama
 from firebim.reconstruct.stage import ReconstructionError, ReconstructParams, reconstruct, write_outputs
 from firebim.world.scene import load_scene, quick_smoke
 from firebim.world.synth import synth
@@ -25,6 +25,7 @@ def small_survey(tmp_path_factory):
     return d
 
 
+@pytest.mark.heavy
 def test_synthetic_survey_registers_accurately_with_metric_scale(small_survey, tmp_path):
     frames = small_survey / "frames"
     (frames / "zz_broken.jpg").write_bytes(b"\xff\xd8\xff\xe0 not really a jpeg")
@@ -68,6 +69,7 @@ def test_unreconstructable_frames_fail_with_a_reason(tmp_path):
 
 
 @pytest.mark.skipif(not FLAT.exists(), reason="../shared/data is absent")
+@pytest.mark.heavy
 def test_real_openmvg_flat_frames_all_register(tmp_path):
     """Real 5376x2688 frames of a flat, with the settings a survey uses: every frame registers on its own points,
     not a handful (session 10: 1,319-2,428 points per frame, 4,800 in all; at 1600 px with global positioning
@@ -107,6 +109,7 @@ def test_quality_gates_refuse_a_degenerate_reconstruction_and_drop_weak_frames()
     assert refusal is None and kept == walk[:7]
 
 
+@pytest.mark.heavy
 def test_frames_of_two_unrelated_places_are_refused_with_a_reason(small_survey, tmp_path):
     other = load_scene(ROOT / "scenes" / "smoke.yaml")
     other.building.generate.length_m, other.building.generate.depth_m, other.building.generate.rooms = 20.0, 11.0, 5

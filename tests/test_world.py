@@ -149,6 +149,7 @@ def test_assets_are_mounted_on_surfaces_and_visible(tmp_path):
     ("AC20-FZK-Haus.ifc", "Erdgeschoss", [[2.0, 5.0], [8.0, 5.0]]),
     ("duplex.ifc", None, [[1.5, -15.0], [5.5, -15.0]]),
 ])
+@pytest.mark.heavy
 def test_real_models_render(tmp_path, model, storey, path):
     from firebim.world.synth import synth
     import cv2

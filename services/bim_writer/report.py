@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 
 from firebim.runtime.classes import CLASS_NAMES
+from firebim.split.stage import FaceSpec, forward_maps
 
 from .review_page import REVIEW_JS, review_controls, review_panel
 
@@ -20,7 +21,6 @@ COLOURS = ["#d62728", "#2ca02c", "#1f77b4", "#ff7f0e", "#9467bd", "#8c564b", "#e
 def evidence_crop(image: np.ndarray, world_from_camera: np.ndarray, p_world: np.ndarray, size_px: int = 160,
                   fov_deg: float = 30.0) -> np.ndarray | None:
     """A rectilinear view of the panorama centred on a world point (None if behind nothing)."""
-    from firebim.split.stage import FaceSpec, forward_maps
     d = (p_world - world_from_camera[:3, 3]) @ world_from_camera[:3, :3]
     if np.linalg.norm(d) < 1e-6:
         return None

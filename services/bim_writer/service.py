@@ -10,9 +10,9 @@ import numpy as np
 from firebim.v1 import stages_pb2
 
 from firebim.runtime.codec import decode_image, load_point_chunks, matrix_to_proto, proto_to_matrix
+from firebim.runtime.similarity import AlignmentError, Similarity
 from firebim.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
 
-from .align import AlignmentError, Similarity
 from .stage import SURFACE_CLASSES, align, place_on_surfaces, write_outputs
 from .writer import EnrichError
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M

@@ -15,8 +15,10 @@ import pathlib
 
 import numpy as np
 
+from firebim.cluster.surface import rays_to_model, surface_position, surface_scene
 from firebim.runtime.config import build
-from firebim.runtime.ifcmodel import choose_storey, open_model, space_map, storey_elements, storey_levels, tessellate
+from firebim.runtime.ifcmodel import (choose_storey, open_model, space_map, storey_elements, storey_levels,
+                                      storeys as storey_list, tessellate)
 
 from .align import AlignmentError, AutoAlignParams, Similarity, auto_align, from_control_frames, read_control_frames
 from .report import evidence_crop, floor_plan_svg, render_report, wall_footprints
@@ -137,7 +139,6 @@ SURFACE_CLASSES: tuple = ()
 def place_on_surfaces(ifc_path: str, assets: list[dict], sim, classes) -> int:
     """Move the assets of `classes` that carry detection rays to where their rays meet the model's
     surfaces (model coordinates); records method "surface-rays". Returns how many moved."""
-    from firebim.cluster.surface import rays_to_model, surface_position, surface_scene
     todo = [a for a in assets if a["class"] in classes and a.get("rays") is not None]
     if not todo:
         return 0
@@ -221,7 +222,6 @@ def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list
             if img is not None:
                 crops[a["id"]] = evidence_crop(img, poses_model[best], p)
     f = open_model(str(out / "enriched.ifc"))
-    from firebim.runtime.ifcmodel import storeys as storey_list
     levels = storey_list(f)
     elements = tessellate(f)
     if flag_outside(inv, elements):  # recorded in the deliverables, not only in a log

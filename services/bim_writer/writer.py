@@ -41,6 +41,7 @@ from scipy.optimize import linear_sum_assignment
 from firebim.runtime.classes import CLASS_NAMES
 from firebim.runtime.ifcfile import IfcFileError, check_complete
 from firebim.runtime.ifcmapping import MAPPING, TOGGLE_SWITCH_TYPE, resolve
+from firebim.runtime.ifcmodel import storeys, tessellate
 
 from .ifc_io import canonical_order, owner_settings
 
@@ -114,7 +115,6 @@ class _Writer:
         self.body = self._body_context()
         self.builder = ShapeBuilder(f)
         self.system = self._system()
-        from firebim.runtime.ifcmodel import storeys
         self.storeys = storeys(f)
         if not self.storeys:
             raise EnrichError(f"{path}: the model has no IfcBuildingStorey to hold the assets")
@@ -152,7 +152,6 @@ class _Writer:
     def space_for(self, p_m: np.ndarray):
         if self._spaces is None:
             import open3d as o3d
-            from firebim.runtime.ifcmodel import tessellate
             meshes = tessellate(self.f, classes=("IfcSpace",))
             self._spaces = []
             for m in meshes:

@@ -15,6 +15,8 @@ import dataclasses
 
 import numpy as np
 
+from firebim.runtime.ifcmapping import MAPPING
+
 SURFACE_KINDS = ("wall", "ceiling", "slab", "other")   # not windows: rays pass through glass
 
 
@@ -73,7 +75,6 @@ def surface_point(rays: np.ndarray, scene, prior: np.ndarray, params: SurfacePar
 def standoff_m(cls: str, normal: np.ndarray) -> float:
     """Distance from the mounting surface to an asset's centre: half its typical depth (the bodies
     of DESIGN §3.8: box depth, or a cylinder's radius on a wall / half its height on a ceiling)."""
-    from firebim.runtime.ifcmapping import MAPPING
     m = MAPPING[cls]
     if m.body == "cylinder":
         return m.size_m[1] / 2 if abs(normal[2]) > 0.7 else m.size_m[0]

@@ -20,9 +20,11 @@ import dataclasses
 import heapq
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from firebim.runtime import panorama as pano
 from firebim.runtime.classes import CLASS_NAMES
+from firebim.runtime.ifcmapping import half_size_m
 
 from .stage import Instance, dbscan
 
@@ -157,7 +159,6 @@ def _views(p, label, fs: _Frames, P: TriangulationParams) -> tuple[int, int, lis
 
 def _seeds(pts: np.ndarray, separation_m: float, max_seeds: int = 24) -> list[np.ndarray]:
     """Density peaks of a cluster of intersection points, at least `separation_m` apart."""
-    from scipy.spatial import cKDTree
     tree = cKDTree(pts)
     density = np.array([len(n) for n in tree.query_ball_point(pts, separation_m / 4)])
     seeds: list[np.ndarray] = []
@@ -201,9 +202,7 @@ def arbitrate(instances: list[Instance], xyz: np.ndarray, labels: np.ndarray,
     ceiling assets have no points on them) it stands: a neighbour's points are no evidence, which
     is why the radius is the asset's size and not a fixed distance (0.3 m dropped 8 of case-two's
     ceiling assets next to emergency lights and pipes even with perfect masks)."""
-    from scipy.spatial import cKDTree
 
-    from firebim.runtime.ifcmapping import half_size_m
     lab = np.asarray(labels)
     sel = lab > 0
     if not sel.any():

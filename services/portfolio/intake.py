@@ -35,8 +35,13 @@ import time
 import cv2
 import yaml
 
-from .store import PENDING, REJECTED, PortfolioError, PortfolioStore
+from firebim.bim_writer.align import AlignmentError, read_control_frames
+from firebim.ingest.stage import IngestParams, ingest_images
+from firebim.runtime.ifcmodel import parse_spaces
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
+from firebim.runtime.surveys import option_problems
+
+from .store import PENDING, REJECTED, PortfolioError, PortfolioStore
 
 log = logging.getLogger(__name__)
 
@@ -135,8 +140,6 @@ def check(building_id: str, entry: pathlib.Path, sha: str, min_frames: int = 3,
           decode: bool = True) -> Upload:
     """Open everything the survey will need, as the ingest stage would; UploadError says what is wrong.
     `decode=False` re-reads the layout and options of an upload checked before."""
-    from firebim.bim_writer.align import AlignmentError, read_control_frames
-    from firebim.ingest.stage import IngestParams, ingest_images
     frames, video, control, options = _layout(entry)
     opts = {}
     if options is not None:
@@ -158,7 +161,6 @@ def check(building_id: str, entry: pathlib.Path, sha: str, min_frames: int = 3,
     storey = opts.get("storey")
     if storey is not None and (not isinstance(storey, (str, int, float)) or not str(storey).strip()):
         raise UploadError(f"{OPTIONS_NAME}: storey must be a storey's name")
-    from firebim.runtime.ifcmodel import parse_spaces
     spaces = opts.get("spaces", [])
     if isinstance(spaces, str):   # "A101,A102", as on the command line
         spaces = parse_spaces(spaces)
@@ -167,7 +169,6 @@ def check(building_id: str, entry: pathlib.Path, sha: str, min_frames: int = 3,
     spaces = tuple(parse_spaces(",".join(map(str, spaces))))
     if face_res and not 128 <= face_res <= 2048:
         raise UploadError(f"{OPTIONS_NAME}: face_res_px {face_res} outside 128-2048")
-    from firebim.runtime.surveys import option_problems
     problems = option_problems(cam_h, fps)
     if problems:
         raise UploadError(f"{OPTIONS_NAME}: " + "; ".join(problems))

@@ -12,6 +12,9 @@ import re
 import tempfile
 import time
 
+from firebim.runtime.ifcfile import IfcFileError, check_complete
+from firebim.runtime.ifcmodel import storeys as storeys_by_elevation
+
 from .db import Database
 
 DAY_S = 86400.0
@@ -31,8 +34,6 @@ class PortfolioError(ValueError):
 def read_storeys(ifc_bytes: bytes, name: str) -> list[dict]:
     """Storeys (name, elevation in metres) of an IFC model; a model without storeys is refused."""
     import ifcopenshell
-    from firebim.runtime.ifcfile import IfcFileError, check_complete
-    from firebim.runtime.ifcmodel import storeys as storeys_by_elevation
     with tempfile.NamedTemporaryFile(suffix=".ifc") as tmp:
         tmp.write(ifc_bytes)
         tmp.flush()

@@ -41,6 +41,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
+from firebim.runtime.similarity import AlignmentError, residuals, umeyama
 
 log = logging.getLogger(__name__)
 
@@ -167,6 +168,10 @@ def _digest(paths: list[pathlib.Path], params: ReconstructParams) -> str:
         st = p.stat()
         h.update(f"{p.name}:{st.st_size}:{int(st.st_mtime)}".encode())
     return h.hexdigest()[:16]
+
+
+# pycolmap and open3d are imported where they are used: every process that validates its configuration imports this
+# module for ReconstructParams (stageparams), and only a reconstruct worker needs them.
 
 
 def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], size, params, progress):
@@ -332,8 +337,6 @@ def path_change(first: dict[str, np.ndarray], second: dict[str, np.ndarray], nam
     """How differently two reconstructions shape one walk: (RMS distance between the frames' centres after the best
     similarity, as a share of the first's walk length; 95th percentile of |log| of the ratio of the steps between
     consecutive frames). None when fewer than 3 frames are in both."""
-    from firebim.bim_writer.align import AlignmentError, residuals, umeyama
-
     common = [n for n in names if n in first and n in second]
     if len(common) < 3:
         return None

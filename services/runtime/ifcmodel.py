@@ -2,7 +2,10 @@
 from __future__ import annotations
 
 import dataclasses
+import fnmatch
 import logging
+
+import cv2
 
 import ifcopenshell
 import ifcopenshell.geom
@@ -161,7 +164,6 @@ class SpaceMap:
 
     def region(self, indices):
         """A function xy -> bool per point: in one of these spaces (`near_m`: or within that distance)."""
-        import cv2
         allowed = np.isin(self.labels, np.asarray(indices)).astype(np.uint8)
         grown = {}
 
@@ -189,7 +191,6 @@ def space_label(space) -> str:
 def space_matches(label: str, patterns) -> bool:
     """Whether a space label ("A101 Foyer") matches one of the glob patterns, case-insensitive: the whole
     label, its Name or its LongName ("A1*", "foyer", "A101 Foyer" all match)."""
-    import fnmatch
     low = label.lower()
     parts = [low] + low.split(" ", 1)
     return any(fnmatch.fnmatch(x, p.strip().lower()) for p in patterns if p.strip() for x in parts)
@@ -204,7 +205,6 @@ def space_map(f: ifcopenshell.file, z0: float, z1: float, res_m: float = 0.1,
               meshes: list[ElementMesh] | None = None) -> SpaceMap | None:
     """The IfcSpaces of the storey from z0 to z1 (those whose floor lies in it), or None when it has none.
     `meshes`: the model's IfcSpace meshes, tessellated once for several storeys."""
-    import cv2
     if meshes is None:
         meshes = tessellate(f, classes=("IfcSpace",))
     spaces = [m for m in meshes if z0 - 0.3 <= m.verts[:, 2].min() < z1 - 0.3]

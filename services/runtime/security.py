@@ -32,7 +32,13 @@ import logging
 import os
 import pathlib
 import re
+import secrets
+import sys
 import threading
+
+from cryptography import x509
+from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives.asymmetric import ec
 
 from . import keys
 
@@ -62,7 +68,6 @@ def cert_paths(folder: str | os.PathLike, identity: str) -> tuple[pathlib.Path, 
 def check_certs(folder: str | os.PathLike, identity: str):
     """The identity's certificate (x509); SecurityError unless `folder` holds the CA and a current certificate
     for `identity`."""
-    from cryptography import x509
     ca, cert, key = cert_paths(folder, identity)
     for p in (ca, cert, key):
         if not p.is_file():
@@ -82,12 +87,10 @@ def check_certs(folder: str | os.PathLike, identity: str):
 
 
 def _name(cn: str):
-    from cryptography import x509
     return x509.Name([x509.NameAttribute(x509.NameOID.COMMON_NAME, cn)])
 
 
 def _write_key(path: pathlib.Path, key) -> None:
-    from cryptography.hazmat.primitives import serialization
     data = key.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                              serialization.NoEncryption())
     tmp = path.with_suffix(path.suffix + ".tmp")
@@ -98,23 +101,17 @@ def _write_key(path: pathlib.Path, key) -> None:
 
 
 def _write_cert(path: pathlib.Path, cert) -> None:
-    from cryptography.hazmat.primitives import serialization
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_bytes(cert.public_bytes(serialization.Encoding.PEM))
     os.replace(tmp, path)
 
 
 def _load_ca(folder: pathlib.Path):
-    from cryptography import x509
-    from cryptography.hazmat.primitives import serialization
     return (serialization.load_pem_private_key((folder / CA_KEY).read_bytes(), None),
             x509.load_pem_x509_certificate((folder / CA_CERT).read_bytes()))
 
 
 def make_ca(folder: pathlib.Path, days: int = 3650, name: str = "firebim CA") -> None:
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes
-    from cryptography.hazmat.primitives.asymmetric import ec
     now = datetime.datetime.now(datetime.timezone.utc)
     key = ec.generate_private_key(ec.SECP256R1())
     cert = (x509.CertificateBuilder().subject_name(_name(name)).issuer_name(_name(name))
@@ -133,9 +130,6 @@ def issue(folder: str | os.PathLike, identity: str, hosts=DEFAULT_HOSTS, days: i
           not_before: datetime.datetime | None = None) -> pathlib.Path:
     """A certificate for `identity` (common name) signed by the folder's CA, valid for `hosts` (DNS names or
     IP addresses: the router's is checked against the address a client connects to). Returns its path."""
-    from cryptography import x509
-    from cryptography.hazmat.primitives import hashes
-    from cryptography.hazmat.primitives.asymmetric import ec
     d = pathlib.Path(folder)
     ca_key, ca = _load_ca(d)
     start = not_before or datetime.datetime.now(datetime.timezone.utc) - datetime.timedelta(minutes=5)
@@ -180,7 +174,6 @@ def make_certs(folder: str | os.PathLike, identities=IDENTITIES, hosts=DEFAULT_H
 
 def _current(folder: pathlib.Path, identity: str, hosts) -> bool:
     """The identity's certificate is there, valid, its own, and names every host asked for."""
-    from cryptography import x509
     try:
         cert = check_certs(folder, identity)
     except SecurityError:
@@ -199,7 +192,6 @@ def make_db_secret(folder: str | os.PathLike, host: str = "postgres", user: str 
     """The portfolio database's password (`postgres-password`, for PostgreSQL's POSTGRES_PASSWORD_FILE) and
     the URL the portfolio service reads it by (`portfolio-db-url`, for FIREBIM__PORTFOLIO__DB_FILE), made
     once, 0600. True if made now."""
-    import secrets
     d = pathlib.Path(folder)
     pw, url = d / "postgres-password", d / "portfolio-db-url"
     if pw.is_file() and url.is_file():
@@ -284,7 +276,6 @@ class DenialCounter:
 
     def start(self) -> None:
         """Take over fd 1; then turn Zenoh's log on with ACL_LOG_FILTER (bus.enable_zenoh_log)."""
-        import sys
         sys.stdout.flush()
         r, w = os.pipe()
         self._out = os.fdopen(os.dup(1), "wb", buffering=0)

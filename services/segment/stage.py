@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 import onnxruntime as ort
 
+from firebim.runtime import panorama as pano
 from firebim.runtime.classes import CLASS_NAMES, PERSON, normalise
 
 log = logging.getLogger(__name__)
@@ -254,7 +255,6 @@ class SegmentModel:
 @functools.lru_cache(maxsize=64)
 def nadir_cone_mask(res_px: int, fov_deg: float, pitch_deg: float, yaw_deg: float, cone_deg: float) -> np.ndarray:
     """True where a face pixel looks within `cone_deg` of straight down (pano +y)."""
-    from firebim.runtime import panorama as pano
     if cone_deg <= 0:
         return np.zeros((res_px, res_px), bool)
     d = pano.face_rays(res_px, fov_deg) @ pano.face_rotation(pitch_deg, yaw_deg).T

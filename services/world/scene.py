@@ -6,8 +6,11 @@ import pathlib
 
 import yaml
 
+from firebim import resources
 from firebim.runtime.classes import CLASS_NAMES, UnknownClassError, normalise
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
+
+from .assets import DISTRACTOR_MOUNT
 
 
 # "classic": flat colours under a soft headlight (the reference scenes' look, kept byte-identical);
@@ -180,7 +183,6 @@ def parse_scene(raw: dict, where: str = "scene", base_dir: str = ".", name: str 
             raise SceneError(f"{where}: assets[{i}].position_m needs [x, y, z]")
         spec.id = spec.id or f"a{i:03d}"
         assets.append(spec)
-    from .assets import DISTRACTOR_MOUNT
     distractors = []
     for i, d in enumerate(top.get("distractors") or []):
         spec = _strict(DistractorSpec, d, f"{where}: distractors[{i}]")
@@ -223,7 +225,6 @@ def resurvey(scene: Scene, remove=(), move=None, reclassify=None, add=(), path_m
 def quick_smoke(end_x_m: float = 8.0, spacing_m: float = 0.7) -> Scene:
     """The smoke scene as the quick tests and benchmarks walk it: 1024x512 frames every `spacing_m` along the
     corridor's axis from x = 1 m to `end_x_m` (0.7 m to 8 m: 11 frames; seconds to render, ~30 s of SfM)."""
-    from firebim import resources
     sc = load_scene(resources.scene_path("smoke"))
     sc.survey.resolution = (1024, 512)
     sc.survey.path_m = [[1.0, 1.1], [end_x_m, 1.1]]
