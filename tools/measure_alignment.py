@@ -38,7 +38,8 @@ def main() -> int:
     from firebim.bim_writer.stage import align
     from firebim.runtime.ifcmodel import parse_spaces
     import yaml
-    from firebim.bim_writer.align import Similarity, auto_align, umeyama
+    from firebim.bim_writer.align import auto_align
+    from firebim.runtime.similarity import Similarity, umeyama
     from sfmcache import scene_sfm
     from firebim.runtime.ifcmodel import choose_storey, open_model, tessellate
     rows = []

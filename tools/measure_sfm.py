@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False, settings: dict | None = None) -> dict:
     import yaml
-    from firebim.bim_writer.align import residuals, umeyama
+    from firebim.runtime.similarity import residuals, umeyama
     from firebim.demo import ensure_scene
     from firebim.reconstruct.stage import ReconstructionError, ReconstructParams, reconstruct
     from firebim.runtime.config import build
