@@ -494,6 +494,7 @@ def gravity_and_scale(centres: np.ndarray, down_axes: np.ndarray, xyz: np.ndarra
         h = (xyz - centres.mean(0)) @ up
         lo, hi = np.percentile(h, [2, 98])
         cand = xyz[h < min(lo + 0.15 * (hi - lo), -1e-6)]
+        o3d.utility.random.seed(0)   # RANSAC samples at random: seeded, the same frames give the same floor
         for _ in range(4):
             if len(cand) < 30:
                 break
