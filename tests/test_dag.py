@@ -128,3 +128,27 @@ def test_a_bad_face_fails_the_survey_and_nothing_downstream_runs(tmp_path):
     assert st.state == survey_pb2.SURVEY_STATE_FAILED
     assert "f1.jpg face 2: corrupt" in st.failure.message
     assert "merge:f1.jpg" not in log and "project:" not in log and "bim-writer:" not in log
+
+
+def test_the_dag_is_data_every_stage_reached_once_from_ingest_and_built_beside_its_adapter():
+    """The table the coordinator follows: every stage but ingest is a node, fed only by stages above it (no cycle,
+    nothing unreachable), and each has its own pure input builder (`firebim.<stage>.inputs`)."""
+    import importlib
+
+    from firebim.coordinator.pipeline import DAG, ON_DONE
+    nodes = [n.stage for n in DAG]
+    assert sorted(nodes) == sorted(set(PIPELINE_STAGES) - {"ingest"}) and len(nodes) == len(set(nodes))
+    order = {s: i for i, s in enumerate(PIPELINE_STAGES)}
+    for n in DAG:
+        assert n.after and all(order[a] < order[n.stage] for a in n.after), n
+        assert n.fan
+        assert importlib.import_module(f"firebim.{n.stage.replace('-', '_')}.inputs")
+    reached, frontier = {"ingest"}, ["ingest"]
+    while frontier:
+        s = frontier.pop()
+        for n in DAG:
+            if s in n.after and n.stage not in reached:
+                reached.add(n.stage)
+                frontier.append(n.stage)
+    assert reached == set(PIPELINE_STAGES)
+    assert set(ON_DONE) <= set(PIPELINE_STAGES)

@@ -82,7 +82,7 @@ def test_round_robin_state_follows_every_way_work_comes_and_goes(tmp_path):
 def test_a_failed_survey_is_skipped_and_counted(tmp_path):
     q = TaskQueue(str(tmp_path / "q.sqlite"))
     q.enqueue(_tasks("dead", 100) + _tasks("live", 2))
-    with q._tx():
+    with q.transaction():
         assert q.drop_queued("dead", "survey failed") == 100
     got = [t.survey_id for t in q.lease("segment", "w", 5)]
     assert got == ["live", "live"]

@@ -30,7 +30,7 @@ class GroupByQueue(TaskQueue):
     def lease(self, stage, worker_id, n=1, lease_s=None, now=None):
         lease_s = self.lease_s if lease_s is None else lease_s
         now = time.time() if now is None else now
-        with self._tx():
+        with self.transaction():
             out = []
             for _ in range(n):
                 row = self.db.execute(

@@ -4,7 +4,11 @@
             └─> reconstruct (per survey) ─┬─────────────────────────────────────┴─> project ─> cluster ─┐
                                           └─> align (per survey and set of control frames) ─────────────┴─> bim-writer
 
-`follow_up` runs inside the queue's transaction that records a result, so a
+The DAG is data (`DAG`, at the end): each node names the stages it follows, how many tasks it makes and
+what they wait for, and the method that gathers its records and calls the stage's own builder
+(`firebim.<stage>.inputs`: pure functions from upstream messages to the stage's input, beside its adapter).
+`ON_DONE` says what a finished stage means for its survey first (ingest's checks, a refused alignment, the
+finished survey). `follow_up` runs inside the queue's transaction that records a result, so a
 crash can never record a result without its follow-up tasks, or the reverse.
 Task ids are deterministic (`<stage>:<survey>[:<frame>[:<face>]]`), so
 replaying a step enqueues nothing new: duplicates are harmless.
@@ -15,18 +19,27 @@ import dataclasses
 import logging
 import re
 import time
+from collections.abc import Callable
 
 from firebim.v1 import common_pb2, stages_pb2, survey_pb2
 
-from firebim.runtime.queue import DONE, RECORD_SELECT, NewTask, TaskQueue, TaskRecord
+from firebim.align import inputs as align_inputs
+from firebim.bim_writer import inputs as bim_writer_inputs
+from firebim.cluster import inputs as cluster_inputs
+from firebim.merge import inputs as merge_inputs
+from firebim.project import inputs as project_inputs
+from firebim.reconstruct import inputs as reconstruct_inputs
+from firebim.runtime import keys
+from firebim.runtime.queue import DONE, NewTask, TaskQueue, TaskRecord
+from firebim.segment import inputs as segment_inputs
 from firebim.runtime.store import LocalBlobStore
+from firebim.split import inputs as split_inputs
 from firebim.stageparams import SplitSection
-from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 log = logging.getLogger(__name__)
 
 SURVEY_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
-PIPELINE_STAGES = ("ingest", "split", "segment", "merge", "reconstruct", "align", "project", "cluster", "bim-writer")
+PIPELINE_STAGES = keys.STAGES   # in order; defined once (runtime.keys, which the bus and the ACLs use too)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS surveys (
@@ -90,12 +103,12 @@ class Pipeline:
                                         sample_fps=opts.sample_fps or 3.0,
                                         min_sharpness=float(self.params.get("min_sharpness", 0.0)),
                                         min_difference=float(self.params.get("min_difference", 0.0)))
-        with self.q._tx():
+        with self.q.transaction():
             cur = self.db.execute("INSERT OR IGNORE INTO surveys(survey_id, request, state, submitted)"
                                   " VALUES(?,?,?,?)", (req.survey_id, req.SerializeToString(),
                                                        survey_pb2.SURVEY_STATE_QUEUED, time.time()))
             if cur.rowcount:
-                self.q._insert([_task("ingest", req.survey_id, ingest)])
+                self.q.insert([_task("ingest", req.survey_id, ingest)])
                 log.info("survey %s accepted (%d frames%s)", req.survey_id, len(req.images),
                          ", video" if req.video.sha256 else "")
         return survey_pb2.SubmitReply(accepted=True)
@@ -105,7 +118,7 @@ class Pipeline:
         return _parse(survey_pb2.SurveyRequest, row[0])
 
     def status(self, survey_id: str = "") -> survey_pb2.StatusReply:
-        with self.q._lock:
+        with self.q.reading():
             q = "SELECT survey_id, state, failure, outcome, notes FROM surveys"
             rows = self.db.execute(q + (" WHERE survey_id=?" if survey_id else " ORDER BY submitted"),
                                    (survey_id,) if survey_id else ()).fetchall()
@@ -127,7 +140,7 @@ class Pipeline:
         return reply
 
     def survey_counts(self) -> dict[str, int]:
-        with self.q._lock:
+        with self.q.reading():
             rows = self.db.execute("SELECT state, COUNT(*) FROM surveys GROUP BY state").fetchall()
         out = {survey_pb2.SurveyState.Name(s).removeprefix("SURVEY_STATE_").lower(): 0
                for s in survey_pb2.SurveyState.values() if s}
@@ -155,7 +168,7 @@ class Pipeline:
         log.error("survey %s failed: %s (%s)", survey_id, error.message, error.input_name)
 
     def on_failed(self, rec: TaskRecord, error: common_pb2.Error) -> None:
-        with self.q._tx():
+        with self.q.transaction():
             err = common_pb2.Error()
             err.CopyFrom(error)
             err.message = f"stage {rec.stage} failed on {rec.task_id}: {error.message}"
@@ -169,7 +182,7 @@ class Pipeline:
 
     def check_deadlines(self) -> None:
         now = time.time_ns()
-        with self.q._tx():
+        with self.q.transaction():
             for task_id, survey_id, stage in self.q.overdue(now):
                 self.q.fail_task(task_id, "deadline exceeded")
                 self._fail(survey_id, common_pb2.Error(code=common_pb2.ERROR_CODE_DEADLINE_EXCEEDED,
@@ -182,24 +195,20 @@ class Pipeline:
         row = self.db.execute("SELECT n FROM expectations WHERE survey_id=? AND name=?", (survey_id, name)).fetchone()
         return row[0] if row else None
 
-    def _done(self, survey_id: str, stage: str, prefix: str | None = None) -> list[TaskRecord]:
-        q = RECORD_SELECT + " WHERE survey_id=? AND stage=? AND state=?"
-        args: tuple = (survey_id, stage, DONE)
-        if prefix:
-            q += " AND task_id LIKE ?"
-            args += (prefix + "%",)
-        return [TaskRecord(*r) for r in self.db.execute(q + " ORDER BY seq", args).fetchall()]
-
     def follow_up(self, rec: TaskRecord) -> list[NewTask]:
-        """Tasks that follow from a finished task (inside the ack transaction)."""
+        """Tasks that follow from a finished task (inside the ack transaction): its stage's hook, then every
+        node of the DAG that waits on this stage and whose input is now complete."""
         sid = rec.survey_id
         row = self.db.execute("SELECT state FROM surveys WHERE survey_id=?", (sid,)).fetchone()
         if row is None or row[0] == survey_pb2.SURVEY_STATE_FAILED:
             return []  # raw queue task (tests, operators) or a survey that already failed
-        handler = getattr(self, "_after_" + rec.stage.replace("-", "_"), None)
-        return handler(rec) if handler else []
+        hook = ON_DONE.get(rec.stage)
+        if hook is not None and not hook(self, rec):
+            return []
+        return [t for node in DAG if rec.stage in node.after for t in node.make(self, rec)]
 
-    def _after_ingest(self, rec: TaskRecord) -> list[NewTask]:
+    # --- what a finished stage means for its survey (ON_DONE) -----------------
+    def _ingested(self, rec: TaskRecord) -> bool:
         sid = rec.survey_id
         out = _parse(stages_pb2.IngestOutput, rec.result)
         for s in out.skipped:
@@ -210,131 +219,127 @@ class Pipeline:
             self._fail(sid, common_pb2.Error(code=common_pb2.ERROR_CODE_STAGE_FAILED,
                                              message=f"only {len(out.frames)} usable frame(s); at least 2 needed",
                                              input_name=sid))
-            return []
+            return False
         self._set_state(sid, survey_pb2.SURVEY_STATE_RUNNING)
-        req = self._request(sid)
+        self._expect(sid, "frames", len(out.frames))
+        return True
+
+    def _aligned(self, rec: TaskRecord) -> bool:
+        """A refused alignment is a result: the survey keeps its work and waits for control frames."""
+        sid = rec.survey_id
+        if rec.task_id != f"align:{sid}:{self._expected(sid, 'align')}":
+            return False  # an older attempt, superseded by newer control frames
+        res = _parse(stages_pb2.AlignResult, rec.result)
+        if res.accepted:
+            return True
+        err = common_pb2.Error(code=common_pb2.ERROR_CODE_INVALID_INPUT, input_name=sid,
+                               message=f"{res.method} alignment refused: {res.reason}")
+        self.db.execute("UPDATE surveys SET state=?, failure=? WHERE survey_id=? AND state NOT IN (?,?)",
+                        (survey_pb2.SURVEY_STATE_NEEDS_CONTROL_FRAMES, err.SerializeToString(), sid,
+                         survey_pb2.SURVEY_STATE_SUCCEEDED, survey_pb2.SURVEY_STATE_FAILED))
+        self._note(sid, f"needs control frames: {err.message}")
+        log.warning("survey %s needs control frames: %s", sid, err.message)
+        return False
+
+    def _written(self, rec: TaskRecord) -> bool:
+        sid = rec.survey_id
+        res = _parse(stages_pb2.BimResult, rec.result)
+        submitted = self.db.execute("SELECT submitted FROM surveys WHERE survey_id=?", (sid,)).fetchone()[0]
+        outcome = survey_pb2.SurveyOutcome(enriched_ifc=res.enriched_ifc, inventory_json=res.inventory_json,
+                                           report_html=res.report_html, changes_json=res.changes_json,
+                                           assets=res.assets_written,
+                                           wall_seconds=time.time() - submitted)
+        self.db.execute("UPDATE surveys SET state=?, outcome=?, finished=? WHERE survey_id=?",
+                        (survey_pb2.SURVEY_STATE_SUCCEEDED, outcome.SerializeToString(), time.time(), sid))
+        log.info("survey %s succeeded: %d assets", sid, res.assets_written)
+        return False
+
+    # --- each node's tasks: its records gathered, its stage's builder called (DAG) ---------------------------
+    def _split_tasks(self, rec: TaskRecord) -> list[NewTask]:
+        sid = rec.survey_id
         split = dict(DEFAULT_SPLIT)
         split.update({k: v for k, v in self.params.get("split", {}).items() if k in split})
-        if req.options.face_res_px:
-            split["face_res_px"] = req.options.face_res_px
-        params = stages_pb2.SplitParams(**split)
-        self._expect(sid, "frames", len(out.frames))
-        tasks = [_task("split", sid, stages_pb2.SplitInput(survey_id=sid, frame=f, params=params), f.index)
-                 for f in out.frames]
-        tasks.append(_task("reconstruct", sid, stages_pb2.ReconstructInput(
-            survey_id=sid, frames=out.frames, camera_height_m=req.options.camera_height_m or DEFAULT_CAMERA_HEIGHT_M)))
-        return tasks
+        face_res = self._request(sid).options.face_res_px
+        if face_res:
+            split["face_res_px"] = face_res
+        ingest = _parse(stages_pb2.IngestOutput, rec.result)
+        return [_task("split", sid, m, m.frame.index)
+                for m in split_inputs.inputs(sid, ingest, stages_pb2.SplitParams(**split))]
 
-    def _after_split(self, rec: TaskRecord) -> list[NewTask]:
+    def _reconstruct_task(self, rec: TaskRecord) -> list[NewTask]:
+        return [_task("reconstruct", rec.survey_id, reconstruct_inputs.input(
+            self._request(rec.survey_id), _parse(stages_pb2.IngestOutput, rec.result)))]
+
+    def _segment_tasks(self, rec: TaskRecord) -> list[NewTask]:
         sid = rec.survey_id
-        inp = _parse(stages_pb2.SplitInput, rec.payload)
+        frame = _parse(stages_pb2.SplitInput, rec.payload).frame.index
         out = _parse(stages_pb2.SplitOutput, rec.result)
-        self._expect(sid, f"faces:{inp.frame.index}", len(out.faces))
-        return [_task("segment", sid, stages_pb2.SegmentInput(survey_id=sid, face=face),
-                      inp.frame.index, face.face_index) for face in out.faces]
+        self._expect(sid, f"faces:{frame}", len(out.faces))
+        return [_task("segment", sid, m, frame, m.face.face_index) for m in segment_inputs.inputs(sid, out)]
 
-    def _after_segment(self, rec: TaskRecord) -> list[NewTask]:
+    def _merge_task(self, rec: TaskRecord) -> list[NewTask]:
+        """Fan-in: once every face of the frame is segmented."""
         sid = rec.survey_id
-        frame_index = rec.task_id.split(":")[2]
-        expected = self._expected(sid, f"faces:{frame_index}")
-        done = self._done(sid, "segment", f"segment:{sid}:{frame_index}:")
+        frame = rec.task_id.split(":")[2]
+        expected = self._expected(sid, f"faces:{frame}")
+        done = self.q.done_tasks(sid, "segment", f"segment:{sid}:{frame}:")
         if expected is None or len(done) < expected:
             return []
-        split_rec = self.q._get_locked(f"split:{sid}:{frame_index}")
-        split_in = _parse(stages_pb2.SplitInput, split_rec.payload)
-        maps = sorted((_parse(stages_pb2.FaceLabelMap, r.result) for r in done), key=lambda m: m.face_index)
-        return [_task("merge", sid, stages_pb2.MergeInput(survey_id=sid, frame=split_in.frame,
-                                                          params=split_in.params, face_label_maps=maps),
-                      frame_index)]
+        split = _parse(stages_pb2.SplitInput, self.q.record(f"split:{sid}:{frame}").payload)
+        maps = [_parse(stages_pb2.FaceLabelMap, r.result) for r in done]
+        return [_task("merge", sid, merge_inputs.input(sid, split, maps), frame)]
 
-    def _localise_input(self, sid: str) -> stages_pb2.LocaliseInput | None:
-        frames = self._expected(sid, "frames")
-        merges = self._done(sid, "merge")
-        recon = self.q._get_locked(f"reconstruct:{sid}")
-        if frames is None or len(merges) < frames or recon is None or recon.state != DONE:
-            return None
-        masks = [self.store.put(r.result, "application/x-protobuf", r.task_id) for r in merges]
-        return stages_pb2.LocaliseInput(survey_id=sid, reconstruction=_parse(stages_pb2.Reconstruction, recon.result),
-                                        masks=masks)
-
-    def _after_merge(self, rec: TaskRecord) -> list[NewTask]:
-        inp = self._localise_input(rec.survey_id)
-        return [_task("project", rec.survey_id, inp)] if inp else []
-
-    def _after_reconstruct(self, rec: TaskRecord) -> list[NewTask]:
-        # the alignment is decided now, beside segmentation, not at the end of the survey
-        return self._align_task(rec.survey_id, rec) + self._after_merge(rec)
-
-    def _align_task(self, sid: str, recon: TaskRecord | None = None) -> list[NewTask]:
-        """The next alignment attempt (`align:<survey>:<n>`; a new one for each set of control frames)."""
-        recon = recon or self.q._get_locked(f"reconstruct:{sid}")
+    def _align_task(self, rec: TaskRecord | None = None, sid: str = "") -> list[NewTask]:
+        """The next alignment attempt (`align:<survey>:<n>`; a new one for each set of control frames), once the
+        survey is reconstructed."""
+        sid = rec.survey_id if rec is not None else sid
+        recon = self.q.record(f"reconstruct:{sid}")
         if recon is None or recon.state != DONE:
-            return []  # not reconstructed yet: the alignment follows the reconstruction
-        req = self._request(sid)
+            return []
         n = (self._expected(sid, "align") or 0) + 1
         self._expect(sid, "align", n)
-        r = _parse(stages_pb2.Reconstruction, recon.result)
-        return [_task("align", sid, stages_pb2.AlignInput(
-            survey_id=sid, ifc=req.ifc, poses=r.poses, point_chunks=r.point_chunks,
-            control_frames_csv=req.options.control_frames_csv,
-            camera_height_m=req.options.camera_height_m or DEFAULT_CAMERA_HEIGHT_M,
-            storey=req.options.storey, spaces=req.options.spaces), n)]
+        return [_task("align", sid, align_inputs.input(
+            self._request(sid), _parse(stages_pb2.Reconstruction, recon.result)), n)]
+
+    def _project_task(self, rec: TaskRecord) -> list[NewTask]:
+        """Fan-in: every frame's merged mask and the reconstruction."""
+        sid = rec.survey_id
+        frames = self._expected(sid, "frames")
+        merges = self.q.done_tasks(sid, "merge")
+        recon = self.q.record(f"reconstruct:{sid}")
+        if frames is None or len(merges) < frames or recon is None or recon.state != DONE:
+            return []
+        masks = [self.store.put(r.result, "application/x-protobuf", r.task_id) for r in merges]
+        return [_task("project", sid, project_inputs.input(
+            sid, _parse(stages_pb2.Reconstruction, recon.result), masks))]
+
+    def _cluster_task(self, rec: TaskRecord) -> list[NewTask]:
+        return [_task("cluster", rec.survey_id, cluster_inputs.input(
+            _parse(stages_pb2.LocaliseInput, rec.payload), _parse(stages_pb2.Reconstruction, rec.result)))]
 
     def _alignment(self, sid: str) -> stages_pb2.AlignResult | None:
         """The latest alignment attempt's result, when it is done."""
         n = self._expected(sid, "align")
-        rec = self.q._get_locked(f"align:{sid}:{n}") if n else None
+        rec = self.q.record(f"align:{sid}:{n}") if n else None
         return _parse(stages_pb2.AlignResult, rec.result) if rec is not None and rec.state == DONE else None
 
-    def _after_align(self, rec: TaskRecord) -> list[NewTask]:
+    def _bim_writer_task(self, rec: TaskRecord) -> list[NewTask]:
+        """Fan-in: the located assets (cluster) and an accepted alignment."""
         sid = rec.survey_id
-        if rec.task_id != f"align:{sid}:{self._expected(sid, 'align')}":
-            return []  # an older attempt, superseded by newer control frames
-        res = _parse(stages_pb2.AlignResult, rec.result)
-        if not res.accepted:
-            err = common_pb2.Error(code=common_pb2.ERROR_CODE_INVALID_INPUT, input_name=sid,
-                                   message=f"{res.method} alignment refused: {res.reason}")
-            self.db.execute("UPDATE surveys SET state=?, failure=? WHERE survey_id=? AND state NOT IN (?,?)",
-                            (survey_pb2.SURVEY_STATE_NEEDS_CONTROL_FRAMES, err.SerializeToString(), sid,
-                             survey_pb2.SURVEY_STATE_SUCCEEDED, survey_pb2.SURVEY_STATE_FAILED))
-            self._note(sid, f"needs control frames: {err.message}")
-            log.warning("survey %s needs control frames: %s", sid, err.message)
-            return []
-        return self._bim_writer_task(sid)
-
-    def _after_project(self, rec: TaskRecord) -> list[NewTask]:
-        sid = rec.survey_id
-        inp = _parse(stages_pb2.LocaliseInput, rec.payload)
-        inp.reconstruction.CopyFrom(_parse(stages_pb2.Reconstruction, rec.result))
-        return [_task("cluster", sid, inp)]
-
-    def _after_cluster(self, rec: TaskRecord) -> list[NewTask]:
-        return self._bim_writer_task(rec.survey_id, rec)
-
-    def _bim_writer_task(self, sid: str, cluster: TaskRecord | None = None) -> list[NewTask]:
-        """The deliverables, once the assets are located (cluster) and the alignment is accepted."""
-        cluster = cluster or self.q._get_locked(f"cluster:{sid}")
+        cluster = self.q.record(f"cluster:{sid}")
         alignment = self._alignment(sid)
         if cluster is None or cluster.state != DONE or alignment is None or not alignment.accepted:
             return []
-        req = self._request(sid)
-        inv = _parse(stages_pb2.AssetInventory, cluster.result)
-        loc = _parse(stages_pb2.LocaliseInput, cluster.payload)
-        ingest = _parse(stages_pb2.IngestOutput, self.q._get_locked(f"ingest:{sid}").result)
-        models = {}
-        for r in self._done(sid, "segment"):
-            m = _parse(stages_pb2.FaceLabelMap, r.result).model
-            if m.sha256:
-                models.setdefault(m.sha256, m)
+        models = bim_writer_inputs.models_of(_parse(stages_pb2.FaceLabelMap, r.result)
+                                             for r in self.q.done_tasks(sid, "segment"))
         if len(models) > 1:
             self._note(sid, f"faces were labelled by {len(models)} different models: "
-                            f"{', '.join(m.name + ' ' + m.sha256[:12] for m in models.values())}")
+                            f"{', '.join(m.name + ' ' + m.sha256[:12] for m in models)}")
         self._set_state(sid, survey_pb2.SURVEY_STATE_RUNNING)
-        return [_task("bim-writer", sid, stages_pb2.BimInput(models=list(models.values()),
-            survey_id=sid, ifc=req.ifc, inventory=inv, poses=loc.reconstruction.poses,
-            control_frames_csv=req.options.control_frames_csv,
-            camera_height_m=req.options.camera_height_m or DEFAULT_CAMERA_HEIGHT_M,
-            point_chunks=loc.reconstruction.point_chunks, frames=ingest.frames, alignment=alignment))]
+        return [_task("bim-writer", sid, bim_writer_inputs.input(
+            self._request(sid), _parse(stages_pb2.AssetInventory, cluster.result),
+            _parse(stages_pb2.LocaliseInput, cluster.payload),
+            _parse(stages_pb2.IngestOutput, self.q.record(f"ingest:{sid}").result), alignment, models))]
 
     def add_control(self, req: survey_pb2.AddControlRequest) -> survey_pb2.SubmitReply:
         """Control frames for a survey whose alignment was refused (or that has not aligned yet): stored in
@@ -350,7 +355,7 @@ class Pipeline:
         if hints and rows and len(rows) < 3:
             return refuse(f"control frames: need at least 3 rows frame,x_m,y_m[,z_m], got {len(rows)} "
                           f"(or none, to align automatically on the storey or spaces given)")
-        with self.q._tx():
+        with self.q.transaction():
             row = self.db.execute("SELECT state, request FROM surveys WHERE survey_id=?", (req.survey_id,)).fetchone()
             if row is None:
                 return refuse(f"no survey {req.survey_id!r}")
@@ -378,18 +383,33 @@ class Pipeline:
                 [f"storey {req.storey!r}"] if req.storey else []) + (
                 [f"spaces {', '.join(spaces)}"] if spaces else [])
             self._note(req.survey_id, f"{' and '.join(given)} given; aligning again")
-            self.q._insert(self._align_task(req.survey_id))
+            self.q.insert(self._align_task(sid=req.survey_id))
         return survey_pb2.SubmitReply(accepted=True)
 
-    def _after_bim_writer(self, rec: TaskRecord) -> list[NewTask]:
-        sid = rec.survey_id
-        res = _parse(stages_pb2.BimResult, rec.result)
-        submitted = self.db.execute("SELECT submitted FROM surveys WHERE survey_id=?", (sid,)).fetchone()[0]
-        outcome = survey_pb2.SurveyOutcome(enriched_ifc=res.enriched_ifc, inventory_json=res.inventory_json,
-                                           report_html=res.report_html, changes_json=res.changes_json,
-                                           assets=res.assets_written,
-                                           wall_seconds=time.time() - submitted)
-        self.db.execute("UPDATE surveys SET state=?, outcome=?, finished=? WHERE survey_id=?",
-                        (survey_pb2.SURVEY_STATE_SUCCEEDED, outcome.SerializeToString(), time.time(), sid))
-        log.info("survey %s succeeded: %d assets", sid, res.assets_written)
-        return []
+
+@dataclasses.dataclass(frozen=True)
+class Node:
+    """A stage in the survey DAG: a finished task of any stage in `after` may complete its input; `make` gathers
+    the records (fan-in waits until all are done) and calls the stage's own builder (`firebim.<stage>.inputs`)."""
+    stage: str
+    after: tuple[str, ...]
+    make: Callable[[Pipeline, TaskRecord], list[NewTask]]
+    fan: str   # in words: how many tasks, and what they wait for
+
+
+# The DAG, as data (the picture in this module's docstring). Order matters only for the order tasks are queued in.
+DAG: tuple[Node, ...] = (
+    Node("split", ("ingest",), Pipeline._split_tasks, "one per frame"),
+    Node("reconstruct", ("ingest",), Pipeline._reconstruct_task, "one per survey"),
+    Node("segment", ("split",), Pipeline._segment_tasks, "one per face"),
+    Node("merge", ("segment",), Pipeline._merge_task, "one per frame, once all its faces are segmented"),
+    Node("align", ("reconstruct",), Pipeline._align_task, "one per survey and set of control frames"),
+    Node("project", ("merge", "reconstruct"), Pipeline._project_task,
+         "one per survey, once every frame is merged and the survey reconstructed"),
+    Node("cluster", ("project",), Pipeline._cluster_task, "one per survey"),
+    Node("bim-writer", ("cluster", "align"), Pipeline._bim_writer_task,
+         "one per survey, once its assets are located and its alignment accepted"),
+)
+# What a finished stage means for its survey before anything follows (False: nothing follows).
+ON_DONE: dict[str, Callable[[Pipeline, TaskRecord], bool]] = {
+    "ingest": Pipeline._ingested, "align": Pipeline._aligned, "bim-writer": Pipeline._written}

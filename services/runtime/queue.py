@@ -149,7 +149,7 @@ class TaskQueue:
         self.db.execute("PRAGMA journal_mode=WAL")
         self.db.execute("PRAGMA synchronous=NORMAL")
         self.db.executescript(_SCHEMA)
-        with self._tx():
+        with self.transaction():
             if "releases" not in {r[1] for r in self.db.execute("PRAGMA table_info(tasks)")}:  # an older file
                 self.db.execute("ALTER TABLE tasks ADD COLUMN releases INTEGER NOT NULL DEFAULT 0")
             self.db.execute(_READY_REBUILD)
@@ -165,8 +165,15 @@ class TaskQueue:
         with self._lock:
             self.db.close()
 
-    def _tx(self):
+    def transaction(self):
+        """`with q.transaction():` one atomic step over the queue's database (the coordinator's survey state lives
+        beside the tasks, so a result, its follow-up tasks and the survey's state commit together). Inside it,
+        `insert`, `record` and `done_tasks` may be used; nothing else of the queue (they take its lock)."""
         return _Tx(self)
+
+    def reading(self):
+        """`with q.reading():` consistent reads of the queue's database (the coordinator's status queries)."""
+        return self._lock
 
     def _bump(self, name: str, n: int = 1) -> None:
         self.db.execute("INSERT INTO counters(name, value) VALUES(?, ?) "
@@ -177,8 +184,8 @@ class TaskQueue:
             row = self.db.execute("SELECT value FROM counters WHERE name=?", (name,)).fetchone()
         return row[0] if row else 0
 
-    def _insert(self, tasks: Iterable[NewTask]) -> int:
-        """Insert in one batch (ids already known are ignored) and put each survey with new work in the
+    def insert(self, tasks: Iterable[NewTask]) -> int:
+        """(Inside `transaction`; `enqueue` is the same on its own.) Insert in one batch (ids already known are ignored) and put each survey with new work in the
         round-robin. Costs O(log n) per task, however many tasks are queued."""
         rows, surveys = [], {}
         now = time.time_ns()
@@ -207,15 +214,15 @@ class TaskQueue:
 
     def enqueue(self, tasks: Iterable[NewTask]) -> int:
         """Add tasks; ids already known are ignored. Returns how many were new."""
-        with self._tx():
-            return self._insert(tasks)
+        with self.transaction():
+            return self.insert(tasks)
 
     def lease(self, stage: str, worker_id: str, n: int = 1, lease_s: float | None = None,
               now: float | None = None) -> list[LeasedTask]:
         """Lease up to `n` queued tasks of `stage` to `worker_id`."""
         lease_s = self.lease_s if lease_s is None else lease_s
         now = time.time() if now is None else now
-        with self._tx():
+        with self.transaction():
             out = []
             for _ in range(n):
                 # Round-robin across surveys: the oldest queued task of the survey served longest ago
@@ -254,7 +261,7 @@ class TaskQueue:
 
     def renew(self, task_id: str, lease_id: str, lease_s: float | None = None) -> bool:
         lease_s = self.lease_s if lease_s is None else lease_s
-        with self._tx():
+        with self.transaction():
             cur = self.db.execute("UPDATE tasks SET lease_expires=? WHERE task_id=? AND lease_id=? AND state=?",
                                   (time.time() + lease_s, task_id, lease_id, LEASED))
             return cur.rowcount == 1
@@ -274,8 +281,8 @@ class TaskQueue:
                  duration_s: float = 0.0, follow_up=None) -> AckResult:
         """Record a success. `follow_up(record) -> list[NewTask]` runs in the same
         transaction, only for the first result of the task."""
-        with self._tx():
-            rec = self._get_locked(task_id)
+        with self.transaction():
+            rec = self.record(task_id)
             if rec is None:
                 return AckResult(False, reason=f"unknown task {task_id}")
             if rec.state in (DONE, FAILED):
@@ -288,14 +295,14 @@ class TaskQueue:
                 " lease_expires=NULL, finished_unix_nano=? WHERE task_id=?",
                 (DONE, result, result_type, duration_s, time.time_ns(), task_id))
             self._bump(f"{DONE}:{rec.stage}")
-            rec = self._get_locked(task_id)
+            rec = self.record(task_id)
             if follow_up is not None:
-                self._insert(follow_up(rec))
+                self.insert(follow_up(rec))
             return AckResult(True, record=rec, first=True)
 
     def fail(self, task_id: str, lease_id: str, error: str, duration_s: float = 0.0) -> AckResult:
-        with self._tx():
-            rec = self._get_locked(task_id)
+        with self.transaction():
+            rec = self.record(task_id)
             if rec is None:
                 return AckResult(False, reason=f"unknown task {task_id}")
             if rec.state in (DONE, FAILED):
@@ -304,7 +311,7 @@ class TaskQueue:
                             " lease_expires=NULL, finished_unix_nano=? WHERE task_id=?",
                             (FAILED, error, duration_s, time.time_ns(), task_id))
             self._bump(f"{FAILED}:{rec.stage}")
-            return AckResult(True, record=self._get_locked(task_id), first=True)
+            return AckResult(True, record=self.record(task_id), first=True)
 
     def fail_task(self, task_id: str, error: str) -> bool:
         """Fail a queued or leased task from the coordinator's side (e.g. its deadline passed); in the
@@ -338,13 +345,13 @@ class TaskQueue:
         """A worker hands a task back unfinished: redeliver at once, not counted as an attempt. Hand-backs
         have their own limit (`max_releases`): a task handed back on every try (e.g. a bus error in its stage)
         fails instead of going round for ever."""
-        with self._tx():
+        with self.transaction():
             cur = self.db.execute("UPDATE tasks SET state=?, attempt=MAX(attempt-1,0), releases=releases+1,"
                                   " lease_id=NULL, worker_id=NULL, lease_expires=NULL WHERE task_id=? AND lease_id=?"
                                   " AND state=?", (QUEUED, task_id, lease_id, LEASED))
             if cur.rowcount:
                 self._bump("released")
-                rec = self._get_locked(task_id)
+                rec = self.record(task_id)
                 n = self.db.execute("SELECT releases FROM tasks WHERE task_id=?", (task_id,)).fetchone()[0]
                 if n >= self.max_releases:
                     self._poison(task_id, rec.stage, f"handed back {n} times unfinished (queue.max_releases)")
@@ -358,7 +365,7 @@ class TaskQueue:
         self._bump("poisoned")
         self._bump(f"{FAILED}:{stage}")
         if self.on_poison is not None:
-            self.on_poison(self._get_locked(task_id))
+            self.on_poison(self.record(task_id))
 
     def _requeue_where(self, where: str, args: tuple, reason: str) -> list[str]:
         rows = self.db.execute(f"SELECT task_id, attempt, stage, survey_id FROM tasks WHERE state='leased' AND {where}",
@@ -378,16 +385,16 @@ class TaskQueue:
     def expire(self, now: float | None = None) -> list[str]:
         """Requeue tasks whose lease ran out. Returns their ids."""
         now = time.time() if now is None else now
-        with self._tx():
+        with self.transaction():
             return self._requeue_where("lease_expires < ?", (now,), "lease_expired")
 
     def release_worker(self, worker_id: str) -> list[str]:
         """Requeue every task leased to a worker that is gone."""
-        with self._tx():
+        with self.transaction():
             return self._requeue_where("worker_id = ?", (worker_id,), "worker_lost")
 
     def release_workers_not_in(self, alive: set[str]) -> list[str]:
-        with self._tx():
+        with self.transaction():
             rows = self.db.execute("SELECT DISTINCT worker_id FROM tasks WHERE state='leased'").fetchall()
             ids = []
             for (w,) in rows:
@@ -419,9 +426,21 @@ class TaskQueue:
         with self._lock:
             return [TaskRecord(*r) for r in self.db.execute(q + " ORDER BY seq", args).fetchall()]
 
-    def _get_locked(self, task_id: str) -> TaskRecord | None:
+    def record(self, task_id: str) -> TaskRecord | None:
+        """(Inside `transaction`; `get` is the same on its own.) A task by id, or None."""
         r = self.db.execute(RECORD_SELECT + " WHERE task_id=?", (task_id,)).fetchone()
         return TaskRecord(*r) if r else None
+
+    def done_tasks(self, survey_id: str, stage: str, prefix: str | None = None) -> list[TaskRecord]:
+        """(Inside `transaction`.) A survey's finished tasks of one stage (whose ids start with `prefix`), in
+        the order they were queued."""
+        q = RECORD_SELECT + " WHERE survey_id=? AND stage=? AND state=?"
+        args: tuple = (survey_id, stage, DONE)
+        if prefix:
+            q += " AND task_id LIKE ?"
+            args += (prefix.replace("%", r"\%").replace("_", r"\_") + "%",)
+            q += " ESCAPE '\\'"
+        return [TaskRecord(*r) for r in self.db.execute(q + " ORDER BY seq", args).fetchall()]
 
 
 class _Tx:
