@@ -11,15 +11,17 @@ import pathlib
 import sys
 from collections import Counter
 
-from firebim.portfolio.history import summary
-from firebim.portfolio.db import DatabaseError
-from firebim.portfolio.store import PortfolioError, PortfolioStore
 from firebim.runtime.config import ConfigError, PortfolioConfig, load
 from firebim.stack import home, register_add_control
+
+# Every `firebim` process imports this module to build its command line: the store (ifcopenshell) and the change
+# history (scipy.optimize, 0.4 s) are imported by the subcommands that use them.
 
 
 def _store(a, create: bool = False):
     """The portfolio store; only `buildings add` (create=True) may create the database."""
+    from firebim.portfolio.db import DatabaseError
+    from firebim.portfolio.store import PortfolioStore
     try:
         cfg = load(a.config)
     except ConfigError as exc:
@@ -100,6 +102,7 @@ def _fail(exc) -> int:
 def _guard(fn):
     """Run a command; a PortfolioError (unknown building or survey, bad model) is exit 2 with its message."""
     def run(a) -> int:
+        from firebim.portfolio.store import PortfolioError
         try:
             return fn(a)
         except PortfolioError as exc:
@@ -138,6 +141,7 @@ def _list(a) -> int:
 
 
 def _show(a) -> int:
+    from firebim.portfolio.history import summary
     store, _ = _store(a)
     b = store.building(a.building_id)
     sched = next(r for r in store.schedule() if r["building_id"] == b.building_id)
@@ -164,6 +168,7 @@ def _show(a) -> int:
 
 
 def _status(a) -> int:
+    from firebim.portfolio.history import summary
     store, _ = _store(a)
     rows = []
     for r in store.schedule():
@@ -187,6 +192,7 @@ def _status(a) -> int:
 
 
 def _survey_show(a) -> int:
+    from firebim.portfolio.history import summary
     store, _ = _store(a)
     s = store.survey(a.survey_id)
     if a.json:

@@ -16,7 +16,6 @@ import time
 from firebim.v1 import common_pb2, survey_pb2
 
 from firebim.coordinator.pipeline import PIPELINE_STAGES, Pipeline
-from firebim.preflight import check_survey, refusal
 from firebim.runtime.bus import BusError
 from firebim.runtime.queue import TaskQueue
 from firebim import stack
@@ -117,6 +116,7 @@ def write_timings(st: survey_pb2.SurveyStatus, out: pathlib.Path, n_frames: int 
 
 
 def main_cli(a) -> int:
+    from firebim.preflight import check_survey, refusal   # local: ifcopenshell and cv2; the CLI imports this module
     sid = a.survey_id or f"run-{time.strftime('%Y%m%d-%H%M%S')}"
     opts = stack.survey_options(a)
     problems = check_survey(frames=a.frames, video=a.video, ifc=a.ifc, out=a.out, **opts)

@@ -4,6 +4,9 @@ State lives in $FIREBIM_HOME (default ./.firebim): stack.json (pids, ports),
 logs/, the coordinator's queue and store, certs/ (made on first `firebim up`: every link is mutual TLS
 and each process has its own identity, as deployed; runtime/security.py). A stack a client command starts
 listens on $FIREBIM_PORT (default 7447).
+
+Every `firebim` process, each service included, imports this module to build its command line, so what only
+one subcommand needs (preflight's IFC and image checks, the Prometheus parser) is imported where it is used.
 """
 from __future__ import annotations
 
@@ -20,13 +23,10 @@ import urllib.request
 import uuid
 
 import psutil
-from prometheus_client.parser import text_string_to_metric_families
 
-from firebim.preflight import check_survey, refusal
 from firebim.runtime import keys, security
 from firebim.runtime.bus import BusError, open_session
 from firebim.runtime.config import BusConfig
-from firebim.runtime.ifcmodel import parse_spaces
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 from firebim.runtime.surveys import SurveyError, add_control, status, submit, wait
 from firebim.v1 import survey_pb2
@@ -260,6 +260,7 @@ def peak_memory() -> dict[str, float]:
                 text = r.read().decode()
         except OSError:
             continue
+        from prometheus_client.parser import text_string_to_metric_families   # (local: see the module's note)
         for fam in text_string_to_metric_families(text):
             if fam.name.endswith("_peak_rss_bytes") and fam.samples:
                 out[p["name"]] = round(fam.samples[0].value / 2 ** 20, 1)
@@ -406,7 +407,7 @@ def _state_name(state: int) -> str:
 
 @_expected_errors("submit")
 def _cmd_submit(a) -> int:
-
+    from firebim.preflight import check_survey, refusal   # local: ifcopenshell and cv2 (see the module's note)
     opts = survey_options(a)
     problems = check_survey(frames=a.frames, video=a.video, ifc=a.ifc, **opts)
     if problems:
@@ -448,6 +449,7 @@ def add_survey_arguments(p) -> None:
 def survey_options(a) -> dict:
     """The options of a survey parsed by add_survey_arguments, as check_survey, submit and build_request
     take them."""
+    from firebim.runtime.ifcmodel import parse_spaces   # local: ifcopenshell (see the module's note)
     return {"camera_height_m": a.camera_height_m, "control_frames": a.control_frames, "sample_fps": a.sample_fps,
             "storey": a.storey or None, "spaces": parse_spaces(a.spaces)}
 
@@ -485,6 +487,7 @@ def register_add_control(ssub) -> None:
 
 @_expected_errors("survey add-control")
 def _cmd_add_control(a) -> int:
+    from firebim.runtime.ifcmodel import parse_spaces
     with running_stack("no local stack: the survey's work lives in it (firebim up starts it again)") as s:
         add_control(s, a.survey_id, a.csv, a.storey, parse_spaces(a.spaces))
         what = "control frames" if a.csv else "where the walk was"

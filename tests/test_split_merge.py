@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
+from firebim.merge.reference import reference_fig12
 from firebim.merge.stage import FaceLabels, merge_label_maps
 from firebim.runtime import panorama as pano
 from firebim.split.stage import Layout, faces, forward_maps, inverse_index, pano_to_face, split_files, split_panorama
@@ -86,42 +87,6 @@ def test_inverse_index_bounds_cover_everything():
     for face, (pano_flat, _) in zip(faces(layout), idx):
         _, _, ok = pano_to_face(uu, vv, w, h, face)
         assert set(np.flatnonzero(ok.ravel())) == set(pano_flat.tolist())
-
-
-def reference_fig12(face_maps, w, h, layout):
-    """Plain per-pixel implementation of Fig. 12 (paper formulas, no shared code with merge)."""
-    out = np.zeros((h, w), np.uint8)
-    fl = {f.index: f for f in faces(layout)}
-    for y in range(h):
-        for x in range(w):
-            lon = (x + 0.5) / w * 2 * math.pi - math.pi
-            lat = (y + 0.5) / h * math.pi - math.pi / 2
-            d = np.array([math.cos(lat) * math.sin(lon), math.sin(lat), math.cos(lat) * math.cos(lon)])
-            votes: dict[int, int] = {}
-            for fm in face_maps:
-                face = fl[fm.face_index]
-                yaw, pitch = math.radians(face.yaw_deg), math.radians(face.pitch_deg)
-                # undo yaw then pitch
-                xr = math.cos(yaw) * d[0] - math.sin(yaw) * d[2]
-                zr = math.sin(yaw) * d[0] + math.cos(yaw) * d[2]
-                yr = d[1]
-                y2 = math.cos(pitch) * yr + math.sin(pitch) * zr
-                z2 = -math.sin(pitch) * yr + math.cos(pitch) * zr
-                if z2 <= 1e-9:
-                    continue
-                fpx = face.res_px / 2 / math.tan(math.radians(face.fov_deg) / 2)
-                c = (face.res_px - 1) / 2
-                i, j = xr / z2 * fpx + c, y2 / z2 * fpx + c
-                if not (-0.5 < i < face.res_px - 0.5 and -0.5 < j < face.res_px - 0.5):
-                    continue
-                lab = int(fm.labels[min(int(math.floor(j + 0.5)), face.res_px - 1),
-                                    min(int(math.floor(i + 0.5)), face.res_px - 1)])
-                votes[lab] = votes.get(lab, 0) + 1
-            fg = {k: v for k, v in votes.items() if k > 0}
-            if fg:
-                best = max(fg.values())
-                out[y, x] = min(k for k, v in fg.items() if v == best)
-    return out
 
 
 def random_face_maps(rng, layout: Layout, max_blobs: int, corner_hi: int, side_hi: int, n_classes: int,

@@ -54,8 +54,7 @@ def bench_split(out):
 def bench_merge(out):
     from firebim.merge.stage import FaceLabels, merge_label_maps
     from firebim.split.stage import Layout, faces, inverse_index
-    sys.path.insert(0, str(ROOT / "tests"))
-    from test_split_merge import reference_fig12
+    from firebim.merge.reference import reference_fig12
     layout = Layout()
     rng = np.random.default_rng(0)
     maps = []

@@ -5,7 +5,6 @@ import dataclasses
 import fnmatch
 import logging
 
-import cv2
 
 import ifcopenshell
 import ifcopenshell.geom
@@ -164,6 +163,7 @@ class SpaceMap:
 
     def region(self, indices):
         """A function xy -> bool per point: in one of these spaces (`near_m`: or within that distance)."""
+        import cv2   # local: only space maps draw (0.3 s to load); preflight and the portfolio only read storeys
         allowed = np.isin(self.labels, np.asarray(indices)).astype(np.uint8)
         grown = {}
 
@@ -205,6 +205,7 @@ def space_map(f: ifcopenshell.file, z0: float, z1: float, res_m: float = 0.1,
               meshes: list[ElementMesh] | None = None) -> SpaceMap | None:
     """The IfcSpaces of the storey from z0 to z1 (those whose floor lies in it), or None when it has none.
     `meshes`: the model's IfcSpace meshes, tessellated once for several storeys."""
+    import cv2   # local: only space maps draw (0.3 s to load); preflight and the portfolio only read storeys
     if meshes is None:
         meshes = tessellate(f, classes=("IfcSpace",))
     spaces = [m for m in meshes if z0 - 0.3 <= m.verts[:, 2].min() < z1 - 0.3]
