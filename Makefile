@@ -9,7 +9,7 @@ GEN := services/v1
 PROTOS := $(wildcard proto/firebim/v1/*.proto)
 PROTO_STAMP := $(GEN)/.stamp
 
-.PHONY: setup setup-run proto test test-fast test-tier2 test-all test-hosts demo bench bench-queue bench-tls eval lint model model-bg faces faces-v5 train-setup eval-real clean help
+.PHONY: setup setup-run proto test test-fast test-tier2 test-all test-hosts demo bench bench-queue bench-queue-pg bench-tls eval lint model model-bg faces faces-v5 train-setup eval-real clean help
 
 help:
 	@echo "make demo   - set up if needed, synthesise the demo scene, run it through the local stack, print results"
@@ -19,6 +19,7 @@ help:
 	@echo "make test-hosts - a survey across three hosts (network namespaces, root), every service on its own identity"
 	@echo "make bench  - stage benchmarks (ratios against baselines measured in the same run)"
 	@echo "make bench-queue - the task queue's lease and enqueue rates from 2,000 to 200,000 tasks queued"
+	@echo "make bench-queue-pg - the same with the queue on PostgreSQL (a throw-away server)"
 	@echo "make bench-tls - mutual TLS + access rules vs plain TCP on the bus (4 MB blob puts, small requests)"
 	@echo "make eval   - case-one and case-two against the paper's Tables 5 and 6"
 	@echo "make lint   - proto lint, byte-compile, pyflakes, the layers (import-linter)"
@@ -74,6 +75,9 @@ bench: setup
 
 bench-queue: setup
 	$(BIN)/python tools/bench_queue.py
+
+bench-queue-pg: setup
+	$(BIN)/python tools/bench_queue.py --postgres
 
 bench-tls: setup
 	$(BIN)/python tools/bench_tls.py

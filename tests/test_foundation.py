@@ -44,8 +44,8 @@ def _task(i, survey="s1"):
     return NewTask(f"t{i}", survey, "echo", b"p%d" % i, "x")
 
 
-def test_queue_idempotent_enqueue_and_duplicate_ack(tmp_path):
-    q = TaskQueue(str(tmp_path / "q.sqlite"))
+def test_queue_idempotent_enqueue_and_duplicate_ack(queue_url):
+    q = TaskQueue(queue_url())
     assert q.enqueue([_task(1), _task(2)]) == 2
     assert q.enqueue([_task(1)]) == 0
     (a,) = q.lease("echo", "w1", 1)
@@ -54,8 +54,8 @@ def test_queue_idempotent_enqueue_and_duplicate_ack(tmp_path):
     assert dup.duplicate and q.get(a.task_id).result == b"r1"
 
 
-def test_queue_lease_expiry_and_poison(tmp_path):
-    q = TaskQueue(str(tmp_path / "q.sqlite"), lease_s=1.0, max_attempts=2)
+def test_queue_lease_expiry_and_poison(queue_url):
+    q = TaskQueue(queue_url(), lease_s=1.0, max_attempts=2)
     q.enqueue([_task(1)])
     now = time.time()
     q.lease("echo", "w1", 1, now=now)
@@ -65,26 +65,26 @@ def test_queue_lease_expiry_and_poison(tmp_path):
     assert q.get("t1").state == "failed" and "gave up after 2" in q.get("t1").error
 
 
-def test_queue_round_robin_across_surveys(tmp_path):
-    q = TaskQueue(str(tmp_path / "q.sqlite"))
+def test_queue_round_robin_across_surveys(queue_url):
+    q = TaskQueue(queue_url())
     q.enqueue([_task(i, "big") for i in range(50)])
     q.enqueue([NewTask("small0", "small", "echo", b"", "x")])
     leased = q.lease("echo", "w", 2)
     assert {t.survey_id for t in leased} == {"big", "small"}
 
 
-def test_queue_single_task_pulls_alternate_between_surveys(tmp_path):
+def test_queue_single_task_pulls_alternate_between_surveys(queue_url):
     """Workers pull one task at a time: a survey that arrives behind 50 queued tasks of another
     must get every other task, not wait for the first to drain."""
-    q = TaskQueue(str(tmp_path / "q.sqlite"))
+    q = TaskQueue(queue_url())
     q.enqueue([_task(i, "big") for i in range(50)])
     q.enqueue([NewTask(f"late{i}", "late", "echo", b"", "x") for i in range(5)])
     order = [q.lease("echo", "w", 1)[0].survey_id for _ in range(10)]
     assert order.count("late") == 5 and order[:4] in (["late", "big"] * 2, ["big", "late"] * 2), order
 
 
-def test_queue_survives_reopen(tmp_path):
-    path = str(tmp_path / "q.sqlite")
+def test_queue_survives_reopen(queue_url):
+    path = queue_url()
     q = TaskQueue(path)
     q.enqueue([_task(i) for i in range(5)])
     (a,) = q.lease("echo", "w1", 1)

@@ -16,11 +16,11 @@ def _scans(q: TaskQueue, fn) -> list[str]:
     """Run fn and return every statement it executed whose query plan scans the tasks table (a scan of the
     partial indexes over leased tasks is allowed: it is bounded by the tasks in flight, not by the queue)."""
     seen: list[str] = []
-    q.db.set_trace_callback(seen.append)
+    q.db.conn.set_trace_callback(seen.append)
     try:
         fn()
     finally:
-        q.db.set_trace_callback(None)
+        q.db.conn.set_trace_callback(None)
     bad = []
     for sql in seen:
         head = sql.lstrip().split(None, 1)[0].upper()
@@ -56,8 +56,8 @@ def test_hot_path_and_sweeps_never_scan_the_task_table(tmp_path):
     assert d[("segment", "queued")] == 20 * 200 + 50 - 2
 
 
-def test_round_robin_state_follows_every_way_work_comes_and_goes(tmp_path):
-    q = TaskQueue(str(tmp_path / "q.sqlite"), lease_s=1.0, max_attempts=3)
+def test_round_robin_state_follows_every_way_work_comes_and_goes(queue_url, tmp_path):
+    q = TaskQueue(queue_url(), lease_s=1.0, max_attempts=3)
     q.enqueue(_tasks("a", 3))
     (a0,) = q.lease("segment", "w", 1)
     assert a0.survey_id == "a"
@@ -71,7 +71,7 @@ def test_round_robin_state_follows_every_way_work_comes_and_goes(tmp_path):
     assert [q.lease("segment", "w", 1)[0].survey_id for _ in range(2)] == ["b", "a"]
     assert q.lease("segment", "w", 1) == []
     # an expired lease comes back too
-    q2 = TaskQueue(str(tmp_path / "q2.sqlite"), lease_s=1.0)
+    q2 = TaskQueue(queue_url("q2"), lease_s=1.0)
     q2.enqueue(_tasks("c", 1))
     (c0,) = q2.lease("segment", "w", 1, now=time.time())
     assert q2.lease("segment", "w", 1) == []
@@ -79,8 +79,8 @@ def test_round_robin_state_follows_every_way_work_comes_and_goes(tmp_path):
     assert q2.lease("segment", "w", 1)[0].task_id == c0.task_id
 
 
-def test_a_failed_survey_is_skipped_and_counted(tmp_path):
-    q = TaskQueue(str(tmp_path / "q.sqlite"))
+def test_a_failed_survey_is_skipped_and_counted(queue_url, tmp_path):
+    q = TaskQueue(queue_url())
     q.enqueue(_tasks("dead", 100) + _tasks("live", 2))
     with q.transaction():
         assert q.drop_queued("dead", "survey failed") == 100
@@ -109,13 +109,13 @@ def test_a_queue_file_from_before_the_ready_set_is_upgraded_on_open(tmp_path):
     assert TaskQueue(path).depth()[("segment", "done")] == 1  # counted once, not again on every open
 
 
-def _survey(tmp_path, **queue_kw):
+def _survey(tmp_path, queue_url, **queue_kw):
     """A pipeline over a fresh queue with one submitted survey; returns (queue, pipeline, survey id)."""
     from firebim.v1 import survey_pb2
 
     from firebim.coordinator.pipeline import Pipeline
     from firebim.runtime.store import LocalBlobStore
-    q = TaskQueue(str(tmp_path / "q.sqlite"), **queue_kw)
+    q = TaskQueue(queue_url(), **queue_kw)
     store = LocalBlobStore(tmp_path / "store")
     p = Pipeline(q, store)
     req = survey_pb2.SurveyRequest(survey_id="b1-s1", images=[store.put(b"\xff\xd8frame", "image/jpeg", "f0.jpg")],
@@ -124,8 +124,8 @@ def _survey(tmp_path, **queue_kw):
     return q, p, "b1-s1"
 
 
-def test_a_task_given_up_on_fails_its_survey_at_once_with_the_reason(tmp_path):
-    q, p, sid = _survey(tmp_path, lease_s=1.0, max_attempts=2)
+def test_a_task_given_up_on_fails_its_survey_at_once_with_the_reason(queue_url, tmp_path):
+    q, p, sid = _survey(tmp_path, queue_url, lease_s=1.0, max_attempts=2)
     for _ in range(2):
         (t,) = q.lease("ingest", "w", 1, now=time.time())
         q.expire(time.time() + 10)
@@ -134,8 +134,8 @@ def test_a_task_given_up_on_fails_its_survey_at_once_with_the_reason(tmp_path):
     assert "gave up after 2 deliveries" in st.failure.message and st.failure.input_name == t.task_id
 
 
-def test_a_task_handed_back_on_every_try_is_bounded(tmp_path):
-    q, p, sid = _survey(tmp_path, max_releases=3)
+def test_a_task_handed_back_on_every_try_is_bounded(queue_url, tmp_path):
+    q, p, sid = _survey(tmp_path, queue_url, max_releases=3)
     for i in range(3):
         (t,) = q.lease("ingest", "w", 1)
         q.release(t.task_id, t.lease_id)

@@ -5,6 +5,10 @@ coordinator enqueues a frame's 18 faces or a survey's frames at once) and then t
 in a loop, as one worker pulling one task at a time does. The baseline in the same run is the former round-robin
 (grouping every queued task of the stage by survey on every lease), on the same database at the same depth.
 Medians of --repeat runs. Writes build/bench_queue.json.
+
+--postgres runs the same on PostgreSQL (a throw-away server, tools/pgserver.py; a fresh database per run; one
+connection, so the client-server round trips are in the figures; no baseline: the former query was SQLite's).
+Writes build/bench_queue_postgresql.json.
 """
 from __future__ import annotations
 
@@ -18,6 +22,7 @@ import time
 import uuid
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tools"))
 
 from firebim.runtime.queue import LEASED, QUEUED, LeasedTask, NewTask, TaskQueue  # noqa: E402
 
@@ -87,7 +92,20 @@ def main() -> int:
     ap.add_argument("--ops", type=int, default=2000, help="lease + complete operations timed per run (default 2000)")
     ap.add_argument("--batch", type=int, default=1000, help="tasks per enqueue call (default 1000)")
     ap.add_argument("--max-tasks", type=int, default=200_000, help="skip depths above this (default 200000)")
+    ap.add_argument("--postgres", action="store_true", help="the queue on PostgreSQL (a throw-away server)")
     args = ap.parse_args()
+    server = None
+    if args.postgres:
+        from pgserver import PostgresServer
+        server = PostgresServer()
+    try:
+        return _bench(args, server)
+    finally:
+        if server is not None:
+            server.stop()
+
+
+def _bench(args, server) -> int:
     rows = []
     print(f"{'queued':>8} {'surveys':>7} {'enqueue/s':>10} {'(last batch)':>12} {'lease+complete/s':>17}"
           f" {'group-by baseline/s':>20} {'ratio':>6}", flush=True)
@@ -97,25 +115,30 @@ def main() -> int:
         runs = []
         for _ in range(args.repeat):
             with tempfile.TemporaryDirectory() as tmp:
-                q = TaskQueue(f"{tmp}/q.sqlite")
+                url = server.create_db(f"bench{uuid.uuid4().hex[:12]}") if server else f"{tmp}/q.sqlite"
+                q = TaskQueue(url)
                 # both loops below take tasks out; fill so that at least `tasks` stay queued throughout
                 enq, enq_last = fill(q, tasks + 2 * args.ops, surveys, args.batch)
                 ours = lease_complete(q, args.ops, budget_s=20)
                 q.close()
-                b = GroupByQueue(f"{tmp}/q.sqlite")
-                base = lease_complete(b, args.ops, budget_s=5)
-                b.close()
+                base = float("nan")
+                if server is None:
+                    b = GroupByQueue(url)
+                    base = lease_complete(b, args.ops, budget_s=5)
+                    b.close()
             runs.append((enq, enq_last, ours, base))
         med = [statistics.median(r[i] for r in runs) for i in range(4)]
         rows.append(dict(tasks=tasks, surveys=surveys, enqueue_per_s=med[0], enqueue_last_per_s=med[1],
-                         lease_complete_per_s=med[2], baseline_lease_complete_per_s=med[3]))
-        print(f"{tasks:>8,} {surveys:>7} {med[0]:>10,.0f} {med[1]:>12,.0f} {med[2]:>17,.0f} {med[3]:>20,.0f}"
-              f" {med[2] / med[3]:>5.1f}x", flush=True)
+                         lease_complete_per_s=med[2], baseline_lease_complete_per_s=None if server else med[3]))
+        print(f"{tasks:>8,} {surveys:>7} {med[0]:>10,.0f} {med[1]:>12,.0f} {med[2]:>17,.0f}"
+              + (f" {med[3]:>20,.0f} {med[2] / med[3]:>5.1f}x" if server is None else f" {'-':>20} {'-':>6}"),
+              flush=True)
     if len(rows) > 1:
         flat = rows[-1]["lease_complete_per_s"] / rows[0]["lease_complete_per_s"]
         print(f"lease + complete at {rows[-1]['tasks']:,} queued is {flat:.2f}x the rate at {rows[0]['tasks']:,}")
     (ROOT / "build").mkdir(exist_ok=True)
-    (ROOT / "build" / "bench_queue.json").write_text(json.dumps(rows, indent=1))
+    name = "bench_queue_postgresql.json" if server else "bench_queue.json"
+    (ROOT / "build" / name).write_text(json.dumps(rows, indent=1))
     return 0
 
 

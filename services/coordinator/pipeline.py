@@ -78,7 +78,7 @@ class Pipeline:
         self.db = queue.db
         self.store = store
         self.params = params or {}
-        queue.db.executescript(_SCHEMA)
+        queue.db.script(_SCHEMA)
         queue.on_poison = self._on_poison
 
     # --- submission and status ---------------------------------------------
@@ -104,8 +104,8 @@ class Pipeline:
                                         min_sharpness=float(self.params.get("min_sharpness", 0.0)),
                                         min_difference=float(self.params.get("min_difference", 0.0)))
         with self.q.transaction():
-            cur = self.db.execute("INSERT OR IGNORE INTO surveys(survey_id, request, state, submitted)"
-                                  " VALUES(?,?,?,?)", (req.survey_id, req.SerializeToString(),
+            cur = self.db.execute("INSERT INTO surveys(survey_id, request, state, submitted)"
+                                  " VALUES(?,?,?,?) ON CONFLICT DO NOTHING", (req.survey_id, req.SerializeToString(),
                                                        survey_pb2.SURVEY_STATE_QUEUED, time.time()))
             if cur.rowcount:
                 self.q.insert([_task("ingest", req.survey_id, ingest)])
@@ -131,7 +131,8 @@ class Pipeline:
                     st.outcome.ParseFromString(outcome)
                 st.notes.extend([n for n in notes.split("\n") if n])
                 stats = {r[0]: r[1:] for r in self.db.execute(
-                    "SELECT stage, COUNT(*), SUM(state='done'), SUM(state='failed'), COALESCE(SUM(duration_seconds),0)"
+                    "SELECT stage, COUNT(*), SUM(CASE WHEN state='done' THEN 1 ELSE 0 END),"
+                    " SUM(CASE WHEN state='failed' THEN 1 ELSE 0 END), COALESCE(SUM(duration_seconds),0)"
                     " FROM tasks WHERE survey_id=? GROUP BY stage", (sid,)).fetchall()}
                 for stage in PIPELINE_STAGES:
                     n, done, failed, busy = stats.get(stage, (0, 0, 0, 0.0))
@@ -158,6 +159,7 @@ class Pipeline:
 
     def _fail(self, survey_id: str, error: common_pb2.Error) -> None:
         """Fail a survey (inside the caller's transaction); nothing for a raw queue task's id (tests, operators)."""
+        self.db.lock_survey(survey_id)
         if self.db.execute("SELECT 1 FROM surveys WHERE survey_id=?", (survey_id,)).fetchone() is None:
             return
         self.db.execute("UPDATE surveys SET state=?, failure=?, finished=? WHERE survey_id=? AND state<>?",
@@ -189,7 +191,8 @@ class Pipeline:
                                                        message=f"{stage} task passed its deadline", input_name=task_id))
 
     def _expect(self, survey_id: str, name: str, n: int) -> None:
-        self.db.execute("INSERT OR REPLACE INTO expectations VALUES(?,?,?)", (survey_id, name, n))
+        self.db.execute("INSERT INTO expectations VALUES(?,?,?) ON CONFLICT(survey_id, name) DO UPDATE"
+                        " SET n=excluded.n", (survey_id, name, n))
 
     def _expected(self, survey_id: str, name: str) -> int | None:
         row = self.db.execute("SELECT n FROM expectations WHERE survey_id=? AND name=?", (survey_id, name)).fetchone()
@@ -199,6 +202,7 @@ class Pipeline:
         """Tasks that follow from a finished task (inside the ack transaction): its stage's hook, then every
         node of the DAG that waits on this stage and whose input is now complete."""
         sid = rec.survey_id
+        self.db.lock_survey(sid)  # held by the ack already (TaskQueue.complete); a fan-in sees every other ack
         row = self.db.execute("SELECT state FROM surveys WHERE survey_id=?", (sid,)).fetchone()
         if row is None or row[0] == survey_pb2.SURVEY_STATE_FAILED:
             return []  # raw queue task (tests, operators) or a survey that already failed
@@ -356,6 +360,7 @@ class Pipeline:
             return refuse(f"control frames: need at least 3 rows frame,x_m,y_m[,z_m], got {len(rows)} "
                           f"(or none, to align automatically on the storey or spaces given)")
         with self.q.transaction():
+            self.db.lock_survey(req.survey_id)
             row = self.db.execute("SELECT state, request FROM surveys WHERE survey_id=?", (req.survey_id,)).fetchone()
             if row is None:
                 return refuse(f"no survey {req.survey_id!r}")

@@ -25,6 +25,7 @@ from firebim.runtime.bus import LivelinessWatch, Server
 from firebim.runtime.config import ServiceConfig
 from firebim.runtime.metrics import ServiceMetrics, prefix
 from firebim.runtime.queue import DONE, FAILED, LEASED, QUEUED, NewTask, TaskQueue
+from firebim.runtime.sqldb import redact
 from firebim.runtime.store import BlobNotFound, LocalBlobStore
 
 from .pipeline import Pipeline
@@ -52,8 +53,10 @@ class Coordinator:
         self.cfg = cfg
         self.session = session
         self.metrics = metrics or CoordinatorMetrics()
-        os.makedirs(os.path.dirname(os.path.abspath(cfg.queue.db_path)), exist_ok=True)
-        self.queue = TaskQueue(cfg.queue.db_path, cfg.queue.lease_s, cfg.queue.max_attempts, cfg.queue.max_releases)
+        where = cfg.queue.url or cfg.queue.db_path
+        if not cfg.queue.url:
+            os.makedirs(os.path.dirname(os.path.abspath(cfg.queue.db_path)), exist_ok=True)
+        self.queue = TaskQueue(where, cfg.queue.lease_s, cfg.queue.max_attempts, cfg.queue.max_releases)
         self._metrics_at = float("-inf")
         self.store = LocalBlobStore(cfg.store.root)
         self.pipeline = Pipeline(self.queue, self.store, cfg.stage)
@@ -224,7 +227,8 @@ class Coordinator:
             m.surveys.labels(state).set(n)
 
     def run(self, stop: threading.Event) -> None:
-        log.info("coordinator ready (queue %s, store %s)", self.cfg.queue.db_path, self.cfg.store.root)
+        log.info("coordinator ready (queue %s, store %s)", redact(self.cfg.queue.url) or self.cfg.queue.db_path,
+                 self.cfg.store.root)
         while not stop.is_set():
             try:
                 self.sweep()

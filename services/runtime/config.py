@@ -59,6 +59,9 @@ class BusConfig:
 class QueueConfig:
     # SQLite file of the durable queue and survey state (coordinator only).
     db_path: str = ".firebim/coordinator/queue.sqlite"
+    # A postgresql:// URL (libpq syntax) instead: one queue that several coordinators serve at once, any of which
+    # may stop or die (their store.root then a volume they share). Empty: the SQLite file at db_path.
+    url: str = ""
     # Seconds a leased task stays with a worker before it is redelivered.
     lease_s: float = 10.0
     # Deliveries before a task is failed as poison.
@@ -294,6 +297,9 @@ def check_values(cfg, source: str = "config", lines: dict | None = None, prefix:
             raise ConfigError(f"{where}: {v} is not a TCP port (0-65535; 0 disables /metrics)")
         if f.name == "log_level" and str(v).upper() not in _LOG_LEVELS:
             raise ConfigError(f"{where}: {v!r} is not a log level ({', '.join(_LOG_LEVELS)})")
+        if path == ("queue", "url") and v and not v.startswith(("postgresql://", "postgres://")):
+            raise ConfigError(f"{where}: {v!r} is not a postgresql:// URL (leave it empty for the SQLite file at "
+                              f"queue.db_path)")
         if f.name in ("connect", "listen"):
             if any(str(e).startswith("tls/") for e in v) and not cfg.certs:
                 raise ConfigError(f"{where}: a tls/ endpoint needs bus.certs, the certificates folder "

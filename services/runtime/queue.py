@@ -10,17 +10,20 @@ Semantics (at-least-once, idempotent by task id):
   (a redelivered copy finishing too) are acknowledged as duplicates and ignored.
 - A lease that expires, or whose worker's liveliness token disappears, puts the
   task back in the queue (a redelivery); after `max_attempts` deliveries it fails.
-- Everything is in one SQLite file in WAL mode: a restarted coordinator resumes
-  with every queued, leased and finished task as it was.
+- Everything is in one database: a SQLite file in WAL mode (the embedded default) or PostgreSQL, where
+  several coordinators serve one queue at once (`runtime.sqldb`: leases take rows `FOR UPDATE SKIP LOCKED`,
+  a survey's acks and fan-in hold its advisory lock). A restarted coordinator resumes with every queued,
+  leased and finished task as it was.
 """
 from __future__ import annotations
 
 import dataclasses
-import sqlite3
 import threading
 import time
 import uuid
 from collections.abc import Callable, Iterable
+
+from .sqldb import Connection
 
 QUEUED, LEASED, DONE, FAILED = "queued", "leased", "done", "failed"
 
@@ -67,14 +70,17 @@ CREATE INDEX IF NOT EXISTS tasks_deadline ON tasks(deadline_unix_nano)
   WHERE deadline_unix_nano > 0 AND state IN ('queued', 'leased');
 CREATE INDEX IF NOT EXISTS tasks_active ON tasks(stage, state) WHERE state IN ('queued', 'leased');
 """
+# PostgreSQL's series (sqldb.Connection.next_value; on SQLite a counter row and MAX(seq) do)
+_PG_SCHEMA = "CREATE SEQUENCE IF NOT EXISTS firebim_seq; CREATE SEQUENCE IF NOT EXISTS firebim_turn"
 
 # (Re)build the ready set from the tasks: on open, so a queue written by an older version (or repaired by hand)
 # serves every survey that has queued work.
 _READY_REBUILD = """
-INSERT OR IGNORE INTO ready(stage, survey_id, turn, first_seq)
-SELECT t.stage, t.survey_id, COALESCE(r.turn, -1), MIN(t.seq) FROM tasks t
+INSERT INTO ready(stage, survey_id, turn, first_seq)
+SELECT t.stage, t.survey_id, COALESCE(MAX(r.turn), -1), MIN(t.seq) FROM tasks t
 LEFT JOIN turns r ON r.stage = t.stage AND r.survey_id = t.survey_id
 WHERE t.state = 'queued' GROUP BY t.stage, t.survey_id
+ON CONFLICT DO NOTHING
 """
 
 
@@ -137,6 +143,7 @@ class TaskQueue:
     """The durable queue. Thread-safe; one instance per coordinator process."""
 
     def __init__(self, path: str, lease_s: float = 10.0, max_attempts: int = 5, max_releases: int = 20):
+        """`path`: a SQLite file, or a `postgresql://` URL (libpq syntax) of a queue several coordinators share."""
         self.path = path
         self.lease_s = lease_s
         self.max_attempts = max_attempts
@@ -145,12 +152,15 @@ class TaskQueue:
         # handed back max_releases times), inside the transaction: the pipeline fails its survey with it
         self.on_poison: Callable[[TaskRecord], None] | None = None
         self._lock = threading.RLock()
-        self.db = sqlite3.connect(path, check_same_thread=False, isolation_level=None)
-        self.db.execute("PRAGMA journal_mode=WAL")
-        self.db.execute("PRAGMA synchronous=NORMAL")
-        self.db.executescript(_SCHEMA)
+        self.db = Connection(path)
+        # new tasks' place in the queue: a sequence on PostgreSQL (coordinators inserting at once), MAX + 1 here
+        self._seq = "nextval('firebim_seq')" if self.db.postgres else "(SELECT COALESCE(MAX(seq),0)+1 FROM tasks)"
+        self.db.script(_SCHEMA)
+        if self.db.postgres:
+            self.db.script(_PG_SCHEMA)
         with self.transaction():
-            if "releases" not in {r[1] for r in self.db.execute("PRAGMA table_info(tasks)")}:  # an older file
+            if not self.db.postgres and "releases" not in {
+                    r[1] for r in self.db.execute("PRAGMA table_info(tasks)")}:  # an older file
                 self.db.execute("ALTER TABLE tasks ADD COLUMN releases INTEGER NOT NULL DEFAULT 0")
             self.db.execute(_READY_REBUILD)
             # finished tasks are counted as they finish (`depth` must not scan the history); a queue written
@@ -177,7 +187,7 @@ class TaskQueue:
 
     def _bump(self, name: str, n: int = 1) -> None:
         self.db.execute("INSERT INTO counters(name, value) VALUES(?, ?) "
-                        "ON CONFLICT(name) DO UPDATE SET value = value + excluded.value", (name, n))
+                        "ON CONFLICT(name) DO UPDATE SET value = counters.value + excluded.value", (name, n))
 
     def counter(self, name: str) -> int:
         with self._lock:
@@ -195,22 +205,24 @@ class TaskQueue:
             surveys.setdefault((t.stage, t.survey_id), t.task_id)
         if not rows:
             return 0
-        before = self.db.total_changes
-        self.db.executemany(
-            "INSERT OR IGNORE INTO tasks(task_id, survey_id, stage, payload, payload_type, state,"
-            " deadline_unix_nano, created_unix_nano, seq)"
-            " VALUES(?,?,?,?,?,?,?,?,(SELECT COALESCE(MAX(seq),0)+1 FROM tasks))", rows)
-        added = self.db.total_changes - before
+        added = self.db.insert_many(
+            "INSERT INTO tasks(task_id, survey_id, stage, payload, payload_type, state,"
+            f" deadline_unix_nano, created_unix_nano, seq) VALUES(?,?,?,?,?,?,?,?,{self._seq})"
+            " ON CONFLICT DO NOTHING", rows)
         for (stage, survey_id), task_id in surveys.items():
             self._make_ready(stage, survey_id, task_id)
         return added
 
     def _make_ready(self, stage: str, survey_id: str, task_id: str) -> None:
-        """The survey has (or may have) queued work of `stage`: put it in the round-robin at its turn."""
+        """The survey has (or may have) queued work of `stage`: put it in the round-robin at its turn. On a
+        conflict the row is updated to itself rather than left alone: that takes its lock, so a lease that has
+        just found the survey empty (its new tasks not yet committed) and is taking it out of the round-robin
+        finishes first, and the row is then inserted again (PostgreSQL; on SQLite writers do not overlap)."""
         self.db.execute(
-            "INSERT OR IGNORE INTO ready(stage, survey_id, turn, first_seq) VALUES(?, ?,"
+            "INSERT INTO ready(stage, survey_id, turn, first_seq) VALUES(?, ?,"
             " COALESCE((SELECT turn FROM turns WHERE stage=? AND survey_id=?), -1),"
-            " (SELECT seq FROM tasks WHERE task_id=?))", (stage, survey_id, stage, survey_id, task_id))
+            " (SELECT seq FROM tasks WHERE task_id=?)) ON CONFLICT(stage, survey_id) DO UPDATE SET turn=ready.turn",
+            (stage, survey_id, stage, survey_id, task_id))
 
     def enqueue(self, tasks: Iterable[NewTask]) -> int:
         """Add tasks; ids already known are ignored. Returns how many were new."""
@@ -228,24 +240,30 @@ class TaskQueue:
                 # Round-robin across surveys: the oldest queued task of the survey served longest ago
                 # (never served first), so a survey with thousands of faces does not hold back one that
                 # arrived later, and every survey in flight makes progress. Both lookups are index
-                # seeks: the cost does not grow with the number of queued tasks.
-                task_id = None
+                # seeks: the cost does not grow with the number of queued tasks. On PostgreSQL both rows are
+                # taken FOR UPDATE SKIP LOCKED: another coordinator's lease in flight takes the next survey.
+                task_id, busy = None, []
                 while task_id is None:
-                    head = self.db.execute("SELECT survey_id FROM ready WHERE stage=? ORDER BY turn, first_seq"
-                                           " LIMIT 1", (stage,)).fetchone()
+                    head = self.db.execute(
+                        "SELECT survey_id FROM ready WHERE stage=?" + " AND survey_id <> ?" * len(busy) +
+                        " ORDER BY turn, first_seq LIMIT 1" + self.db.skip_locked, (stage, *busy)).fetchone()
                     if head is None:
                         break
                     survey_id = head[0]
                     row = self.db.execute("SELECT task_id FROM tasks WHERE stage=? AND state=? AND survey_id=?"
-                                          " ORDER BY seq LIMIT 1", (stage, QUEUED, survey_id)).fetchone()
-                    if row is None:  # drained (or its work was failed): out of the round-robin until new work
-                        self.db.execute("DELETE FROM ready WHERE stage=? AND survey_id=?", (stage, survey_id))
-                    else:
+                                          " ORDER BY seq LIMIT 1" + self.db.skip_locked,
+                                          (stage, QUEUED, survey_id)).fetchone()
+                    if row is not None:
                         task_id = row[0]
+                    elif self.db.postgres and self.db.execute(
+                            "SELECT 1 FROM tasks WHERE stage=? AND state=? AND survey_id=? LIMIT 1",
+                            (stage, QUEUED, survey_id)).fetchone() is not None:
+                        busy.append(survey_id)  # its queued tasks are locked by a change in flight: not empty
+                    else:  # drained (or its work was failed): out of the round-robin until new work
+                        self.db.execute("DELETE FROM ready WHERE stage=? AND survey_id=?", (stage, survey_id))
                 if task_id is None:
                     break
-                self._bump("turn")
-                turn = self.db.execute("SELECT value FROM counters WHERE name='turn'").fetchone()[0]
+                turn = self.db.next_value("turn")
                 self.db.execute("INSERT INTO turns(stage, survey_id, turn) VALUES(?, ?, ?) ON CONFLICT(stage, survey_id)"
                                 " DO UPDATE SET turn=excluded.turn", (stage, survey_id, turn))
                 self.db.execute("UPDATE ready SET turn=? WHERE stage=? AND survey_id=?", (turn, stage, survey_id))
@@ -282,7 +300,7 @@ class TaskQueue:
         """Record a success. `follow_up(record) -> list[NewTask]` runs in the same
         transaction, only for the first result of the task."""
         with self.transaction():
-            rec = self.record(task_id)
+            rec = self._locked(task_id)
             if rec is None:
                 return AckResult(False, reason=f"unknown task {task_id}")
             if rec.state in (DONE, FAILED):
@@ -300,9 +318,18 @@ class TaskQueue:
                 self.insert(follow_up(rec))
             return AckResult(True, record=rec, first=True)
 
+    def _locked(self, task_id: str) -> TaskRecord | None:
+        """(Inside `transaction`.) The task's record, read under its survey's lock and its own row lock (on
+        PostgreSQL: a second coordinator acking the same task, or another task of the same survey, waits)."""
+        row = self.db.execute("SELECT survey_id FROM tasks WHERE task_id=?", (task_id,)).fetchone()
+        if row is None:
+            return None
+        self.db.lock_survey(row[0])
+        return self.record(task_id, lock=True)
+
     def fail(self, task_id: str, lease_id: str, error: str, duration_s: float = 0.0) -> AckResult:
         with self.transaction():
-            rec = self.record(task_id)
+            rec = self._locked(task_id)
             if rec is None:
                 return AckResult(False, reason=f"unknown task {task_id}")
             if rec.state in (DONE, FAILED):
@@ -316,10 +343,10 @@ class TaskQueue:
     def fail_task(self, task_id: str, error: str) -> bool:
         """Fail a queued or leased task from the coordinator's side (e.g. its deadline passed); in the
         caller's transaction. True if it was still unfinished."""
-        row = self.db.execute("SELECT stage FROM tasks WHERE task_id=? AND state IN (?, ?)",
-                              (task_id, QUEUED, LEASED)).fetchone()
-        if row is None:
+        rec = self._locked(task_id)
+        if rec is None or rec.state not in (QUEUED, LEASED):
             return False
+        row = (rec.stage,)
         self.db.execute("UPDATE tasks SET state=?, error=?, lease_id=NULL, lease_expires=NULL, finished_unix_nano=?"
                         " WHERE task_id=?", (FAILED, error, time.time_ns(), task_id))
         self._bump(f"{FAILED}:{row[0]}")
@@ -333,6 +360,7 @@ class TaskQueue:
     def drop_queued(self, survey_id: str, error: str) -> int:
         """Fail every queued task of a survey (nothing downstream can use them); in the caller's
         transaction. Returns how many."""
+        self.db.lock_survey(survey_id)
         rows = self.db.execute("SELECT stage, COUNT(*) FROM tasks WHERE survey_id=? AND state=? GROUP BY stage",
                                (survey_id, QUEUED)).fetchall()
         self.db.execute("UPDATE tasks SET state=?, error=?, finished_unix_nano=? WHERE survey_id=? AND state=?",
@@ -346,7 +374,10 @@ class TaskQueue:
         have their own limit (`max_releases`): a task handed back on every try (e.g. a bus error in its stage)
         fails instead of going round for ever."""
         with self.transaction():
-            cur = self.db.execute("UPDATE tasks SET state=?, attempt=MAX(attempt-1,0), releases=releases+1,"
+            if self._locked(task_id) is None:
+                return AckResult(True)
+            cur = self.db.execute("UPDATE tasks SET state=?, attempt=CASE WHEN attempt > 0 THEN attempt-1 ELSE 0 END,"
+                                  " releases=releases+1,"
                                   " lease_id=NULL, worker_id=NULL, lease_expires=NULL WHERE task_id=? AND lease_id=?"
                                   " AND state=?", (QUEUED, task_id, lease_id, LEASED))
             if cur.rowcount:
@@ -368,10 +399,18 @@ class TaskQueue:
             self.on_poison(self.record(task_id))
 
     def _requeue_where(self, where: str, args: tuple, reason: str) -> list[str]:
-        rows = self.db.execute(f"SELECT task_id, attempt, stage, survey_id FROM tasks WHERE state='leased' AND {where}",
+        rows = self.db.execute(f"SELECT task_id, survey_id FROM tasks WHERE state='leased' AND {where}",
                                args).fetchall()
         ids = []
-        for task_id, attempt, stage, survey_id in rows:
+        for task_id, survey_id in rows:
+            # under the survey's lock, then the task's: read again (another coordinator may have swept it or its
+            # ack may have come in meanwhile; on SQLite nothing can have changed)
+            self.db.lock_survey(survey_id)
+            row = self.db.execute(f"SELECT attempt, stage FROM tasks WHERE task_id=? AND state='leased' AND {where}"
+                                  + self.db.for_update, (task_id, *args)).fetchone()
+            if row is None:
+                continue
+            attempt, stage = row
             if attempt >= self.max_attempts:
                 self._poison(task_id, stage, f"gave up after {attempt} deliveries (last: {reason})")
             else:
@@ -426,9 +465,11 @@ class TaskQueue:
         with self._lock:
             return [TaskRecord(*r) for r in self.db.execute(q + " ORDER BY seq", args).fetchall()]
 
-    def record(self, task_id: str) -> TaskRecord | None:
-        """(Inside `transaction`; `get` is the same on its own.) A task by id, or None."""
-        r = self.db.execute(RECORD_SELECT + " WHERE task_id=?", (task_id,)).fetchone()
+    def record(self, task_id: str, lock: bool = False) -> TaskRecord | None:
+        """(Inside `transaction`; `get` is the same on its own.) A task by id, or None; `lock`: its row locked
+        until the transaction ends (PostgreSQL)."""
+        r = self.db.execute(RECORD_SELECT + " WHERE task_id=?" + (self.db.for_update if lock else ""),
+                            (task_id,)).fetchone()
         return TaskRecord(*r) if r else None
 
     def done_tasks(self, survey_id: str, stage: str, prefix: str | None = None) -> list[TaskRecord]:
@@ -449,12 +490,16 @@ class _Tx:
 
     def __enter__(self):
         self.q._lock.acquire()
-        self.q.db.execute("BEGIN IMMEDIATE")
+        try:
+            self.q.db.begin()
+        except BaseException:
+            self.q._lock.release()
+            raise
         return self.q.db
 
     def __exit__(self, exc_type, exc, tb):
         try:
-            self.q.db.execute("ROLLBACK" if exc_type else "COMMIT")
+            self.q.db.end(commit=exc_type is None)
         finally:
             self.q._lock.release()
         return False

@@ -1,0 +1,147 @@
+"""The SQL database under the task queue and the coordinator's survey state: an embedded SQLite file (the
+default: one coordinator) or PostgreSQL (one queue that several coordinators serve at once).
+
+One small adapter instead of an ORM. The queue and the pipeline write their statements once, in the subset
+both engines speak (`?` placeholders, `INSERT … ON CONFLICT …`, partial indexes, `excluded.`); the adapter
+turns them into psycopg's dialect and supplies the few things that differ by engine:
+
+- a write transaction: SQLite's `BEGIN IMMEDIATE` serialises writers (one coordinator, one writer at a time);
+  PostgreSQL runs several at once (READ COMMITTED), so
+- `lock_survey(id)`: every change that can decide a survey's next step (an ack and the fan-in it triggers, a
+  task given up on, a deadline, control frames) holds the survey's transaction-scoped advisory lock, so two
+  coordinators acking the last two faces of a frame never both miss (or both make) its merge; on SQLite a
+  no-op (the writer holds the whole database);
+- `skip_locked`: the lease path's row locks (`FOR UPDATE SKIP LOCKED`), so coordinators leasing at once take
+  different tasks without waiting for each other;
+- `next_value(name)`: a number that only grows (task order, round-robin turns): a sequence on PostgreSQL (no
+  row lock shared by every lease), a counter row on SQLite.
+"""
+from __future__ import annotations
+
+import re
+import sqlite3
+
+
+def is_postgres(url: str) -> bool:
+    return url.startswith(("postgresql://", "postgres://"))
+
+
+class DatabaseError(RuntimeError):
+    """The queue's database cannot be opened; the message names it."""
+
+
+def pg_sql(sql: str) -> str:
+    """A statement in the project's portable SQL as psycopg takes it: `?` -> `%s` (a literal % doubled)."""
+    return sql.replace("%", "%%").replace("?", "%s")
+
+
+# DDL types SQLite takes loosely that PostgreSQL needs spelt out (INTEGER holds nanosecond timestamps: 64 bits)
+_PG_TYPES = ((re.compile(r"\bBLOB\b"), "BYTEA"), (re.compile(r"\bREAL\b"), "DOUBLE PRECISION"),
+             (re.compile(r"\bINTEGER\b"), "BIGINT"))
+
+
+def pg_ddl(sql: str) -> str:
+    for pat, typ in _PG_TYPES:
+        sql = pat.sub(typ, sql)
+    return sql
+
+
+class _PgCursor:
+    """psycopg's cursor with bytea read as bytes (as sqlite3 gives BLOBs)."""
+
+    def __init__(self, cur):
+        self.cur = cur
+        self.rowcount = cur.rowcount
+
+    @staticmethod
+    def _row(r):
+        return None if r is None else tuple(bytes(v) if isinstance(v, memoryview) else v for v in r)
+
+    def fetchone(self):
+        return self._row(self.cur.fetchone()) if self.cur.description is not None else None
+
+    def fetchall(self):
+        return [self._row(r) for r in self.cur.fetchall()] if self.cur.description is not None else []
+
+
+class Connection:
+    """A connection with `execute(sql, args) -> cursor` (fetchone, fetchall, rowcount), `insert_many`,
+    `script` and the engine-specific pieces above. Not thread-safe by itself: the queue holds its lock."""
+
+    def __init__(self, url: str):
+        self.url = url
+        self.postgres = is_postgres(url)
+        self.skip_locked = " FOR UPDATE SKIP LOCKED" if self.postgres else ""
+        self.for_update = " FOR UPDATE" if self.postgres else ""
+        if self.postgres:
+            try:
+                import psycopg  # only where a PostgreSQL queue is configured
+            except ImportError:
+                raise DatabaseError("a PostgreSQL queue is configured but psycopg is not installed") from None
+            try:
+                self.conn = psycopg.connect(url, autocommit=True)
+            except psycopg.Error as exc:
+                raise DatabaseError(f"cannot connect to the queue database {redact(url)}: {exc}".strip()) from None
+        else:
+            path = url.removeprefix("sqlite:///")
+            try:
+                self.conn = sqlite3.connect(path, check_same_thread=False, isolation_level=None, timeout=30)
+                self.conn.execute("PRAGMA journal_mode=WAL")
+                self.conn.execute("PRAGMA synchronous=NORMAL")
+            except sqlite3.Error as exc:
+                raise DatabaseError(f"cannot open the queue database {path}: {exc}") from None
+
+    def execute(self, sql: str, args: tuple = ()):
+        if self.postgres:
+            return _PgCursor(self.conn.execute(pg_sql(sql), args))
+        return self.conn.execute(sql, args)
+
+    def insert_many(self, sql: str, rows: list[tuple]) -> int:
+        """Run one INSERT per row; returns how many rows it added (conflicts that did nothing not counted)."""
+        if self.postgres:
+            with self.conn.cursor() as cur:
+                cur.executemany(pg_sql(sql), rows)
+                return cur.rowcount
+        before = self.conn.total_changes
+        self.conn.executemany(sql, rows)
+        return self.conn.total_changes - before
+
+    def script(self, ddl: str) -> None:
+        """Statements separated by `;` (schema creation; idempotent)."""
+        if not self.postgres:
+            self.conn.executescript(ddl)
+            return
+        body = "\n".join(line for line in ddl.splitlines() if not line.lstrip().startswith("--"))
+        for stmt in body.split(";"):
+            if stmt.strip():
+                self.conn.execute(pg_ddl(stmt))
+
+    def begin(self) -> None:
+        self.conn.execute("BEGIN" if self.postgres else "BEGIN IMMEDIATE")
+
+    def end(self, commit: bool) -> None:
+        self.conn.execute("COMMIT" if commit else "ROLLBACK")
+
+    def lock_survey(self, survey_id: str) -> None:
+        """(Inside a transaction.) Hold the survey's advisory lock until the transaction ends (PostgreSQL)."""
+        if self.postgres:
+            self.conn.execute("SELECT pg_advisory_xact_lock(hashtextextended(%s, 21))", (survey_id,))
+
+    def next_value(self, name: str) -> int:
+        """(Inside a transaction.) The next number of a series that only grows."""
+        if self.postgres:
+            return self.conn.execute(f"SELECT nextval('firebim_{name}')").fetchone()[0]
+        return self.conn.execute("INSERT INTO counters(name, value) VALUES(?, 1) ON CONFLICT(name) DO UPDATE"
+                                 " SET value = counters.value + 1 RETURNING value", (name,)).fetchone()[0]
+
+    def close(self) -> None:
+        self.conn.close()
+
+
+def redact(url: str) -> str:
+    """A URL without its password, for messages."""
+    if "@" in url and "://" in url:
+        scheme, rest = url.split("://", 1)
+        cred, host = rest.rsplit("@", 1)
+        return f"{scheme}://{cred.split(':', 1)[0]}@{host}"
+    return url
