@@ -12,6 +12,8 @@ import pathlib
 import sqlite3
 import threading
 
+from firebim.runtime.sqldb import is_postgres, redact
+
 SCHEMA = [
     """CREATE TABLE IF NOT EXISTS buildings (
         building_id TEXT PRIMARY KEY,
@@ -59,10 +61,6 @@ SCHEMA = [
 
 class DatabaseError(RuntimeError):
     """The portfolio database cannot be opened or used; the message names it."""
-
-
-def is_postgres(url: str) -> bool:
-    return url.startswith(("postgresql://", "postgres://"))
 
 
 class Database:
@@ -156,12 +154,3 @@ class Database:
     def close(self) -> None:
         with self._lock:
             self.conn.close()
-
-
-def redact(url: str) -> str:
-    """A URL without its password, for messages."""
-    if "@" in url and "://" in url:
-        scheme, rest = url.split("://", 1)
-        cred, host = rest.rsplit("@", 1)
-        return f"{scheme}://{cred.split(':', 1)[0]}@{host}"
-    return url

@@ -31,7 +31,7 @@ from firebim.runtime.config import ServiceConfig
 from firebim.runtime.metrics import ServiceMetrics, prefix
 from firebim.runtime.surveys import SurveyError, fetch_outcome, status, submit
 
-from .db import redact
+from firebim.runtime.sqldb import redact
 from .history import change_list
 from .intake import Intake
 from .store import PENDING, S_SUBMITTED, PortfolioStore
