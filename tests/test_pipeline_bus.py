@@ -18,6 +18,7 @@ import pytest
 from firebim.segment.service import DEFAULT_MODEL
 
 from .busutil import Hosts, LocalBus, Proc, free_port, scrape
+from .pgutil import PostgresServer, pg_bin
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 STAGES = ["ingest", "split", "segment", "merge", "reconstruct", "align", "project", "cluster", "bim-writer"]
@@ -51,10 +52,18 @@ def reference(survey, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def stack(tmp_path_factory):
+    """The stages as deployed: with PostgreSQL at hand, two coordinators serving one queue on it (and one store
+    folder, as a shared volume), the shape of deploy/; without, one coordinator on its SQLite file."""
     bus = LocalBus(tmp_path_factory.mktemp("bus"))
-    ports = {"coordinator": free_port()}
-    bus.coordinator = bus.start("coordinator", ["queue.lease_s=20", "queue.liveliness_grace_s=2"],
+    bus.pg = PostgresServer() if pg_bin() is not None else None
+    shared = [f"queue.url={bus.pg.url}"] if bus.pg else []
+    ports = {"coordinator": free_port(), "coordinator-b": free_port()}
+    bus.coordinator = bus.start("coordinator", ["queue.lease_s=20", "queue.liveliness_grace_s=2", *shared],
                                 name="coordinator", metrics_port=ports["coordinator"])
+    bus.coordinators = [bus.coordinator]
+    if bus.pg:
+        bus.coordinators.append(bus.start("coordinator", ["queue.lease_s=20", "queue.liveliness_grace_s=2", *shared],
+                                          name="coordinator-b", metrics_port=ports["coordinator-b"]))
     procs = {}
     for s in STAGES:
         ports[s] = free_port()
@@ -63,6 +72,8 @@ def stack(tmp_path_factory):
     time.sleep(4)
     yield bus
     bus.close()
+    if bus.pg:
+        bus.pg.stop()
 
 
 def same_inventory(a, b, tol_m=0.03):
@@ -119,7 +130,8 @@ def diagnose(bus, st) -> str:
             time.sleep(1.0)
         lines.append(f"--- {stage} ({proc.name}) {'alive' if proc.alive() else f'exited {proc.p.returncode}'}:")
         lines.append(proc.output()[-6000:])
-    lines.append("--- coordinator:\n" + bus.coordinator.output()[-3000:])
+    for c in getattr(bus, "coordinators", [bus.coordinator]):
+        lines.append(f"--- {c.name}:\n" + c.output()[-3000:])
     return "\n".join(lines)
 
 
@@ -220,7 +232,9 @@ def test_a_refused_alignment_waits_with_its_work_kept_and_control_frames_complet
                                                  metrics_port=stack.ports["align"])
 
 
-def test_sigkill_segment_and_reconstruct_mid_survey_same_inventory(stack, survey, reference, tmp_path):
+def test_sigkill_segment_reconstruct_and_a_coordinator_mid_survey_same_inventory(stack, survey, reference, tmp_path):
+    """Workers and (with two coordinators on PostgreSQL, #21) a coordinator die mid-survey: the other coordinator
+    carries on with the same queue, and the survey ends with the same inventory, every task done once."""
     killed = {}
 
     def chaos(st):
@@ -236,12 +250,25 @@ def test_sigkill_segment_and_reconstruct_mid_survey_same_inventory(stack, survey
             killed["reconstruct"] = time.time()
             stack.stage_procs["reconstruct"] = stack.start("reconstruct", [STUCK_AFTER], name="reconstruct-1",
                                                            metrics_port=stack.ports["reconstruct"])
+            if len(stack.coordinators) > 1:
+                stack.coordinators[0].signal(signal.SIGKILL)
+                killed["coordinator"] = time.time()
             return True
         return False
 
-    inv, st = run_survey(stack, survey, "bus-2", tmp_path, during=chaos)
+    try:
+        inv, st = run_survey(stack, survey, "bus-2", tmp_path, during=chaos)
+    finally:
+        if "coordinator" in killed:   # the module's other tests expect both again
+            dead = stack.coordinators[0]
+            stack.coordinator = stack.coordinators[0] = stack.start(
+                "coordinator", list(dead.restart_args[1]), name="coordinator-r", metrics_port=stack.ports["coordinator"])
     assert killed, "the survey finished before the faults could be injected"
     assert same_inventory(inv, reference)
+    # each task once: the stages' task counts are the DAG's, all done, none failed
+    by_stage = {p.stage: p for p in st.stages}
+    assert by_stage["segment"].tasks_total == 18 * by_stage["split"].tasks_total
+    assert all(p.tasks_done == p.tasks_total and not p.tasks_failed for p in st.stages), st.stages
 
 
 @pytest.mark.skipif(shutil.which("prometheus") is None, reason="prometheus not installed")
