@@ -1,4 +1,4 @@
-# firebim on one host: the Zenoh router, the coordinator, the nine stages, the portfolio service with
+# firebim on one host: the Zenoh router, two coordinators, the nine stages, the portfolio service with
 # PostgreSQL, Prometheus and Grafana. Every bus link is mutual TLS and each service has its own identity
 # (its certificate's common name), which the router's access rules know it by (firebim/runtime/security.py):
 #   firebim certs init deploy/certs        # once: CA, one certificate per service, the database password
@@ -29,19 +29,22 @@ services:
       FIREBIM__BUS__CERTS: /run/secrets
     secrets: [{source: ca, target: ca.pem}, {source: router-cert, target: router.pem}, {source: router-key, target: router.key}]
     ports: ["7447:7447"]
+  # Two coordinators serve one queue in PostgreSQL (its own database, firebim_queue) and one blob store (the
+  # firebim-state volume, which both mount): either may stop or die and the other carries every survey on.
   coordinator:
     image: firebim:latest
     build: { context: .., dockerfile: deploy/Dockerfile }
     command: ["serve", "coordinator"]
     restart: unless-stopped
+    deploy: { replicas: 2 }
     environment:
       FIREBIM__BUS__CONNECT: '["tls/zenoh:7447"]'
       FIREBIM__BUS__CERTS: /run/secrets
-      FIREBIM__QUEUE__DB_PATH: /var/lib/firebim/queue.sqlite
+      FIREBIM__QUEUE__URL_FILE: /run/secrets/queue-db-url
       FIREBIM__STORE__ROOT: /var/lib/firebim/store
-    secrets: [{source: ca, target: ca.pem}, {source: coordinator-cert, target: coordinator.pem}, {source: coordinator-key, target: coordinator.key}]
+    secrets: [{source: ca, target: ca.pem}, {source: coordinator-cert, target: coordinator.pem}, {source: coordinator-key, target: coordinator.key}, queue-db-url]
     volumes: ["firebim-state:/var/lib/firebim"]
-    depends_on: [zenoh]
+    depends_on: [zenoh, postgres]
   ingest: { <<: *service, command: ["serve", "ingest"], secrets: [{source: ca, target: ca.pem}, {source: ingest-cert, target: ingest.pem}, {source: ingest-key, target: ingest.key}] }
   split: { <<: *service, command: ["serve", "split"], secrets: [{source: ca, target: ca.pem}, {source: split-cert, target: split.pem}, {source: split-key, target: split.key}] }
   segment: { <<: *service, command: ["serve", "segment"], secrets: [{source: ca, target: ca.pem}, {source: segment-cert, target: segment.pem}, {source: segment-key, target: segment.key}] }
@@ -69,7 +72,7 @@ services:
     image: postgres:15
     environment: { POSTGRES_USER: firebim, POSTGRES_PASSWORD_FILE: /run/secrets/postgres-password, POSTGRES_DB: firebim }
     secrets: [postgres-password]
-    volumes: ["portfolio-db:/var/lib/postgresql/data"]
+    volumes: ["portfolio-db:/var/lib/postgresql/data", "./postgres-init:/docker-entrypoint-initdb.d:ro"]
   prometheus:
     image: prom/prometheus:v3.5.0
     volumes: ["./prometheus/prometheus.yml:/etc/prometheus/prometheus.yml:ro"]
@@ -113,3 +116,4 @@ secrets:
   bim-writer-key: { file: ./certs/bim-writer.key }
   postgres-password: { file: ./certs/postgres-password }
   portfolio-db-url: { file: ./certs/portfolio-db-url }
+  queue-db-url: { file: ./certs/queue-db-url }

@@ -160,7 +160,7 @@ def _certs_init(a) -> int:
         return 2
     print(f"{folder}: CA and {len(security.IDENTITIES) + len(a.identity)} identities"
           f" ({'issued ' + ', '.join(made) if made else 'all current, none issued'}); hosts {', '.join(hosts)}"
-          f"{'; the portfolio database password (postgres-password, portfolio-db-url)' if db else ''}")
+          f"{'; the database password and URLs (postgres-password, portfolio-db-url, queue-db-url)' if db else ''}")
     return 0
 
 

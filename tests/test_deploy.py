@@ -65,12 +65,22 @@ def test_compose_runs_every_service_with_the_tested_entrypoint_on_its_own_identi
         env = svc["environment"]
         assert name == "zenoh" or env["FIREBIM__BUS__CONNECT"] == '["tls/zenoh:7447"]', name
         mounted = {x["source"]: x["target"] for x in svc["secrets"] if isinstance(x, dict)}
+        assert {x for x in svc["secrets"] if not isinstance(x, dict)} <= {"portfolio-db-url", "queue-db-url"}, name
         assert mounted == {"ca": "ca.pem", f"{ident}-cert": f"{ident}.pem", f"{ident}-key": f"{ident}.key"}, name
         assert env["FIREBIM__BUS__CERTS"] == "/run/secrets"
         assert not any("PASSWORD" in k or "postgresql://" in str(v) for k, v in env.items()), name
     assert "portfolio-db-url" in svcs["portfolio"]["secrets"]
     assert svcs["portfolio"]["environment"]["FIREBIM__PORTFOLIO__DB_FILE"] == "/run/secrets/portfolio-db-url"
     assert svcs["postgres"]["environment"]["POSTGRES_PASSWORD_FILE"] == "/run/secrets/postgres-password"
+    # two coordinators on one PostgreSQL queue (#21), in a database of its own (the portfolio's has a surveys table
+    # too), made by the server's init script, and one store volume both mount
+    coord = svcs["coordinator"]
+    assert coord["deploy"]["replicas"] == 2 and "queue-db-url" in coord["secrets"]
+    assert coord["environment"]["FIREBIM__QUEUE__URL_FILE"] == "/run/secrets/queue-db-url"
+    assert "FIREBIM__QUEUE__DB_PATH" not in coord["environment"] and "postgres" in coord["depends_on"]
+    init = [v.split(":")[0] for v in svcs["postgres"]["volumes"] if v.endswith("/docker-entrypoint-initdb.d:ro")]
+    assert init and "CREATE DATABASE firebim_queue OWNER firebim" in "".join(
+        f.read_text() for f in (DEPLOY / init[0]).glob("*.sql"))
     for sec in compose["secrets"].values():
         assert sec["file"].startswith("./certs/")       # made by `firebim certs init deploy/certs`, not in git
 
@@ -95,6 +105,14 @@ def test_kubernetes_manifests_have_probes_limits_and_run_as_non_root():
             assert env["FIREBIM__BUS__CERTS"] == "/etc/firebim/certs"
             secrets = [v["secret"]["secretName"] for v in d["spec"]["template"]["spec"]["volumes"] if "secret" in v]
             assert f"firebim-certs-{'router' if name == 'zenoh' else name}" in secrets, name
+    coord = next(d for d in workloads if d["metadata"]["name"] == "coordinator")
+    assert coord["spec"]["replicas"] == 2
+    env = {e["name"]: e for e in coord["spec"]["template"]["spec"]["containers"][0]["env"]}
+    assert env["FIREBIM__QUEUE__URL"]["valueFrom"]["secretKeyRef"] == {"name": "firebim-queue", "key": "db-url"}
+    claim = next(v["persistentVolumeClaim"]["claimName"] for v in coord["spec"]["template"]["spec"]["volumes"]
+                 if v["name"] == "state")
+    pvc = next(d for d in docs if d["kind"] == "PersistentVolumeClaim" and d["metadata"]["name"] == claim)
+    assert pvc["spec"]["accessModes"] == ["ReadWriteMany"]   # one store both coordinators write
     kust = yaml.safe_load((DEPLOY / "k8s" / "kustomization.yaml").read_text())
     assert kust["resources"] == ["firebim.yaml"]
     for p in (DEPLOY / "grafana" / "provisioning").rglob("*.yml"):

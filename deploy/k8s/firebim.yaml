@@ -91,16 +91,18 @@ spec:
   - name: zenoh
     port: 7447
 ---
+# Two coordinators serve one queue in PostgreSQL (secret firebim-queue, key db-url: its own database, e.g.
+# firebim_queue) and one blob store (PVC firebim-store, ReadWriteMany): either may be rescheduled or die and the
+# other carries every survey on.
 apiVersion: apps/v1
-kind: StatefulSet
+kind: Deployment
 metadata:
   name: coordinator
   namespace: firebim
   labels:
     app: coordinator
 spec:
-  serviceName: coordinator
-  replicas: 1
+  replicas: 2
   selector:
     matchLabels:
       app: coordinator
@@ -128,8 +130,11 @@ spec:
           value: /etc/firebim/certs
         - name: FIREBIM__METRICS_PORT
           value: '9464'
-        - name: FIREBIM__QUEUE__DB_PATH
-          value: /var/lib/firebim/state/queue.sqlite
+        - name: FIREBIM__QUEUE__URL
+          valueFrom:
+            secretKeyRef:
+              name: firebim-queue
+              key: db-url
         - name: FIREBIM__STORE__ROOT
           value: /var/lib/firebim/state/store
         ports:
@@ -172,6 +177,9 @@ spec:
           mountPath: /etc/firebim/certs
           readOnly: true
       volumes:
+      - name: state
+        persistentVolumeClaim:
+          claimName: firebim-store
       - name: tmp
         emptyDir: {}
       - name: cache
@@ -180,15 +188,18 @@ spec:
         secret:
           secretName: firebim-certs-coordinator
           defaultMode: 288
-  volumeClaimTemplates:
-  - metadata:
-      name: state
-    spec:
-      accessModes:
-      - ReadWriteOnce
-      resources:
-        requests:
-          storage: 50Gi
+---
+apiVersion: v1
+kind: PersistentVolumeClaim
+metadata:
+  name: firebim-store
+  namespace: firebim
+spec:
+  accessModes:
+  - ReadWriteMany
+  resources:
+    requests:
+      storage: 50Gi
 ---
 apiVersion: v1
 kind: Service

@@ -188,16 +188,20 @@ def _current(folder: pathlib.Path, identity: str, hosts) -> bool:
 
 
 def make_db_secret(folder: str | os.PathLike, host: str = "postgres", user: str = "firebim",
-                   db: str = "firebim") -> bool:
-    """The portfolio database's password (`postgres-password`, for PostgreSQL's POSTGRES_PASSWORD_FILE) and
-    the URL the portfolio service reads it by (`portfolio-db-url`, for FIREBIM__PORTFOLIO__DB_FILE), made
-    once, 0600. True if made now."""
+                   db: str = "firebim", queue_db: str = "firebim_queue") -> bool:
+    """The database password (`postgres-password`, for PostgreSQL's POSTGRES_PASSWORD_FILE) and the URLs the
+    services read it by: the portfolio's (`portfolio-db-url`, for FIREBIM__PORTFOLIO__DB_FILE) and the
+    coordinators' shared queue (`queue-db-url`, for FIREBIM__QUEUE__URL_FILE; a database of its own on the same
+    server), made once, 0600. True if anything was made now."""
     d = pathlib.Path(folder)
-    pw, url = d / "postgres-password", d / "portfolio-db-url"
-    if pw.is_file() and url.is_file():
+    pw, url, qurl = d / "postgres-password", d / "portfolio-db-url", d / "queue-db-url"
+    if pw.is_file() and url.is_file() and qurl.is_file():
         return False
-    token = secrets.token_urlsafe(24)
-    for path, text in ((pw, token), (url, f"postgresql://{user}:{token}@{host}/{db}")):
+    token = pw.read_text().strip() if pw.is_file() else secrets.token_urlsafe(24)   # (a folder from before the
+    for path, text in ((pw, token), (url, f"postgresql://{user}:{token}@{host}/{db}"),  # queue's URL: its password)
+                       (qurl, f"postgresql://{user}:{token}@{host}/{queue_db}")):
+        if path.is_file():
+            continue
         fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
         with os.fdopen(fd, "w") as f:
             f.write(text + "\n")
