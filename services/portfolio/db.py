@@ -12,7 +12,7 @@ import pathlib
 import sqlite3
 import threading
 
-from firebim.runtime.sqldb import is_postgres, redact
+from firebim.runtime.sqldb import DatabaseError, connect_postgres, is_postgres
 
 SCHEMA = [
     """CREATE TABLE IF NOT EXISTS buildings (
@@ -59,10 +59,6 @@ SCHEMA = [
 ]
 
 
-class DatabaseError(RuntimeError):
-    """The portfolio database cannot be opened or used; the message names it."""
-
-
 class Database:
     """A thread-safe connection with `execute`/`query` and a transaction context."""
 
@@ -72,14 +68,7 @@ class Database:
         self.postgres = is_postgres(url)
         self._lock = threading.RLock()
         if self.postgres:
-            try:
-                import psycopg
-            except ImportError:
-                raise DatabaseError("PostgreSQL configured but psycopg is not installed") from None
-            try:
-                self.conn = psycopg.connect(url, autocommit=True)
-            except psycopg.Error as exc:
-                raise DatabaseError(f"cannot connect to {redact(url)}: {exc}".strip()) from None
+            self.conn = connect_postgres(url, "the portfolio database")
         else:
             path = pathlib.Path(url.removeprefix("sqlite:///") if url.startswith("sqlite:///") else url)
             if not create and not path.exists():

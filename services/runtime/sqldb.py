@@ -27,7 +27,7 @@ def is_postgres(url: str) -> bool:
 
 
 class DatabaseError(RuntimeError):
-    """The queue's database cannot be opened; the message names it."""
+    """A database (the queue's, the portfolio's) cannot be opened or used; the message names it."""
 
 
 def pg_sql(sql: str) -> str:
@@ -44,6 +44,18 @@ def pg_ddl(sql: str) -> str:
     for pat, typ in _PG_TYPES:
         sql = pat.sub(typ, sql)
     return sql
+
+
+def connect_postgres(url: str, what: str):
+    """An autocommit psycopg connection; DatabaseError naming `what` and the URL (without its password)."""
+    try:
+        import psycopg  # only where PostgreSQL is configured
+    except ImportError:
+        raise DatabaseError(f"{what} is PostgreSQL ({redact(url)}) but psycopg is not installed") from None
+    try:
+        return psycopg.connect(url, autocommit=True)
+    except psycopg.Error as exc:
+        raise DatabaseError(f"cannot connect to {what} {redact(url)}: {exc}".strip()) from None
 
 
 class _PgCursor:
@@ -74,14 +86,7 @@ class Connection:
         self.skip_locked = " FOR UPDATE SKIP LOCKED" if self.postgres else ""
         self.for_update = " FOR UPDATE" if self.postgres else ""
         if self.postgres:
-            try:
-                import psycopg  # only where a PostgreSQL queue is configured
-            except ImportError:
-                raise DatabaseError("a PostgreSQL queue is configured but psycopg is not installed") from None
-            try:
-                self.conn = psycopg.connect(url, autocommit=True)
-            except psycopg.Error as exc:
-                raise DatabaseError(f"cannot connect to the queue database {redact(url)}: {exc}".strip()) from None
+            self.conn = connect_postgres(url, "the queue database")
         else:
             path = url.removeprefix("sqlite:///")
             try:
