@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import collections
+import dataclasses
 import json
 import pathlib
 
@@ -139,12 +140,14 @@ def test_a_cached_reconstruction_survives_settings_added_later(tmp_path):
     p = tmp_path / "f.jpg"
     p.write_bytes(b"x" * 100)
     os.utime(p, (1700000000, 1700000000))
-    assert _digest([p], ReconstructParams()) == "eb010eb15a8dbbc1"
-    assert _digest([p], ReconstructParams(max_gap_frames=9, min_points=10)) == "eb010eb15a8dbbc1"
+    before = ReconstructParams(positioning_tracks_per_frame=0)   # session 9's settings (a default since session 13)
+    assert _digest([p], before) == "eb010eb15a8dbbc1"
+    assert _digest([p], dataclasses.replace(before, max_gap_frames=9, min_points=10)) == "eb010eb15a8dbbc1"
     # the revisit pass stamps its own folder: changing it keeps the features, matches and first mapping
-    assert _digest([p], ReconstructParams(revisit_radius_steps=0, revisit_pairs_per_frame=2)) == "eb010eb15a8dbbc1"
-    assert _digest([p], ReconstructParams(first_octave=0)) != "eb010eb15a8dbbc1"
-    assert _digest([p], ReconstructParams(positioning_tracks_per_frame=1000)) != "eb010eb15a8dbbc1"
+    assert _digest([p], dataclasses.replace(before, revisit_radius_steps=0, revisit_pairs_per_frame=2)) == \
+        "eb010eb15a8dbbc1"
+    assert _digest([p], dataclasses.replace(before, first_octave=0)) != "eb010eb15a8dbbc1"
+    assert _digest([p], ReconstructParams()) != "eb010eb15a8dbbc1"   # positioning on 1,000 tracks per frame
 
 
 def test_revisit_pairs_close_a_loop_that_sequential_matching_leaves_open():

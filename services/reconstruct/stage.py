@@ -66,9 +66,12 @@ class ReconstructParams:
     # 4x the extraction cost), 0 starts at the image's own size.
     first_octave: int = -1
     # Global positioning solves on a subset of the tracks, enough that each frame keeps this many (0: all);
-    # retriangulation afterwards restores the full point cloud. 1,000 halves the mapping on 40 frames but on
-    # case-two's 197-frame loop the poses get worse (4.7 cm against 3.1), and 3,000 saves nothing: off.
-    positioning_tracks_per_frame: int = 0
+    # retriangulation afterwards restores the full point cloud. Session 10 kept it off: without revisits,
+    # case-two's 197-frame loop got worse with it (4.7 cm against 3.1). With the revisit pass (on by default,
+    # below) the loop holds: 6.2 mm (max 1.1 cm) against 5.3 mm, scale 0.008 %; 0.84x the CPU on case-two's
+    # first 50 frames (4.42 against 5.26 s per frame, same run); the real flat's 11 frames keep their points
+    # (4,802 against 4,803, at least 1,322 per frame) at 0.91x the CPU (session 13). On by default since.
+    positioning_tracks_per_frame: int = 1000
     # Revisits (loop closure without a vocabulary tree): after a first mapping, frames that sit within this many
     # walking steps (median distance between consecutive frames) of each other but more than `overlap` frames
     # apart in the walk are matched too (at most `revisit_pairs_per_frame` nearest per frame), and the mapping
