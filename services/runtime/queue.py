@@ -62,16 +62,21 @@ CREATE TABLE IF NOT EXISTS turns (stage TEXT NOT NULL, survey_id TEXT NOT NULL, 
 CREATE TABLE IF NOT EXISTS ready (stage TEXT NOT NULL, survey_id TEXT NOT NULL, turn INTEGER NOT NULL,
                                   first_seq INTEGER NOT NULL, PRIMARY KEY (stage, survey_id));
 CREATE INDEX IF NOT EXISTS ready_order ON ready(stage, turn, first_seq);
-CREATE INDEX IF NOT EXISTS tasks_seq ON tasks(seq);
 -- the sweeps look only at leased tasks and tasks with a deadline: partial indexes keep them off the history
 CREATE INDEX IF NOT EXISTS tasks_leased_expiry ON tasks(lease_expires) WHERE state='leased';
 CREATE INDEX IF NOT EXISTS tasks_leased_worker ON tasks(worker_id) WHERE state='leased';
 CREATE INDEX IF NOT EXISTS tasks_deadline ON tasks(deadline_unix_nano)
   WHERE deadline_unix_nano > 0 AND state IN ('queued', 'leased');
 CREATE INDEX IF NOT EXISTS tasks_active ON tasks(stage, state) WHERE state IN ('queued', 'leased');
+-- the lease's lookup (a survey's oldest queued task of a stage): an index of the queued tasks alone, which the
+-- statement names by its literal state, so that a prepared (generic) plan can use it too (PostgreSQL)
+CREATE INDEX IF NOT EXISTS tasks_queued ON tasks(stage, survey_id, seq) WHERE state = 'queued';
 """
-# PostgreSQL's series (sqldb.Connection.next_value; on SQLite a counter row and MAX(seq) do)
+# PostgreSQL's series (sqldb.Connection.next_value); on SQLite a counter row and MAX(seq), which its index on seq
+# answers. Not on PostgreSQL: there the planner walked that index in seq order to find a survey's oldest queued
+# task, past every finished task before it (cost growing with the queue's history), instead of tasks_queued.
 _PG_SCHEMA = "CREATE SEQUENCE IF NOT EXISTS firebim_seq; CREATE SEQUENCE IF NOT EXISTS firebim_turn"
+_SQLITE_SCHEMA = "CREATE INDEX IF NOT EXISTS tasks_seq ON tasks(seq);"
 
 # (Re)build the ready set from the tasks: on open, so a queue written by an older version (or repaired by hand)
 # serves every survey that has queued work.
@@ -153,11 +158,11 @@ class TaskQueue:
         self.on_poison: Callable[[TaskRecord], None] | None = None
         self._lock = threading.RLock()
         self.db = Connection(path)
+        self._unanalysed, self._analysed_rows = 0, 0   # PostgreSQL's planner statistics (see insert)
         # new tasks' place in the queue: a sequence on PostgreSQL (coordinators inserting at once), MAX + 1 here
         self._seq = "nextval('firebim_seq')" if self.db.postgres else "(SELECT COALESCE(MAX(seq),0)+1 FROM tasks)"
         self.db.script(_SCHEMA)
-        if self.db.postgres:
-            self.db.script(_PG_SCHEMA)
+        self.db.script(_PG_SCHEMA if self.db.postgres else _SQLITE_SCHEMA)
         with self.transaction():
             if not self.db.postgres and "releases" not in {
                     r[1] for r in self.db.execute("PRAGMA table_info(tasks)")}:  # an older file
@@ -209,9 +214,24 @@ class TaskQueue:
             "INSERT INTO tasks(task_id, survey_id, stage, payload, payload_type, state,"
             f" deadline_unix_nano, created_unix_nano, seq) VALUES(?,?,?,?,?,?,?,?,{self._seq})"
             " ON CONFLICT DO NOTHING", rows)
+        if self.db.postgres:
+            self._keep_statistics(added)
         for (stage, survey_id), task_id in surveys.items():
             self._make_ready(stage, survey_id, task_id)
         return added
+
+    def _keep_statistics(self, added: int) -> None:
+        """PostgreSQL plans the lease's lookups from its statistics of the task table; without them (a queue that
+        grew faster than autovacuum looked, e.g. 20,000 faces queued in a minute) it takes the partial index of
+        unfinished tasks and sorts every queued task of the stage on each lease (5.4 ms at 21,000 queued against
+        0.8 ms on the composite index): throughput fell with depth. So the table is analysed again whenever it
+        has grown by a fifth since (at least 1,000 rows; ANALYZE samples 30,000 rows, ~0.1 s)."""
+        self._unanalysed += added
+        if self._unanalysed >= max(1000, self._analysed_rows // 5):
+            self.db.execute("ANALYZE tasks")
+            self._analysed_rows = int(self.db.execute(
+                "SELECT reltuples FROM pg_class WHERE relname = 'tasks'").fetchone()[0])
+            self._unanalysed = 0
 
     def _make_ready(self, stage: str, survey_id: str, task_id: str) -> None:
         """The survey has (or may have) queued work of `stage`: put it in the round-robin at its turn. On a
@@ -250,14 +270,14 @@ class TaskQueue:
                     if head is None:
                         break
                     survey_id = head[0]
-                    row = self.db.execute("SELECT task_id FROM tasks WHERE stage=? AND state=? AND survey_id=?"
+                    row = self.db.execute("SELECT task_id FROM tasks WHERE stage=? AND state='queued' AND survey_id=?"
                                           " ORDER BY seq LIMIT 1" + self.db.skip_locked,
-                                          (stage, QUEUED, survey_id)).fetchone()
+                                          (stage, survey_id)).fetchone()
                     if row is not None:
                         task_id = row[0]
                     elif self.db.postgres and self.db.execute(
-                            "SELECT 1 FROM tasks WHERE stage=? AND state=? AND survey_id=? LIMIT 1",
-                            (stage, QUEUED, survey_id)).fetchone() is not None:
+                            "SELECT 1 FROM tasks WHERE stage=? AND state='queued' AND survey_id=? LIMIT 1",
+                            (stage, survey_id)).fetchone() is not None:
                         busy.append(survey_id)  # its queued tasks are locked by a change in flight: not empty
                     else:  # drained (or its work was failed): out of the round-robin until new work
                         self.db.execute("DELETE FROM ready WHERE stage=? AND survey_id=?", (stage, survey_id))
