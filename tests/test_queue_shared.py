@@ -165,3 +165,23 @@ def test_a_surveys_acks_wait_for_each_other_across_coordinators_and_other_survey
     assert seen_by_b == ["done"]   # B decided with A's result in view: a fan-in waiting on both cannot be missed
     qa.close()
     qb.close()
+
+
+def test_a_coordinator_whose_database_connection_is_dropped_carries_on(pg_server):
+    """PostgreSQL restarted or failed over under a coordinator: the server ends its connection. The next request
+    works on a new connection; nothing queued is lost."""
+    import psycopg
+
+    from firebim.runtime.queue import NewTask
+    url = pg_server.create_db(f"drop{time.time_ns()}")
+    q = TaskQueue(url)
+    q.enqueue([NewTask(f"t{i}", "S", "echo", b"", "x") for i in range(3)])
+    (t,) = q.lease("echo", "w", 1)
+    with psycopg.connect(url, autocommit=True) as admin:   # what a server restart does to every session
+        admin.execute("SELECT pg_terminate_backend(pid) FROM pg_stat_activity WHERE datname = current_database()"
+                      " AND pid <> pg_backend_pid()")
+    time.sleep(0.2)
+    assert q.complete(t.task_id, t.lease_id, b"r", "x").first   # on a new connection, without an error
+    assert {r.task_id: r.state for r in q.survey_tasks("S")} == {"t0": "done", "t1": "queued", "t2": "queued"}
+    assert len(q.lease("echo", "w", 5)) == 2
+    q.close()

@@ -96,8 +96,16 @@ class Connection:
             except sqlite3.Error as exc:
                 raise DatabaseError(f"cannot open the queue database {path}: {exc}") from None
 
+    def _reconnect_if_lost(self) -> None:
+        """PostgreSQL restarted, failed over or dropped the connection: a new one, at the start of the next
+        transaction or read (the one in flight failed with its error, and its request is retried or its lease
+        runs out; nothing half-done was committed)."""
+        if self.postgres and self.conn.closed:
+            self.conn = connect_postgres(self.url, "the queue database")
+
     def execute(self, sql: str, args: tuple = ()):
         if self.postgres:
+            self._reconnect_if_lost()
             return _PgCursor(self.conn.execute(pg_sql(sql), args))
         return self.conn.execute(sql, args)
 
@@ -122,9 +130,27 @@ class Connection:
                 self.conn.execute(pg_ddl(stmt))
 
     def begin(self) -> None:
-        self.conn.execute("BEGIN" if self.postgres else "BEGIN IMMEDIATE")
+        self._reconnect_if_lost()
+        if not self.postgres:
+            self.conn.execute("BEGIN IMMEDIATE")
+            return
+        import psycopg
+        try:
+            self.conn.execute("BEGIN")
+        except psycopg.OperationalError:
+            # the server dropped the idle connection (a restart, a failover): nothing was done yet, so once more
+            # on a new one
+            if not self.conn.closed:
+                raise
+            self._reconnect_if_lost()
+            self.conn.execute("BEGIN")
 
     def end(self, commit: bool) -> None:
+        if self.postgres and self.conn.closed:
+            if commit:   # (a rollback of a lost connection is what the server did already)
+                raise DatabaseError(f"the connection to the queue database {redact(self.url)} was lost; the "
+                                    f"transaction was not committed")
+            return
         self.conn.execute("COMMIT" if commit else "ROLLBACK")
 
     def lock_survey(self, survey_id: str) -> None:
