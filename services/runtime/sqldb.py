@@ -85,6 +85,7 @@ class Connection:
         self.postgres = is_postgres(url)
         self.skip_locked = " FOR UPDATE SKIP LOCKED" if self.postgres else ""
         self.for_update = " FOR UPDATE" if self.postgres else ""
+        self.in_transaction = False
         if self.postgres:
             self.conn = connect_postgres(url, "the queue database")
         else:
@@ -105,7 +106,8 @@ class Connection:
 
     def execute(self, sql: str, args: tuple = ()):
         if self.postgres:
-            self._reconnect_if_lost()
+            if not self.in_transaction:   # inside one, a lost connection must fail the rest of it, not resume
+                self._reconnect_if_lost()
             return _PgCursor(self.conn.execute(pg_sql(sql), args))
         return self.conn.execute(sql, args)
 
@@ -133,6 +135,7 @@ class Connection:
         self._reconnect_if_lost()
         if not self.postgres:
             self.conn.execute("BEGIN IMMEDIATE")
+            self.in_transaction = True
             return
         import psycopg
         try:
@@ -144,8 +147,10 @@ class Connection:
                 raise
             self._reconnect_if_lost()
             self.conn.execute("BEGIN")
+        self.in_transaction = True
 
     def end(self, commit: bool) -> None:
+        self.in_transaction = False
         if self.postgres and self.conn.closed:
             if commit:   # (a rollback of a lost connection is what the server did already)
                 raise DatabaseError(f"the connection to the queue database {redact(self.url)} was lost; the "
