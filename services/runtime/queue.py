@@ -288,12 +288,10 @@ class TaskQueue:
                                 " DO UPDATE SET turn=excluded.turn", (stage, survey_id, turn))
                 self.db.execute("UPDATE ready SET turn=? WHERE stage=? AND survey_id=?", (turn, stage, survey_id))
                 lease_id = uuid.uuid4().hex
-                self.db.execute(
-                    "UPDATE tasks SET state=?, attempt=attempt+1, lease_id=?, worker_id=?, lease_expires=?"
-                    " WHERE task_id=?", (LEASED, lease_id, worker_id, now + lease_s, task_id))
                 r = self.db.execute(
-                    "SELECT survey_id, payload, payload_type, attempt, deadline_unix_nano, created_unix_nano"
-                    " FROM tasks WHERE task_id=?", (task_id,)).fetchone()
+                    "UPDATE tasks SET state=?, attempt=attempt+1, lease_id=?, worker_id=?, lease_expires=?"
+                    " WHERE task_id=? RETURNING survey_id, payload, payload_type, attempt, deadline_unix_nano,"
+                    " created_unix_nano", (LEASED, lease_id, worker_id, now + lease_s, task_id)).fetchone()
                 out.append(LeasedTask(task_id, r[0], stage, r[1], r[2], r[3], lease_id, lease_s, r[4], r[5]))
             return out
 
@@ -333,7 +331,8 @@ class TaskQueue:
                 " lease_expires=NULL, finished_unix_nano=? WHERE task_id=?",
                 (DONE, result, result_type, duration_s, time.time_ns(), task_id))
             self._bump(f"{DONE}:{rec.stage}")
-            rec = self.record(task_id)
+            rec = dataclasses.replace(rec, state=DONE, result=result, result_type=result_type,
+                                      duration_seconds=duration_s)   # what the row now holds, without reading it
             if follow_up is not None:
                 self.insert(follow_up(rec))
             return AckResult(True, record=rec, first=True)
@@ -341,10 +340,8 @@ class TaskQueue:
     def _locked(self, task_id: str) -> TaskRecord | None:
         """(Inside `transaction`.) The task's record, read under its survey's lock and its own row lock (on
         PostgreSQL: a second coordinator acking the same task, or another task of the same survey, waits)."""
-        row = self.db.execute("SELECT survey_id FROM tasks WHERE task_id=?", (task_id,)).fetchone()
-        if row is None:
+        if self.db.lock_survey_of(task_id) is None:
             return None
-        self.db.lock_survey(row[0])
         return self.record(task_id, lock=True)
 
     def fail(self, task_id: str, lease_id: str, error: str, duration_s: float = 0.0) -> AckResult:

@@ -163,6 +163,16 @@ class Connection:
         if self.postgres:
             self.conn.execute("SELECT pg_advisory_xact_lock(hashtextextended(%s, 21))", (survey_id,))
 
+    def lock_survey_of(self, task_id: str) -> str | None:
+        """(Inside a transaction.) `lock_survey` for the survey of a task, in one round trip; its survey id, or
+        None for an unknown task."""
+        if self.postgres:
+            row = self.conn.execute("SELECT survey_id, pg_advisory_xact_lock(hashtextextended(survey_id, 21))"
+                                    " FROM tasks WHERE task_id = %s", (task_id,)).fetchone()
+        else:
+            row = self.conn.execute("SELECT survey_id FROM tasks WHERE task_id = ?", (task_id,)).fetchone()
+        return None if row is None else row[0]
+
     def next_value(self, name: str) -> int:
         """(Inside a transaction.) The next number of a series that only grows."""
         if self.postgres:
