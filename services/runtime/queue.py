@@ -223,9 +223,9 @@ class TaskQueue:
     def _keep_statistics(self, added: int) -> None:
         """PostgreSQL plans the lease's lookups from its statistics of the task table; without them (a queue that
         grew faster than autovacuum looked, e.g. 20,000 faces queued in a minute) it takes the partial index of
-        unfinished tasks and sorts every queued task of the stage on each lease (5.4 ms at 21,000 queued against
-        0.8 ms on the composite index): throughput fell with depth. So the table is analysed again whenever it
-        has grown by a fifth since (at least 1,000 rows; ANALYZE samples 30,000 rows, ~0.1 s)."""
+        unfinished tasks and sorts every queued task of the stage on each lease (5.4 ms at 21,000 queued; the index
+        of queued tasks answers in 0.01-0.03 ms): throughput fell with depth. So the table is analysed again
+        whenever it has grown by a fifth since (at least 1,000 rows; ANALYZE samples 30,000 rows, ~0.1 s)."""
         self._unanalysed += added
         if self._unanalysed >= max(1000, self._analysed_rows // 5):
             self.db.execute("ANALYZE tasks")
