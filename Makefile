@@ -113,6 +113,8 @@ faces: setup
 FACES_V5 ?= $(HOME)/.cache/firebim/faces-v5
 REAL ?= ../shared/data/real/exit-signs-ccby
 faces-v5: setup
+	@if [ ! -f $(GUARD)/counts.json ]; then \
+	  nice -n 19 $(BIN)/firebim synth-faces --out $(GUARD) --scenes 2 --seed 5000 --val-fraction 1.0 --look classic; fi
 	OUT=$(FACES_V5)-render SCENES=44 JOBS=2 ARGS="--clutter 10 --clutter-crops 0.5" bash tools/train/render_faces.sh
 	@if [ -f $(FACES_V5)/counts.json ]; then echo "faces-v5: $(FACES_V5) exists"; \
 	elif [ -f $(REAL)/data.yaml ]; then $(BIN)/python tools/train/mix_data.py --faces $(FACES_V5)-render --real $(REAL) \
