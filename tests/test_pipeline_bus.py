@@ -18,7 +18,7 @@ import pytest
 from firebim.segment.service import DEFAULT_MODEL
 
 from .busutil import Hosts, LocalBus, Proc, free_port, scrape
-from .pgutil import PostgresServer, pg_bin
+from .pgutil import pg_bin
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 STAGES = ["ingest", "split", "segment", "merge", "reconstruct", "align", "project", "cluster", "bim-writer"]
@@ -51,17 +51,17 @@ def reference(survey, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory):
+def stack(tmp_path_factory, request):
     """The stages as deployed: with PostgreSQL at hand, two coordinators serving one queue on it (and one store
     folder, as a shared volume), the shape of deploy/; without, one coordinator on its SQLite file."""
     bus = LocalBus(tmp_path_factory.mktemp("bus"))
-    bus.pg = PostgresServer() if pg_bin() is not None else None
-    shared = [f"queue.url={bus.pg.url}"] if bus.pg else []
+    pg = request.getfixturevalue("pg_server") if pg_bin() is not None else None   # tests/conftest.py
+    shared = [f"queue.url={pg.create_db(f'bus{time.time_ns()}')}"] if pg else []
     ports = {"coordinator": free_port(), "coordinator-b": free_port()}
     bus.coordinator = bus.start("coordinator", ["queue.lease_s=20", "queue.liveliness_grace_s=2", *shared],
                                 name="coordinator", metrics_port=ports["coordinator"])
     bus.coordinators = [bus.coordinator]
-    if bus.pg:
+    if pg:
         bus.coordinators.append(bus.start("coordinator", ["queue.lease_s=20", "queue.liveliness_grace_s=2", *shared],
                                           name="coordinator-b", metrics_port=ports["coordinator-b"]))
     procs = {}
@@ -72,8 +72,6 @@ def stack(tmp_path_factory):
     time.sleep(4)
     yield bus
     bus.close()
-    if bus.pg:
-        bus.pg.stop()
 
 
 def same_inventory(a, b, tol_m=0.03):

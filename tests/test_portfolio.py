@@ -26,21 +26,17 @@ from firebim.portfolio.intake import Intake
 from firebim.portfolio.store import PENDING, REJECTED, PortfolioError, PortfolioStore
 
 from .busutil import LocalBus, free_port, metric_value, scrape
-from .pgutil import PostgresServer, pg_bin
+from .pgutil import pg_bin
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 BACKENDS = ["sqlite", pytest.param("postgresql", marks=pytest.mark.skipif(pg_bin() is None,
                                                                            reason="postgresql not installed"))]
 
 
-@pytest.fixture(scope="module")
-def pg():
-    if pg_bin() is None:
-        yield None
-        return
-    server = PostgresServer()
-    yield server
-    server.stop()
+@pytest.fixture
+def pg(request):
+    """The session's throw-away PostgreSQL server (tests/conftest.py), where postgresql is installed."""
+    return request.getfixturevalue("pg_server") if pg_bin() is not None else None
 
 
 @pytest.fixture(params=BACKENDS)

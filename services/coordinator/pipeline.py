@@ -202,7 +202,7 @@ class Pipeline:
         """Tasks that follow from a finished task (inside the ack transaction): its stage's hook, then every
         node of the DAG that waits on this stage and whose input is now complete."""
         sid = rec.survey_id
-        self.db.lock_survey(sid)  # held by the ack already (TaskQueue.complete); a fan-in sees every other ack
+        # (TaskQueue.complete holds the survey's lock while this runs: a fan-in sees every other ack of it)
         row = self.db.execute("SELECT state FROM surveys WHERE survey_id=?", (sid,)).fetchone()
         if row is None or row[0] == survey_pb2.SURVEY_STATE_FAILED:
             return []  # raw queue task (tests, operators) or a survey that already failed

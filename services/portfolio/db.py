@@ -1,8 +1,8 @@
 """The portfolio's SQL database: an embedded SQLite file by default, PostgreSQL when configured.
 
 One small adapter instead of an ORM: the store issues a handful of portable statements written with
-`?` placeholders; for PostgreSQL (psycopg 3) they become `%s`, and the DDL's two non-portable types are
-mapped (BLOB -> BYTEA, REAL -> DOUBLE PRECISION). `url` is either a file path / `sqlite:///path` or a
+`?` placeholders; for PostgreSQL (psycopg 3) they become `%s`, and the DDL's loose types are spelt out
+(BLOB -> BYTEA, REAL -> DOUBLE PRECISION, INTEGER -> BIGINT), as for the queue (`runtime/sqldb.py`). `url` is either a file path / `sqlite:///path` or a
 `postgresql://` URL (libpq syntax, e.g. `postgresql://firebim@db.internal/firebim`).
 """
 from __future__ import annotations
@@ -12,7 +12,7 @@ import pathlib
 import sqlite3
 import threading
 
-from firebim.runtime.sqldb import DatabaseError, connect_postgres, is_postgres
+from firebim.runtime.sqldb import DatabaseError, connect_postgres, is_postgres, pg_ddl, pg_row, pg_sql
 
 SCHEMA = [
     """CREATE TABLE IF NOT EXISTS buildings (
@@ -92,12 +92,12 @@ class Database:
                                     f"{', '.join(sorted(tables)[:5])}); give another --db")
         with self.transaction():
             for stmt in SCHEMA:
-                self.execute(stmt)
+                self.execute(pg_ddl(stmt) if self.postgres else stmt)
 
     def _sql(self, sql: str) -> str:
         if not self.postgres:
             return sql
-        return sql.replace("?", "%s").replace(" BLOB", " BYTEA").replace(" REAL", " DOUBLE PRECISION")
+        return pg_sql(sql)
 
     def execute(self, sql: str, params: tuple = ()) -> int:
         """Run one statement; returns the number of rows it changed."""
@@ -108,7 +108,7 @@ class Database:
     def query(self, sql: str, params: tuple = ()) -> list[tuple]:
         with self._lock:
             rows = self.conn.execute(self._sql(sql), params).fetchall()
-        return [tuple(bytes(v) if isinstance(v, memoryview) else v for v in r) for r in rows]
+        return [pg_row(r) for r in rows] if self.postgres else rows
 
     @contextlib.contextmanager
     def transaction(self):

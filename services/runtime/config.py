@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 
 import yaml
 
+from .sqldb import is_postgres
+
 ENV_PREFIX = "FIREBIM__"
 
 
@@ -297,7 +299,7 @@ def check_values(cfg, source: str = "config", lines: dict | None = None, prefix:
             raise ConfigError(f"{where}: {v} is not a TCP port (0-65535; 0 disables /metrics)")
         if f.name == "log_level" and str(v).upper() not in _LOG_LEVELS:
             raise ConfigError(f"{where}: {v!r} is not a log level ({', '.join(_LOG_LEVELS)})")
-        if path == ("queue", "url") and v and not v.startswith(("postgresql://", "postgres://")):
+        if path == ("queue", "url") and v and not is_postgres(v):
             raise ConfigError(f"{where}: {v!r} is not a postgresql:// URL (leave it empty for the SQLite file at "
                               f"queue.db_path)")
         if f.name in ("connect", "listen"):

@@ -363,10 +363,9 @@ class TaskQueue:
         rec = self._locked(task_id)
         if rec is None or rec.state not in (QUEUED, LEASED):
             return False
-        row = (rec.stage,)
         self.db.execute("UPDATE tasks SET state=?, error=?, lease_id=NULL, lease_expires=NULL, finished_unix_nano=?"
                         " WHERE task_id=?", (FAILED, error, time.time_ns(), task_id))
-        self._bump(f"{FAILED}:{row[0]}")
+        self._bump(f"{FAILED}:{rec.stage}")
         return True
 
     def overdue(self, now_unix_nano: int) -> list[tuple[str, str, str]]:

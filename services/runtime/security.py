@@ -197,8 +197,9 @@ def make_db_secret(folder: str | os.PathLike, host: str = "postgres", user: str 
     pw, url, qurl = d / "postgres-password", d / "portfolio-db-url", d / "queue-db-url"
     if pw.is_file() and url.is_file() and qurl.is_file():
         return False
-    token = pw.read_text().strip() if pw.is_file() else secrets.token_urlsafe(24)   # (a folder from before the
-    for path, text in ((pw, token), (url, f"postgresql://{user}:{token}@{host}/{db}"),  # queue's URL: its password)
+    # a folder made before the queue's URL existed keeps its password; only the missing files are written
+    token = pw.read_text().strip() if pw.is_file() else secrets.token_urlsafe(24)
+    for path, text in ((pw, token), (url, f"postgresql://{user}:{token}@{host}/{db}"),
                        (qurl, f"postgresql://{user}:{token}@{host}/{queue_db}")):
         if path.is_file():
             continue

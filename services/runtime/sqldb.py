@@ -58,22 +58,28 @@ def connect_postgres(url: str, what: str):
         raise DatabaseError(f"cannot connect to {what} {redact(url)}: {exc}".strip()) from None
 
 
+def pg_row(r: tuple | None) -> tuple | None:
+    """A psycopg row with bytea read as bytes (as sqlite3 gives BLOBs)."""
+    return None if r is None else tuple(bytes(v) if isinstance(v, memoryview) else v for v in r)
+
+
+# A survey's transaction-scoped advisory lock (PostgreSQL), on its id: one expression, so that every path that
+# takes it takes the same lock
+_SURVEY_LOCK = "pg_advisory_xact_lock(hashtextextended({}, 21))"
+
+
 class _PgCursor:
-    """psycopg's cursor with bytea read as bytes (as sqlite3 gives BLOBs)."""
+    """psycopg's cursor with rows as `pg_row` gives them."""
 
     def __init__(self, cur):
         self.cur = cur
         self.rowcount = cur.rowcount
 
-    @staticmethod
-    def _row(r):
-        return None if r is None else tuple(bytes(v) if isinstance(v, memoryview) else v for v in r)
-
     def fetchone(self):
-        return self._row(self.cur.fetchone()) if self.cur.description is not None else None
+        return pg_row(self.cur.fetchone()) if self.cur.description is not None else None
 
     def fetchall(self):
-        return [self._row(r) for r in self.cur.fetchall()] if self.cur.description is not None else []
+        return [pg_row(r) for r in self.cur.fetchall()] if self.cur.description is not None else []
 
 
 class Connection:
@@ -161,13 +167,13 @@ class Connection:
     def lock_survey(self, survey_id: str) -> None:
         """(Inside a transaction.) Hold the survey's advisory lock until the transaction ends (PostgreSQL)."""
         if self.postgres:
-            self.conn.execute("SELECT pg_advisory_xact_lock(hashtextextended(%s, 21))", (survey_id,))
+            self.conn.execute("SELECT " + _SURVEY_LOCK.format("%s"), (survey_id,))
 
     def lock_survey_of(self, task_id: str) -> str | None:
         """(Inside a transaction.) `lock_survey` for the survey of a task, in one round trip; its survey id, or
         None for an unknown task."""
         if self.postgres:
-            row = self.conn.execute("SELECT survey_id, pg_advisory_xact_lock(hashtextextended(survey_id, 21))"
+            row = self.conn.execute("SELECT survey_id, " + _SURVEY_LOCK.format("survey_id") +
                                     " FROM tasks WHERE task_id = %s", (task_id,)).fetchone()
         else:
             row = self.conn.execute("SELECT survey_id FROM tasks WHERE task_id = ?", (task_id,)).fetchone()
