@@ -57,7 +57,7 @@ def stack(tmp_path_factory, request):
     bus = LocalBus(tmp_path_factory.mktemp("bus"))
     pg = request.getfixturevalue("pg_server") if pg_bin() is not None else None   # tests/conftest.py
     shared = [f"queue.url={pg.create_db(f'bus{time.time_ns()}')}"] if pg else []
-    ports = {"coordinator": free_port(), "coordinator-b": free_port()}
+    ports = {"coordinator": free_port(), **({"coordinator-b": free_port()} if pg else {})}
     bus.coordinator = bus.start("coordinator", ["queue.lease_s=20", "queue.liveliness_grace_s=2", *shared],
                                 name="coordinator", metrics_port=ports["coordinator"])
     bus.coordinators = [bus.coordinator]
@@ -155,8 +155,14 @@ def test_survey_through_eight_services_matches_in_process(stack, survey, referen
     f = ifcopenshell.open(str(tmp_path / "enriched.ifc"))
     psets = [ifcopenshell.util.element.get_pset(e, "Pset_FirebimDetection") for e in f.by_type("IfcElement")]
     assert {p["Model"] for p in psets if p} == {f"firebim-yolov8n-seg.onnx sha256:{sha}"}
+    procs = {**{c.name: c for c in stack.coordinators}, **stack.stage_procs}
     for name, port in stack.ports.items():
-        text = scrape(port)
+        try:
+            text = scrape(port)
+        except OSError as exc:   # a service that died beside a survey that still finished: say which, and why
+            proc = procs[name]
+            pytest.fail(f"{name}'s metrics on port {port} do not answer ({exc}); the process "
+                        f"{'is alive' if proc.alive() else f'exited {proc.p.returncode}'}:\n{proc.output()[-3000:]}")
         assert "firebim_" in text, name
         peak = [ln for ln in text.splitlines() if "_peak_rss_bytes " in ln and not ln.startswith("#")]
         assert peak and float(peak[0].rsplit(" ", 1)[1]) > 20e6, (name, peak)  # every service reports its memory

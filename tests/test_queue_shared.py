@@ -185,3 +185,32 @@ def test_a_coordinator_whose_database_connection_is_dropped_carries_on(pg_server
     assert {r.task_id: r.state for r in q.survey_tasks("S")} == {"t0": "done", "t1": "queued", "t2": "queued"}
     assert len(q.lease("echo", "w", 5)) == 2
     q.close()
+
+
+def test_coordinators_starting_together_on_a_new_database_all_come_up(pg_server, tmp_path):
+    """Two coordinators (and portfolio processes) started at the same moment on an empty database both create
+    the schema; without the schema lock one of them dies on the catalogue's unique index ("duplicate key ...
+    pg_type") and the deployment runs one coordinator short. Several rounds, each on a fresh database."""
+    from firebim.portfolio.db import Database
+    for rnd in range(4):
+        url = pg_server.create_db(f"start{rnd}_{time.time_ns()}")
+        barrier = threading.Barrier(4)
+        errors: list[BaseException] = []
+
+        def start(k: int) -> None:
+            try:
+                barrier.wait()
+                if k % 2:
+                    Database(url)
+                else:
+                    Pipeline(TaskQueue(url), LocalBlobStore(tmp_path / f"store{rnd}"))
+            except BaseException as exc:   # noqa: BLE001 - reported below
+                errors.append(exc)
+        threads = [threading.Thread(target=start, args=(k,)) for k in range(4)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(60)
+        assert not errors, errors
+        q = TaskQueue(url)
+        assert q.counter("finished_counted") == 1   # the schema made once, its one-off counting done once

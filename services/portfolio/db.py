@@ -12,7 +12,7 @@ import pathlib
 import sqlite3
 import threading
 
-from firebim.runtime.sqldb import DatabaseError, connect_postgres, is_postgres, pg_ddl, pg_row, pg_sql
+from firebim.runtime.sqldb import SCHEMA_LOCK, DatabaseError, connect_postgres, is_postgres, pg_ddl, pg_row, pg_sql
 
 SCHEMA = [
     """CREATE TABLE IF NOT EXISTS buildings (
@@ -91,6 +91,8 @@ class Database:
                 raise DatabaseError(f"{url} is not a firebim portfolio database (it holds tables "
                                     f"{', '.join(sorted(tables)[:5])}); give another --db")
         with self.transaction():
+            if self.postgres:
+                self.execute(SCHEMA_LOCK)   # several portfolio or coordinator processes starting at once
             for stmt in SCHEMA:
                 self.execute(pg_ddl(stmt) if self.postgres else stmt)
 

@@ -23,7 +23,7 @@ import time
 import uuid
 from collections.abc import Callable, Iterable
 
-from .sqldb import Connection
+from .sqldb import SCHEMA_LOCK, Connection
 
 QUEUED, LEASED, DONE, FAILED = "queued", "leased", "done", "failed"
 
@@ -164,6 +164,8 @@ class TaskQueue:
         self.db.script(_SCHEMA)
         self.db.script(_PG_SCHEMA if self.db.postgres else _SQLITE_SCHEMA)
         with self.transaction():
+            if self.db.postgres:   # coordinators starting together: the one-off counting below done once
+                self.db.execute(SCHEMA_LOCK)
             if not self.db.postgres and "releases" not in {
                     r[1] for r in self.db.execute("PRAGMA table_info(tasks)")}:  # an older file
                 self.db.execute("ALTER TABLE tasks ADD COLUMN releases INTEGER NOT NULL DEFAULT 0")

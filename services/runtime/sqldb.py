@@ -66,6 +66,10 @@ def pg_row(r: tuple | None) -> tuple | None:
 # A survey's transaction-scoped advisory lock (PostgreSQL), on its id: one expression, so that every path that
 # takes it takes the same lock
 _SURVEY_LOCK = "pg_advisory_xact_lock(hashtextextended({}, 21))"
+# Schema creation's (PostgreSQL): two processes that run `CREATE TABLE IF NOT EXISTS` at once (two coordinators
+# starting together) can both miss the table and one then fails on the catalogue's unique index; under this lock
+# the second waits and finds it made
+SCHEMA_LOCK = "SELECT pg_advisory_xact_lock(hashtextextended('firebim schema', 0))"
 
 
 class _PgCursor:
@@ -133,9 +137,11 @@ class Connection:
             self.conn.executescript(ddl)
             return
         body = "\n".join(line for line in ddl.splitlines() if not line.lstrip().startswith("--"))
-        for stmt in body.split(";"):
-            if stmt.strip():
-                self.conn.execute(pg_ddl(stmt))
+        with self.conn.transaction():
+            self.conn.execute(SCHEMA_LOCK)
+            for stmt in body.split(";"):
+                if stmt.strip():
+                    self.conn.execute(pg_ddl(stmt))
 
     def begin(self) -> None:
         self._reconnect_if_lost()
