@@ -11,7 +11,7 @@ import pytest
 from firebim.coordinator.pipeline import PIPELINE_STAGES
 from firebim.runner import run_in_process
 from firebim.runtime.stage import StageInputError, stage_spec
-from firebim.v1 import stages_pb2, survey_pb2
+from firebim.v1 import common_pb2, stages_pb2, survey_pb2
 
 N_FRAMES, N_FACES = 3, 4
 
@@ -42,6 +42,10 @@ def fakes(log: list[str], align_ok=lambda n: True, bad_face=None, align_inputs: 
         spec = stage_spec(stage)
 
         def wrapped(msg, ctx):
+            if stage == "reconstruct" and msg.part:   # SfM's per-frame parts: "reconstruct:features:f1.jpg"
+                log.append(f"reconstruct:{msg.part}:{msg.frames[0].name}")
+                return stages_pb2.Reconstruction(part=stages_pb2.SfmPart(
+                    kind=msg.part, frame=msg.frames[0].name, blob=common_pb2.BlobRef(sha256="0" * 64)))
             log.append(f"{stage}:{getattr(msg, 'frame', None) and msg.frame.name or ''}"
                        f"{':' + msg.face.frame_name + ':' + str(msg.face.face_index) if stage == 'segment' else ''}")
             return fn(msg, ctx) if fn else spec.output_type()
@@ -67,10 +71,15 @@ def test_fan_out_and_fan_in(tmp_path):
     st = run_in_process(request, str(tmp_path / "out"), work_dir=str(tmp_path / "w"), handlers=fakes(log))
     assert st.state == survey_pb2.SURVEY_STATE_SUCCEEDED, st.failure.message
     counts = {s: sum(x.split(":")[0] == s for x in log) for s in PIPELINE_STAGES}
+    # reconstruct: features of each frame, matches of each frame with partners ahead (f0: f1, f2; f1: f2), mapping
     assert counts == {"ingest": 1, "split": N_FRAMES, "segment": N_FRAMES * N_FACES, "merge": N_FRAMES,
-                      "reconstruct": 1, "align": 1, "project": 1, "cluster": 1, "bim-writer": 1}
+                      "reconstruct": N_FRAMES + (N_FRAMES - 1) + 1, "align": 1, "project": 1, "cluster": 1,
+                      "bim-writer": 1}
     assert {s.stage: s.tasks_total for s in st.stages if s.tasks_total} == counts
     pos = {x: i for i, x in enumerate(log)}
+    features = [pos[f"reconstruct:features:f{i}.jpg"] for i in range(N_FRAMES)]
+    matches = [pos[f"reconstruct:matches:f{i}.jpg"] for i in range(N_FRAMES - 1)]
+    assert max(features) < min(matches) and max(matches) < pos["reconstruct:"]   # fan-in, twice
     for i in range(N_FRAMES):  # a frame's merge waits for every one of its faces
         assert pos[f"merge:f{i}.jpg"] > max(pos[f"segment::f{i}.jpg:{k}"] for k in range(N_FACES))
     assert pos["project:"] > max(pos[f"merge:f{i}.jpg"] for i in range(N_FRAMES)) and pos["project:"] > pos["reconstruct:"]
@@ -137,10 +146,11 @@ def test_the_dag_is_data_every_stage_reached_once_from_ingest_and_built_beside_i
 
     from firebim.coordinator.pipeline import DAG, ON_DONE
     nodes = [n.stage for n in DAG]
-    assert sorted(nodes) == sorted(set(PIPELINE_STAGES) - {"ingest"}) and len(nodes) == len(set(nodes))
+    assert set(nodes) == set(PIPELINE_STAGES) - {"ingest"}
+    assert [s for s in nodes if nodes.count(s) > 1] == ["reconstruct", "reconstruct"]   # its parts, then its mapping
     order = {s: i for i, s in enumerate(PIPELINE_STAGES)}
-    for n in DAG:
-        assert n.after and all(order[a] < order[n.stage] for a in n.after), n
+    for n in DAG:   # fed from above, or (reconstruct's later parts) by the stage's own earlier tasks
+        assert n.after and all(order[a] < order[n.stage] or a == n.stage for a in n.after), n
         assert n.fan
         assert importlib.import_module(f"firebim.{n.stage.replace('-', '_')}.inputs")
     reached, frontier = {"ingest"}, ["ingest"]

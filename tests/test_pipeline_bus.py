@@ -17,7 +17,7 @@ import pytest
 
 from firebim.segment.service import DEFAULT_MODEL
 
-from .busutil import Hosts, LocalBus, Proc, free_port, scrape
+from .busutil import Hosts, LocalBus, Proc, free_port, metric_value, scrape
 from .pgutil import pg_bin
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -68,10 +68,19 @@ def stack(tmp_path_factory, request):
     for s in STAGES:
         ports[s] = free_port()
         procs[s] = bus.start(s, [STUCK_AFTER], name=f"{s}-0", metrics_port=ports[s])
+    # a second reconstruct worker: SfM's per-frame parts are shared between the two (#17)
+    ports["reconstruct-b"] = free_port()
+    procs["reconstruct-b"] = bus.start("reconstruct", [STUCK_AFTER], name="reconstruct-b",
+                                       metrics_port=ports["reconstruct-b"])
     bus.ports, bus.stage_procs = ports, procs
     time.sleep(4)
     yield bus
     bus.close()
+
+
+def st_frames(st) -> int:
+    """The frames a survey's status says it has (one split task each)."""
+    return next(p.tasks_total for p in st.stages if p.stage == "split")
 
 
 def same_inventory(a, b, tol_m=0.03):
@@ -167,6 +176,10 @@ def test_survey_through_eight_services_matches_in_process(stack, survey, referen
         peak = [ln for ln in text.splitlines() if "_peak_rss_bytes " in ln and not ln.startswith("#")]
         assert peak and float(peak[0].rsplit(" ", 1)[1]) > 20e6, (name, peak)  # every service reports its memory
     assert "firebim_segment_task_duration_seconds_count" in scrape(stack.ports["segment"])
+    # both reconstruct workers took part of SfM: its per-frame work scales out like segmentation (#17)
+    shares = [metric_value(scrape(stack.ports[w]), "firebim_reconstruct_task_duration_seconds_count")
+              for w in ("reconstruct", "reconstruct-b")]
+    assert min(shares) >= 1 and sum(shares) == 2 * st_frames(st), shares
 
 
 def test_a_refused_alignment_waits_with_its_work_kept_and_control_frames_complete_it(stack, survey, reference,
@@ -193,7 +206,8 @@ def test_a_refused_alignment_waits_with_its_work_kept_and_control_frames_complet
             while time.time() < deadline:
                 st = status(s, sid).surveys[0]
                 stages = {p.stage: p for p in st.stages}
-                if reconstructed is None and stages["reconstruct"].tasks_done == 1:
+                recon = stages["reconstruct"]   # its per-frame parts, then the mapping: done when all are
+                if reconstructed is None and recon.tasks_total and recon.tasks_done == recon.tasks_total:
                     reconstructed = time.time()
                 if st.state != survey_pb2.SURVEY_STATE_RUNNING and st.state != survey_pb2.SURVEY_STATE_QUEUED:
                     break
@@ -272,6 +286,8 @@ def test_sigkill_segment_reconstruct_and_a_coordinator_mid_survey_same_inventory
     # each task once: the stages' task counts are the DAG's, all done, none failed
     by_stage = {p.stage: p for p in st.stages}
     assert by_stage["segment"].tasks_total == 18 * by_stage["split"].tasks_total
+    # SfM: features and matches of each frame (the last frame has no partner ahead), and one mapping
+    assert by_stage["reconstruct"].tasks_total == 2 * by_stage["split"].tasks_total
     assert all(p.tasks_done == p.tasks_total and not p.tasks_failed for p in st.stages), st.stages
 
 

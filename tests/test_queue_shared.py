@@ -107,7 +107,9 @@ def test_two_coordinators_on_one_queue_finish_every_survey_with_each_effect_once
                                                                                   monkeypatch):
     a, acks, log, states = _run(pg_server, tmp_path, kill, monkeypatch)
     assert states == {s: survey_pb2.SURVEY_STATE_SUCCEEDED for s in SURVEYS}, states
-    tasks_per_survey = 1 + N_FRAMES + N_FRAMES * N_FACES + N_FRAMES + 5   # ingest, split, segment, merge, the five per survey
+    # ingest, split, segment, merge; reconstruct's features and matches per frame (none for the last) and mapping;
+    # the four per survey
+    tasks_per_survey = 1 + N_FRAMES + N_FRAMES * N_FACES + N_FRAMES + 2 * N_FRAMES + 4
     for sid in SURVEYS:
         recs = a.q.survey_tasks(sid)
         assert len(recs) == tasks_per_survey and all(r.state == "done" for r in recs), \

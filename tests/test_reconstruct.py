@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 
 from firebim.runtime.similarity import residuals, umeyama
+from firebim.reconstruct import parts
+from firebim.reconstruct.inputs import sequential_partners
 from firebim.reconstruct.stage import ReconstructionError, ReconstructParams, reconstruct, write_outputs
 from firebim.world.scene import load_scene, quick_smoke
 from firebim.world.synth import synth
@@ -202,3 +204,83 @@ def test_a_revisit_pass_that_reshapes_the_walk_is_told_from_one_that_closes_its_
     rms, step = path_change(drifted, folded, names)
     assert rms > REVISIT_MAX_PATH_CHANGE
     assert path_change(drifted, {names[0]: loop[0]}, names) is None
+
+
+# --- SfM's per-frame work as tasks of their own (#17): the parts assemble the one-task path's database ---
+
+def _survey_parts(frames: pathlib.Path, work: pathlib.Path, params: ReconstructParams):
+    names = sorted(p.name for p in frames.iterdir() if p.suffix == ".jpg")
+    features = {n: parts.extract(frames / n, work / "scratch", params) for n in names}
+    matches = []
+    for i, n in enumerate(names):
+        window = [n, *sequential_partners(names, i, params.overlap)]
+        if len(window) > 1:
+            matches.append(parts.match(n, frames, {w: features[w] for w in window}, work / "scratch", params))
+    return names, features, matches
+
+
+def test_sequential_partners_are_the_pairs_colmap_matches(tmp_path):
+    """The coordinator builds the match tasks without pycolmap: its pairs must be COLMAP's sequential pairs,
+    which (quadratic overlap, the default) are the frames 1, 2, 4 ... 2^(overlap-1) ahead, not the next ten."""
+    import pycolmap
+    for k in range(40):
+        cv2.imwrite(str(tmp_path / f"f{k:03d}.jpg"), np.zeros((8, 16, 3), np.uint8))
+    db_path = tmp_path / "d.db"
+    pycolmap.Database.open(str(db_path)).close()
+    pycolmap.import_images(db_path, tmp_path, camera_mode=pycolmap.CameraMode.SINGLE)
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        ids = {im.image_id: im.name for im in db.read_all_images()}
+        names = sorted(ids.values())
+        for overlap, quadratic in ((10, True), (10, False), (3, True)):
+            gen = pycolmap.SequentialPairGenerator(pycolmap.SequentialPairingOptions(
+                overlap=overlap, quadratic_overlap=quadratic, loop_detection=False), db)
+            theirs = {tuple(sorted((ids[a], ids[b]))) for a, b in gen.all_pairs()}
+            ours = {(n, m) for i, n in enumerate(names) for m in sequential_partners(names, i, overlap, quadratic)}
+            assert ours == theirs, (overlap, quadratic, sorted(ours ^ theirs)[:5])
+    finally:
+        db.close()
+    assert sequential_partners(names, 0, 10)[:6] == ["f001.jpg", "f002.jpg", "f004.jpg", "f008.jpg", "f016.jpg",
+                                                     "f032.jpg"]
+
+
+@pytest.mark.heavy
+def test_parts_assemble_the_database_of_the_one_task_path_and_the_same_walk(small_survey, tmp_path):
+    import pycolmap
+    frames = small_survey / "frames"
+    P = ReconstructParams(max_image_size_px=1024, num_threads=1)
+    names, features, matches = _survey_parts(frames, tmp_path / "parts", P)
+    a = reconstruct(frames, tmp_path / "a", 1.6, P, parts=(features, matches))
+    b = reconstruct(frames, tmp_path / "b", 1.6, P)
+    assert a.stats["frames_registered"] == b.stats["frames_registered"] == len(names)
+    assert "assemble_seconds" in a.stats and "assemble_seconds" not in b.stats
+    da, db = (pycolmap.Database.open(str(tmp_path / w / "database.db")) for w in "ab")
+    try:
+        ia, ib = ({im.name: im.image_id for im in d.read_all_images()} for d in (da, db))
+        for n in names:   # the features themselves, bit for bit
+            assert np.array_equal(da.read_keypoints(ia[n]), db.read_keypoints(ib[n]))
+            assert np.array_equal(da.read_descriptors(ia[n]).data, db.read_descriptors(ib[n]).data)
+        pairs = [(x, y) for x in names for y in names if x < y and db.exists_matches(ib[x], ib[y])]
+        assert pairs and all(da.exists_matches(ia[x], ia[y]) for x, y in pairs)
+        assert da.num_matched_image_pairs() == db.num_matched_image_pairs() == len(pairs)
+        for x, y in pairs:   # the raw matches bit for bit; the verification is RANSAC (COLMAP seeds it afresh)
+            assert np.array_equal(da.read_matches(ia[x], ia[y]), db.read_matches(ib[x], ib[y]))
+            na = len(da.read_two_view_geometry(ia[x], ia[y]).inlier_matches)
+            nb = len(db.read_two_view_geometry(ib[x], ib[y]).inlier_matches)
+            assert abs(na - nb) <= max(3, 0.02 * nb), (x, y, na, nb)
+    finally:
+        da.close()
+        db.close()
+    ca, cb = a.centres(), b.centres()
+    A = np.array([ca[n] for n in names])
+    B = np.array([cb[n] for n in names])
+    assert float(np.sqrt(np.mean(residuals(umeyama(A, B), A, B) ** 2))) < 0.01   # the same walk, within 1 cm
+    assert abs(len(a.xyz) - len(b.xyz)) < 0.03 * len(b.xyz)
+
+
+def test_a_part_that_is_not_one_is_refused_naming_it(tmp_path):
+    with pytest.raises(ReconstructionError, match="features of f0.jpg: not a readable SfM part"):
+        parts.assemble(tmp_path / "d.db", tmp_path, ["f0.jpg"], {"f0.jpg": b"garbage"}, [], ReconstructParams())
+    with pytest.raises(ReconstructionError, match="unreadable image"):
+        (tmp_path / "x.jpg").write_bytes(b"\xff\xd8 truncated")
+        parts.extract(tmp_path / "x.jpg", tmp_path / "s", ReconstructParams())

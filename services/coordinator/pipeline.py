@@ -1,8 +1,10 @@
 """Survey orchestration: which tasks follow from a finished one (the pipeline DAG).
 
-    ingest ─┬─> split (per frame) ─> segment (per face) ─> merge (per frame) ─┐
-            └─> reconstruct (per survey) ─┬─────────────────────────────────────┴─> project ─> cluster ─┐
-                                          └─> align (per survey and set of control frames) ─────────────┴─> bim-writer
+    ingest ─┬─> split (per frame) ─> segment (per face) ─> merge (per frame) ──────────────┐
+            └─> reconstruct: features (per frame) ─> matches (per frame) ─> mapping ─┬─────┴─> project ─> cluster ─┐
+                                              align (per survey and set of control frames) <─┘                 │
+                                                │                                                               │
+                                                └────────────────────────────────────────────────────> bim-writer <┘
 
 The DAG is data (`DAG`, at the end): each node names the stages it follows, how many tasks it makes and
 what they wait for, and the method that gathers its records and calls the stage's own builder
@@ -270,9 +272,48 @@ class Pipeline:
         return [_task("split", sid, m, m.frame.index)
                 for m in split_inputs.inputs(sid, ingest, stages_pb2.SplitParams(**split))]
 
+    def _sfm_setting(self, key: str, default):
+        return self.params.get("reconstruct", {}).get(key, default)
+
     def _reconstruct_task(self, rec: TaskRecord) -> list[NewTask]:
-        return [_task("reconstruct", rec.survey_id, reconstruct_inputs.input(
-            self._request(rec.survey_id), _parse(stages_pb2.IngestOutput, rec.result)))]
+        """The survey's reconstruction in one task, or (per_frame_tasks) its features, one task per frame
+        (`reconstruct:<survey>:features:<frame index>`)."""
+        sid = rec.survey_id
+        ingest = _parse(stages_pb2.IngestOutput, rec.result)
+        if not self._sfm_setting("per_frame_tasks", reconstruct_inputs.PER_FRAME_TASKS):
+            return [_task("reconstruct", sid, reconstruct_inputs.input(self._request(sid), ingest))]
+        return [_task("reconstruct", sid, m, "features", m.frames[0].index)
+                for m in reconstruct_inputs.feature_inputs(self._request(sid), ingest)]
+
+    def _reconstruct_parts(self, rec: TaskRecord) -> list[NewTask]:
+        """Fan-in twice: once every frame's features are in, each frame's matches with its partners
+        (`reconstruct:<survey>:matches:<frame index>`); once every match part is in, the mapping
+        (`reconstruct:<survey>`)."""
+        sid = rec.survey_id
+        kind = rec.task_id.split(":")[2] if rec.task_id.count(":") >= 3 else ""
+        if kind not in ("features", "matches"):
+            return []   # the mapping itself: align and project follow it
+        ingest = _parse(stages_pb2.IngestOutput, self.q.record(f"ingest:{sid}").result)
+        if kind == "matches":
+            matches = self.q.done_tasks(sid, "reconstruct", f"reconstruct:{sid}:matches:")
+            if len(matches) < (self._expected(sid, "sfm-matches") or 0):
+                return []
+        features = self.q.done_tasks(sid, "reconstruct", f"reconstruct:{sid}:features:")
+        if len(features) < len(ingest.frames):
+            return []
+        feature_parts = [_parse(stages_pb2.Reconstruction, r.result).part for r in features]
+        req = self._request(sid)
+        if kind == "matches":
+            return self._sfm_map(sid, req, ingest, feature_parts,
+                                 [_parse(stages_pb2.Reconstruction, r.result).part for r in matches])
+        match_inputs = reconstruct_inputs.match_inputs(
+            req, ingest, feature_parts, int(self._sfm_setting("overlap", reconstruct_inputs.DEFAULT_OVERLAP)))
+        self._expect(sid, "sfm-matches", len(match_inputs))
+        tasks = [_task("reconstruct", sid, m, "matches", m.frames[0].index) for m in match_inputs]
+        return tasks or self._sfm_map(sid, req, ingest, feature_parts, [])
+
+    def _sfm_map(self, sid, req, ingest, features, matches) -> list[NewTask]:
+        return [_task("reconstruct", sid, reconstruct_inputs.map_input(req, ingest, features, matches))]
 
     def _segment_tasks(self, rec: TaskRecord) -> list[NewTask]:
         sid = rec.survey_id
@@ -309,9 +350,11 @@ class Pipeline:
         """Fan-in: every frame's merged mask and the reconstruction."""
         sid = rec.survey_id
         frames = self._expected(sid, "frames")
-        merges = self.q.done_tasks(sid, "merge")
         recon = self.q.record(f"reconstruct:{sid}")
-        if frames is None or len(merges) < frames or recon is None or recon.state != DONE:
+        if frames is None or recon is None or recon.state != DONE:   # (cheap first: SfM's parts ack here too)
+            return []
+        merges = self.q.done_tasks(sid, "merge")
+        if len(merges) < frames:
             return []
         masks = [self.store.put(r.result, "application/x-protobuf", r.task_id) for r in merges]
         return [_task("project", sid, project_inputs.input(
@@ -405,7 +448,11 @@ class Node:
 # The DAG, as data (the picture in this module's docstring). Order matters only for the order tasks are queued in.
 DAG: tuple[Node, ...] = (
     Node("split", ("ingest",), Pipeline._split_tasks, "one per frame"),
-    Node("reconstruct", ("ingest",), Pipeline._reconstruct_task, "one per survey"),
+    Node("reconstruct", ("ingest",), Pipeline._reconstruct_task,
+         "one per frame (its features), or one per survey (per_frame_tasks off)"),
+    Node("reconstruct", ("reconstruct",), Pipeline._reconstruct_parts,
+         "one per frame (its matches) once every frame's features are in; then one per survey (the mapping) "
+         "once every frame's matches are in"),
     Node("segment", ("split",), Pipeline._segment_tasks, "one per face"),
     Node("merge", ("segment",), Pipeline._merge_task, "one per frame, once all its faces are segmented"),
     Node("align", ("reconstruct",), Pipeline._align_task, "one per survey and set of control frames"),

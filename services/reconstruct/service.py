@@ -40,26 +40,80 @@ def frames_digest(frames: list[tuple[str, str]]) -> str:
     return hashlib.sha256("".join(f"{n}\0{sha}\n" for n, sha in frames).encode()).hexdigest()[:16]
 
 
-def run(msg: stages_pb2.ReconstructInput, ctx: StageContext) -> stages_pb2.Reconstruction:
-    params = build(ReconstructParams, dict(ctx.params.get("reconstruct", {})), "stage.reconstruct")
-    # Keyed by the frames' content: a survey redelivered to a restarted worker, or the same frames
-    # submitted again, resume from the cached features and matches.
-    work = pathlib.Path(ctx.work_dir) / frames_digest([(f.name, f.image.sha256) for f in msg.frames])
-    frames_dir = work / "frames"
-    frames_dir.mkdir(parents=True, exist_ok=True)
+def _fetch_frames(msg: stages_pb2.ReconstructInput, ctx: StageContext, folder: pathlib.Path) -> list[pathlib.Path]:
+    folder.mkdir(parents=True, exist_ok=True)
     paths = []
     for f in msg.frames:
-        p = frames_dir / f.name
+        p = folder / f.name
         if not p.exists() or p.stat().st_size != f.image.size_bytes:
             p.write_bytes(ctx.store.get(f.image))
         paths.append(p)
+    return paths
+
+
+def _part(msg: stages_pb2.ReconstructInput, ctx: StageContext, params: ReconstructParams) -> stages_pb2.Reconstruction:
+    """A per-frame task: one frame's features, or one frame's matches with its partners (parts.py)."""
+    from . import parts
+
+    if not msg.frames:
+        raise StageInputError(f"{msg.survey_id}: a {msg.part} task without its frame")
+    frame = msg.frames[0].name
+    # the frames and scratch files of a survey's parts share one folder per worker, keyed by the survey
+    work = pathlib.Path(ctx.work_dir) / "parts" / msg.survey_id
+    paths = _fetch_frames(msg, ctx, work / "frames")
     try:
-        res = reconstruct(frames_dir, work / "sfm", msg.camera_height_m or DEFAULT_CAMERA_HEIGHT_M, params,
-                          ctx.progress, paths)
+        if msg.part == "features":
+            try:
+                blob = parts.extract(paths[0], work / "scratch", params)
+            except ReconstructionError as exc:
+                # one bad frame does not fail the survey: it has no features, so no pairs, and the mapping
+                # reports it unregistered (as the one-task path skips it)
+                ctx.log.warning("no features for %s of %s: %s", frame, msg.survey_id, exc)
+                return stages_pb2.Reconstruction(part=stages_pb2.SfmPart(kind="features", frame=frame))
+            part = stages_pb2.SfmPart(kind="features", frame=frame, count=parts.features_count(blob, frame))
+        else:
+            have = {p.frame: p for p in msg.features}
+            missing = [f.name for f in msg.frames if f.name not in have]
+            if missing:
+                raise StageInputError(f"{msg.survey_id}: matches of {frame} without the features of "
+                                      f"{', '.join(missing)}")
+            features = {f.name: ctx.store.get(have[f.name].blob) for f in msg.frames}
+            blob = parts.match(frame, work / "frames", features, work / "scratch", params)
+            pairs = parts.matched_pairs(blob, frame)
+            part = stages_pb2.SfmPart(kind="matches", frame=frame, count=len(pairs),
+                                      verified=sum(1 for *_, inliers in pairs if inliers >= 15))
     except ReconstructionError as exc:
         raise StageInputError(str(exc)) from None
-    ctx.log.info("reconstructed %s: %d/%d frames, %d points, %s", msg.survey_id,
-                 res.stats["frames_registered"], len(paths), len(res.xyz), res.stats["mode"])
+    part.cpu_seconds = parts.cpu_seconds(blob)
+    part.blob.CopyFrom(ctx.store.put(blob, "application/x-npz", f"sfm-{msg.part}-{frame}"))
+    return stages_pb2.Reconstruction(part=part)
+
+
+def run(msg: stages_pb2.ReconstructInput, ctx: StageContext) -> stages_pb2.Reconstruction:
+    params = build(ReconstructParams, dict(ctx.params.get("reconstruct", {})), "stage.reconstruct")
+    if msg.part in ("features", "matches"):
+        return _part(msg, ctx, params)
+    if msg.part:
+        raise StageInputError(f"{msg.survey_id}: unknown reconstruct part {msg.part!r} (features, matches or none)")
+    # Keyed by the frames' content: a survey redelivered to a restarted worker, or the same frames
+    # submitted again, resume from the cached features and matches.
+    work = pathlib.Path(ctx.work_dir) / frames_digest([(f.name, f.image.sha256) for f in msg.frames])
+    paths = _fetch_frames(msg, ctx, work / "frames")
+    given = None
+    if msg.features:
+        given = ({p.frame: ctx.store.get(p.blob) for p in msg.features if p.blob.sha256},
+                 [ctx.store.get(p.blob) for p in msg.matches if p.blob.sha256])
+    try:
+        res = reconstruct(work / "frames", work / "sfm", msg.camera_height_m or DEFAULT_CAMERA_HEIGHT_M, params,
+                          ctx.progress, paths, given)
+    except ReconstructionError as exc:
+        raise StageInputError(str(exc)) from None
+    if msg.features:   # the per-frame tasks' time, where the one-task path reports its own
+        res.stats["extract_seconds"] = sum(p.cpu_seconds for p in msg.features)
+        res.stats["match_seconds"] = sum(p.cpu_seconds for p in msg.matches)
+    ctx.log.info("reconstructed %s: %d/%d frames, %d points, %s%s", msg.survey_id,
+                 res.stats["frames_registered"], len(paths), len(res.xyz), res.stats["mode"],
+                 f" (from {len(msg.features)} feature and {len(msg.matches)} match parts)" if msg.features else "")
     return to_proto(res, ctx.store)
 
 

@@ -43,6 +43,8 @@ from scipy.spatial.transform import Rotation
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 from firebim.runtime.similarity import AlignmentError, residuals, umeyama
 
+from .inputs import DEFAULT_OVERLAP, PER_FRAME_TASKS
+
 log = logging.getLogger(__name__)
 
 
@@ -57,8 +59,13 @@ class ReconstructParams:
     # Longest image side given to SIFT; larger frames are downscaled by COLMAP. 1600 costs 0.6x the extraction
     # but loses accuracy on a long loop (case-two 3.1 cm against 2.6) and a quarter of the points on real frames.
     max_image_size_px: int = 2048
-    # Sequential matching window: each frame is matched to this many following ones.
-    overlap: int = 10
+    # Sequential matching: each frame is matched to the frames 2^k ahead of it for k < overlap (1, 2, 4, ... 512:
+    # COLMAP's quadratic overlap, its default; not the next `overlap` frames, as this comment said until session 14).
+    overlap: int = DEFAULT_OVERLAP
+    # SfM's per-frame work (features; matches of a frame with its partners) as tasks of their own that any
+    # reconstruct worker takes, only the mapping one task per survey (#17; read by the coordinator). False: the
+    # whole reconstruction in one task, as before session 14.
+    per_frame_tasks: bool = PER_FRAME_TASKS
     # Lower SIFT peak threshold finds features on low-contrast (white) walls.
     peak_threshold: float = 0.004
     max_num_features: int = 8192
@@ -151,7 +158,8 @@ def nadir_mask(width: int, height: int, deg: float) -> np.ndarray:
     return m
 
 
-_GATES = ("min_points", "min_frame_points", "max_second_model_share", "max_gap_frames")
+_GATES = ("min_points", "min_frame_points", "max_second_model_share", "max_gap_frames",
+          "per_frame_tasks")   # (how the work is cut into tasks does not change the reconstruction either)
 # Settings of the revisit pass only: they do not change the features, sequential matches or first mapping, so they
 # are kept out of that digest (a cached first pass stays valid) and stamp the revisit pass's own folder.
 _REVISIT = ("revisit_radius_steps", "revisit_pairs_per_frame")
@@ -177,7 +185,7 @@ def _digest(paths: list[pathlib.Path], params: ReconstructParams) -> str:
 # module for ReconstructParams (stageparams), and only a reconstruct worker needs them.
 
 
-def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], size, params, progress):
+def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], size, params, progress, parts=None):
     import pycolmap
 
     db = work / "database.db"
@@ -185,6 +193,13 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
     mask_path = work / "nadir_mask.png"
     cv2.imwrite(str(mask_path), nadir_mask(size[0], size[1], params.nadir_mask_deg))
     t0 = time.perf_counter()
+    if parts is not None and not (work / "matched.stamp").exists():
+        # features and matches computed as the survey's per-frame tasks (parts.py): only their assembly here
+        from .parts import assemble
+        assemble(db, image_dir, names, parts[0], parts[1], params)
+        (work / "extracted.stamp").write_text("parts")
+        (work / "matched.stamp").write_text("parts")
+        timings["assemble_seconds"] = time.perf_counter() - t0
     if not (work / "extracted.stamp").exists():
         db.unlink(missing_ok=True)
         reader = pycolmap.ImageReaderOptions(camera_model="EQUIRECTANGULAR", camera_mask_path=str(mask_path))
@@ -575,7 +590,10 @@ def to_metric_frame(poses: dict[str, np.ndarray], order: list[str], xyz: np.ndar
 def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
                 camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M,
                 params: ReconstructParams = ReconstructParams(), progress=lambda r: None,
-                frame_paths: list[pathlib.Path] | None = None) -> Result:
+                frame_paths: list[pathlib.Path] | None = None,
+                parts: tuple[dict[str, bytes], list[bytes]] | None = None) -> Result:
+    """`parts`: (features by frame name, match parts) computed by the per-frame tasks (`parts.extract`,
+    `parts.match`); the database is assembled from them instead of extracting and matching here."""
     frames_dir = pathlib.Path(frames_dir)
     work = pathlib.Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
@@ -600,7 +618,7 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
         os.symlink(p.resolve(), image_dir / p.name)
     names = [p.name for p in good]
     t_all = time.perf_counter()
-    recs, timings = _run_native(image_dir, work, names, size, params, progress)
+    recs, timings = _run_native(image_dir, work, names, size, params, progress, parts)
     recs, revisit_stats = _revisit(work, image_dir, names, recs, params, timings)
     mode = f"equirectangular-{params.mapper}"
     rig_recs: dict = {}

@@ -1,0 +1,239 @@
+"""SfM's per-frame work, as tasks any reconstruct worker can take (#17): SIFT features of one frame, and the
+matches of one frame against the frames sequential matching pairs it with; the survey's mapping then starts from a
+COLMAP database assembled from those parts instead of extracting and matching everything in one task.
+
+The parts are COLMAP's own computations, cut where COLMAP cuts them: `extract` runs `pycolmap.extract_features` on
+one image with the survey's reader and SIFT options; `match` runs `pycolmap.match_image_pairs` (matching and
+geometric verification) on a small database holding only the frames of one frame's pairs; `assemble` writes the
+keypoints, descriptors, matches and two-view geometries into the survey's database under the ids
+`pycolmap.import_images` gives there. The result is the database `stage._run_native` would have built, pair for
+pair (tests/test_reconstruct_parts.py compares them), so the mapping, the revisit pass and the quality gates are
+unchanged. Parts travel as `.npz` bytes (numpy arrays only; `allow_pickle=False` when read).
+"""
+from __future__ import annotations
+
+import io
+import pathlib
+import shutil
+import time
+
+import cv2
+import numpy as np
+
+from .stage import ReconstructionError, ReconstructParams, nadir_mask
+
+# the name of the array that says what a blob holds, and the version of its layout
+_KIND, _FEATURES, _MATCHES = "kind", "firebim-sfm-features-1", "firebim-sfm-matches-1"
+
+
+def _options(params: ReconstructParams, mask_path: pathlib.Path):
+    import pycolmap
+
+    reader = pycolmap.ImageReaderOptions(camera_model="EQUIRECTANGULAR", camera_mask_path=str(mask_path))
+    ext = pycolmap.FeatureExtractionOptions(max_image_size=params.max_image_size_px, num_threads=params.num_threads,
+                                            use_gpu=False)
+    ext.sift.peak_threshold = params.peak_threshold
+    ext.sift.max_num_features = params.max_num_features
+    ext.sift.first_octave = params.first_octave
+    return reader, ext
+
+
+def _mask(work: pathlib.Path, size: tuple[int, int], params: ReconstructParams) -> pathlib.Path:
+    path = work / f"nadir_mask_{size[0]}x{size[1]}_{params.nadir_mask_deg:g}.png"
+    if not path.exists():
+        cv2.imwrite(str(path), nadir_mask(size[0], size[1], params.nadir_mask_deg))
+    return path
+
+
+def _npz(**arrays) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    return buf.getvalue()
+
+
+def _load(blob: bytes, kind: str, what: str) -> dict[str, np.ndarray]:
+    try:
+        with np.load(io.BytesIO(blob), allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (ValueError, OSError, EOFError) as exc:
+        raise ReconstructionError(f"{what}: not a readable SfM part ({exc})") from None
+    if str(arrays.get(_KIND, "")) != kind:
+        raise ReconstructionError(f"{what}: not {kind} (holds {arrays.get(_KIND, 'nothing recognisable')})")
+    return arrays
+
+
+def extract(image: pathlib.Path, work: pathlib.Path, params: ReconstructParams) -> bytes:
+    """SIFT keypoints (N x 6, COLMAP's affine layout) and descriptors (N x 128 uint8) of one frame, as the survey's
+    extraction computes them (same reader, camera mask and SIFT options). `work`: a scratch folder."""
+    import pycolmap
+
+    image = pathlib.Path(image)
+    w_h = cv2.imread(str(image), cv2.IMREAD_UNCHANGED)
+    if w_h is None:
+        raise ReconstructionError(f"{image.name}: unreadable image")
+    size = (w_h.shape[1], w_h.shape[0])
+    if size[0] != 2 * size[1]:
+        raise ReconstructionError(f"{image.name}: not 2:1 ({size[0]}x{size[1]})")
+    work.mkdir(parents=True, exist_ok=True)
+    db_path = work / f"features-{image.name}.db"
+    db_path.unlink(missing_ok=True)
+    reader, ext = _options(params, _mask(work, size, params))
+    t0 = time.process_time()
+    pycolmap.extract_features(db_path, image.parent, image_names=[image.name], reader_options=reader,
+                              camera_mode=pycolmap.CameraMode.SINGLE, extraction_options=ext)
+    cpu = time.process_time() - t0
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        img = db.read_image_with_name(image.name)
+        kp = np.asarray(db.read_keypoints(img.image_id), np.float32)
+        de = np.asarray(db.read_descriptors(img.image_id).data, np.uint8)
+    finally:
+        db.close()
+        db_path.unlink(missing_ok=True)
+    return _npz(kind=np.array(_FEATURES), name=np.array(image.name), width=np.array(size[0]),
+                height=np.array(size[1]), keypoints=kp, descriptors=de, cpu_seconds=np.array(cpu))
+
+
+def features_count(blob: bytes, what: str = "features") -> int:
+    return int(len(_load(blob, _FEATURES, what)["keypoints"]))
+
+
+def _new_database(path: pathlib.Path, image_dir: pathlib.Path, names: list[str], mask: pathlib.Path,
+                  params: ReconstructParams, features: dict[str, bytes]):
+    """A database holding `names` (camera, rig, frame, image rows as `import_images` makes them) with their
+    features written from the blobs. Returns it open, and the image id of each name."""
+    import pycolmap
+
+    path.unlink(missing_ok=True)
+    pycolmap.Database.open(str(path)).close()
+    reader, _ = _options(params, mask)
+    pycolmap.import_images(path, image_dir, camera_mode=pycolmap.CameraMode.SINGLE, image_names=names,
+                           options=reader)
+    db = pycolmap.Database.open(str(path))
+    ids = {im.name: im.image_id for im in db.read_all_images()}
+    for n in names:
+        if n not in features:   # its extraction failed: imported without features, so it stays unregistered
+            db.write_keypoints(ids[n], np.zeros((0, 6), np.float32))
+            db.write_descriptors(ids[n], pycolmap.FeatureDescriptors(pycolmap.FeatureExtractorType.SIFT,
+                                                                     np.zeros((0, 128), np.uint8)))
+            continue
+        f = _load(features[n], _FEATURES, f"features of {n}")
+        if str(f["name"]) != n:
+            db.close()
+            raise ReconstructionError(f"features given for {n} are those of {f['name']}")
+        db.write_keypoints(ids[n], np.ascontiguousarray(f["keypoints"], np.float32))
+        db.write_descriptors(ids[n], pycolmap.FeatureDescriptors(pycolmap.FeatureExtractorType.SIFT,
+                                                                 np.ascontiguousarray(f["descriptors"], np.uint8)))
+    return db, ids
+
+
+def _size(features: dict[str, bytes]) -> tuple[int, int]:
+    name, blob = next(iter(features.items()))
+    f = _load(blob, _FEATURES, f"features of {name}")
+    return int(f["width"]), int(f["height"])
+
+
+def match(first: str, image_dir: pathlib.Path, features: dict[str, bytes], work: pathlib.Path,
+          params: ReconstructParams) -> bytes:
+    """The matches and verified two-view geometries of frame `first` with each other frame in `features` (its
+    sequential partners; `image_dir` holds the frames themselves, read for their size only). `work`: scratch."""
+    import pycolmap
+
+    partners = sorted(n for n in features if n != first)
+    if first not in features:
+        raise ReconstructionError(f"no features for {first}, the frame to match")
+    work.mkdir(parents=True, exist_ok=True)
+    mask = _mask(work, _size(features), params)
+    db_path = work / f"match-{first}.db"
+    pairs: list[tuple[str, str]] = [(first, n) for n in partners]
+    t0 = time.process_time()
+    db, ids = _new_database(db_path, image_dir, sorted(features), mask, params, features)
+    db.close()
+    out: dict[str, np.ndarray] = {"kind": np.array(_MATCHES), "first": np.array(first)}
+    try:
+        if pairs:
+            pairs_txt = work / f"pairs-{first}.txt"
+            pairs_txt.write_text("".join(f"{a} {b}\n" for a, b in pairs))
+            matching = pycolmap.FeatureMatchingOptions(num_threads=params.num_threads, use_gpu=False)
+            matching.guided_matching = False  # aborts the process with a spherical camera
+            pycolmap.match_image_pairs(db_path, matching_options=matching,
+                                       pairing_options=pycolmap.ImportedPairingOptions(
+                                           match_list_path=str(pairs_txt)))
+            pairs_txt.unlink(missing_ok=True)
+        db = pycolmap.Database.open(str(db_path))
+        try:
+            for k, (a, b) in enumerate(pairs):
+                i, j = ids[a], ids[b]
+                out[f"p{k}_names"] = np.array([a, b])
+                out[f"p{k}_matches"] = (np.asarray(db.read_matches(i, j), np.uint32) if db.exists_matches(i, j)
+                                        else np.zeros((0, 2), np.uint32))
+                if db.exists_two_view_geometry(i, j):
+                    g = db.read_two_view_geometry(i, j)
+                    out[f"p{k}_config"] = np.array(int(g.config))
+                    for m_name in ("E", "F", "H"):   # those the verification estimated (3 x 3), the rest absent
+                        mat = np.asarray(getattr(g, m_name), np.float64)
+                        if mat.shape == (3, 3):
+                            out[f"p{k}_{m_name}"] = mat
+                    out[f"p{k}_inliers"] = np.asarray(g.inlier_matches, np.uint32).reshape(-1, 2)
+                    out[f"p{k}_tri_angle"] = np.array(float(g.tri_angle))
+                    if g.cam2_from_cam1 is not None:
+                        out[f"p{k}_pose"] = np.asarray(g.cam2_from_cam1.matrix(), np.float64)
+        finally:
+            db.close()
+    finally:
+        db_path.unlink(missing_ok=True)
+    out["pairs"] = np.array(len(pairs))
+    out["cpu_seconds"] = np.array(time.process_time() - t0)
+    return _npz(**out)
+
+
+def matched_pairs(blob: bytes, what: str = "matches") -> list[tuple[str, str, int, int]]:
+    """(frame, partner, raw matches, verified inliers) of each pair in a match part."""
+    m = _load(blob, _MATCHES, what)
+    return [(*map(str, m[f"p{k}_names"]), len(m[f"p{k}_matches"]),
+             len(m[f"p{k}_inliers"]) if f"p{k}_inliers" in m else 0) for k in range(int(m["pairs"]))]
+
+
+def cpu_seconds(blob: bytes) -> float:
+    """The CPU time a part took its worker (features or matches)."""
+    with np.load(io.BytesIO(blob), allow_pickle=False) as z:
+        return float(z["cpu_seconds"]) if "cpu_seconds" in z.files else 0.0
+
+
+def assemble(db_path: pathlib.Path, image_dir: pathlib.Path, names: list[str], features: dict[str, bytes],
+             matches: list[bytes], params: ReconstructParams) -> None:
+    """The survey's database from its parts: every frame of `names` with its features, every pair of the match
+    parts with its matches and two-view geometry. A frame without features is written without any (it stays
+    unregistered, as a frame the one-task extraction finds nothing in)."""
+    import pycolmap
+
+    if not features:
+        raise ReconstructionError("no frame has features")
+    db_path = pathlib.Path(db_path)
+    work = db_path.parent
+    tmp = db_path.with_suffix(".assembling")
+    db, ids = _new_database(tmp, image_dir, names, _mask(work, _size(features), params), params, features)
+    try:
+        for blob_i, blob in enumerate(matches):
+            m = _load(blob, _MATCHES, f"match part {blob_i}")
+            for k in range(int(m["pairs"])):
+                a, b = map(str, m[f"p{k}_names"])
+                if a not in ids or b not in ids:
+                    continue   # a frame the survey's check dropped (unreadable, another size)
+                i, j = ids[a], ids[b]
+                if len(m[f"p{k}_matches"]):
+                    db.write_matches(i, j, np.ascontiguousarray(m[f"p{k}_matches"], np.uint32))
+                if f"p{k}_config" in m:
+                    g = pycolmap.TwoViewGeometry()
+                    g.config = pycolmap.TwoViewGeometryConfiguration(int(m[f"p{k}_config"]))
+                    for m_name in ("E", "F", "H"):
+                        if f"p{k}_{m_name}" in m:
+                            setattr(g, m_name, np.asarray(m[f"p{k}_{m_name}"], np.float64))
+                    g.inlier_matches = np.ascontiguousarray(m[f"p{k}_inliers"], np.uint32).reshape(-1, 2)
+                    g.tri_angle = float(m[f"p{k}_tri_angle"])
+                    if f"p{k}_pose" in m:
+                        g.cam2_from_cam1 = pycolmap.Rigid3d(m[f"p{k}_pose"])
+                    db.write_two_view_geometry(i, j, g)
+    finally:
+        db.close()
+    shutil.move(str(tmp), str(db_path))
