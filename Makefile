@@ -28,6 +28,7 @@ help:
 	@echo "make model-bg - the same in the background, niced (tools/train/ctl.sh status|pause|resume|stop)"
 	@echo "make faces-v5 - render the v5-clutter training faces (resumable, lowest priority) and mix in the real photos"
 	@echo "make eval-real - the bundled model on real photos in ../shared/data (as photographed, survey scale)"
+	@echo "make bench-sfm-workers - SfM with one and two reconstruct workers (one thread each) beside the one-task path"
 	@echo "make eval-align - the automatic alignment on walks rendered in the real models of ../shared/data (SfM: ~1 h)"
 
 # setup: everything the tests need; setup-run: only what running firebim needs (make demo)
@@ -138,7 +139,7 @@ eval-real: setup
 clean:
 	rm -rf build .pytest_cache
 
-.PHONY: eval-localisers measure-sfm int8 eval-align
+.PHONY: eval-localisers measure-sfm bench-sfm-workers int8 eval-align
 # the automatic alignment on walks in the shared real models (scenes/shared/*.yaml; rendered and reconstructed
 # once, cached in ~/.cache/firebim), then the reference scenes with disturbed starts
 eval-align: setup
@@ -150,6 +151,11 @@ eval-align: setup
 
 measure-sfm: setup
 	$(BIN)/python tools/measure_sfm.py case-one case-two --subsets 50 --stack-cache
+
+# SfM's scale-out (#17): one and two reconstruct workers of one thread each on case-one's first 60 frames, beside
+# the one-task path in the same run (pause other work first)
+bench-sfm-workers: setup
+	$(BIN)/python tools/bench_sfm_workers.py case-one --first 60 --workers 1,2
 
 # INT8 variant (build/, not committed): speed and agreement vs fp32; mAP of both when the optional
 # training environment exists (make model creates it)

@@ -284,3 +284,35 @@ def test_a_part_that_is_not_one_is_refused_naming_it(tmp_path):
     with pytest.raises(ReconstructionError, match="unreadable image"):
         (tmp_path / "x.jpg").write_bytes(b"\xff\xd8 truncated")
         parts.extract(tmp_path / "x.jpg", tmp_path / "s", ReconstructParams())
+
+
+def test_a_part_is_cached_by_its_frames_and_settings_and_a_damaged_cache_is_recomputed(tmp_path):
+    """A survey submitted again reuses its SfM parts (as the one-task path reuses its database): the second run of a
+    features task reads the cache; a damaged cache file is computed again, not served; a frame that cannot be read
+    gives a part without features (the survey goes on) rather than failing the survey."""
+    import logging
+
+    from firebim.reconstruct.service import run
+    from firebim.runtime.stage import StageContext
+    from firebim.runtime.store import LocalBlobStore
+    from firebim.v1 import stages_pb2
+    rng = np.random.default_rng(0)
+    img = cv2.GaussianBlur(rng.integers(0, 255, (256, 512, 3), np.uint8), (5, 5), 0)
+    ok, jpg = cv2.imencode(".jpg", img)
+    store = LocalBlobStore(tmp_path / "store")
+    ctx = StageContext(store=store, params={"reconstruct": {"max_image_size_px": 512}}, log=logging.getLogger("t"),
+                       work_dir=str(tmp_path / "work"))
+    msg = stages_pb2.ReconstructInput(survey_id="s", part="features", frames=[stages_pb2.Frame(
+        name="f0.jpg", image=store.put(jpg.tobytes(), "image/jpeg", "f0.jpg"))])
+    first = run(msg, ctx).part
+    assert first.count > 100 and first.cpu_seconds > 0
+    cache = list((tmp_path / "work" / "parts-cache").glob("*.npz"))
+    assert len(cache) == 1
+    again = run(msg, ctx).part
+    assert again.blob.sha256 == first.blob.sha256   # the same bytes, cpu_seconds included: read, not recomputed
+    cache[0].write_bytes(b"damaged")
+    assert run(msg, ctx).part.count == first.count and cache[0].read_bytes() != b"damaged"
+    bad = stages_pb2.ReconstructInput(survey_id="s", part="features", frames=[stages_pb2.Frame(
+        name="f1.jpg", image=store.put(b"\xff\xd8 truncated", "image/jpeg", "f1.jpg"))])
+    out = run(bad, ctx).part
+    assert out.frame == "f1.jpg" and out.count == 0 and not out.blob.sha256

@@ -22,6 +22,8 @@ import numpy as np
 
 from .stage import ReconstructionError, ReconstructParams, nadir_mask
 
+# inlier matches that make a pair verified (stage._verified's threshold, COLMAP's min_num_inliers default)
+MIN_VERIFIED = 15
 # the name of the array that says what a blob holds, and the version of its layout
 _KIND, _FEATURES, _MATCHES = "kind", "firebim-sfm-features-1", "firebim-sfm-matches-1"
 

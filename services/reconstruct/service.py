@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import hashlib
+import os
 import pathlib
 
 from firebim.v1 import stages_pb2
@@ -10,7 +11,7 @@ from firebim.runtime.codec import matrix_to_proto, points_to_chunks
 from firebim.runtime.config import build
 from firebim.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
 
-from .stage import ReconstructionError, ReconstructParams, Result, reconstruct
+from .stage import ReconstructionError, ReconstructParams, Result, reconstruct, sfm_settings
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 
@@ -51,42 +52,67 @@ def _fetch_frames(msg: stages_pb2.ReconstructInput, ctx: StageContext, folder: p
     return paths
 
 
-def _part(msg: stages_pb2.ReconstructInput, ctx: StageContext, params: ReconstructParams) -> stages_pb2.Reconstruction:
-    """A per-frame task: one frame's features, or one frame's matches with its partners (parts.py)."""
+def _describe(kind: str, frame: str, blob: bytes) -> stages_pb2.SfmPart:
     from . import parts
 
+    if kind == "features":
+        return stages_pb2.SfmPart(kind=kind, frame=frame, count=parts.features_count(blob, frame),
+                                  cpu_seconds=parts.cpu_seconds(blob))
+    pairs = parts.matched_pairs(blob, frame)
+    return stages_pb2.SfmPart(kind=kind, frame=frame, count=len(pairs), cpu_seconds=parts.cpu_seconds(blob),
+                              verified=sum(1 for *_, inliers in pairs if inliers >= parts.MIN_VERIFIED))
+
+
+def _part(msg: stages_pb2.ReconstructInput, ctx: StageContext, params: ReconstructParams) -> stages_pb2.Reconstruction:
+    """A per-frame task: one frame's features, or one frame's matches with its partners (parts.py)."""
     if not msg.frames:
         raise StageInputError(f"{msg.survey_id}: a {msg.part} task without its frame")
     frame = msg.frames[0].name
+    # A part is a function of its frames' content and the SfM settings: cached by those, so a survey submitted
+    # again (or redelivered to a restarted worker) reuses it, as the one-task path reuses its database.
+    key = hashlib.sha256("\0".join([msg.part, sfm_settings(params), *(f"{f.name}:{f.image.sha256}"
+                                                                      for f in msg.frames)]).encode()).hexdigest()
+    cached = pathlib.Path(ctx.work_dir) / "parts-cache" / f"{key[:32]}.npz"
+    part = None
+    if cached.exists():
+        blob = cached.read_bytes()
+        try:
+            part = _describe(msg.part, frame, blob)
+        except ReconstructionError as exc:   # a damaged cache file: computed again
+            ctx.log.warning("cached SfM part %s unusable (%s): computing it again", cached, exc)
+    if part is None:
+        try:
+            blob = _compute(msg, ctx, params, frame)
+        except ReconstructionError as exc:
+            if msg.part != "features":
+                raise StageInputError(str(exc)) from None
+            # one bad frame does not fail the survey: it has no features, so no pairs, and the mapping reports it
+            # unregistered (as the one-task path skips it)
+            ctx.log.warning("no features for %s of %s: %s", frame, msg.survey_id, exc)
+            return stages_pb2.Reconstruction(part=stages_pb2.SfmPart(kind="features", frame=frame))
+        part = _describe(msg.part, frame, blob)
+        cached.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cached.with_suffix(f".{os.getpid()}.tmp")
+        tmp.write_bytes(blob)
+        tmp.replace(cached)
+    part.blob.CopyFrom(ctx.store.put(blob, "application/x-npz", f"sfm-{msg.part}-{frame}"))
+    return stages_pb2.Reconstruction(part=part)
+
+
+def _compute(msg: stages_pb2.ReconstructInput, ctx: StageContext, params: ReconstructParams, frame: str) -> bytes:
+    from . import parts
+
     # the frames and scratch files of a survey's parts share one folder per worker, keyed by the survey
     work = pathlib.Path(ctx.work_dir) / "parts" / msg.survey_id
     paths = _fetch_frames(msg, ctx, work / "frames")
-    try:
-        if msg.part == "features":
-            try:
-                blob = parts.extract(paths[0], work / "scratch", params)
-            except ReconstructionError as exc:
-                # one bad frame does not fail the survey: it has no features, so no pairs, and the mapping
-                # reports it unregistered (as the one-task path skips it)
-                ctx.log.warning("no features for %s of %s: %s", frame, msg.survey_id, exc)
-                return stages_pb2.Reconstruction(part=stages_pb2.SfmPart(kind="features", frame=frame))
-            part = stages_pb2.SfmPart(kind="features", frame=frame, count=parts.features_count(blob, frame))
-        else:
-            have = {p.frame: p for p in msg.features}
-            missing = [f.name for f in msg.frames if f.name not in have]
-            if missing:
-                raise StageInputError(f"{msg.survey_id}: matches of {frame} without the features of "
-                                      f"{', '.join(missing)}")
-            features = {f.name: ctx.store.get(have[f.name].blob) for f in msg.frames}
-            blob = parts.match(frame, work / "frames", features, work / "scratch", params)
-            pairs = parts.matched_pairs(blob, frame)
-            part = stages_pb2.SfmPart(kind="matches", frame=frame, count=len(pairs),
-                                      verified=sum(1 for *_, inliers in pairs if inliers >= 15))
-    except ReconstructionError as exc:
-        raise StageInputError(str(exc)) from None
-    part.cpu_seconds = parts.cpu_seconds(blob)
-    part.blob.CopyFrom(ctx.store.put(blob, "application/x-npz", f"sfm-{msg.part}-{frame}"))
-    return stages_pb2.Reconstruction(part=part)
+    if msg.part == "features":
+        return parts.extract(paths[0], work / "scratch", params)
+    have = {p.frame: p for p in msg.features if p.blob.sha256}
+    missing = [f.name for f in msg.frames if f.name not in have]
+    if missing:
+        raise ReconstructionError(f"{msg.survey_id}: matches of {frame} without the features of {', '.join(missing)}")
+    features = {f.name: ctx.store.get(have[f.name].blob) for f in msg.frames}
+    return parts.match(frame, work / "frames", features, work / "scratch", params)
 
 
 def run(msg: stages_pb2.ReconstructInput, ctx: StageContext) -> stages_pb2.Reconstruction:

@@ -170,11 +170,16 @@ _REVISIT = ("revisit_radius_steps", "revisit_pairs_per_frame")
 _ADDED_LATER = {"first_octave": -1, "positioning_tracks_per_frame": 0}
 
 
-def _digest(paths: list[pathlib.Path], params: ReconstructParams) -> str:
+def sfm_settings(params: ReconstructParams) -> str:
+    """The settings that change the features, matches and first mapping, as canonical JSON (cache keys)."""
     # the quality gates judge a finished reconstruction: they do not change it, so they are not in its digest
-    sfm = {k: v for k, v in dataclasses.asdict(params).items()
-           if k not in _GATES and k not in _REVISIT and not (k in _ADDED_LATER and v == _ADDED_LATER[k])}
-    h = hashlib.sha256(json.dumps(sfm, sort_keys=True).encode())
+    return json.dumps({k: v for k, v in dataclasses.asdict(params).items()
+                       if k not in _GATES and k not in _REVISIT and not (k in _ADDED_LATER and v == _ADDED_LATER[k])},
+                      sort_keys=True)
+
+
+def _digest(paths: list[pathlib.Path], params: ReconstructParams) -> str:
+    h = hashlib.sha256(sfm_settings(params).encode())
     for p in paths:
         st = p.stat()
         h.update(f"{p.name}:{st.st_size}:{int(st.st_mtime)}".encode())

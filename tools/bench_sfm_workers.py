@@ -1,0 +1,143 @@
+"""SfM scale-out (#17): the wall time of a survey's reconstruction with 1 and with N reconstruct workers of one
+thread each, the per-frame parts (features, matches) shared out as the queue shares them, and the one-task path
+(one thread) as the baseline measured in the same run.
+
+    python tools/bench_sfm_workers.py case-one [--first 60] [--workers 1,2] [--set KEY=VALUE ...]
+    python tools/bench_sfm_workers.py --frames DIR [--camera-height 1.6]
+
+Workers are processes running the reconstruct stage's own part functions (firebim.reconstruct.parts), each on one
+thread, pulling the next part when done (a pool: what several workers on the queue do, without the bus's blob
+transfers); the mapping runs in one of them after every part is in. Prints one JSON row per run and the ratio of
+each run's wall time to the one-worker run's; `make bench-sfm-workers`. Pause other work on the machine first.
+"""
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import json
+import pathlib
+import shutil
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tools"))
+
+
+def _extract(args):
+    from firebim.reconstruct import parts
+    path, work, params = args
+    t = time.perf_counter()
+    blob = parts.extract(path, work, params)
+    return path.name, blob, time.perf_counter() - t
+
+
+def _match(args):
+    from firebim.reconstruct import parts
+    first, frames, features, work, params = args
+    t = time.perf_counter()
+    return parts.match(first, frames, features, work, params), time.perf_counter() - t
+
+
+def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params, workers: int, cam_h: float) -> dict:
+    from firebim.reconstruct.inputs import sequential_partners
+    from firebim.reconstruct.stage import reconstruct
+    t0 = time.perf_counter()
+    import multiprocessing
+    with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        feats = {}
+        for name, blob, _ in pool.map(_extract, [(frames / n, work / f"scratch-{n}", params) for n in names]):
+            feats[name] = blob
+        t1 = time.perf_counter()
+        jobs = []
+        for i, n in enumerate(names):
+            window = [n, *sequential_partners(names, i, params.overlap)]
+            if len(window) > 1:
+                jobs.append((n, frames, {w: feats[w] for w in window}, work / f"scratch-m-{n}", params))
+        matches = [blob for blob, _ in pool.map(_match, jobs)]
+    t2 = time.perf_counter()
+    res = reconstruct(frames, work / "sfm", cam_h, params, parts=(feats, matches))
+    t3 = time.perf_counter()
+    return {"res": res, "features_s": t1 - t0, "matches_s": t2 - t1, "mapping_s": t3 - t2, "wall_s": t3 - t0}
+
+
+def accuracy(res, gt: dict | None) -> dict:
+    from firebim.runtime.similarity import residuals, umeyama
+    reg = [f for f in res.frames if f.registered]
+    out = {"registered": len(reg), "frames": len(res.frames), "points": int(len(res.xyz))}
+    if gt:
+        A = np.array([f.world_from_camera[:3, 3] for f in reg])
+        B = np.array([gt[f.name][:3, 3] for f in reg])
+        sim = umeyama(A, B)
+        out.update(rmse_m=round(float(np.sqrt(np.mean(residuals(sim, A, B) ** 2))), 4),
+                   scale_error=round(float(abs(sim.scale - 1.0)), 5))
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scene", nargs="?", help="a bundled scene (rendered when missing), e.g. case-one")
+    ap.add_argument("--frames", type=pathlib.Path, help="a folder of equirectangular frames instead of a scene")
+    ap.add_argument("--first", type=int, default=0, help="only the first N frames (0: all)")
+    ap.add_argument("--workers", default="1,2", help="worker counts to run, e.g. 1,2")
+    ap.add_argument("--camera-height", type=float, default=1.6)
+    ap.add_argument("--no-baseline", action="store_true", help="skip the one-task run")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a stage.reconstruct setting")
+    a = ap.parse_args()
+    if bool(a.scene) == bool(a.frames):
+        ap.error("give a scene or --frames DIR")
+    from firebim.reconstruct.stage import ReconstructParams, reconstruct
+    from firebim.runtime.config import ConfigError, build
+    from firebim.serve import parse_sets
+    try:
+        settings = parse_sets(a.set)
+        params = build(ReconstructParams, {**settings, "num_threads": 1}, "--set")
+    except ConfigError as exc:
+        ap.error(str(exc))
+    gt, cam_h = None, a.camera_height
+    if a.scene:
+        import yaml
+        from firebim.demo import ensure_scene
+        from sfmcache import scene_yaml
+        d = ensure_scene(scene_yaml(a.scene))
+        src = d / "frames"
+        cam_h = float(yaml.safe_load((d / "scene.yaml").read_text())["survey"].get("camera_height_m", 1.6))
+        gt = {f["name"]: np.array(f["world_from_camera"]) for f in json.loads((d / "poses.json").read_text())["frames"]}
+    else:
+        src = a.frames
+    names = sorted(p.name for p in src.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
+    names = names[:a.first] if a.first else names
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="sfm-workers-") as tmp:
+        frames = pathlib.Path(tmp) / "frames"
+        frames.mkdir()
+        for n in names:
+            shutil.copyfile(src / n, frames / n)
+        if not a.no_baseline:
+            t0 = time.perf_counter()
+            res = reconstruct(frames, pathlib.Path(tmp) / "one-task", cam_h, params)
+            row = {"run": "one task, 1 thread", "wall_s": round(time.perf_counter() - t0, 1), **accuracy(res, gt)}
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+        for w in [int(x) for x in a.workers.split(",") if x]:
+            r = run_parts(frames, names, pathlib.Path(tmp) / f"w{w}", params, w, cam_h)
+            row = {"run": f"{w} worker(s), 1 thread each", **{k: round(v, 1) for k, v in r.items() if k != "res"},
+                   **accuracy(r["res"], gt)}
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    one = next((r["wall_s"] for r in rows if r["run"].startswith("1 worker")), None)
+    for r in rows:
+        if one:
+            r["ratio_to_one_worker"] = round(r["wall_s"] / one, 3)
+    print(json.dumps({"frames": len(names), "settings": settings,
+                      "ratios": {r["run"]: r.get("ratio_to_one_worker") for r in rows}}))
+    (ROOT / "build").mkdir(exist_ok=True)
+    (ROOT / "build" / "sfm-workers.json").write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
