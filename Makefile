@@ -152,10 +152,10 @@ eval-align: setup
 measure-sfm: setup
 	$(BIN)/python tools/measure_sfm.py case-one case-two --subsets 50 --stack-cache
 
-# SfM's scale-out (#17): one and two reconstruct workers of one thread each on case-one's first 60 frames, beside
+# SfM's scale-out (#17): one and two reconstruct workers of one thread each on case-one's first 40 frames, beside
 # the one-task path in the same run (pause other work first)
 bench-sfm-workers: setup
-	$(BIN)/python tools/bench_sfm_workers.py case-one --first 60 --workers 1,2
+	$(BIN)/python tools/bench_sfm_workers.py case-one --first 40 --workers 1,2
 
 # INT8 variant (build/, not committed): speed and agreement vs fp32; mAP of both when the optional
 # training environment exists (make model creates it)

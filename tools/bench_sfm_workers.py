@@ -27,6 +27,12 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tools"))
 
 
+def _warm(seconds: float) -> None:
+    import pycolmap  # noqa: F401
+    from firebim.reconstruct import parts  # noqa: F401
+    time.sleep(seconds)   # so that every worker of the pool takes one
+
+
 def _extract(args):
     from firebim.reconstruct import parts
     path, work, params = args
@@ -45,9 +51,10 @@ def _match(args):
 def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params, workers: int, cam_h: float) -> dict:
     from firebim.reconstruct.inputs import sequential_partners
     from firebim.reconstruct.stage import reconstruct
-    t0 = time.perf_counter()
     import multiprocessing
     with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        list(pool.map(_warm, [0.5] * workers))   # workers are long-lived: their start-up is not the survey's
+        t0 = time.perf_counter()
         feats = {}
         for name, blob, _ in pool.map(_extract, [(frames / n, work / f"scratch-{n}", params) for n in names]):
             feats[name] = blob

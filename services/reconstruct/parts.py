@@ -69,11 +69,14 @@ def extract(image: pathlib.Path, work: pathlib.Path, params: ReconstructParams) 
     extraction computes them (same reader, camera mask and SIFT options). `work`: a scratch folder."""
     import pycolmap
 
+    from PIL import Image, UnidentifiedImageError
+
     image = pathlib.Path(image)
-    w_h = cv2.imread(str(image), cv2.IMREAD_UNCHANGED)
-    if w_h is None:
-        raise ReconstructionError(f"{image.name}: unreadable image")
-    size = (w_h.shape[1], w_h.shape[0])
+    try:   # the header only (COLMAP decodes the image itself): the size the camera mask must have
+        with Image.open(image) as im:
+            size = im.size
+    except (OSError, UnidentifiedImageError, ValueError):
+        raise ReconstructionError(f"{image.name}: unreadable image") from None
     if size[0] != 2 * size[1]:
         raise ReconstructionError(f"{image.name}: not 2:1 ({size[0]}x{size[1]})")
     work.mkdir(parents=True, exist_ok=True)
@@ -86,6 +89,8 @@ def extract(image: pathlib.Path, work: pathlib.Path, params: ReconstructParams) 
     cpu = time.process_time() - t0
     db = pycolmap.Database.open(str(db_path))
     try:
+        if not any(im.name == image.name for im in db.read_all_images()):   # COLMAP could not decode it
+            raise ReconstructionError(f"{image.name}: unreadable image")
         img = db.read_image_with_name(image.name)
         kp = np.asarray(db.read_keypoints(img.image_id), np.float32)
         de = np.asarray(db.read_descriptors(img.image_id).data, np.uint8)
