@@ -74,7 +74,10 @@ def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params
 def accuracy(res, gt: dict | None) -> dict:
     from firebim.runtime.similarity import residuals, umeyama
     reg = [f for f in res.frames if f.registered]
-    out = {"registered": len(reg), "frames": len(res.frames), "points": int(len(res.xyz))}
+    out = {"registered": len(reg), "frames": len(res.frames), "points": int(len(res.xyz)),
+           **{k: res.stats[k] for k in ("extract_seconds", "match_seconds", "assemble_seconds", "map_seconds",
+                                        "revisit_seconds", "revisit_pairs", "revisit_pairs_verified", "revisit_used")
+              if k in res.stats}}
     if gt:
         A = np.array([f.world_from_camera[:3, 3] for f in reg])
         B = np.array([gt[f.name][:3, 3] for f in reg])
@@ -136,11 +139,15 @@ def main() -> int:
             rows.append(row)
             print(json.dumps(row), flush=True)
     one = next((r["wall_s"] for r in rows if r["run"].startswith("1 worker")), None)
+    task = next((r["wall_s"] for r in rows if r["run"].startswith("one task")), None)
     for r in rows:
         if one:
             r["ratio_to_one_worker"] = round(r["wall_s"] / one, 3)
+        if task:
+            r["ratio_to_one_task"] = round(r["wall_s"] / task, 3)
     print(json.dumps({"frames": len(names), "settings": settings,
-                      "ratios": {r["run"]: r.get("ratio_to_one_worker") for r in rows}}))
+                      "ratios": {r["run"]: {k: r[k] for k in ("ratio_to_one_worker", "ratio_to_one_task") if k in r}
+                                 for r in rows}}))
     (ROOT / "build").mkdir(exist_ok=True)
     (ROOT / "build" / "sfm-workers.json").write_text(json.dumps(rows, indent=1))
     return 0
