@@ -42,10 +42,12 @@ def fakes(log: list[str], align_ok=lambda n: True, bad_face=None, align_inputs: 
         spec = stage_spec(stage)
 
         def wrapped(msg, ctx):
-            if stage == "reconstruct" and msg.part:   # SfM's per-frame parts: "reconstruct:features:f1.jpg"
-                log.append(f"reconstruct:{msg.part}:{msg.frames[0].name}")
-                return stages_pb2.Reconstruction(part=stages_pb2.SfmPart(
-                    kind=msg.part, frame=msg.frames[0].name, blob=common_pb2.BlobRef(sha256="0" * 64)))
+            if stage == "reconstruct" and msg.part:   # SfM's parts: "reconstruct:features:f1.jpg" (first frame)
+                first = msg.frames[0].name if msg.part == "features" else msg.pairs[0].first
+                log.append(f"reconstruct:{msg.part}:{first}")
+                made = [f.name for f in msg.frames] if msg.part == "features" else [first]
+                return stages_pb2.Reconstruction(parts=[stages_pb2.SfmPart(
+                    kind=msg.part, frame=n, blob=common_pb2.BlobRef(sha256="0" * 64)) for n in made])
             log.append(f"{stage}:{getattr(msg, 'frame', None) and msg.frame.name or ''}"
                        f"{':' + msg.face.frame_name + ':' + str(msg.face.face_index) if stage == 'segment' else ''}")
             return fn(msg, ctx) if fn else spec.output_type()
@@ -68,7 +70,9 @@ def request(store, sid="dag", control=b""):
 
 def test_fan_out_and_fan_in(tmp_path):
     log: list[str] = []
-    st = run_in_process(request, str(tmp_path / "out"), work_dir=str(tmp_path / "w"), handlers=fakes(log))
+    # SfM's parts one frame each here (the default is a few frames a task), so that both fan-ins are many to one
+    st = run_in_process(request, str(tmp_path / "out"), params={"reconstruct": {"frames_per_part": 1}},
+                        work_dir=str(tmp_path / "w"), handlers=fakes(log))
     assert st.state == survey_pb2.SURVEY_STATE_SUCCEEDED, st.failure.message
     counts = {s: sum(x.split(":")[0] == s for x in log) for s in PIPELINE_STAGES}
     # reconstruct: features of each frame, matches of each frame with partners ahead (f0: f1, f2; f1: f2), mapping

@@ -83,6 +83,12 @@ def st_frames(st) -> int:
     return next(p.tasks_total for p in st.stages if p.stage == "split")
 
 
+def sfm_tasks(frames: int, per_part: int = 4) -> int:
+    """SfM's tasks for a survey of `frames` frames: features of `per_part` frames each, matches of as many frames
+    with their partners (the last frame has no partner ahead), one mapping (stage.reconstruct.frames_per_part)."""
+    return -(-frames // per_part) + -(-(frames - 1) // per_part) + 1
+
+
 def same_inventory(a, b, tol_m=0.03):
     """Same classes, each asset within tol_m of one of its class in the other; two empty ones are not the same
     (a reference that found nothing proves nothing)."""
@@ -179,7 +185,7 @@ def test_survey_through_eight_services_matches_in_process(stack, survey, referen
     # both reconstruct workers took part of SfM: its per-frame work scales out like segmentation (#17)
     shares = [metric_value(scrape(stack.ports[w]), "firebim_reconstruct_task_duration_seconds_count")
               for w in ("reconstruct", "reconstruct-b")]
-    assert min(shares) >= 1 and sum(shares) == 2 * st_frames(st), shares
+    assert min(shares) >= 1 and sum(shares) == sfm_tasks(st_frames(st)), shares
 
 
 def test_a_refused_alignment_waits_with_its_work_kept_and_control_frames_complete_it(stack, survey, reference,
@@ -286,8 +292,7 @@ def test_sigkill_segment_reconstruct_and_a_coordinator_mid_survey_same_inventory
     # each task once: the stages' task counts are the DAG's, all done, none failed
     by_stage = {p.stage: p for p in st.stages}
     assert by_stage["segment"].tasks_total == 18 * by_stage["split"].tasks_total
-    # SfM: features and matches of each frame (the last frame has no partner ahead), and one mapping
-    assert by_stage["reconstruct"].tasks_total == 2 * by_stage["split"].tasks_total
+    assert by_stage["reconstruct"].tasks_total == sfm_tasks(by_stage["split"].tasks_total)
     assert all(p.tasks_done == p.tasks_total and not p.tasks_failed for p in st.stages), st.stages
 
 

@@ -32,7 +32,7 @@ class Coordinator:
 
     def __init__(self, url: str, store: LocalBlobStore, handlers: dict, acks: collections.Counter, name: str):
         self.q = TaskQueue(url, lease_s=1.0)
-        self.p = Pipeline(self.q, store)
+        self.p = Pipeline(self.q, store, {"reconstruct": {"frames_per_part": 1}})   # the most fan-in
         self.handlers, self.acks, self.name = handlers, acks, name
         self.stop = threading.Event()
         self.errors: list[BaseException] = []
@@ -109,7 +109,7 @@ def test_two_coordinators_on_one_queue_finish_every_survey_with_each_effect_once
     assert states == {s: survey_pb2.SURVEY_STATE_SUCCEEDED for s in SURVEYS}, states
     # ingest, split, segment, merge; reconstruct's features and matches per frame (none for the last) and mapping;
     # the four per survey
-    tasks_per_survey = 1 + N_FRAMES + N_FRAMES * N_FACES + N_FRAMES + 2 * N_FRAMES + 4
+    tasks_per_survey = 1 + N_FRAMES + N_FRAMES * N_FACES + N_FRAMES + 2 * N_FRAMES + 4   # (frames_per_part 1)
     for sid in SURVEYS:
         recs = a.q.survey_tasks(sid)
         assert len(recs) == tasks_per_survey and all(r.state == "done" for r in recs), \

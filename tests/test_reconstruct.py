@@ -208,14 +208,21 @@ def test_a_revisit_pass_that_reshapes_the_walk_is_told_from_one_that_closes_its_
 
 # --- SfM's per-frame work as tasks of their own (#17): the parts assemble the one-task path's database ---
 
-def _survey_parts(frames: pathlib.Path, work: pathlib.Path, params: ReconstructParams):
+def _survey_parts(frames: pathlib.Path, work: pathlib.Path, params: ReconstructParams, per_part: int = 3):
+    """The survey's parts as the coordinator cuts them (reconstruct/inputs.py) and the workers compute them."""
+    from firebim.reconstruct.inputs import feature_inputs, match_inputs
+    from firebim.v1 import stages_pb2, survey_pb2
     names = sorted(p.name for p in frames.iterdir() if p.suffix == ".jpg")
-    features = {n: parts.extract(frames / n, work / "scratch", params) for n in names}
-    matches = []
-    for i, n in enumerate(names):
-        window = [n, *sequential_partners(names, i, params.overlap)]
-        if len(window) > 1:
-            matches.append(parts.match(n, frames, {w: features[w] for w in window}, work / "scratch", params))
+    ingest = stages_pb2.IngestOutput(frames=[stages_pb2.Frame(name=n, index=i) for i, n in enumerate(names)])
+    req = survey_pb2.SurveyRequest(survey_id="s")
+    features = {}
+    for task in feature_inputs(req, ingest, per_part):
+        blobs, problems = parts.extract([frames / f.name for f in task.frames], work / "scratch", params)
+        assert not problems and set(blobs) == {f.name for f in task.frames}
+        features.update(blobs)
+    refs = [stages_pb2.SfmPart(kind="features", frame=n, blob={"sha256": "0" * 64}) for n in features]
+    matches = [parts.match([(p.first, p.second) for p in task.pairs], frames, features, work / "scratch", params)
+               for task in match_inputs(req, ingest, refs, params.overlap, per_part)]
     return names, features, matches
 
 
@@ -281,9 +288,12 @@ def test_parts_assemble_the_database_of_the_one_task_path_and_the_same_walk(smal
 def test_a_part_that_is_not_one_is_refused_naming_it(tmp_path):
     with pytest.raises(ReconstructionError, match="features of f0.jpg: not a readable SfM part"):
         parts.assemble(tmp_path / "d.db", tmp_path, ["f0.jpg"], {"f0.jpg": b"garbage"}, [], ReconstructParams())
-    with pytest.raises(ReconstructionError, match="unreadable image"):
-        (tmp_path / "x.jpg").write_bytes(b"\xff\xd8 truncated")
-        parts.extract(tmp_path / "x.jpg", tmp_path / "s", ReconstructParams())
+    (tmp_path / "x.jpg").write_bytes(b"\xff\xd8 truncated")
+    cv2.imwrite(str(tmp_path / "sq.jpg"), np.zeros((64, 64, 3), np.uint8))
+    assert parts.extract([tmp_path / "x.jpg", tmp_path / "sq.jpg"], tmp_path / "s", ReconstructParams()) == (
+        {}, {"x.jpg": "unreadable image", "sq.jpg": "not 2:1 (64x64)"})
+    with pytest.raises(ReconstructionError, match="no features for f9.jpg"):
+        parts.match([("f0.jpg", "f9.jpg")], tmp_path, {"f0.jpg": b""}, tmp_path / "s", ReconstructParams())
 
 
 def test_a_part_is_cached_by_its_frames_and_settings_and_a_damaged_cache_is_recomputed(tmp_path):
@@ -304,15 +314,40 @@ def test_a_part_is_cached_by_its_frames_and_settings_and_a_damaged_cache_is_reco
                        work_dir=str(tmp_path / "work"))
     msg = stages_pb2.ReconstructInput(survey_id="s", part="features", frames=[stages_pb2.Frame(
         name="f0.jpg", image=store.put(jpg.tobytes(), "image/jpeg", "f0.jpg"))])
-    first = run(msg, ctx).part
+    first = run(msg, ctx).parts[0]
     assert first.count > 100 and first.cpu_seconds > 0
     cache = list((tmp_path / "work" / "parts-cache").glob("*.npz"))
     assert len(cache) == 1
-    again = run(msg, ctx).part
+    again = run(msg, ctx).parts[0]
     assert again.blob.sha256 == first.blob.sha256   # the same bytes, cpu_seconds included: read, not recomputed
     cache[0].write_bytes(b"damaged")
-    assert run(msg, ctx).part.count == first.count and cache[0].read_bytes() != b"damaged"
+    assert run(msg, ctx).parts[0].count == first.count and cache[0].read_bytes() != b"damaged"
     bad = stages_pb2.ReconstructInput(survey_id="s", part="features", frames=[stages_pb2.Frame(
         name="f1.jpg", image=store.put(b"\xff\xd8 truncated", "image/jpeg", "f1.jpg"))])
-    out = run(bad, ctx).part
+    out = run(bad, ctx).parts[0]
     assert out.frame == "f1.jpg" and out.count == 0 and not out.blob.sha256
+
+
+def test_the_coordinators_parts_cover_every_frame_and_every_sequential_pair_once():
+    """How the coordinator cuts a survey's SfM (pure): features tasks of `frames_per_part` frames, match tasks of
+    as many frames with their partners; every frame extracted once, every pair COLMAP's sequential matching makes
+    matched exactly once, each task carrying the features of every frame it needs; a frame whose extraction failed
+    is in no pair."""
+    from firebim.reconstruct.inputs import feature_inputs, match_inputs
+    from firebim.v1 import stages_pb2, survey_pb2
+    names = [f"frame_{i:04d}.jpg" for i in range(37)]
+    ingest = stages_pb2.IngestOutput(frames=[stages_pb2.Frame(name=n, index=i) for i, n in enumerate(reversed(names))])
+    req = survey_pb2.SurveyRequest(survey_id="s")
+    feats = feature_inputs(req, ingest, 4)
+    assert [len(t.frames) for t in feats] == [4] * 9 + [1]
+    assert sorted(f.name for t in feats for f in t.frames) == names
+    refs = [stages_pb2.SfmPart(kind="features", frame=n, blob={"sha256": "ab" * 32}) for n in names if n != "frame_0005.jpg"]
+    tasks = match_inputs(req, ingest, refs, 10, 4)
+    kept = [n for n in names if n != "frame_0005.jpg"]
+    want = [(n, m) for i, n in enumerate(kept) for m in sequential_partners(kept, i, 10)]
+    got = [(p.first, p.second) for t in tasks for p in t.pairs]
+    assert sorted(got) == sorted(want) and len(got) == len(set(got))
+    for t in tasks:
+        need = {n for p in t.pairs for n in (p.first, p.second)}
+        assert {f.name for f in t.frames} == need == {p.frame for p in t.features}
+        assert len({p.first for p in t.pairs}) <= 4

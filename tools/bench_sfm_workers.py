@@ -28,43 +28,49 @@ sys.path.insert(0, str(ROOT / "tools"))
 
 
 def _warm(seconds: float) -> None:
-    import pycolmap  # noqa: F401
-    from firebim.reconstruct import parts  # noqa: F401
+    import importlib
+    for mod in ("pycolmap", "firebim.reconstruct.parts"):   # what a running worker has loaded already
+        importlib.import_module(mod)
     time.sleep(seconds)   # so that every worker of the pool takes one
 
 
 def _extract(args):
     from firebim.reconstruct import parts
-    path, work, params = args
-    t = time.perf_counter()
-    blob = parts.extract(path, work, params)
-    return path.name, blob, time.perf_counter() - t
+    paths, work, params = args
+    blobs, _ = parts.extract(paths, work, params)
+    return blobs
 
 
 def _match(args):
     from firebim.reconstruct import parts
-    first, frames, features, work, params = args
-    t = time.perf_counter()
-    return parts.match(first, frames, features, work, params), time.perf_counter() - t
+    pairs, frames, features, work, params = args
+    return parts.match(pairs, frames, features, work, params)
 
 
 def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params, workers: int, cam_h: float) -> dict:
-    from firebim.reconstruct.inputs import sequential_partners
-    from firebim.reconstruct.stage import reconstruct
+    """The survey's parts cut as the coordinator cuts them (reconstruct/inputs.py), computed by `workers`
+    processes, then the mapping."""
     import multiprocessing
+
+    from firebim.reconstruct.inputs import feature_inputs, match_inputs
+    from firebim.reconstruct.stage import reconstruct
+    from firebim.v1 import stages_pb2, survey_pb2
+    ingest = stages_pb2.IngestOutput(frames=[stages_pb2.Frame(name=n, index=i) for i, n in enumerate(names)])
+    req = survey_pb2.SurveyRequest(survey_id="bench")
     with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
         list(pool.map(_warm, [0.5] * workers))   # workers are long-lived: their start-up is not the survey's
         t0 = time.perf_counter()
         feats = {}
-        for name, blob, _ in pool.map(_extract, [(frames / n, work / f"scratch-{n}", params) for n in names]):
-            feats[name] = blob
+        tasks = feature_inputs(req, ingest, params.frames_per_part)
+        for k, blobs in enumerate(pool.map(_extract, [([frames / f.name for f in t.frames], work / f"s-f{k}", params)
+                                                      for k, t in enumerate(tasks)])):
+            feats.update(blobs)
         t1 = time.perf_counter()
-        jobs = []
-        for i, n in enumerate(names):
-            window = [n, *sequential_partners(names, i, params.overlap)]
-            if len(window) > 1:
-                jobs.append((n, frames, {w: feats[w] for w in window}, work / f"scratch-m-{n}", params))
-        matches = [blob for blob, _ in pool.map(_match, jobs)]
+        refs = [stages_pb2.SfmPart(kind="features", frame=n, blob={"sha256": "0" * 64}) for n in feats]
+        jobs = [([(p.first, p.second) for p in t.pairs], frames, {f.name: feats[f.name] for f in t.frames},
+                 work / f"s-m{k}", params)
+                for k, t in enumerate(match_inputs(req, ingest, refs, params.overlap, params.frames_per_part))]
+        matches = list(pool.map(_match, jobs))
     t2 = time.perf_counter()
     res = reconstruct(frames, work / "sfm", cam_h, params, parts=(feats, matches))
     t3 = time.perf_counter()

@@ -276,18 +276,20 @@ class Pipeline:
         return self.params.get("reconstruct", {}).get(key, default)
 
     def _reconstruct_task(self, rec: TaskRecord) -> list[NewTask]:
-        """The survey's reconstruction in one task, or (per_frame_tasks) its features, one task per frame
-        (`reconstruct:<survey>:features:<frame index>`)."""
+        """The survey's reconstruction in one task, or (per_frame_tasks) its features, a task per few frames
+        (`reconstruct:<survey>:features:<index of the first frame>`)."""
         sid = rec.survey_id
         ingest = _parse(stages_pb2.IngestOutput, rec.result)
         if not self._sfm_setting("per_frame_tasks", reconstruct_inputs.PER_FRAME_TASKS):
             return [_task("reconstruct", sid, reconstruct_inputs.input(self._request(sid), ingest))]
-        return [_task("reconstruct", sid, m, "features", m.frames[0].index)
-                for m in reconstruct_inputs.feature_inputs(self._request(sid), ingest)]
+        per_part = int(self._sfm_setting("frames_per_part", reconstruct_inputs.FRAMES_PER_PART))
+        tasks = reconstruct_inputs.feature_inputs(self._request(sid), ingest, per_part)
+        self._expect(sid, "sfm-features", len(tasks))
+        return [_task("reconstruct", sid, m, "features", m.frames[0].index) for m in tasks]
 
     def _reconstruct_parts(self, rec: TaskRecord) -> list[NewTask]:
-        """Fan-in twice: once every frame's features are in, each frame's matches with its partners
-        (`reconstruct:<survey>:matches:<frame index>`); once every match part is in, the mapping
+        """Fan-in twice: once every features task is done, the matches of a few frames each with their partners
+        (`reconstruct:<survey>:matches:<index of the first frame>`); once every matches task is done, the mapping
         (`reconstruct:<survey>`)."""
         sid = rec.survey_id
         kind = rec.task_id.split(":")[2] if rec.task_id.count(":") >= 3 else ""
@@ -299,15 +301,16 @@ class Pipeline:
             if len(matches) < (self._expected(sid, "sfm-matches") or 0):
                 return []
         features = self.q.done_tasks(sid, "reconstruct", f"reconstruct:{sid}:features:")
-        if len(features) < len(ingest.frames):
+        if len(features) < (self._expected(sid, "sfm-features") or 0):
             return []
-        feature_parts = [_parse(stages_pb2.Reconstruction, r.result).part for r in features]
+        feature_parts = [p for r in features for p in _parse(stages_pb2.Reconstruction, r.result).parts]
         req = self._request(sid)
         if kind == "matches":
             return self._sfm_map(sid, req, ingest, feature_parts,
-                                 [_parse(stages_pb2.Reconstruction, r.result).part for r in matches])
+                                 [p for r in matches for p in _parse(stages_pb2.Reconstruction, r.result).parts])
         match_inputs = reconstruct_inputs.match_inputs(
-            req, ingest, feature_parts, int(self._sfm_setting("overlap", reconstruct_inputs.DEFAULT_OVERLAP)))
+            req, ingest, feature_parts, int(self._sfm_setting("overlap", reconstruct_inputs.DEFAULT_OVERLAP)),
+            int(self._sfm_setting("frames_per_part", reconstruct_inputs.FRAMES_PER_PART)))
         self._expect(sid, "sfm-matches", len(match_inputs))
         tasks = [_task("reconstruct", sid, m, "matches", m.frames[0].index) for m in match_inputs]
         return tasks or self._sfm_map(sid, req, ingest, feature_parts, [])
@@ -449,9 +452,9 @@ class Node:
 DAG: tuple[Node, ...] = (
     Node("split", ("ingest",), Pipeline._split_tasks, "one per frame"),
     Node("reconstruct", ("ingest",), Pipeline._reconstruct_task,
-         "one per frame (its features), or one per survey (per_frame_tasks off)"),
+         "one per few frames (their features), or one per survey (per_frame_tasks off)"),
     Node("reconstruct", ("reconstruct",), Pipeline._reconstruct_parts,
-         "one per frame (its matches) once every frame's features are in; then one per survey (the mapping) "
+         "one per few frames (their matches) once every frame's features are in; then one per survey (the mapping) "
          "once every frame's matches are in"),
     Node("segment", ("split",), Pipeline._segment_tasks, "one per face"),
     Node("merge", ("segment",), Pipeline._merge_task, "one per frame, once all its faces are segmented"),

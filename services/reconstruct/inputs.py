@@ -1,9 +1,11 @@
 """The reconstruct stage's tasks, built from upstream messages (the coordinator's DAG; pure).
 
-With per-frame tasks (the default, `stage.reconstruct.per_frame_tasks`): one "features" task per frame, then one
-"matches" task per frame that has sequential partners (once every frame's features are in), then the survey's
-mapping from those parts (once every match part is in); any reconstruct worker takes any of them. Without: one
-task per survey that does it all.
+With per-frame tasks (the default, `stage.reconstruct.per_frame_tasks`): "features" tasks of a few frames each
+(`frames_per_part`), then "matches" tasks, each the pairs of a few frames with their sequential partners (once
+every frame's features are in), then the survey's mapping from those parts (once every match part is in); any
+reconstruct worker takes any of them. A few frames per task, not one: COLMAP's threads share the frames of one
+extraction and the pairs of one matching run, so a worker with several cores keeps them busy. Without per-frame
+tasks: one task per survey that does it all.
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 # ReconstructParams' defaults that the coordinator needs to build the tasks (written here once: stage.py uses them)
 PER_FRAME_TASKS = True
 DEFAULT_OVERLAP = 10
+FRAMES_PER_PART = 4
 
 
 def sequential_partners(names: list[str], index: int, overlap: int, quadratic: bool = True) -> list[str]:
@@ -31,29 +34,38 @@ def input(request: survey_pb2.SurveyRequest, ingest: stages_pb2.IngestOutput) ->
                                        camera_height_m=request.options.camera_height_m or DEFAULT_CAMERA_HEIGHT_M)
 
 
-def feature_inputs(request: survey_pb2.SurveyRequest, ingest: stages_pb2.IngestOutput
-                   ) -> list[stages_pb2.ReconstructInput]:
-    """One task per frame: its features."""
-    return [stages_pb2.ReconstructInput(survey_id=request.survey_id, frames=[f], part="features")
-            for f in ingest.frames]
+def _chunks(items: list, n: int) -> list[list]:
+    n = max(1, int(n))
+    return [items[k:k + n] for k in range(0, len(items), n)]
+
+
+def feature_inputs(request: survey_pb2.SurveyRequest, ingest: stages_pb2.IngestOutput,
+                   frames_per_part: int = FRAMES_PER_PART) -> list[stages_pb2.ReconstructInput]:
+    """One task per `frames_per_part` frames (name order): their features."""
+    frames = sorted(ingest.frames, key=lambda f: f.name)
+    return [stages_pb2.ReconstructInput(survey_id=request.survey_id, frames=chunk, part="features")
+            for chunk in _chunks(frames, frames_per_part)]
 
 
 def match_inputs(request: survey_pb2.SurveyRequest, ingest: stages_pb2.IngestOutput,
-                 features: list[stages_pb2.SfmPart], overlap: int) -> list[stages_pb2.ReconstructInput]:
-    """One task per frame that has partners: the frame, its partners, and the features of all of them. A frame
-    whose features are missing (its extraction failed) is left out of every window (the mapping reports it
-    unregistered)."""
+                 features: list[stages_pb2.SfmPart], overlap: int = DEFAULT_OVERLAP,
+                 frames_per_part: int = FRAMES_PER_PART) -> list[stages_pb2.ReconstructInput]:
+    """One task per `frames_per_part` frames that have partners: the pairs of those frames with their partners,
+    every frame of them, and their features. A frame whose features are missing (its extraction failed) is in no
+    pair (the mapping reports it unregistered)."""
     by_name = {p.frame: p for p in features if p.blob.sha256}
     frames = sorted((f for f in ingest.frames if f.name in by_name), key=lambda f: f.name)
     names = [f.name for f in frames]
+    at = {n: i for i, n in enumerate(names)}
+    with_partners = [n for i, n in enumerate(names) if sequential_partners(names, i, overlap)]
     out = []
-    for i, f in enumerate(frames):
-        partners = sequential_partners(names, i, overlap)
-        if not partners:
-            continue
-        window = [f, *(frames[names.index(n)] for n in partners)]
-        out.append(stages_pb2.ReconstructInput(survey_id=request.survey_id, frames=window, part="matches",
-                                               features=[by_name[w.name] for w in window]))
+    for chunk in _chunks(with_partners, frames_per_part):
+        pairs = [(n, m) for n in chunk for m in sequential_partners(names, at[n], overlap)]
+        involved = sorted({n for pair in pairs for n in pair})
+        out.append(stages_pb2.ReconstructInput(
+            survey_id=request.survey_id, frames=[frames[at[n]] for n in involved], part="matches",
+            features=[by_name[n] for n in involved],
+            pairs=[stages_pb2.FramePair(first=a, second=b) for a, b in pairs]))
     return out
 
 

@@ -13,6 +13,7 @@ unchanged. Parts travel as `.npz` bytes (numpy arrays only; `allow_pickle=False`
 from __future__ import annotations
 
 import io
+import os
 import pathlib
 import shutil
 import time
@@ -64,41 +65,68 @@ def _load(blob: bytes, kind: str, what: str) -> dict[str, np.ndarray]:
     return arrays
 
 
-def extract(image: pathlib.Path, work: pathlib.Path, params: ReconstructParams) -> bytes:
-    """SIFT keypoints (N x 6, COLMAP's affine layout) and descriptors (N x 128 uint8) of one frame, as the survey's
-    extraction computes them (same reader, camera mask and SIFT options). `work`: a scratch folder."""
-    import pycolmap
-
+def image_size(image: pathlib.Path) -> tuple[int, int]:
+    """(width, height) from the header only (COLMAP decodes the image itself); ReconstructionError naming it when
+    it is not an image."""
     from PIL import Image, UnidentifiedImageError
 
-    image = pathlib.Path(image)
-    try:   # the header only (COLMAP decodes the image itself): the size the camera mask must have
-        with Image.open(image) as im:
-            size = im.size
-    except (OSError, UnidentifiedImageError, ValueError):
-        raise ReconstructionError(f"{image.name}: unreadable image") from None
-    if size[0] != 2 * size[1]:
-        raise ReconstructionError(f"{image.name}: not 2:1 ({size[0]}x{size[1]})")
-    work.mkdir(parents=True, exist_ok=True)
-    db_path = work / f"features-{image.name}.db"
-    db_path.unlink(missing_ok=True)
-    reader, ext = _options(params, _mask(work, size, params))
-    t0 = time.process_time()
-    pycolmap.extract_features(db_path, image.parent, image_names=[image.name], reader_options=reader,
-                              camera_mode=pycolmap.CameraMode.SINGLE, extraction_options=ext)
-    cpu = time.process_time() - t0
-    db = pycolmap.Database.open(str(db_path))
     try:
-        if not any(im.name == image.name for im in db.read_all_images()):   # COLMAP could not decode it
-            raise ReconstructionError(f"{image.name}: unreadable image")
-        img = db.read_image_with_name(image.name)
-        kp = np.asarray(db.read_keypoints(img.image_id), np.float32)
-        de = np.asarray(db.read_descriptors(img.image_id).data, np.uint8)
-    finally:
-        db.close()
+        with Image.open(image) as im:
+            return im.size
+    except (OSError, UnidentifiedImageError, ValueError):
+        raise ReconstructionError(f"{pathlib.Path(image).name}: unreadable image") from None
+
+
+def extract(images: list[pathlib.Path], work: pathlib.Path, params: ReconstructParams
+            ) -> tuple[dict[str, bytes], dict[str, str]]:
+    """SIFT keypoints (N x 6, COLMAP's affine layout) and descriptors (N x 128 uint8) of each frame, as the survey's
+    extraction computes them (same reader, camera mask and SIFT options), in one COLMAP extraction per image size
+    (so its threads share the frames). The images must share a folder. Returns (features by frame name, why each
+    frame without features has none). `work`: a scratch folder."""
+    import pycolmap
+
+    images = [pathlib.Path(p) for p in images]
+    if len({p.parent for p in images}) > 1:
+        raise ValueError("extract: the images must share a folder")
+    out: dict[str, bytes] = {}
+    problems: dict[str, str] = {}
+    by_size: dict[tuple[int, int], list[pathlib.Path]] = {}
+    for p in images:
+        try:
+            size = image_size(p)
+        except ReconstructionError as exc:
+            problems[p.name] = str(exc).split(": ", 1)[1]
+            continue
+        if size[0] != 2 * size[1]:
+            problems[p.name] = f"not 2:1 ({size[0]}x{size[1]})"
+            continue
+        by_size.setdefault(size, []).append(p)
+    work.mkdir(parents=True, exist_ok=True)
+    for size, group in by_size.items():
+        db_path = work / f"features-{os.getpid()}-{size[0]}x{size[1]}.db"
         db_path.unlink(missing_ok=True)
-    return _npz(kind=np.array(_FEATURES), name=np.array(image.name), width=np.array(size[0]),
-                height=np.array(size[1]), keypoints=kp, descriptors=de, cpu_seconds=np.array(cpu))
+        reader, ext = _options(params, _mask(work, size, params))
+        t0 = time.process_time()
+        pycolmap.extract_features(db_path, group[0].parent, image_names=[p.name for p in group],
+                                  reader_options=reader, camera_mode=pycolmap.CameraMode.SINGLE,
+                                  extraction_options=ext)
+        cpu = (time.process_time() - t0) / len(group)
+        db = pycolmap.Database.open(str(db_path))
+        try:
+            ids = {im.name: im.image_id for im in db.read_all_images()}
+            for p in group:
+                if p.name not in ids:   # COLMAP could not decode it
+                    problems[p.name] = "unreadable image"
+                    continue
+                kp = np.asarray(db.read_keypoints(ids[p.name]), np.float32)
+                de = np.asarray(db.read_descriptors(ids[p.name]).data, np.uint8)
+                out[p.name] = _npz(kind=np.array(_FEATURES), name=np.array(p.name), width=np.array(size[0]),
+                                   height=np.array(size[1]), keypoints=kp, descriptors=de,
+                                   cpu_seconds=np.array(cpu))
+        finally:
+            db.close()
+            db_path.unlink(missing_ok=True)
+    return out, problems
 
 
 def features_count(blob: bytes, what: str = "features") -> int:
@@ -140,37 +168,45 @@ def _size(features: dict[str, bytes]) -> tuple[int, int]:
     return int(f["width"]), int(f["height"])
 
 
-def match(first: str, image_dir: pathlib.Path, features: dict[str, bytes], work: pathlib.Path,
+def match(pairs: list[tuple[str, str]], image_dir: pathlib.Path, features: dict[str, bytes], work: pathlib.Path,
           params: ReconstructParams) -> bytes:
-    """The matches and verified two-view geometries of frame `first` with each other frame in `features` (its
-    sequential partners; `image_dir` holds the frames themselves, read for their size only). `work`: scratch."""
+    """The matches and verified two-view geometries of each pair (frame names; `features` holds every frame of
+    them; `image_dir` the frames themselves, read for their size only), in one COLMAP matching run over a small
+    database of those frames, so its threads share the pairs. `work`: scratch."""
     import pycolmap
 
-    partners = sorted(n for n in features if n != first)
-    if first not in features:
-        raise ReconstructionError(f"no features for {first}, the frame to match")
+    names = sorted({n for pair in pairs for n in pair})
+    missing = [n for n in names if n not in features]
+    if missing:
+        raise ReconstructionError(f"no features for {', '.join(missing[:5])}, a frame to match")
     work.mkdir(parents=True, exist_ok=True)
+    # the frames under plain aliases inside the scratch database: COLMAP's pairs file splits names at spaces
+    scratch = work / f"match-{os.getpid()}"
+    shutil.rmtree(scratch, ignore_errors=True)
+    (scratch / "images").mkdir(parents=True)
+    alias = {n: f"{k:06d}{pathlib.Path(n).suffix.lower()}" for k, n in enumerate(names)}
+    for n in names:
+        os.symlink(pathlib.Path(image_dir, n).resolve(), scratch / "images" / alias[n])
+    aliased = {alias[n]: _renamed(features[n], n, alias[n]) for n in names}
     mask = _mask(work, _size(features), params)
-    db_path = work / f"match-{first}.db"
-    pairs: list[tuple[str, str]] = [(first, n) for n in partners]
+    db_path = scratch / "match.db"
     t0 = time.process_time()
-    db, ids = _new_database(db_path, image_dir, sorted(features), mask, params, features)
+    db, ids = _new_database(db_path, scratch / "images", sorted(aliased), mask, params, aliased)
     db.close()
-    out: dict[str, np.ndarray] = {"kind": np.array(_MATCHES), "first": np.array(first)}
+    out: dict[str, np.ndarray] = {"kind": np.array(_MATCHES), "first": np.array(pairs[0][0] if pairs else "")}
     try:
         if pairs:
-            pairs_txt = work / f"pairs-{first}.txt"
-            pairs_txt.write_text("".join(f"{a} {b}\n" for a, b in pairs))
+            pairs_txt = scratch / "pairs.txt"
+            pairs_txt.write_text("".join(f"{alias[a]} {alias[b]}\n" for a, b in pairs))
             matching = pycolmap.FeatureMatchingOptions(num_threads=params.num_threads, use_gpu=False)
             matching.guided_matching = False  # aborts the process with a spherical camera
             pycolmap.match_image_pairs(db_path, matching_options=matching,
                                        pairing_options=pycolmap.ImportedPairingOptions(
                                            match_list_path=str(pairs_txt)))
-            pairs_txt.unlink(missing_ok=True)
         db = pycolmap.Database.open(str(db_path))
         try:
             for k, (a, b) in enumerate(pairs):
-                i, j = ids[a], ids[b]
+                i, j = ids[alias[a]], ids[alias[b]]
                 out[f"p{k}_names"] = np.array([a, b])
                 out[f"p{k}_matches"] = (np.asarray(db.read_matches(i, j), np.uint32) if db.exists_matches(i, j)
                                         else np.zeros((0, 2), np.uint32))
@@ -188,10 +224,18 @@ def match(first: str, image_dir: pathlib.Path, features: dict[str, bytes], work:
         finally:
             db.close()
     finally:
-        db_path.unlink(missing_ok=True)
+        shutil.rmtree(scratch, ignore_errors=True)
     out["pairs"] = np.array(len(pairs))
     out["cpu_seconds"] = np.array(time.process_time() - t0)
     return _npz(**out)
+
+
+def _renamed(blob: bytes, name: str, new: str) -> bytes:
+    f = _load(blob, _FEATURES, f"features of {name}")
+    if str(f["name"]) != name:
+        raise ReconstructionError(f"features given for {name} are those of {f['name']}")
+    f["name"] = np.array(new)
+    return _npz(**f)
 
 
 def matched_pairs(blob: bytes, what: str = "matches") -> list[tuple[str, str, int, int]]:

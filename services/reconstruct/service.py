@@ -63,56 +63,94 @@ def _describe(kind: str, frame: str, blob: bytes) -> stages_pb2.SfmPart:
                               verified=sum(1 for *_, inliers in pairs if inliers >= parts.MIN_VERIFIED))
 
 
-def _part(msg: stages_pb2.ReconstructInput, ctx: StageContext, params: ReconstructParams) -> stages_pb2.Reconstruction:
-    """A per-frame task: one frame's features, or one frame's matches with its partners (parts.py)."""
-    if not msg.frames:
-        raise StageInputError(f"{msg.survey_id}: a {msg.part} task without its frame")
-    frame = msg.frames[0].name
-    # A part is a function of its frames' content and the SfM settings: cached by those, so a survey submitted
-    # again (or redelivered to a restarted worker) reuses it, as the one-task path reuses its database.
-    key = hashlib.sha256("\0".join([msg.part, sfm_settings(params), *(f"{f.name}:{f.image.sha256}"
-                                                                      for f in msg.frames)]).encode()).hexdigest()
-    cached = pathlib.Path(ctx.work_dir) / "parts-cache" / f"{key[:32]}.npz"
-    part = None
-    if cached.exists():
-        blob = cached.read_bytes()
+class _Cache:
+    """SfM parts by their inputs' content and the SfM settings, in the worker's work folder: a survey submitted
+    again (or redelivered to a restarted worker) reuses them, as the one-task path reuses its database. A damaged
+    file is computed again."""
+
+    def __init__(self, ctx: StageContext, params: ReconstructParams):
+        self.dir = pathlib.Path(ctx.work_dir) / "parts-cache"
+        self.settings = sfm_settings(params)
+        self.log = ctx.log
+
+    def _path(self, *key: str) -> pathlib.Path:
+        return self.dir / (hashlib.sha256("\0".join([self.settings, *key]).encode()).hexdigest()[:32] + ".npz")
+
+    def get(self, kind: str, frame: str, *key: str) -> tuple[bytes, stages_pb2.SfmPart] | None:
+        path = self._path(kind, *key)
+        if not path.exists():
+            return None
+        blob = path.read_bytes()
         try:
-            part = _describe(msg.part, frame, blob)
-        except ReconstructionError as exc:   # a damaged cache file: computed again
-            ctx.log.warning("cached SfM part %s unusable (%s): computing it again", cached, exc)
-    if part is None:
-        try:
-            blob = _compute(msg, ctx, params, frame)
+            return blob, _describe(kind, frame, blob)
         except ReconstructionError as exc:
-            if msg.part != "features":
-                raise StageInputError(str(exc)) from None
-            # one bad frame does not fail the survey: it has no features, so no pairs, and the mapping reports it
-            # unregistered (as the one-task path skips it)
-            ctx.log.warning("no features for %s of %s: %s", frame, msg.survey_id, exc)
-            return stages_pb2.Reconstruction(part=stages_pb2.SfmPart(kind="features", frame=frame))
-        part = _describe(msg.part, frame, blob)
-        cached.parent.mkdir(parents=True, exist_ok=True)
-        tmp = cached.with_suffix(f".{os.getpid()}.tmp")
+            self.log.warning("cached SfM part %s unusable (%s): computing it again", path, exc)
+            return None
+
+    def put(self, kind: str, blob: bytes, *key: str) -> None:
+        path = self._path(kind, *key)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(f".{os.getpid()}.tmp")
         tmp.write_bytes(blob)
-        tmp.replace(cached)
-    part.blob.CopyFrom(ctx.store.put(blob, "application/x-npz", f"sfm-{msg.part}-{frame}"))
-    return stages_pb2.Reconstruction(part=part)
+        tmp.replace(path)
 
 
-def _compute(msg: stages_pb2.ReconstructInput, ctx: StageContext, params: ReconstructParams, frame: str) -> bytes:
+def _part(msg: stages_pb2.ReconstructInput, ctx: StageContext, params: ReconstructParams) -> stages_pb2.Reconstruction:
+    """A part task: the features of its frames, or the matches of its pairs (parts.py)."""
     from . import parts
 
+    if not msg.frames:
+        raise StageInputError(f"{msg.survey_id}: a {msg.part} task without frames")
+    cache = _Cache(ctx, params)
     # the frames and scratch files of a survey's parts share one folder per worker, keyed by the survey
     work = pathlib.Path(ctx.work_dir) / "parts" / msg.survey_id
-    paths = _fetch_frames(msg, ctx, work / "frames")
+    out = stages_pb2.Reconstruction()
     if msg.part == "features":
-        return parts.extract(paths[0], work / "scratch", params)
-    have = {p.frame: p for p in msg.features if p.blob.sha256}
-    missing = [f.name for f in msg.frames if f.name not in have]
-    if missing:
-        raise ReconstructionError(f"{msg.survey_id}: matches of {frame} without the features of {', '.join(missing)}")
-    features = {f.name: ctx.store.get(have[f.name].blob) for f in msg.frames}
-    return parts.match(frame, work / "frames", features, work / "scratch", params)
+        done = {f.name: cache.get("features", f.name, f"{f.name}:{f.image.sha256}") for f in msg.frames}
+        todo = [f for f in msg.frames if done[f.name] is None]
+        if todo:
+            sub = stages_pb2.ReconstructInput(frames=todo)
+            paths = _fetch_frames(sub, ctx, work / "frames")
+            blobs, problems = parts.extract(paths, work / "scratch", params)
+            for f in todo:
+                if f.name in blobs:
+                    cache.put("features", blobs[f.name], f"{f.name}:{f.image.sha256}")
+                    done[f.name] = (blobs[f.name], _describe("features", f.name, blobs[f.name]))
+                else:
+                    # one bad frame does not fail the survey: it has no features, so no pairs, and the mapping
+                    # reports it unregistered (as the one-task path skips it)
+                    ctx.log.warning("no features for %s of %s: %s", f.name, msg.survey_id, problems.get(f.name, "?"))
+        for f in msg.frames:
+            if done[f.name] is None:
+                out.parts.add(kind="features", frame=f.name)
+                continue
+            blob, part = done[f.name]
+            part.blob.CopyFrom(ctx.store.put(blob, "application/x-npz", f"sfm-features-{f.name}"))
+            out.parts.append(part)
+        return out
+    pairs = [(p.first, p.second) for p in msg.pairs]
+    if not pairs:
+        raise StageInputError(f"{msg.survey_id}: a matches task without pairs")
+    first = pairs[0][0]
+    key = ["|".join(f"{a}\0{b}" for a, b in pairs), *(f"{f.name}:{f.image.sha256}" for f in msg.frames)]
+    hit = cache.get("matches", first, *key)
+    if hit is None:
+        have = {p.frame: p for p in msg.features if p.blob.sha256}
+        missing = sorted({n for pair in pairs for n in pair} - set(have))
+        if missing:
+            raise StageInputError(f"{msg.survey_id}: matches without the features of {', '.join(missing[:5])}")
+        _fetch_frames(msg, ctx, work / "frames")
+        try:
+            blob = parts.match(pairs, work / "frames", {n: ctx.store.get(have[n].blob) for n in have},
+                               work / "scratch", params)
+        except ReconstructionError as exc:
+            raise StageInputError(f"{msg.survey_id}: {exc}") from None
+        cache.put("matches", blob, *key)
+        hit = (blob, _describe("matches", first, blob))
+    blob, part = hit
+    part.blob.CopyFrom(ctx.store.put(blob, "application/x-npz", f"sfm-matches-{first}"))
+    out.parts.append(part)
+    return out
 
 
 def run(msg: stages_pb2.ReconstructInput, ctx: StageContext) -> stages_pb2.Reconstruction:

@@ -43,7 +43,7 @@ from scipy.spatial.transform import Rotation
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 from firebim.runtime.similarity import AlignmentError, residuals, umeyama
 
-from .inputs import DEFAULT_OVERLAP, PER_FRAME_TASKS
+from .inputs import DEFAULT_OVERLAP, FRAMES_PER_PART, PER_FRAME_TASKS
 
 log = logging.getLogger(__name__)
 
@@ -66,6 +66,9 @@ class ReconstructParams:
     # reconstruct worker takes, only the mapping one task per survey (#17; read by the coordinator). False: the
     # whole reconstruction in one task, as before session 14.
     per_frame_tasks: bool = PER_FRAME_TASKS
+    # Frames per part task (features; matches of those frames with their partners): a few, so that COLMAP's
+    # threads share one task's frames and pairs on a worker with several cores (read by the coordinator).
+    frames_per_part: int = FRAMES_PER_PART
     # Lower SIFT peak threshold finds features on low-contrast (white) walls.
     peak_threshold: float = 0.004
     max_num_features: int = 8192
@@ -159,7 +162,7 @@ def nadir_mask(width: int, height: int, deg: float) -> np.ndarray:
 
 
 _GATES = ("min_points", "min_frame_points", "max_second_model_share", "max_gap_frames",
-          "per_frame_tasks")   # (how the work is cut into tasks does not change the reconstruction either)
+          "per_frame_tasks", "frames_per_part")   # (how the work is cut into tasks does not change the result either)
 # Settings of the revisit pass only: they do not change the features, sequential matches or first mapping, so they
 # are kept out of that digest (a cached first pass stays valid) and stamp the revisit pass's own folder.
 _REVISIT = ("revisit_radius_steps", "revisit_pairs_per_frame")
