@@ -351,3 +351,23 @@ def test_the_coordinators_parts_cover_every_frame_and_every_sequential_pair_once
         need = {n for p in t.pairs for n in (p.first, p.second)}
         assert {f.name for f in t.frames} == need == {p.frame for p in t.features}
         assert len({p.first for p in t.pairs}) <= 4
+
+
+@pytest.mark.heavy
+def test_frames_named_with_spaces_close_their_loop_as_others_do(tmp_path):
+    """COLMAP's pairs file splits names at whitespace: frames called "IMG 0001.jpg" silently matched no revisit pair
+    (the loop stayed open). The revisit pass renames them inside its database and back in its models."""
+    from firebim.demo import ensure_scene
+    looped = ensure_scene(ROOT / "scenes" / "smoke.yaml")   # the demo's walk comes back along its corridor
+    spaced = tmp_path / "frames"
+    spaced.mkdir()
+    for p in sorted((looped / "frames").glob("*.jpg")):
+        (spaced / p.name.replace("_", " ")).symlink_to(p)
+    P = ReconstructParams(max_image_size_px=1024, per_frame_tasks=False)
+    plain = reconstruct(looped / "frames", tmp_path / "plain", 1.6, P)
+    res = reconstruct(spaced, tmp_path / "spaced", 1.6, P)
+    assert plain.stats["revisit_pairs_verified"] > 0, {k: v for k, v in plain.stats.items() if "revisit" in k}
+    assert res.stats["revisit_pairs_verified"] == plain.stats["revisit_pairs_verified"]
+    assert res.stats["revisit_used"] == plain.stats["revisit_used"]
+    assert {f.name for f in res.frames if f.registered} == {f.name.replace("_", " ") for f in plain.frames
+                                                             if f.registered}

@@ -244,8 +244,35 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
     return recs, timings
 
 
-def _map(db: pathlib.Path, image_dir: pathlib.Path, sparse: pathlib.Path, params) -> dict:
-    """Map the matches in `db` into models written under `sparse` (emptied first)."""
+def _aliases(db_path: pathlib.Path, image_dir: pathlib.Path, folder: pathlib.Path, names: list[str]
+             ) -> tuple[dict[str, str], pathlib.Path]:
+    """Frames whose names hold whitespace renamed in the database at `db_path` (and linked under the new name in
+    `folder`/images): ({name: alias}, the image folder to map with). Nothing to rename: ({}, image_dir)."""
+    import pycolmap
+
+    odd = [n for n in names if any(c.isspace() for c in n)]
+    if not odd:
+        return {}, image_dir
+    alias = {n: f"firebim_alias_{k:06d}{pathlib.Path(n).suffix}" for k, n in enumerate(odd)}
+    images = folder / "images"
+    shutil.rmtree(images, ignore_errors=True)
+    images.mkdir(parents=True)
+    for n in names:
+        os.symlink((image_dir / n).resolve(), images / alias.get(n, n))
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        for im in db.read_all_images():
+            if im.name in alias:
+                im.name = alias[im.name]
+                db.update_image(im)
+    finally:
+        db.close()
+    return alias, images
+
+
+def _map(db: pathlib.Path, image_dir: pathlib.Path, sparse: pathlib.Path, params, rename: dict | None = None) -> dict:
+    """Map the matches in `db` into models written under `sparse` (emptied first); `rename`: image names to give
+    back in the models (see `_aliases`)."""
     import pycolmap
 
     if sparse.exists():
@@ -260,6 +287,9 @@ def _map(db: pathlib.Path, image_dir: pathlib.Path, sparse: pathlib.Path, params
         opts = pycolmap.IncrementalPipelineOptions(num_threads=params.num_threads, random_seed=params.random_seed)
         recs = pycolmap.incremental_mapping(db, image_dir, sparse, opts)
     for idx, rec in recs.items():
+        for im in rec.images.values():
+            if rename and im.name in rename:
+                im.name = rename[im.name]
         rec.write(str(sparse / str(idx)))
     return recs
 
@@ -320,15 +350,18 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
             folder.mkdir()
             db = folder / "database.db"
             shutil.copyfile(work / "database.db", db)
-            (folder / "pairs.txt").write_text("".join(f"{a} {b}\n" for a, b in pairs))
+            # COLMAP's pairs file splits names at whitespace ("IMG 0001.JPG" matched nothing, silently): such
+            # frames are renamed inside this copy of the database, and back in the models mapped from it
+            alias, map_dir = _aliases(db, image_dir, folder, names)
+            (folder / "pairs.txt").write_text("".join(f"{alias.get(a, a)} {alias.get(b, b)}\n" for a, b in pairs))
             matching = pycolmap.FeatureMatchingOptions(num_threads=params.num_threads, use_gpu=False)
             matching.guided_matching = False  # aborts the process with a spherical camera
             pycolmap.match_image_pairs(db, matching_options=matching,
                                        pairing_options=pycolmap.ImportedPairingOptions(
                                            match_list_path=str(folder / "pairs.txt")))
-            done["verified"] = _verified(db, pairs)
+            done["verified"] = _verified(db, [(alias.get(a, a), alias.get(b, b)) for a, b in pairs])
             if done["verified"]:
-                again = _map(db, image_dir, folder / "sparse", params)
+                again = _map(db, map_dir, folder / "sparse", params, {v: k for k, v in alias.items()})
                 n_before = best.num_reg_images()
                 after = max(again.values(), key=lambda r: r.num_reg_images()) if again else None
                 n_after = after.num_reg_images() if after is not None else 0
