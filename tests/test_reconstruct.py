@@ -255,7 +255,7 @@ def test_sequential_partners_are_the_pairs_colmap_matches(tmp_path):
 def test_parts_assemble_the_database_of_the_one_task_path_and_the_same_walk(small_survey, tmp_path):
     import pycolmap
     frames = small_survey / "frames"
-    P = ReconstructParams(max_image_size_px=1024, num_threads=1)
+    P = ReconstructParams(max_image_size_px=768)
     names, features, matches = _survey_parts(frames, tmp_path / "parts", P)
     a = reconstruct(frames, tmp_path / "a", 1.6, P, parts=(features, matches))
     b = reconstruct(frames, tmp_path / "b", 1.6, P)
@@ -356,18 +356,15 @@ def test_the_coordinators_parts_cover_every_frame_and_every_sequential_pair_once
 @pytest.mark.heavy
 def test_frames_named_with_spaces_close_their_loop_as_others_do(tmp_path):
     """COLMAP's pairs file splits names at whitespace: frames called "IMG 0001.jpg" silently matched no revisit pair
-    (the loop stayed open). The revisit pass renames them inside its database and back in its models."""
+    (the loop stayed open: 0 verified on this walk, against 40-41 with plain names; session 14). The revisit pass
+    renames them inside its database and back in its models. (RANSAC makes the count move by a pair or two.)"""
     from firebim.demo import ensure_scene
     looped = ensure_scene(ROOT / "scenes" / "smoke.yaml")   # the demo's walk comes back along its corridor
     spaced = tmp_path / "frames"
     spaced.mkdir()
     for p in sorted((looped / "frames").glob("*.jpg")):
         (spaced / p.name.replace("_", " ")).symlink_to(p)
-    P = ReconstructParams(max_image_size_px=1024, per_frame_tasks=False)
-    plain = reconstruct(looped / "frames", tmp_path / "plain", 1.6, P)
-    res = reconstruct(spaced, tmp_path / "spaced", 1.6, P)
-    assert plain.stats["revisit_pairs_verified"] > 0, {k: v for k, v in plain.stats.items() if "revisit" in k}
-    assert res.stats["revisit_pairs_verified"] == plain.stats["revisit_pairs_verified"]
-    assert res.stats["revisit_used"] == plain.stats["revisit_used"]
-    assert {f.name for f in res.frames if f.registered} == {f.name.replace("_", " ") for f in plain.frames
-                                                             if f.registered}
+    res = reconstruct(spaced, tmp_path / "spaced", 1.6, ReconstructParams(max_image_size_px=1024))
+    assert res.stats["revisit_pairs_verified"] >= 30 and res.stats["revisit_used"], \
+        {k: v for k, v in res.stats.items() if "revisit" in k}
+    assert all(f.registered for f in res.frames) and all(" " in f.name for f in res.frames)

@@ -208,8 +208,8 @@ def match(pairs: list[tuple[str, str]], image_dir: pathlib.Path, features: dict[
             for k, (a, b) in enumerate(pairs):
                 i, j = ids[alias[a]], ids[alias[b]]
                 out[f"p{k}_names"] = np.array([a, b])
-                out[f"p{k}_matches"] = (np.asarray(db.read_matches(i, j), np.uint32) if db.exists_matches(i, j)
-                                        else np.zeros((0, 2), np.uint32))
+                if db.exists_matches(i, j):   # (COLMAP records a pair it matched even when it found nothing)
+                    out[f"p{k}_matches"] = np.asarray(db.read_matches(i, j), np.uint32).reshape(-1, 2)
                 if db.exists_two_view_geometry(i, j):
                     g = db.read_two_view_geometry(i, j)
                     out[f"p{k}_config"] = np.array(int(g.config))
@@ -241,7 +241,7 @@ def _renamed(blob: bytes, name: str, new: str) -> bytes:
 def matched_pairs(blob: bytes, what: str = "matches") -> list[tuple[str, str, int, int]]:
     """(frame, partner, raw matches, verified inliers) of each pair in a match part."""
     m = _load(blob, _MATCHES, what)
-    return [(*map(str, m[f"p{k}_names"]), len(m[f"p{k}_matches"]),
+    return [(*map(str, m[f"p{k}_names"]), len(m.get(f"p{k}_matches", ())),
              len(m[f"p{k}_inliers"]) if f"p{k}_inliers" in m else 0) for k in range(int(m["pairs"]))]
 
 
@@ -272,8 +272,8 @@ def assemble(db_path: pathlib.Path, image_dir: pathlib.Path, names: list[str], f
                 if a not in ids or b not in ids:
                     continue   # a frame the survey's check dropped (unreadable, another size)
                 i, j = ids[a], ids[b]
-                if len(m[f"p{k}_matches"]):
-                    db.write_matches(i, j, np.ascontiguousarray(m[f"p{k}_matches"], np.uint32))
+                if f"p{k}_matches" in m:
+                    db.write_matches(i, j, np.ascontiguousarray(m[f"p{k}_matches"], np.uint32).reshape(-1, 2))
                 if f"p{k}_config" in m:
                     g = pycolmap.TwoViewGeometry()
                     g.config = pycolmap.TwoViewGeometryConfiguration(int(m[f"p{k}_config"]))
