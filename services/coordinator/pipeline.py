@@ -295,7 +295,6 @@ class Pipeline:
         kind = rec.task_id.split(":")[2] if rec.task_id.count(":") >= 3 else ""
         if kind not in ("features", "matches"):
             return []   # the mapping itself: align and project follow it
-        ingest = _parse(stages_pb2.IngestOutput, self.q.record(f"ingest:{sid}").result)
         if kind == "matches":
             matches = self.q.done_tasks(sid, "reconstruct", f"reconstruct:{sid}:matches:")
             if len(matches) < (self._expected(sid, "sfm-matches") or 0):
@@ -305,6 +304,7 @@ class Pipeline:
             return []
         feature_parts = [p for r in features for p in _parse(stages_pb2.Reconstruction, r.result).parts]
         req = self._request(sid)
+        ingest = _parse(stages_pb2.IngestOutput, self.q.record(f"ingest:{sid}").result)
         if kind == "matches":
             return self._sfm_map(sid, req, ingest, feature_parts,
                                  [p for r in matches for p in _parse(stages_pb2.Reconstruction, r.result).parts])

@@ -23,7 +23,7 @@ def sequential_partners(names: list[str], index: int, overlap: int, quadratic: b
     """The frames COLMAP's sequential matching pairs frame `names[index]` with, ahead of it in `names` (name
     order, as COLMAP sorts them): with `quadratic` (COLMAP's default, SequentialPairingOptions.quadratic_overlap)
     the frames 2^k ahead for k < overlap (1, 2, 4, ... 512 for overlap 10), without it the next `overlap`
-    (tests/test_reconstruct_parts.py holds this to pycolmap.SequentialPairGenerator)."""
+    (tests/test_reconstruct.py holds this to pycolmap.SequentialPairGenerator)."""
     ahead = [1 << k for k in range(overlap)] if quadratic else list(range(1, overlap + 1))
     return [names[index + d] for d in ahead if index + d < len(names)]
 

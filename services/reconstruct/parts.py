@@ -1,14 +1,14 @@
-"""SfM's per-frame work, as tasks any reconstruct worker can take (#17): SIFT features of one frame, and the
-matches of one frame against the frames sequential matching pairs it with; the survey's mapping then starts from a
-COLMAP database assembled from those parts instead of extracting and matching everything in one task.
+"""SfM's per-frame work, as tasks any reconstruct worker can take (#17): SIFT features of a few frames, and the
+matches of a few frames against the frames sequential matching pairs them with; the survey's mapping then starts
+from a COLMAP database assembled from those parts instead of extracting and matching everything in one task.
 
 The parts are COLMAP's own computations, cut where COLMAP cuts them: `extract` runs `pycolmap.extract_features` on
-one image with the survey's reader and SIFT options; `match` runs `pycolmap.match_image_pairs` (matching and
-geometric verification) on a small database holding only the frames of one frame's pairs; `assemble` writes the
-keypoints, descriptors, matches and two-view geometries into the survey's database under the ids
-`pycolmap.import_images` gives there. The result is the database `stage._run_native` would have built, pair for
-pair (tests/test_reconstruct_parts.py compares them), so the mapping, the revisit pass and the quality gates are
-unchanged. Parts travel as `.npz` bytes (numpy arrays only; `allow_pickle=False` when read).
+a part's images with the survey's reader and SIFT options (`stage.colmap_extraction`); `match` runs
+`pycolmap.match_image_pairs` (matching and geometric verification) on a small database holding only the frames of
+a part's pairs; `assemble` writes the keypoints, descriptors, matches and two-view geometries into the survey's
+database under the ids `pycolmap.import_images` gives there. The result is the database `stage._run_native` would
+have built, pair for pair (tests/test_reconstruct.py compares them), so the mapping, the revisit pass and the
+quality gates are unchanged. Parts travel as `.npz` bytes (numpy arrays only; `allow_pickle=False` when read).
 """
 from __future__ import annotations
 
@@ -21,24 +21,12 @@ import time
 import cv2
 import numpy as np
 
-from .stage import ReconstructionError, ReconstructParams, nadir_mask
+from .stage import ReconstructionError, ReconstructParams, colmap_extraction, colmap_matching, nadir_mask
 
 # inlier matches that make a pair verified (stage._verified's threshold, COLMAP's min_num_inliers default)
 MIN_VERIFIED = 15
 # the name of the array that says what a blob holds, and the version of its layout
 _KIND, _FEATURES, _MATCHES = "kind", "firebim-sfm-features-1", "firebim-sfm-matches-1"
-
-
-def _options(params: ReconstructParams, mask_path: pathlib.Path):
-    import pycolmap
-
-    reader = pycolmap.ImageReaderOptions(camera_model="EQUIRECTANGULAR", camera_mask_path=str(mask_path))
-    ext = pycolmap.FeatureExtractionOptions(max_image_size=params.max_image_size_px, num_threads=params.num_threads,
-                                            use_gpu=False)
-    ext.sift.peak_threshold = params.peak_threshold
-    ext.sift.max_num_features = params.max_num_features
-    ext.sift.first_octave = params.first_octave
-    return reader, ext
 
 
 def _mask(work: pathlib.Path, size: tuple[int, int], params: ReconstructParams) -> pathlib.Path:
@@ -105,7 +93,7 @@ def extract(images: list[pathlib.Path], work: pathlib.Path, params: ReconstructP
     for size, group in by_size.items():
         db_path = work / f"features-{os.getpid()}-{size[0]}x{size[1]}.db"
         db_path.unlink(missing_ok=True)
-        reader, ext = _options(params, _mask(work, size, params))
+        reader, ext = colmap_extraction(params, _mask(work, size, params))
         t0 = time.process_time()
         pycolmap.extract_features(db_path, group[0].parent, image_names=[p.name for p in group],
                                   reader_options=reader, camera_mode=pycolmap.CameraMode.SINGLE,
@@ -129,33 +117,42 @@ def extract(images: list[pathlib.Path], work: pathlib.Path, params: ReconstructP
     return out, problems
 
 
-def features_count(blob: bytes, what: str = "features") -> int:
-    return int(len(_load(blob, _FEATURES, what)["keypoints"]))
+def summary(blob: bytes, kind: str, what: str) -> tuple[int, int, float]:
+    """(features, or pairs; verified pairs, 0 for features; the CPU seconds the part took its worker), read once."""
+    m = _load(blob, _FEATURES if kind == "features" else _MATCHES, what)
+    cpu = float(m.get("cpu_seconds", 0.0))
+    if kind == "features":
+        return int(len(m["keypoints"])), 0, cpu
+    pairs = int(m["pairs"])
+    return pairs, sum(len(m.get(f"p{k}_inliers", ())) >= MIN_VERIFIED for k in range(pairs)), cpu
 
 
 def _new_database(path: pathlib.Path, image_dir: pathlib.Path, names: list[str], mask: pathlib.Path,
-                  params: ReconstructParams, features: dict[str, bytes]):
+                  params: ReconstructParams, features: dict[str, bytes], real: dict[str, str] | None = None):
     """A database holding `names` (camera, rig, frame, image rows as `import_images` makes them) with their
-    features written from the blobs. Returns it open, and the image id of each name."""
+    features written from the blobs (`real`: the frame name each of `names` stands for, where it is an alias).
+    Returns it open, and the image id of each name."""
     import pycolmap
 
     path.unlink(missing_ok=True)
     pycolmap.Database.open(str(path)).close()
-    reader, _ = _options(params, mask)
+    reader, _ = colmap_extraction(params, mask)
     pycolmap.import_images(path, image_dir, camera_mode=pycolmap.CameraMode.SINGLE, image_names=names,
                            options=reader)
     db = pycolmap.Database.open(str(path))
     ids = {im.name: im.image_id for im in db.read_all_images()}
+    real = real or {}
     for n in names:
-        if n not in features:   # its extraction failed: imported without features, so it stays unregistered
+        frame = real.get(n, n)
+        if frame not in features:   # its extraction failed: imported without features, so it stays unregistered
             db.write_keypoints(ids[n], np.zeros((0, 6), np.float32))
             db.write_descriptors(ids[n], pycolmap.FeatureDescriptors(pycolmap.FeatureExtractorType.SIFT,
                                                                      np.zeros((0, 128), np.uint8)))
             continue
-        f = _load(features[n], _FEATURES, f"features of {n}")
-        if str(f["name"]) != n:
+        f = _load(features[frame], _FEATURES, f"features of {frame}")
+        if str(f["name"]) != frame:
             db.close()
-            raise ReconstructionError(f"features given for {n} are those of {f['name']}")
+            raise ReconstructionError(f"features given for {frame} are those of {f['name']}")
         db.write_keypoints(ids[n], np.ascontiguousarray(f["keypoints"], np.float32))
         db.write_descriptors(ids[n], pycolmap.FeatureDescriptors(pycolmap.FeatureExtractorType.SIFT,
                                                                  np.ascontiguousarray(f["descriptors"], np.uint8)))
@@ -187,20 +184,18 @@ def match(pairs: list[tuple[str, str]], image_dir: pathlib.Path, features: dict[
     alias = {n: f"{k:06d}{pathlib.Path(n).suffix.lower()}" for k, n in enumerate(names)}
     for n in names:
         os.symlink(pathlib.Path(image_dir, n).resolve(), scratch / "images" / alias[n])
-    aliased = {alias[n]: _renamed(features[n], n, alias[n]) for n in names}
     mask = _mask(work, _size(features), params)
     db_path = scratch / "match.db"
     t0 = time.process_time()
-    db, ids = _new_database(db_path, scratch / "images", sorted(aliased), mask, params, aliased)
+    db, ids = _new_database(db_path, scratch / "images", sorted(alias.values()), mask, params, features,
+                            {v: k for k, v in alias.items()})
     db.close()
     out: dict[str, np.ndarray] = {"kind": np.array(_MATCHES), "first": np.array(pairs[0][0] if pairs else "")}
     try:
         if pairs:
             pairs_txt = scratch / "pairs.txt"
             pairs_txt.write_text("".join(f"{alias[a]} {alias[b]}\n" for a, b in pairs))
-            matching = pycolmap.FeatureMatchingOptions(num_threads=params.num_threads, use_gpu=False)
-            matching.guided_matching = False  # aborts the process with a spherical camera
-            pycolmap.match_image_pairs(db_path, matching_options=matching,
+            pycolmap.match_image_pairs(db_path, matching_options=colmap_matching(params),
                                        pairing_options=pycolmap.ImportedPairingOptions(
                                            match_list_path=str(pairs_txt)))
         db = pycolmap.Database.open(str(db_path))
@@ -228,27 +223,6 @@ def match(pairs: list[tuple[str, str]], image_dir: pathlib.Path, features: dict[
     out["pairs"] = np.array(len(pairs))
     out["cpu_seconds"] = np.array(time.process_time() - t0)
     return _npz(**out)
-
-
-def _renamed(blob: bytes, name: str, new: str) -> bytes:
-    f = _load(blob, _FEATURES, f"features of {name}")
-    if str(f["name"]) != name:
-        raise ReconstructionError(f"features given for {name} are those of {f['name']}")
-    f["name"] = np.array(new)
-    return _npz(**f)
-
-
-def matched_pairs(blob: bytes, what: str = "matches") -> list[tuple[str, str, int, int]]:
-    """(frame, partner, raw matches, verified inliers) of each pair in a match part."""
-    m = _load(blob, _MATCHES, what)
-    return [(*map(str, m[f"p{k}_names"]), len(m.get(f"p{k}_matches", ())),
-             len(m[f"p{k}_inliers"]) if f"p{k}_inliers" in m else 0) for k in range(int(m["pairs"]))]
-
-
-def cpu_seconds(blob: bytes) -> float:
-    """The CPU time a part took its worker (features or matches)."""
-    with np.load(io.BytesIO(blob), allow_pickle=False) as z:
-        return float(z["cpu_seconds"]) if "cpu_seconds" in z.files else 0.0
 
 
 def assemble(db_path: pathlib.Path, image_dir: pathlib.Path, names: list[str], features: dict[str, bytes],

@@ -41,10 +41,10 @@ def frames_digest(frames: list[tuple[str, str]]) -> str:
     return hashlib.sha256("".join(f"{n}\0{sha}\n" for n, sha in frames).encode()).hexdigest()[:16]
 
 
-def _fetch_frames(msg: stages_pb2.ReconstructInput, ctx: StageContext, folder: pathlib.Path) -> list[pathlib.Path]:
+def _fetch_frames(frames, ctx: StageContext, folder: pathlib.Path) -> list[pathlib.Path]:
     folder.mkdir(parents=True, exist_ok=True)
     paths = []
-    for f in msg.frames:
+    for f in frames:
         p = folder / f.name
         if not p.exists() or p.stat().st_size != f.image.size_bytes:
             p.write_bytes(ctx.store.get(f.image))
@@ -55,12 +55,8 @@ def _fetch_frames(msg: stages_pb2.ReconstructInput, ctx: StageContext, folder: p
 def _describe(kind: str, frame: str, blob: bytes) -> stages_pb2.SfmPart:
     from . import parts
 
-    if kind == "features":
-        return stages_pb2.SfmPart(kind=kind, frame=frame, count=parts.features_count(blob, frame),
-                                  cpu_seconds=parts.cpu_seconds(blob))
-    pairs = parts.matched_pairs(blob, frame)
-    return stages_pb2.SfmPart(kind=kind, frame=frame, count=len(pairs), cpu_seconds=parts.cpu_seconds(blob),
-                              verified=sum(1 for *_, inliers in pairs if inliers >= parts.MIN_VERIFIED))
+    count, verified, cpu = parts.summary(blob, kind, f"{kind} of {frame}")
+    return stages_pb2.SfmPart(kind=kind, frame=frame, count=count, verified=verified, cpu_seconds=cpu)
 
 
 class _Cache:
@@ -109,8 +105,7 @@ def _part(msg: stages_pb2.ReconstructInput, ctx: StageContext, params: Reconstru
         done = {f.name: cache.get("features", f.name, f"{f.name}:{f.image.sha256}") for f in msg.frames}
         todo = [f for f in msg.frames if done[f.name] is None]
         if todo:
-            sub = stages_pb2.ReconstructInput(frames=todo)
-            paths = _fetch_frames(sub, ctx, work / "frames")
+            paths = _fetch_frames(todo, ctx, work / "frames")
             blobs, problems = parts.extract(paths, work / "scratch", params)
             for f in todo:
                 if f.name in blobs:
@@ -139,7 +134,7 @@ def _part(msg: stages_pb2.ReconstructInput, ctx: StageContext, params: Reconstru
         missing = sorted({n for pair in pairs for n in pair} - set(have))
         if missing:
             raise StageInputError(f"{msg.survey_id}: matches without the features of {', '.join(missing[:5])}")
-        _fetch_frames(msg, ctx, work / "frames")
+        _fetch_frames(msg.frames, ctx, work / "frames")
         try:
             blob = parts.match(pairs, work / "frames", {n: ctx.store.get(have[n].blob) for n in have},
                                work / "scratch", params)
@@ -162,7 +157,7 @@ def run(msg: stages_pb2.ReconstructInput, ctx: StageContext) -> stages_pb2.Recon
     # Keyed by the frames' content: a survey redelivered to a restarted worker, or the same frames
     # submitted again, resume from the cached features and matches.
     work = pathlib.Path(ctx.work_dir) / frames_digest([(f.name, f.image.sha256) for f in msg.frames])
-    paths = _fetch_frames(msg, ctx, work / "frames")
+    paths = _fetch_frames(msg.frames, ctx, work / "frames")
     given = None
     if msg.features:
         given = ({p.frame: ctx.store.get(p.blob) for p in msg.features if p.blob.sha256},

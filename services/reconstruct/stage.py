@@ -161,7 +161,7 @@ def nadir_mask(width: int, height: int, deg: float) -> np.ndarray:
     return m
 
 
-_GATES = ("min_points", "min_frame_points", "max_second_model_share", "max_gap_frames",
+_NOT_IN_DIGEST = ("min_points", "min_frame_points", "max_second_model_share", "max_gap_frames",
           "per_frame_tasks", "frames_per_part")   # (how the work is cut into tasks does not change the result either)
 # Settings of the revisit pass only: they do not change the features, sequential matches or first mapping, so they
 # are kept out of that digest (a cached first pass stays valid) and stamp the revisit pass's own folder.
@@ -177,7 +177,7 @@ def sfm_settings(params: ReconstructParams) -> str:
     """The settings that change the features, matches and first mapping, as canonical JSON (cache keys)."""
     # the quality gates judge a finished reconstruction: they do not change it, so they are not in its digest
     return json.dumps({k: v for k, v in dataclasses.asdict(params).items()
-                       if k not in _GATES and k not in _REVISIT and not (k in _ADDED_LATER and v == _ADDED_LATER[k])},
+                       if k not in _NOT_IN_DIGEST and k not in _REVISIT and not (k in _ADDED_LATER and v == _ADDED_LATER[k])},
                       sort_keys=True)
 
 
@@ -191,6 +191,28 @@ def _digest(paths: list[pathlib.Path], params: ReconstructParams) -> str:
 
 # pycolmap and open3d are imported where they are used: every process that validates its configuration imports this
 # module for ReconstructParams (stageparams), and only a reconstruct worker needs them.
+
+
+def colmap_extraction(params: ReconstructParams, mask_path: pathlib.Path):
+    """COLMAP's reader and SIFT options for a survey's frames (the one-task path and the parts share them)."""
+    import pycolmap
+
+    reader = pycolmap.ImageReaderOptions(camera_model="EQUIRECTANGULAR", camera_mask_path=str(mask_path))
+    ext = pycolmap.FeatureExtractionOptions(max_image_size=params.max_image_size_px, num_threads=params.num_threads,
+                                            use_gpu=False)
+    ext.sift.peak_threshold = params.peak_threshold
+    ext.sift.max_num_features = params.max_num_features
+    ext.sift.first_octave = params.first_octave
+    return reader, ext
+
+
+def colmap_matching(params: ReconstructParams):
+    """COLMAP's matching options for a survey's frames."""
+    import pycolmap
+
+    matching = pycolmap.FeatureMatchingOptions(num_threads=params.num_threads, use_gpu=False)
+    matching.guided_matching = False  # aborts the process with a spherical camera
+    return matching
 
 
 def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], size, params, progress, parts=None):
@@ -210,12 +232,7 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
         timings["assemble_seconds"] = time.perf_counter() - t0
     if not (work / "extracted.stamp").exists():
         db.unlink(missing_ok=True)
-        reader = pycolmap.ImageReaderOptions(camera_model="EQUIRECTANGULAR", camera_mask_path=str(mask_path))
-        ext = pycolmap.FeatureExtractionOptions(max_image_size=params.max_image_size_px,
-                                                num_threads=params.num_threads, use_gpu=False)
-        ext.sift.peak_threshold = params.peak_threshold
-        ext.sift.max_num_features = params.max_num_features
-        ext.sift.first_octave = params.first_octave
+        reader, ext = colmap_extraction(params, mask_path)
         pycolmap.extract_features(db, image_dir, image_names=names, reader_options=reader,
                                   camera_mode=pycolmap.CameraMode.SINGLE, extraction_options=ext)
         (work / "extracted.stamp").write_text("ok")
@@ -224,9 +241,7 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
     t0 = time.perf_counter()
     if not (work / "matched.stamp").exists():
         pairing = pycolmap.SequentialPairingOptions(overlap=params.overlap, loop_detection=False)
-        matching = pycolmap.FeatureMatchingOptions(num_threads=params.num_threads, use_gpu=False)
-        matching.guided_matching = False  # aborts the process with a spherical camera
-        pycolmap.match_sequential(db, pairing_options=pairing, matching_options=matching)
+        pycolmap.match_sequential(db, pairing_options=pairing, matching_options=colmap_matching(params))
         (work / "matched.stamp").write_text("ok")
     timings["match_seconds"] = time.perf_counter() - t0
     progress(0.6)
@@ -354,9 +369,7 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
             # frames are renamed inside this copy of the database, and back in the models mapped from it
             alias, map_dir = _aliases(db, image_dir, folder, names)
             (folder / "pairs.txt").write_text("".join(f"{alias.get(a, a)} {alias.get(b, b)}\n" for a, b in pairs))
-            matching = pycolmap.FeatureMatchingOptions(num_threads=params.num_threads, use_gpu=False)
-            matching.guided_matching = False  # aborts the process with a spherical camera
-            pycolmap.match_image_pairs(db, matching_options=matching,
+            pycolmap.match_image_pairs(db, matching_options=colmap_matching(params),
                                        pairing_options=pycolmap.ImportedPairingOptions(
                                            match_list_path=str(folder / "pairs.txt")))
             done["verified"] = _verified(db, [(alias.get(a, a), alias.get(b, b)) for a, b in pairs])
