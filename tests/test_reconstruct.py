@@ -55,9 +55,17 @@ def test_synthetic_survey_registers_accurately_with_metric_scale(small_survey, t
     write_outputs(res, tmp_path / "out")
     doc = json.loads((tmp_path / "out" / "poses.json").read_text())
     assert all("registered" in f for f in doc["frames"]) and (tmp_path / "out" / "points.ply").stat().st_size > 1000
-    # resumable: a second run reuses features and matches
-    res2 = reconstruct(frames, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=1024))
+    # resumable: a second run reuses features and matches; asked for the mapper's own retriangulation instead of
+    # the point triangulator after it (points_after_mapping, the default), it maps again from them, and the two
+    # models agree: as many points, the same walk
+    assert res.stats["points_seconds"] > 0
+    res2 = reconstruct(frames, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=1024,
+                                                                          points_after_mapping=False))
     assert res2.stats["extract_seconds"] < 0.5 and res2.stats["match_seconds"] < 0.5
+    assert res2.stats["points_seconds"] < 0.5
+    assert abs(res2.stats["points"] - res.stats["points"]) < 0.1 * res.stats["points"]
+    A2 = np.array([f.world_from_camera[:3, 3] for f in res2.frames if f.registered])
+    assert len(A2) == len(A) and float(np.sqrt(np.mean(residuals(umeyama(A2, B), A2, B) ** 2))) < 0.05
 
 
 def test_unreconstructable_frames_fail_with_a_reason(tmp_path):
@@ -180,6 +188,46 @@ def test_revisit_pairs_close_a_loop_that_sequential_matching_leaves_open():
     # unregistered frames (no centre) take no part
     part = {n: c for n, c in centres.items() if n not in ("f000.jpg", "f001.jpg", "f040.jpg")}
     assert not any({"f000.jpg", "f001.jpg", "f040.jpg"} & set(p) for p in revisit_pairs(part, names, 10, 4, 3))
+
+
+def test_revisit_pairs_leave_out_frames_the_verified_matches_already_tie_closely(tmp_path):
+    """An out-and-back corridor walk (30 frames out at 0.5 m steps, 30 back 0.3 m beside them): its sequential
+    matches (quadratic offsets 1, 2, 4 ...; verified only between frames of one leg within 4 m of each other, and
+    one pair with too few inliers) tie frames 11 apart on one leg through 3 pairs, and the legs to each other only
+    at the turn. With the walk's hops from the database the pass keeps the pairs where the walk comes back (one
+    leg to the other, far from the turn) and none of a leg's own; without them, it also pairs frames 11-12
+    apart on a leg, which the matches already join."""
+    import pycolmap
+    from firebim.reconstruct.stage import match_hops, revisit_pairs
+    out = [np.array([0.5 * i, 0.0, 1.6]) for i in range(30)]
+    back = [np.array([0.5 * (29 - i), 0.3, 1.6]) for i in range(30)]
+    pts = out + back
+    names = [f"f{i:03d}.jpg" for i in range(len(pts))]
+    db = pycolmap.Database.open(str(tmp_path / "database.db"))
+    cid = db.write_camera(pycolmap.Camera(model="SIMPLE_PINHOLE", width=64, height=64, params=[32, 32, 32]))
+    ids = [db.write_image(pycolmap.Image(name=n, camera_id=cid)) for n in names]
+    leg = [0] * 30 + [1] * 30
+    for i in range(len(names)):
+        for off in (1, 2, 4, 8, 16, 32):
+            j = i + off
+            if j < len(names) and (leg[i] == leg[j] or j - i <= 2) and np.linalg.norm(pts[i] - pts[j]) < 4.5:
+                g = pycolmap.TwoViewGeometry()
+                g.config = 2
+                n = 5 if (i, j) == (3, 4) else 40                      # too few inliers: not a verified pair
+                g.inlier_matches = np.tile(np.arange(n, dtype=np.uint32)[:, None], (1, 2))
+                db.write_two_view_geometry(ids[i], ids[j], g)
+    db.close()
+    hops = match_hops(tmp_path / "database.db", names)
+    assert hops[0, 1] == 1 and hops[0, 12] == 2 and hops[0, 11] == 3 and hops[3, 4] == 2   # 3-4: through 2
+    assert np.isfinite(hops).all() and hops[0, 59] > 4 and (np.diag(hops) == 0).all()
+    centres = dict(zip(names, pts))
+    plain = revisit_pairs(centres, names, overlap=10, radius_steps=12, per_frame=3)
+    kept = revisit_pairs(centres, names, overlap=10, radius_steps=12, per_frame=3, hops=hops, min_hops=4)
+    assert kept
+    assert all(leg[names.index(a)] != leg[names.index(b)] for a, b in kept)        # only where the walk comes back
+    assert all(hops[names.index(a), names.index(b)] >= 4 for a, b in kept)
+    assert any(leg[names.index(a)] == leg[names.index(b)] for a, b in plain)        # a leg's own pairs, without
+    assert ("f000.jpg", "f059.jpg") in kept                                         # the walk's two ends
 
 
 def test_a_revisit_pass_that_reshapes_the_walk_is_told_from_one_that_closes_its_loop():
@@ -364,7 +412,65 @@ def test_frames_named_with_spaces_close_their_loop_as_others_do(tmp_path):
     spaced.mkdir()
     for p in sorted((looped / "frames").glob("*.jpg")):
         (spaced / p.name.replace("_", " ")).symlink_to(p)
-    res = reconstruct(spaced, tmp_path / "spaced", 1.6, ReconstructParams(max_image_size_px=1024))
+    # every pair, as before session 15: the demo's walk is short, and its sequential matches (quadratic offsets) tie
+    # the way back to the way out within 3 pairs already, so with the default revisit_min_hops (4) nothing is paired
+    res = reconstruct(spaced, tmp_path / "spaced", 1.6, ReconstructParams(max_image_size_px=1024, revisit_min_hops=0))
     assert res.stats["revisit_pairs_verified"] >= 30 and res.stats["revisit_used"], \
         {k: v for k, v in res.stats.items() if "revisit" in k}
     assert all(f.registered for f in res.frames) and all(" " in f.name for f in res.frames)
+
+
+def test_the_work_folder_is_kept_within_its_limit_least_recently_used_first(tmp_path):
+    """A reconstruct worker's folder (a survey's SfM folder per set of frames, a survey's parts folder, cached
+    parts) over its limit loses its least recently used entries until it fits; never the task's own, nor one a
+    task of another worker holds (touched within the grace period), nor what a frame's link points at."""
+    import os
+    import time
+    from firebim.reconstruct.service import work_entries
+    from firebim.runtime import workdir
+    root = tmp_path / "work"
+    outside = tmp_path / "frames" / "f.jpg"
+    outside.parent.mkdir()
+    outside.write_bytes(b"x" * 5_000_000)
+    now = time.time()
+
+    def entry(path, mb, hours_ago):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.suffix:
+            path.write_bytes(b"x" * int(mb * 1e6))
+        else:
+            (path / "sfm").mkdir(parents=True)
+            (path / "sfm" / "database.db").write_bytes(b"x" * int(mb * 1e6))
+            os.symlink(outside, path / "f.jpg")
+        t = now - hours_ago * 3600
+        os.utime(path, (t, t))
+        return path
+
+    oldest = entry(root / "a1b2", 3, 5)
+    older = entry(root / "c3d4", 2, 4)
+    parts = entry(root / "parts" / "survey-1", 1, 3)
+    cached = entry(root / "parts-cache" / "x.npz", 1, 2)
+    held = entry(root / "e5f6", 4, 6)             # the oldest files, but a task holds it
+    mine = entry(root / "0a0b", 0.5, 7)           # the task's own
+    assert set(work_entries(root)) == {oldest, older, parts, cached, held, mine}
+    assert workdir.size_of(oldest) == 3_000_000 + len(str(outside))   # the link, not the frame it points at
+    assert workdir.trim(work_entries(root), 0) == []                   # no limit
+    with workdir.in_use(held):
+        removed = workdir.trim(work_entries(root), 6_000_000, keep={mine}, now=now)
+    assert removed == [oldest, older, parts]                           # least recently used first, until it fits
+    assert held.exists() and mine.exists() and cached.exists() and outside.stat().st_size == 5_000_000
+    # once its task is over, the held folder is used as of then: the next trim removes the cached part first
+    later = now + 3600
+    assert workdir.trim(work_entries(root), 5_000_000, keep={mine}, now=later) == [cached]
+    assert workdir.trim(work_entries(root), 1_000_000, keep={mine}, now=later + 1000) == [held]
+
+
+def test_a_stuck_sfm_part_is_given_up_in_an_hour_and_a_mapping_in_the_survey_time():
+    """All reconstruct tasks share one stage: a part of a few frames that has run an hour is stuck, while a
+    survey's mapping (or the whole SfM in one task) may take the survey-sized limit."""
+    from firebim.reconstruct.service import PART_TASK_S, SPEC
+    from firebim.runtime.stage import SURVEY_TASK_S
+    from firebim.v1 import stages_pb2
+    assert SPEC.timeout_s(stages_pb2.ReconstructInput(part="features")) == PART_TASK_S == 3600
+    assert SPEC.timeout_s(stages_pb2.ReconstructInput(part="matches")) == PART_TASK_S
+    assert SPEC.timeout_s(stages_pb2.ReconstructInput(survey_id="s")) == SURVEY_TASK_S == 12 * 3600

@@ -82,7 +82,7 @@ def accuracy(res, gt: dict | None) -> dict:
     reg = [f for f in res.frames if f.registered]
     out = {"registered": len(reg), "frames": len(res.frames), "points": int(len(res.xyz)),
            **{k: res.stats[k] for k in ("extract_seconds", "match_seconds", "assemble_seconds", "map_seconds",
-                                        "revisit_seconds", "revisit_pairs", "revisit_pairs_verified", "revisit_used")
+                                        "revisit_seconds", "points_seconds", "revisit_pairs", "revisit_pairs_verified", "revisit_used")
               if k in res.stats}}
     if gt:
         A = np.array([f.world_from_camera[:3, 3] for f in reg])

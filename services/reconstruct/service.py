@@ -10,6 +10,7 @@ from firebim.v1 import stages_pb2
 from firebim.runtime.codec import matrix_to_proto, points_to_chunks
 from firebim.runtime.config import build
 from firebim.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
+from firebim.runtime import workdir
 
 from .stage import ReconstructionError, ReconstructParams, Result, reconstruct, sfm_settings
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
@@ -77,6 +78,7 @@ class _Cache:
         if not path.exists():
             return None
         blob = path.read_bytes()
+        os.utime(path)   # its last use, for the work folder's limit (workdir.trim)
         try:
             return blob, _describe(kind, frame, blob)
         except ReconstructionError as exc:
@@ -91,15 +93,15 @@ class _Cache:
         tmp.replace(path)
 
 
-def _part(msg: stages_pb2.ReconstructInput, ctx: StageContext, params: ReconstructParams) -> stages_pb2.Reconstruction:
-    """A part task: the features of its frames, or the matches of its pairs (parts.py)."""
+def _part(msg: stages_pb2.ReconstructInput, ctx: StageContext, params: ReconstructParams,
+          work: pathlib.Path) -> stages_pb2.Reconstruction:
+    """A part task: the features of its frames, or the matches of its pairs (parts.py); `work`: the survey's
+    folder for its parts' frames and scratch files."""
     from . import parts
 
     if not msg.frames:
         raise StageInputError(f"{msg.survey_id}: a {msg.part} task without frames")
     cache = _Cache(ctx, params)
-    # the frames and scratch files of a survey's parts share one folder per worker, keyed by the survey
-    work = pathlib.Path(ctx.work_dir) / "parts" / msg.survey_id
     out = stages_pb2.Reconstruction()
     if msg.part == "features":
         done = {f.name: cache.get("features", f.name, f"{f.name}:{f.image.sha256}") for f in msg.frames}
@@ -148,15 +150,36 @@ def _part(msg: stages_pb2.ReconstructInput, ctx: StageContext, params: Reconstru
     return out
 
 
+def work_entries(root: pathlib.Path) -> list[pathlib.Path]:
+    """What the reconstruct work folder holds, as `workdir.trim` removes it: a survey's SfM folder (one per set of
+    frames), a survey's parts folder, one cached part."""
+    out = []
+    for group in (root, root / "parts", root / "parts-cache"):
+        if group.is_dir():
+            out += [e for e in group.iterdir() if e not in (root / "parts", root / "parts-cache")]
+    return out
+
+
 def run(msg: stages_pb2.ReconstructInput, ctx: StageContext) -> stages_pb2.Reconstruction:
     params = build(ReconstructParams, dict(ctx.params.get("reconstruct", {})), "stage.reconstruct")
-    if msg.part in ("features", "matches"):
-        return _part(msg, ctx, params)
-    if msg.part:
+    if msg.part and msg.part not in ("features", "matches"):
         raise StageInputError(f"{msg.survey_id}: unknown reconstruct part {msg.part!r} (features, matches or none)")
-    # Keyed by the frames' content: a survey redelivered to a restarted worker, or the same frames
-    # submitted again, resume from the cached features and matches.
-    work = pathlib.Path(ctx.work_dir) / frames_digest([(f.name, f.image.sha256) for f in msg.frames])
+    root = pathlib.Path(ctx.work_dir)
+    # a survey's parts share one folder per worker, keyed by the survey; its mapping (or the one task) one keyed by
+    # the frames' content: a survey redelivered to a restarted worker, or the same frames submitted again, resume
+    # from the cached features and matches
+    work = (root / "parts" / msg.survey_id if msg.part else
+            root / frames_digest([(f.name, f.image.sha256) for f in msg.frames]))
+    try:
+        with workdir.in_use(work):
+            return _part(msg, ctx, params, work) if msg.part else _survey(msg, ctx, params, work)
+    finally:
+        workdir.trim(work_entries(root), int(params.work_limit_gb * 1e9), keep={work})
+
+
+def _survey(msg: stages_pb2.ReconstructInput, ctx: StageContext, params: ReconstructParams,
+            work: pathlib.Path) -> stages_pb2.Reconstruction:
+    """The mapping of a survey's parts, or the whole reconstruction in one task."""
     paths = _fetch_frames(msg.frames, ctx, work / "frames")
     given = None
     if msg.features:
@@ -176,4 +199,8 @@ def run(msg: stages_pb2.ReconstructInput, ctx: StageContext) -> stages_pb2.Recon
     return to_proto(res, ctx.store)
 
 
-SPEC = StageSpec("reconstruct", stages_pb2.ReconstructInput, stages_pb2.Reconstruction, run, task_timeout_s=SURVEY_TASK_S)
+# A part (features or matches of a few frames: seconds to minutes) that runs for an hour is stuck; a survey's
+# mapping, or the whole reconstruction in one task, grows with the survey.
+PART_TASK_S = 3600.0
+SPEC = StageSpec("reconstruct", stages_pb2.ReconstructInput, stages_pb2.Reconstruction, run, task_timeout_s=SURVEY_TASK_S,
+                 timeout_for=lambda msg: PART_TASK_S if msg.part else SURVEY_TASK_S)

@@ -1,15 +1,18 @@
 """Reconstruct: camera poses and a sparse point cloud from equirectangular frames (pycolmap).
 
 Default: the native EQUIRECTANGULAR camera with SIFT, sequential matching
-(linear in frames: each frame is matched to the next `overlap`) and the global
+(linear in frames: each frame is matched to those 1, 2, 4 ... 2^(overlap-1) ahead) and the global
 mapper — what registered every frame here where the incremental mapper found
 no initial pair (DESIGN §3.5). Fallback when too few frames register: a rig of
 virtual pinhole views per panorama (`pycolmap.panorama`). Options that hazard
 the run are never used: guided matching aborts the process with a spherical
 camera; loop detection and vocabulary trees need a download. Loops are closed
 without them: the first mapping's camera centres say where the walk comes back
-to a place it has been, those frames are matched too, and the mapping runs
-again (`revisit_radius_steps`).
+to a place it has been (frames near each other that the verified matches join
+only through a long chain), those frames are matched too, and the mapping runs
+again (`revisit_radius_steps`, `revisit_min_hops`). The mappings stop after
+their bundle adjustment; the model kept gets its points from COLMAP's point
+triangulator and one more bundle adjustment (`points_after_mapping`).
 
 The surveyor stands at the nadir: a camera mask blanks the cap within
 `nadir_mask_deg` of straight down.
@@ -34,6 +37,7 @@ import logging
 import os
 import pathlib
 import shutil
+import tempfile
 import time
 
 import cv2
@@ -90,6 +94,19 @@ class ReconstructParams:
     # 0 disables.
     revisit_radius_steps: float = 12.0
     revisit_pairs_per_frame: int = 8
+    # ... and only frames that the verified sequential matches join through at least this many pairs: with quadratic
+    # overlap (offsets 1, 2, 4, 8 ...) any two frames of a straight stretch that are within the radius (12 steps) are
+    # joined by at most three once the offsets up to 8 verify, so a pair that needs more is one the walk brings back,
+    # or one across a stretch where sequential matching failed: the pairs the revisit pass is for. Closer ones tie nothing new and, when they are all there is, cost a
+    # second mapping for nothing (case-one's first 40 frames, a straight corridor: 57 pairs, all within 3; the
+    # second mapping 42 s of one thread, the result the same to 0.1 mm). 0: no such filter (before session 15).
+    revisit_min_hops: int = 4
+    # The global mapper stops after its bundle adjustment (poses from a few thousand tracks), and the model chosen
+    # in the end gets its points from COLMAP's point triangulator (`pycolmap.triangulate_points`, the poses held):
+    # the mapper's own retriangulation and refinement is more than half of a mapping (case-one's first 40 frames,
+    # one thread: 23 of 40 s), and with the revisit pass it was run for a first model that the second replaces.
+    # False: every mapping retriangulates and refines as the global mapper does (before session 15).
+    points_after_mapping: bool = True
     # Blank the cap within this angle of the nadir (the surveyor); 0 disables.
     nadir_mask_deg: float = 35.0
     # Below this share of registered frames, the perspective-rig fallback runs.
@@ -109,6 +126,9 @@ class ReconstructParams:
     max_gap_frames: int = 5
     random_seed: int = 0
     num_threads: int = -1
+    # The reconstruct worker's work folder (frames, COLMAP databases and models, cached parts, kept so that a survey
+    # submitted again resumes) is trimmed to this size, least recently used first, after each task; 0: no limit.
+    work_limit_gb: float = 20.0
 
 
 @dataclasses.dataclass
@@ -162,10 +182,14 @@ def nadir_mask(width: int, height: int, deg: float) -> np.ndarray:
 
 
 _NOT_IN_DIGEST = ("min_points", "min_frame_points", "max_second_model_share", "max_gap_frames",
-          "per_frame_tasks", "frames_per_part")   # (how the work is cut into tasks does not change the result either)
+          "per_frame_tasks", "frames_per_part",   # (how the work is cut into tasks does not change the result either)
+          "work_limit_gb")
 # Settings of the revisit pass only: they do not change the features, sequential matches or first mapping, so they
 # are kept out of that digest (a cached first pass stays valid) and stamp the revisit pass's own folder.
-_REVISIT = ("revisit_radius_steps", "revisit_pairs_per_frame")
+_REVISIT = ("revisit_radius_steps", "revisit_pairs_per_frame", "revisit_min_hops")
+# How the mapping is done, not what it is done from: out of the digest (the features and matches stay valid); the
+# first mapping's stamp says which way its models were made.
+_MAPPING = ("points_after_mapping",)
 
 
 # Settings added after reconstructions were cached, with the value that does what was done before them: at that
@@ -177,7 +201,8 @@ def sfm_settings(params: ReconstructParams) -> str:
     """The settings that change the features, matches and first mapping, as canonical JSON (cache keys)."""
     # the quality gates judge a finished reconstruction: they do not change it, so they are not in its digest
     return json.dumps({k: v for k, v in dataclasses.asdict(params).items()
-                       if k not in _NOT_IN_DIGEST and k not in _REVISIT and not (k in _ADDED_LATER and v == _ADDED_LATER[k])},
+                       if k not in _NOT_IN_DIGEST + _REVISIT + _MAPPING
+                       and not (k in _ADDED_LATER and v == _ADDED_LATER[k])},
                       sort_keys=True)
 
 
@@ -247,14 +272,15 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
     progress(0.6)
     t0 = time.perf_counter()
     sparse = work / "sparse"
-    if (work / "mapped.stamp").exists():
+    how = _mapping_kind(params)
+    if (work / "mapped.stamp").exists() and (work / "mapped.stamp").read_text() == how:
         # a crash after mapping: the models on disk are the result
         recs = {int(d.name): pycolmap.Reconstruction(str(d)) for d in sorted(sparse.iterdir()) if d.is_dir()}
         if recs:
             timings["map_seconds"] = time.perf_counter() - t0
             return recs, timings
     recs = _map(db, image_dir, sparse, params)
-    (work / "mapped.stamp").write_text("ok")
+    (work / "mapped.stamp").write_text(how)
     timings["map_seconds"] = time.perf_counter() - t0
     return recs, timings
 
@@ -285,9 +311,16 @@ def _aliases(db_path: pathlib.Path, image_dir: pathlib.Path, folder: pathlib.Pat
     return alias, images
 
 
+def _mapping_kind(params) -> str:
+    """What a first mapping's stamp says of its models: "ok" (points as the mapper makes them, as before session 15),
+    or "poses" (the mapper's points only, until `_add_points`)."""
+    return "poses" if params.points_after_mapping and params.mapper == "global" else "ok"
+
+
 def _map(db: pathlib.Path, image_dir: pathlib.Path, sparse: pathlib.Path, params, rename: dict | None = None) -> dict:
     """Map the matches in `db` into models written under `sparse` (emptied first); `rename`: image names to give
-    back in the models (see `_aliases`)."""
+    back in the models (see `_aliases`). With `points_after_mapping`, the global mapper stops after its bundle
+    adjustment (`_add_points` completes the model that is kept)."""
     import pycolmap
 
     if sparse.exists():
@@ -297,6 +330,7 @@ def _map(db: pathlib.Path, image_dir: pathlib.Path, sparse: pathlib.Path, params
         opts = pycolmap.GlobalPipelineOptions(num_threads=params.num_threads, random_seed=params.random_seed)
         if params.positioning_tracks_per_frame > 0:
             opts.mapper.track_required_tracks_per_view = params.positioning_tracks_per_frame
+        opts.mapper.skip_retriangulation = params.points_after_mapping
         recs = pycolmap.global_mapping(db, image_dir, sparse, opts)
     else:
         opts = pycolmap.IncrementalPipelineOptions(num_threads=params.num_threads, random_seed=params.random_seed)
@@ -309,12 +343,46 @@ def _map(db: pathlib.Path, image_dir: pathlib.Path, sparse: pathlib.Path, params
     return recs
 
 
+def _add_points(rec, params, db: pathlib.Path, image_dir: pathlib.Path, rename: dict | None = None):
+    """The model `rec` (mapped from `db` with `points_after_mapping`) with the points COLMAP's point triangulator
+    finds from its poses (the poses and the camera held; `rename` as in `_map`, the names the database has being
+    its keys' aliases); `rec` itself when the model was mapped with its points already."""
+    import pycolmap
+
+    if _mapping_kind(params) != "poses":
+        return rec
+    rename = rename or {}
+    to_db = {v: k for k, v in rename.items()}
+
+    def named(model, names: dict):
+        for im in model.images.values():
+            im.name = names.get(im.name, im.name)
+
+    named(rec, to_db)
+    opts = pycolmap.IncrementalPipelineOptions(num_threads=params.num_threads, random_seed=params.random_seed)
+    try:
+        with tempfile.TemporaryDirectory() as out:
+            full = pycolmap.triangulate_points(rec, db, image_dir, out, clear_points=True, options=opts,
+                                               refine_intrinsics=False)
+    finally:
+        named(rec, rename)
+    named(full, rename)
+    # and one bundle adjustment of the poses with all those points, in place of the mapper's rounds of refinement
+    # (case-one's first 40 frames: 1.17 mm RMSE from the triangulated points alone, 0.52 mm after it, 0.41 mm from
+    # the mapper's own)
+    ba = pycolmap.BundleAdjustmentOptions(print_summary=False)
+    ba.ceres.solver_options.num_threads = params.num_threads
+    pycolmap.bundle_adjustment(full, ba)
+    return full
+
+
 def revisit_pairs(centres: dict[str, np.ndarray], names: list[str], overlap: int, radius_steps: float,
-                  per_frame: int) -> list[tuple[str, str]]:
+                  per_frame: int, hops: np.ndarray | None = None, min_hops: int = 0) -> list[tuple[str, str]]:
     """Pairs of frames the walk brings back to the same place: within `radius_steps` walking steps (the median
-    distance between frames consecutive in the walk) of each other by the first mapping's camera centres, and more
-    than `overlap` frames apart in the walk (closer ones the sequential matching has paired already); at most
-    `per_frame` nearest for each frame. Sorted, each pair once, in walk order."""
+    distance between frames consecutive in the walk) of each other by the first mapping's camera centres, more
+    than `overlap` frames apart in the walk (closer ones the sequential matching has paired already), and, given
+    `hops` (`match_hops`), joined by the verified matches through at least `min_hops` pairs; at most `per_frame`
+    nearest for each frame. Sorted, each pair once, in walk order."""
     at = {n: i for i, n in enumerate(names)}
     reg = sorted((n for n in centres if n in at), key=at.get)
     if len(reg) < 3 or radius_steps <= 0 or per_frame <= 0:
@@ -329,35 +397,43 @@ def revisit_pairs(centres: dict[str, np.ndarray], names: list[str], overlap: int
     for k in range(len(reg)):
         d = np.linalg.norm(P - P[k], axis=1)
         ok = (np.abs(idx - idx[k]) > overlap) & (d < radius)
+        if hops is not None and min_hops > 0:
+            ok &= hops[idx[k], idx] >= min_hops
         for m in [m for m in np.argsort(d, kind="stable") if ok[m]][:per_frame]:
             pairs.add((min(idx[k], idx[m]), max(idx[k], idx[m])))
     return [(names[i], names[j]) for i, j in sorted(pairs)]
 
 
 def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs: dict, params,
-             timings: dict) -> tuple[dict, dict]:
+             timings: dict) -> tuple[dict, dict, tuple]:
     """The revisit pass (see ReconstructParams.revisit_radius_steps): the first mapping's models, or the models
     mapped again with the revisit pairs matched too, when those register no fewer frames and reshape the walk no
     more than closing a loop does (`path_change`). Works on a copy of the database, so the first pass's cache stays
-    as it was; resumable by its own stamp. Returns (models, the pass's figures for the stats)."""
+    as it was; resumable by its own stamp. Returns (models, the pass's figures for the stats, (the database, image
+    folder and names given back) the models were mapped from, for `_add_points`)."""
     import pycolmap
 
+    source = (work / "database.db", image_dir, None)
     if params.revisit_radius_steps <= 0 or not recs:
-        return recs, {}
+        return recs, {}, source
     t0 = time.perf_counter()
     folder = work / "revisit"
-    key = json.dumps({"inputs": (work / "inputs.digest").read_text(), **{k: getattr(params, k) for k in _REVISIT}},
-                     sort_keys=True)
+    key = json.dumps({"inputs": (work / "inputs.digest").read_text(),
+                      **{k: getattr(params, k) for k in _REVISIT + _MAPPING}}, sort_keys=True)
     stamp = folder / "done.stamp"
     done = json.loads(stamp.read_text()) if stamp.exists() else {}
     if done.get("key") == key:
         if done["used"]:
             recs = {int(d.name): pycolmap.Reconstruction(str(d)) for d in sorted((folder / "sparse").iterdir())
                     if d.is_dir()}
+            alias, map_dir = _aliases(folder / "database.db", image_dir, folder, names)
+            source = (folder / "database.db", map_dir, {v: k for k, v in alias.items()})
     else:
         best = max(recs.values(), key=lambda r: r.num_reg_images())
         first = _poses_centres(best)
-        pairs = revisit_pairs(first, names, params.overlap, params.revisit_radius_steps, params.revisit_pairs_per_frame)
+        hops = match_hops(work / "database.db", names) if params.revisit_min_hops > 0 else None
+        pairs = revisit_pairs(first, names, params.overlap, params.revisit_radius_steps, params.revisit_pairs_per_frame,
+                              hops, params.revisit_min_hops)
         done = {"key": key, "pairs": len(pairs), "verified": 0, "used": False}
         if pairs:
             if folder.exists():
@@ -387,6 +463,7 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
                     log.warning("revisit pass reshaped the walk (%s): not used", change)
                 else:
                     recs, done["used"] = again, True
+                    source = (db, map_dir, {v: k for k, v in alias.items()})
                 if change is not None:
                     done["path_change"], done["step_change_p95"] = round(change[0], 5), round(change[1], 4)
         folder.mkdir(exist_ok=True)
@@ -394,7 +471,7 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
     timings["revisit_seconds"] = time.perf_counter() - t0
     return recs, {"revisit_pairs": done["pairs"], "revisit_pairs_verified": done["verified"],
                   "revisit_used": done["used"],
-                  **{f"revisit_{k}": done[k] for k in ("path_change", "step_change_p95") if k in done}}
+                  **{f"revisit_{k}": done[k] for k in ("path_change", "step_change_p95") if k in done}}, source
 
 
 # How much the revisit pass may reshape the walk: the RMS change of the camera centres after the best similarity, as
@@ -426,6 +503,31 @@ def path_change(first: dict[str, np.ndarray], second: dict[str, np.ndarray], nam
         return None
     ratio = np.abs(np.log(np.maximum(s2, 1e-12) / np.maximum(s1, 1e-12)))
     return rms / length, float(np.percentile(ratio, 95))
+
+
+def match_hops(db_path: pathlib.Path, names: list[str], min_inliers: int = 15) -> np.ndarray:
+    """(len(names), len(names)) float array: the fewest verified pairs (at least `min_inliers` inlier matches, as
+    `_verified` counts them) that join two frames in the database at `db_path`; inf where none do."""
+    import pycolmap
+    from scipy.sparse import csr_matrix
+    from scipy.sparse.csgraph import shortest_path
+
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        at = {im.image_id: names.index(im.name) for im in db.read_all_images() if im.name in names}
+        pair_ids, inliers = db.read_two_view_geometry_num_inliers()
+    finally:
+        db.close()
+    edges = [(at[a], at[b]) for pid, k in zip(pair_ids, inliers) if k >= min_inliers
+             for a, b in [pycolmap.pair_id_to_image_pair(pid)] if a in at and b in at]
+    n = len(names)
+    if not edges:
+        none = np.full((n, n), np.inf)
+        np.fill_diagonal(none, 0)
+        return none
+    i, j = np.array(edges).T
+    graph = csr_matrix((np.ones(2 * len(i)), (np.r_[i, j], np.r_[j, i])), shape=(n, n))
+    return shortest_path(graph, directed=False, unweighted=True)
 
 
 def _verified(db_path: pathlib.Path, pairs: list[tuple[str, str]], min_inliers: int = 15) -> int:
@@ -673,10 +775,14 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
     names = [p.name for p in good]
     t_all = time.perf_counter()
     recs, timings = _run_native(image_dir, work, names, size, params, progress, parts)
-    recs, revisit_stats = _revisit(work, image_dir, names, recs, params, timings)
+    recs, revisit_stats, source = _revisit(work, image_dir, names, recs, params, timings)
     mode = f"equirectangular-{params.mapper}"
     rig_recs: dict = {}
     best = max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None
+    if best is not None:
+        t0 = time.perf_counter()
+        best = _add_points(best, params, *source)
+        timings["points_seconds"] = time.perf_counter() - t0
     poses = _poses_from_native(best, names) if best is not None else {}
     if len(poses) < params.min_registered_ratio * len(good) and params.rig_fallback:
         log.warning("only %d/%d frames registered natively; trying the perspective-rig fallback",

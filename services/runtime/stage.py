@@ -36,6 +36,13 @@ class StageSpec:
     # A task of a frame or a face takes seconds; a task of a whole survey grows with it (SfM ~7 s
     # per frame here: a 20-minute walk at 3 fps is ~7 h), so those stages declare SURVEY_TASK_S.
     task_timeout_s: float = 3600.0
+    # A stage whose tasks differ in size (reconstruct: a part of a few frames, or a survey's mapping) gives each
+    # message its own limit instead.
+    timeout_for: Callable[[Message], float] | None = None
+
+    def timeout_s(self, msg: Message) -> float:
+        """Seconds a task of `msg` may run before its worker is judged stuck."""
+        return self.timeout_for(msg) if self.timeout_for is not None else self.task_timeout_s
 
 
 SURVEY_TASK_S = 12 * 3600.0

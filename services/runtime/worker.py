@@ -106,7 +106,7 @@ class Worker:
         next_renew = time.monotonic() + renew_every
         stop_since = None
         limit = self.cfg.worker.task_timeout_s
-        limit = self.spec.task_timeout_s if limit < 0 else limit
+        limit = self.spec.timeout_s(msg) if limit < 0 else limit
         while th.is_alive():
             th.join(0.1)
             now = time.monotonic()
