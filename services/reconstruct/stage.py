@@ -512,9 +512,10 @@ def match_hops(db_path: pathlib.Path, names: list[str], min_inliers: int = 15) -
     from scipy.sparse import csr_matrix
     from scipy.sparse.csgraph import shortest_path
 
+    index = {n: i for i, n in enumerate(names)}
     db = pycolmap.Database.open(str(db_path))
     try:
-        at = {im.image_id: names.index(im.name) for im in db.read_all_images() if im.name in names}
+        at = {im.image_id: index[im.name] for im in db.read_all_images() if im.name in index}
         pair_ids, inliers = db.read_two_view_geometry_num_inliers()
     finally:
         db.close()
