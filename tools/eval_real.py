@@ -37,8 +37,8 @@ import cv2
 import numpy as np
 
 from firebim import resources
-from firebim.runtime.classes import CLASS_NAMES, normalise
-from firebim.segment.stage import SegmentModel, SegmentParams, nms
+from firebim.runtime.classes import CLASS_NAMES, PERSON, normalise
+from firebim.segment.stage import SegmentModel, SegmentParams, judged, nms
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -113,10 +113,10 @@ def detections(model: SegmentModel, img: np.ndarray, windows: bool) -> list[tupl
             pad = np.full((S, S, 3), 114, np.uint8)
             pad[:tile.shape[0], :tile.shape[1]] = tile
             tile = pad
-        for c, score, box, _ in model.detect(tile):
-            lab = int(model.label_of[c])
-            if lab > 0:
-                out.append((CLASS_NAMES[lab - 1], score, box + [x0, y0, x0, y0]))
+        named, threshold = judged(model, tile)
+        for c, score, box, _ in named:
+            if c != PERSON and score > float(model.params.class_thresholds.get(c, threshold)):
+                out.append((c, score, box + [x0, y0, x0, y0]))
     if len(tiles) > 1 and out:
         boxes = np.array([b for _, _, b in out])
         scores = np.array([s for _, s, _ in out])
@@ -154,8 +154,8 @@ def score(results) -> dict:
 
 
 def evaluate(model_path: str, data: pathlib.Path, survey_px: int, table: dict, threshold: float | None = None,
-             splits: list[str] | None = None):
-    params = SegmentParams(nadir_cone_deg=0.0, person_suppression=False)
+             splits: list[str] | None = None, verifier: str = ""):
+    params = SegmentParams(nadir_cone_deg=0.0, person_suppression=False, verifier=verifier)
     if threshold is not None:
         params.score_threshold = threshold
     model = SegmentModel(model_path, params)
@@ -174,13 +174,13 @@ def evaluate(model_path: str, data: pathlib.Path, survey_px: int, table: dict, t
             "as_photographed": score(photographed), "survey_scale": score(survey), "credit": CREDIT}
 
 
-def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096) -> dict:
+def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096, verifier: str = "") -> dict:
     """Detections by class on the 18 faces of each equirectangular frame in `folder`, segmented as a survey
     segments them (default SegmentParams: nadir cone, person suppression). Frames are resized to `width` x
     width/2 first (the faces sample a 4096-wide panorama at about their own resolution)."""
     from firebim.segment.stage import segment_face
     from firebim.split.stage import split_panorama
-    model = SegmentModel(model_path, SegmentParams())
+    model = SegmentModel(model_path, SegmentParams(verifier=verifier))
     frames = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
     by_class: dict[str, int] = {}
     faces = 0
@@ -210,6 +210,8 @@ def main(argv=None) -> int:
     ap.add_argument("--model", default=str(resources.default_model()))
     ap.add_argument("--survey-px", type=int, default=100)
     ap.add_argument("--threshold", type=float, default=None, help="score threshold (default: the stage's 0.25)")
+    ap.add_argument("--verifier", default="", help="a second-stage verifier ONNX (firebim.segment.verify) to re-judge "
+                    "the detections with, as `stage.segment.verifier` does in a survey")
     ap.add_argument("--json", help="write the figures here")
     ap.add_argument("--require", action="store_true", help="fail when the data is absent")
     ap.add_argument("--panoramas", default=str(DEFAULT_PANORAMAS),
@@ -223,7 +225,7 @@ def main(argv=None) -> int:
         print(f"eval-real: no dataset at {data} (data.yaml missing); nothing to score", file=sys.stderr)
         return 2 if a.require else 0
     splits = None if a.splits == "all" else [x.strip() for x in a.splits.split(",") if x.strip()]
-    res = evaluate(a.model, data, a.survey_px, DEFAULT_MAP, a.threshold, splits)
+    res = evaluate(a.model, data, a.survey_px, DEFAULT_MAP, a.threshold, splits, a.verifier)
     if not res["photos"]:
         print(f"eval-real: {data}: no photos in the splits {a.splits}", file=sys.stderr)
         return 2
@@ -235,7 +237,7 @@ def main(argv=None) -> int:
     print(f"Photos: {CREDIT}")
     pano_dir = pathlib.Path(a.panoramas)
     if a.panoramas != "none" and pano_dir.is_dir():
-        pr = panorama_detections(a.model, pano_dir)
+        pr = panorama_detections(a.model, pano_dir, verifier=a.verifier)
         res["panoramas"] = pr
         print(f"{pr['panoramas']} real panoramas without labels ({pano_dir.name}; one smoke detector in view): "
               f"{pr['detections']} detections on {pr['faces']} faces, {pr['per_panorama']:.1f} per panorama: "

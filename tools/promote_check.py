@@ -61,10 +61,15 @@ def floor(c: dict, tolerance: int) -> float:
     return f1({"tp": c["tp"] - k, "fp": c["fp"], "fn": c["fn"] + k})
 
 
-def figures(model: pathlib.Path, work: pathlib.Path, scenes: list[str]) -> dict:
+def figures(model: pathlib.Path, work: pathlib.Path, scenes: list[str], verifier: pathlib.Path | None = None) -> dict:
     """{'scenes': {scene: pooled counts}, 'synthetic_counts', 'real_counts' (None without the photos)} of one
-    model; each evaluation's output is cached by the model's sha256 and scene in `work`."""
+    model (with a second-stage verifier, when given); each evaluation's output is cached by the model's
+    sha256 (and the verifier's) and scene in `work`."""
     key = _sha(model)[:16]   # a 13 MB file: hashed once
+    extra = []
+    if verifier is not None:
+        key += "-v" + _sha(verifier)[:12]
+        extra = ["--verifier", str(verifier)]
     cache = work / f"{key}-{'+'.join(scenes)}-v5.json"
     if cache.is_file():
         return json.loads(cache.read_text())
@@ -74,12 +79,12 @@ def figures(model: pathlib.Path, work: pathlib.Path, scenes: list[str]) -> dict:
         loc = work / (f"loc-{key}.json" if scene == "smoke" else f"loc-{key}-{scene}.json")
         if not loc.is_file():
             subprocess.run([PY, str(ROOT / "tools" / "eval_localisers.py"), scene, "--masks", "model", "--model",
-                            str(model), "--json", str(loc)], check=True, stdout=subprocess.DEVNULL)
+                            str(model), "--json", str(loc)] + extra, check=True, stdout=subprocess.DEVNULL)
         per_scene[scene] = {k: json.loads(loc.read_text())[scene][DEFAULT]["pooled"][k] for k in ("tp", "fp", "fn")}
     synthetic = {k: sum(c[k] for c in per_scene.values()) for k in ("tp", "fp", "fn")}
     real = work / f"real2-{key}.json"   # with the panoramas' detections (session 11)
     if not real.is_file():
-        subprocess.run([PY, str(ROOT / "tools" / "eval_real.py"), "--model", str(model), "--json", str(real)],
+        subprocess.run([PY, str(ROOT / "tools" / "eval_real.py"), "--model", str(model), "--json", str(real)] + extra,
                        check=True, stdout=subprocess.DEVNULL)
     doc = json.loads(real.read_text()) if real.is_file() else {}
     counts = None
@@ -108,6 +113,8 @@ def main(argv=None) -> int:
                     help="share of the bundled model's detections on the real panoramas without labels that the "
                          "candidate may add (default 0.05)")
     ap.add_argument("--json", help="write both models' figures here")
+    ap.add_argument("--candidate-verifier", help="judge the candidate with this second-stage verifier (ONNX, "
+                    "firebim.segment.verify) re-judging its detections; the candidate may be the bundled model itself")
     a = ap.parse_args(argv)
     cand, bund = pathlib.Path(a.candidate), pathlib.Path(a.bundled)
     for p in (cand, bund):
@@ -117,7 +124,11 @@ def main(argv=None) -> int:
     work = ROOT / "build" / "promote"
     work.mkdir(parents=True, exist_ok=True)
     scenes = [x.strip() for x in a.scenes.split(",") if x.strip()]
-    c, b = figures(cand, work, scenes), figures(bund, work, scenes)
+    cver = pathlib.Path(a.candidate_verifier) if a.candidate_verifier else None
+    if cver is not None and not cver.is_file():
+        print(f"promote_check: {cver}: no such verifier", file=sys.stderr)
+        return 2
+    c, b = figures(cand, work, scenes, cver), figures(bund, work, scenes)
     ok = True
 
     def check(what: str, cc: dict, bc: dict) -> bool:

@@ -1,6 +1,7 @@
 """Segment service: SegmentInput (one face) -> FaceLabelMap. The model loads once per process."""
 from __future__ import annotations
 
+import dataclasses
 import functools
 import json
 import pathlib
@@ -20,7 +21,9 @@ DEFAULT_MODEL = str(resources.default_model())
 @functools.lru_cache(maxsize=2)
 def _model(path: str, person_path: str, params_json: str):
     params = build(SegmentParams, json.loads(params_json), "stage.segment")
-    return SegmentModel(path, params), (SegmentModel(person_path, params) if person_path else None)
+    # the person model only blocks asset pixels: no verifier for it
+    person = SegmentModel(person_path, dataclasses.replace(params, verifier="")) if person_path else None
+    return SegmentModel(path, params), person
 
 
 def load(params: dict):

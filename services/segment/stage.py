@@ -32,6 +32,8 @@ import onnxruntime as ort
 from firebim.runtime import panorama as pano
 from firebim.runtime.classes import CLASS_NAMES, PERSON, normalise
 
+from .verify import Verifier, VerifierError, combine
+
 log = logging.getLogger(__name__)
 MAX_WH = 7680
 
@@ -58,6 +60,15 @@ class SegmentParams:
     # onnxruntime threads and graph optimisation ("all", "extended", "basic", "none").
     intra_op_threads: int = 2
     graph_optimization: str = "all"
+    # A second-stage verifier (firebim.segment.verify): a patch classifier that re-judges each asset
+    # detection's class and score; "" none. With one, the detector proposes down to `verifier_candidates`
+    # and the asset threshold is the verifier's calibrated one (`verifier_threshold` < 0) instead of
+    # score_threshold; weight and relabelling likewise (negative / "auto": the verifier's own).
+    verifier: str = ""
+    verifier_candidates: float = 0.05
+    verifier_threshold: float = -1.0
+    verifier_weight: float = -1.0
+    verifier_relabel: str = "auto"
 
 
 @dataclasses.dataclass
@@ -180,6 +191,20 @@ class SegmentModel:
             log.warning("%s: classes not among the 15 Fire-ART ids are ignored: %s", path, ", ".join(unknown))
         if not (self.label_of > 0).any() and not (self.label_of < 0).any():
             raise ModelError(f"{path}: none of its classes ({', '.join(self.names.values())}) is a Fire-ART id or person")
+        self.verifier = None
+        if params.verifier:
+            if params.verifier_relabel not in ("auto", "yes", "no"):
+                raise ModelError(f"verifier_relabel {params.verifier_relabel!r}: one of auto, yes, no")
+            try:
+                self.verifier = Verifier(params.verifier, threads=params.intra_op_threads)
+            except VerifierError as exc:
+                raise ModelError(str(exc)) from None
+            d = self.verifier.defaults
+            self.verify_weight = params.verifier_weight if params.verifier_weight >= 0 else float(d.get("weight", 0.5))
+            self.verify_relabel = (params.verifier_relabel == "yes" if params.verifier_relabel != "auto"
+                                   else bool(d.get("relabel", False)))
+            self.verify_threshold = (params.verifier_threshold if params.verifier_threshold >= 0
+                                     else float(d.get("threshold", params.score_threshold)))
 
     def run_raw(self, blob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         out0, out1 = self.session.run(None, {self.input_name: blob})
@@ -193,6 +218,8 @@ class SegmentModel:
     def decode(self, out0: np.ndarray, out1: np.ndarray, face_shape, r: float, pad, conf: float | None = None):
         p = self.params
         conf = p.score_threshold if conf is None else conf
+        if self.verifier is not None:
+            conf = min(conf, p.verifier_candidates)
         if p.class_thresholds:
             conf = min([conf, p.person_threshold] + [float(v) for v in p.class_thresholds.values()])
         pred = out0[0].T  # (N, 4 + nc + nm)
@@ -262,21 +289,36 @@ def nadir_cone_mask(res_px: int, fov_deg: float, pitch_deg: float, yaw_deg: floa
     return d[..., 1] > math.cos(math.radians(cone_deg))
 
 
+def judged(model: SegmentModel, face_bgr: np.ndarray) -> tuple[list[tuple[str, float, np.ndarray, np.ndarray]], float]:
+    """The model's detections of one face as (Fire-ART class or "person", score, box, mask), re-judged by the
+    model's verifier when it has one, and the score an asset needs (unless a per-class threshold says otherwise):
+    score_threshold, or with a verifier its calibrated threshold."""
+    p = model.params
+    named = [(CLASS_NAMES[model.label_of[c] - 1] if model.label_of[c] > 0 else PERSON, s, b, m)
+             for c, s, b, m in model.detect(face_bgr) if model.label_of[c] != 0]
+    if getattr(model, "verifier", None) is None:
+        return named, p.score_threshold
+    idx = [i for i, d in enumerate(named) if d[0] != PERSON]
+    probs = model.verifier.probs(face_bgr, [named[i][2] for i in idx])
+    cls, sc = combine([named[i][0] for i in idx], [named[i][1] for i in idx], probs, model.verifier,
+                      model.verify_weight, model.verify_relabel)
+    for j, i in enumerate(idx):
+        named[i] = (cls[j], float(sc[j]), named[i][2], named[i][3])
+    return named, model.verify_threshold
+
+
 def segment_face(model: SegmentModel, face_bgr: np.ndarray, pitch_deg: float = 0.0, yaw_deg: float = 0.0,
                  fov_deg: float = 90.0, person_model: SegmentModel | None = None) -> FaceResult:
     p = model.params
-    raw = model.detect(face_bgr)
+    named, threshold = judged(model, face_bgr)
     h, w = face_bgr.shape[:2]
     assets, persons = [], []
-    for c, s, b, m in raw:
-        lab = int(model.label_of[c])
-        if lab < 0:
+    for name, s, b, m in named:
+        if name == PERSON:
             if s > p.person_threshold:
                 persons.append(m)
-        elif lab > 0:
-            name = CLASS_NAMES[lab - 1]
-            if s > float(p.class_thresholds.get(name, p.score_threshold)):
-                assets.append(Detection(name, s, b, m))
+        elif s > float(p.class_thresholds.get(name, threshold)):
+            assets.append(Detection(name, s, b, m))
     if person_model is not None:
         for c, s, b, m in person_model.detect(face_bgr):
             if person_model.label_of[c] < 0 and s > p.person_threshold:
@@ -299,6 +341,5 @@ def segment_face(model: SegmentModel, face_bgr: np.ndarray, pitch_deg: float = 0
         kept.append(Detection(d.class_name, d.score, d.box, m))
         label[m] = CLASS_NAMES.index(d.class_name) + 1
         inst[m] = len(kept)
-    all_raw = [Detection(CLASS_NAMES[model.label_of[c] - 1] if model.label_of[c] > 0 else PERSON, s, b, m)
-               for c, s, b, m in raw if model.label_of[c] != 0]
+    all_raw = [Detection(n, s, b, m) for n, s, b, m in named]
     return FaceResult(label, inst, kept, all_raw, suppressed)
