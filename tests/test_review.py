@@ -35,7 +35,8 @@ def smoke_report(tmp_path_factory):
     write_outputs(str(d / "survey" / "model.ifc"), d / "out", assets, "smoke-review",
                   {"method": "control frames", "frames": 3, "rms_m": 0.01, "scale": 1.0},
                   frame_images=None, poses_model=poses,
-                  models=[{"name": "m.onnx", "sha256": "ab" * 32, "classes": ["fire_extinguisher"]}])
+                  models=[{"name": "m.onnx", "sha256": "ab" * 32, "classes": ["fire_extinguisher"],
+                           "verifier": {"name": "v.onnx", "sha256": "cd" * 32}}])
     return d
 
 
@@ -101,6 +102,15 @@ def test_report_embeds_the_review_page_and_bad_review_files_are_named(smoke_repo
     html = (smoke_report / "out" / "report.html").read_text()
     assert "id='review-data'" in html and "select class='review' data-asset='FP1'" in html
     assert "sha256 <code>" + "ab" * 32 in html
+    # the verifier that re-judged the detections is named with its model, in the report, inventory and IFC
+    assert "re-judged by v.onnx (sha256 <code>" + "cd" * 32 in html
+    inv = json.loads((smoke_report / "out" / "inventory.json").read_text())
+    assert inv["models"][0]["verifier"] == {"name": "v.onnx", "sha256": "cd" * 32}
+    import ifcopenshell
+    import ifcopenshell.util.element as el
+    f = ifcopenshell.open(str(smoke_report / "out" / "enriched.ifc"))
+    labels = {el.get_psets(e).get("Pset_FirebimDetection", {}).get("Model") for e in f.by_type("IfcProduct")}
+    assert f"m.onnx sha256:{'ab' * 32} + verifier v.onnx sha256:{'cd' * 32}" in labels
     (tmp_path / "r.json").write_text('{"schema": "something/else"}')
     with pytest.raises(ReviewError, match="not a review file"):
         load_review(tmp_path / "r.json")

@@ -139,3 +139,17 @@ def test_segment_model_refuses_a_bad_verifier_naming_it(tmp_path):
     with pytest.raises(ModelError, match="verifier_relabel 'maybe'"):
         SegmentModel(str(resources.default_model()),
                      SegmentParams(verifier=colour_verifier(tmp_path / "v.onnx"), verifier_relabel="maybe"))
+
+
+def test_a_surveys_model_identity_names_its_verifier(tmp_path):
+    import hashlib
+    from firebim import resources
+    from firebim.segment.service import identity, load
+    vpath = colour_verifier(tmp_path / "v.onnx")
+    model, person = load({"segment": {"verifier": vpath, "person_model": str(resources.default_model())}})
+    ident = identity(model)
+    assert ident.name == "firebim-yolov8n-seg.onnx"
+    assert (ident.verifier_name, ident.verifier_sha256) == ("v.onnx", hashlib.sha256(open(vpath, "rb").read()).hexdigest())
+    assert person.verifier is None                  # the person model only blocks pixels: never re-judged
+    plain, _ = load({"segment": {"verifier": ""}})
+    assert plain.verifier is None and not identity(plain).verifier_sha256

@@ -22,9 +22,9 @@ def input(request: survey_pb2.SurveyRequest, inventory: stages_pb2.AssetInventor
 
 
 def models_of(face_maps: Iterable[stages_pb2.FaceLabelMap]) -> list[stages_pb2.ModelIdentity]:
-    """The distinct models (by sha256) that labelled the faces, in first-seen order."""
-    models: dict[str, stages_pb2.ModelIdentity] = {}
+    """The distinct models (by sha256, and their verifier's) that labelled the faces, in first-seen order."""
+    models: dict[tuple[str, str], stages_pb2.ModelIdentity] = {}
     for m in face_maps:
         if m.model.sha256:
-            models.setdefault(m.model.sha256, m.model)
+            models.setdefault((m.model.sha256, m.model.verifier_sha256), m.model)
     return list(models.values())

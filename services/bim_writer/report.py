@@ -149,6 +149,8 @@ def render_report(title: str, storeys: list[dict], inventory: list[dict], change
                      f"{html.escape(str(a.get('space') or ''))}{ctl}</div></div>")
     align = html.escape(alignment_summary(alignment))
     model_line = "; ".join(f"{html.escape(m['name'])} (sha256 <code>{html.escape(m['sha256'])}</code>)"
+                           + (f" re-judged by {html.escape(m['verifier']['name'])} (sha256 <code>"
+                              f"{html.escape(m['verifier']['sha256'])}</code>)" if m.get("verifier") else "")
                            for m in (models or [])) or "not recorded"
     return f"""<!doctype html><html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
 <style>body{{font-family:sans-serif;margin:20px}} table{{border-collapse:collapse}} td,th{{border:1px solid #ccc;padding:3px 8px}}

@@ -55,7 +55,9 @@ def run(msg: stages_pb2.BimInput, ctx: StageContext) -> stages_pb2.BimResult:
 
         out_dir = pathlib.Path(tmp) / "out"
         try:
-            models = [{"name": m.name, "sha256": m.sha256, "classes": list(m.class_names)} for m in msg.models]
+            models = [dict({"name": m.name, "sha256": m.sha256, "classes": list(m.class_names)},
+                           **({"verifier": {"name": m.verifier_name, "sha256": m.verifier_sha256}}
+                              if m.verifier_sha256 else {})) for m in msg.models]
             frame_rows = [{"name": p.name, "registered": p.registered, "points_observed": p.points_observed,
                            "note": p.note} for p in msg.poses]
             res = write_outputs(str(ifc_path), out_dir, assets, msg.survey_id, doc, frame_image, poses_model,

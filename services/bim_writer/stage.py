@@ -184,13 +184,15 @@ def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list
                   alignment_doc: dict, frame_images: dict | None = None, poses_model: dict | None = None,
                   detected_at: str | None = None, models: list[dict] | None = None,
                   frames: list[dict] | None = None) -> dict:
-    """`models`: the segmentation models' identities ({name, sha256, classes}); they go into
+    """`models`: the segmentation models' identities ({name, sha256, classes[, verifier: {name, sha256}]}); they go into
     inventory.json, the report and each element's Pset_FirebimDetection.Model. `frames`: per frame
     {name, registered, points_observed, note}, for the report's frames table."""
     out = pathlib.Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     models = list(models or [])
-    label = "; ".join(f"{m['name']} sha256:{m['sha256']}" for m in models)
+    label = "; ".join(f"{m['name']} sha256:{m['sha256']}" + (f" + verifier {m['verifier']['name']} sha256:"
+                                                              f"{m['verifier']['sha256']}" if m.get("verifier") else "")
+                      for m in models)
     if label:
         assets_model = [dict(a, model=label) for a in assets_model]
     res = enrich(ifc_path, str(out / "enriched.ifc"), assets_model, survey_id, detected_at)

@@ -35,8 +35,11 @@ def load(params: dict):
 
 
 def identity(model: SegmentModel) -> stages_pb2.ModelIdentity:
-    return stages_pb2.ModelIdentity(name=pathlib.Path(model.path).name, sha256=model.sha256,
-                                    class_names=[model.names[i] for i in sorted(model.names)])
+    out = stages_pb2.ModelIdentity(name=pathlib.Path(model.path).name, sha256=model.sha256,
+                                   class_names=[model.names[i] for i in sorted(model.names)])
+    if getattr(model, "verifier", None) is not None:
+        out.verifier_name, out.verifier_sha256 = pathlib.Path(model.verifier.path).name, model.verifier.sha256
+    return out
 
 
 def face_label_map(face: stages_pb2.Face, res, frame_name: str, model: SegmentModel | None = None
