@@ -9,7 +9,7 @@ GEN := services/v1
 PROTOS := $(wildcard proto/firebim/v1/*.proto)
 PROTO_STAMP := $(GEN)/.stamp
 
-.PHONY: setup setup-run proto test test-fast test-tier2 test-all test-hosts demo bench bench-queue bench-queue-pg bench-tls eval lint model model-bg faces faces-v5 train-setup eval-real clean help
+.PHONY: setup setup-run proto test test-fast test-tier2 test-all test-hosts demo bench bench-queue bench-queue-pg bench-tls eval lint model model-bg faces faces-v5 train-setup verifier eval-real clean help
 
 help:
 	@echo "make demo   - set up if needed, synthesise the demo scene, run it through the local stack, print results"
@@ -27,6 +27,7 @@ help:
 	@echo "make model  - continue the bundled model's training campaign for HOURS (default 10; optional deps)"
 	@echo "make model-bg - the same in the background, niced (tools/train/ctl.sh status|pause|resume|stop)"
 	@echo "make faces-v5 - render the v5-clutter training faces (resumable, lowest priority) and mix in the real photos"
+	@echo "make verifier - train and calibrate the second-stage verifier (build/verifier; ~1 h CPU)"
 	@echo "make eval-real - the bundled model on real photos in ../shared/data (as photographed, survey scale)"
 	@echo "make bench-sfm-workers - SfM with one and two reconstruct workers (one thread each) beside the one-task path"
 	@echo "make eval-align - the automatic alignment on walks rendered in the real models of ../shared/data (SfM: ~1 h)"
@@ -124,6 +125,19 @@ faces-v5: setup
 
 train-setup:
 	bash tools/train/setup.sh
+
+# the second-stage verifier (firebim.segment.verify): the bundled detector's proposals on the v5 faces, labelled;
+# five fresh scenes (seed 7000, never trained on) to calibrate the combination; then PyTorch training (~1 h CPU)
+CALIB ?= $(HOME)/.cache/firebim/faces-calib
+verifier: setup train-setup faces-v5
+	@[ -f build/verifier/data.npz ] || $(BIN)/python tools/train/verifier_data.py --faces $(FACES_V5) \
+	  --out build/verifier/data.npz --train-images 6000 --real $(REAL)
+	@[ -f $(CALIB)/counts.json ] || nice -n 5 $(BIN)/firebim synth-faces --out $(CALIB) --scenes 5 --seed 7000 \
+	  --val-fraction 1.0 --clutter 10 --clutter-crops 0.5
+	@[ -f build/verifier/calib.npz ] || $(BIN)/python tools/train/verifier_data.py --faces $(CALIB) \
+	  --out build/verifier/calib.npz --train-images 0 --real none --val-group calib
+	.venv-train/bin/python tools/train/verifier.py --data build/verifier/data.npz --data build/verifier/calib.npz \
+	  --out build/verifier/firebim-verifier.onnx --json build/verifier/firebim-verifier.json
 
 model: setup train-setup faces
 	nice -n 15 .venv-train/bin/python tools/train/train.py --data $(FACES) --guard-data $(GUARD) --promote-check \

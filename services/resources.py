@@ -12,6 +12,7 @@ import pathlib
 import sys
 
 MODEL_NAME = "firebim-yolov8n-seg"
+VERIFIER_NAME = "firebim-verifier"
 
 
 def checkout() -> pathlib.Path | None:
@@ -25,6 +26,11 @@ def data_root() -> pathlib.Path:
     if env:
         return pathlib.Path(env)
     return checkout() or pathlib.Path(sys.prefix) / "share" / "firebim"
+
+
+def default_verifier() -> pathlib.Path:
+    """The bundled second-stage verifier (firebim.segment.verify), calibrated with the bundled model."""
+    return data_root() / "models" / f"{VERIFIER_NAME}.onnx"
 
 
 def default_model() -> pathlib.Path:

@@ -54,7 +54,8 @@ def test_the_wheel_holds_only_the_firebim_package(installed):
     assert "firebim/v1/stages_pb2.py" in names          # generated at build time, never committed
     assert "firebim/segment/stage.py" in names and "firebim/runtime/bus.py" in names
     data = {n.split("/share/firebim/")[1] for n in names if "/share/firebim/" in n}
-    assert {"models/firebim-yolov8n-seg.onnx", "scenes/smoke.yaml", "scenes/case-one.yaml"} <= data
+    assert {"models/firebim-yolov8n-seg.onnx", "models/firebim-verifier.onnx", "scenes/smoke.yaml",
+            "scenes/case-one.yaml"} <= data
     # the bundled model travels as it is in the checkout
     onnx = zipfile.ZipFile(wheel).read("firebim-0.1.0.data/data/share/firebim/models/firebim-yolov8n-seg.onnx")
     assert onnx == (ROOT / "models" / "firebim-yolov8n-seg.onnx").read_bytes()
@@ -92,4 +93,6 @@ def test_the_installed_wheel_renders_and_runs_a_bundled_scene_outside_the_checko
     assert len(inv["assets"]) >= 4                      # the smoke scene has 12
     sha = hashlib.sha256((ROOT / "models" / "firebim-yolov8n-seg.onnx").read_bytes()).hexdigest()
     assert inv["models"][0]["sha256"] == sha            # the wheel's own copy of the bundled model
+    vsha = hashlib.sha256((ROOT / "models" / "firebim-verifier.onnx").read_bytes()).hexdigest()
+    assert inv["models"][0]["verifier"]["sha256"] == vsha   # and of its verifier, re-judging its detections
     assert (work / "out" / "enriched.ifc").stat().st_size > (work / "smoke" / "model.ifc").stat().st_size

@@ -162,6 +162,7 @@ def test_survey_through_eight_services_matches_in_process(stack, survey, referen
     import hashlib
     import ifcopenshell
     import ifcopenshell.util.element
+    from firebim import resources
     from firebim.segment.service import DEFAULT_MODEL
     sha = hashlib.sha256(pathlib.Path(DEFAULT_MODEL).read_bytes()).hexdigest()
     doc = json.loads((tmp_path / "inventory.json").read_text())
@@ -169,7 +170,10 @@ def test_survey_through_eight_services_matches_in_process(stack, survey, referen
     assert "sprinkler" in doc["models"][0]["classes"] and sha in (tmp_path / "report.html").read_text()
     f = ifcopenshell.open(str(tmp_path / "enriched.ifc"))
     psets = [ifcopenshell.util.element.get_pset(e, "Pset_FirebimDetection") for e in f.by_type("IfcElement")]
-    assert {p["Model"] for p in psets if p} == {f"firebim-yolov8n-seg.onnx sha256:{sha}"}
+    vsha = hashlib.sha256(resources.default_verifier().read_bytes()).hexdigest()
+    assert doc["models"][0]["verifier"] == {"name": "firebim-verifier.onnx", "sha256": vsha}
+    assert {p["Model"] for p in psets if p} == {f"firebim-yolov8n-seg.onnx sha256:{sha} + verifier "
+                                                 f"firebim-verifier.onnx sha256:{vsha}"}
     procs = {**{c.name: c for c in stack.coordinators}, **stack.stage_procs}
     for name, port in stack.ports.items():
         try:

@@ -111,7 +111,8 @@ class _Detector:
         d = self.verifier.defaults
         self.verify_weight, self.verify_relabel, self.verify_threshold = d["weight"], d["relabel"], d["threshold"]
 
-    def detect(self, face):
+    def detect(self, face, conf=None):
+        assert conf == 0.05                         # with a verifier the detector proposes down to 0.05
         a = np.zeros(face.shape[:2], bool)
         a[10:30, 10:30] = True
         b = np.zeros(face.shape[:2], bool)
@@ -153,3 +154,20 @@ def test_a_surveys_model_identity_names_its_verifier(tmp_path):
     assert person.verifier is None                  # the person model only blocks pixels: never re-judged
     plain, _ = load({"segment": {"verifier": ""}})
     assert plain.verifier is None and not identity(plain).verifier_sha256
+
+
+def test_auto_re_judges_the_bundled_model_only(tmp_path):
+    """`verifier: auto` (the default): the bundled verifier re-judges the bundled detector, whose scores it is
+    calibrated to; a user's own model runs alone unless a verifier is named."""
+    from firebim import resources
+    from tests.test_ingest_segment import fake_yolo
+    if not resources.default_verifier().is_file():
+        pytest.skip("no bundled verifier")
+    bundled = SegmentModel(str(resources.default_model()), SegmentParams())
+    assert bundled.verifier is not None and bundled.verifier.path == str(resources.default_verifier())
+    assert 0 < bundled.verify_weight <= 1 and 0 < bundled.verify_threshold < 1
+    own = SegmentModel(fake_yolo(tmp_path / "own.onnx"), SegmentParams())
+    assert own.verifier is None
+    named = SegmentModel(fake_yolo(tmp_path / "own2.onnx"), SegmentParams(verifier=str(resources.default_verifier())))
+    assert named.verifier is not None
+    assert SegmentModel(str(resources.default_model()), SegmentParams(verifier="")).verifier is None

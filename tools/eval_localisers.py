@@ -20,7 +20,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tools"))
 
 
-def model_masks(d: pathlib.Path, names: list[str], model_path: str | None = None, verifier: str = "") -> dict:
+def model_masks(d: pathlib.Path, names: list[str], model_path: str | None = None, verifier: str = "auto") -> dict:
     """Per frame (class map, instance map, {instance: label}) from a model (default the bundled one), as the
     pipeline computes them (split -> segment with person suppression -> merge); cached beside the scene."""
     import cv2
@@ -32,12 +32,13 @@ def model_masks(d: pathlib.Path, names: list[str], model_path: str | None = None
     import hashlib
     from firebim.segment.service import DEFAULT_MODEL
     model_path = model_path or DEFAULT_MODEL
+    verifier = "" if verifier == "none" else verifier
+    model, person = load({"segment": {"model": str(model_path), "verifier": verifier}})
     key = hashlib.sha256(pathlib.Path(model_path).read_bytes()).hexdigest()[:12]
-    if verifier:
-        key += "-v" + hashlib.sha256(pathlib.Path(verifier).read_bytes()).hexdigest()[:12]
+    if model.verifier is not None:  # what re-judged the masks is part of their cache key
+        key += "-v" + model.verifier.sha256[:12]
     cache = d / f"model-masks-{key}"
     cache.mkdir(exist_ok=True)
-    model, person = load({"segment": {"model": str(model_path), "verifier": verifier}})
     layout = Layout()
     out = {}
     t0 = time.perf_counter()
@@ -76,8 +77,8 @@ def main() -> int:
     ap.add_argument("--masks", choices=["gt", "model"], default="gt",
                     help="ground-truth masks (localisation alone) or the bundled model's (recognition + localisation)")
     ap.add_argument("--model", help="with --masks model: this ONNX instead of the bundled one")
-    ap.add_argument("--verifier", default="", help="with --masks model: a second-stage verifier ONNX "
-                    "(stage.segment.verifier) re-judging the model's detections")
+    ap.add_argument("--verifier", default="auto", help="with --masks model: the second-stage verifier "
+                    "(stage.segment.verifier): auto (the bundled one with the bundled model), none, or an ONNX")
     ap.add_argument("--json", help="write the summary here (default build/localisers_<masks>_masks_<scenes>.json)")
     args = ap.parse_args()
     summary = {}

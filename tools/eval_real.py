@@ -154,7 +154,7 @@ def score(results) -> dict:
 
 
 def evaluate(model_path: str, data: pathlib.Path, survey_px: int, table: dict, threshold: float | None = None,
-             splits: list[str] | None = None, verifier: str = ""):
+             splits: list[str] | None = None, verifier: str = "auto"):
     params = SegmentParams(nadir_cone_deg=0.0, person_suppression=False, verifier=verifier)
     if threshold is not None:
         params.score_threshold = threshold
@@ -174,7 +174,7 @@ def evaluate(model_path: str, data: pathlib.Path, survey_px: int, table: dict, t
             "as_photographed": score(photographed), "survey_scale": score(survey), "credit": CREDIT}
 
 
-def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096, verifier: str = "") -> dict:
+def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096, verifier: str = "auto") -> dict:
     """Detections by class on the 18 faces of each equirectangular frame in `folder`, segmented as a survey
     segments them (default SegmentParams: nadir cone, person suppression). Frames are resized to `width` x
     width/2 first (the faces sample a 4096-wide panorama at about their own resolution)."""
@@ -210,8 +210,9 @@ def main(argv=None) -> int:
     ap.add_argument("--model", default=str(resources.default_model()))
     ap.add_argument("--survey-px", type=int, default=100)
     ap.add_argument("--threshold", type=float, default=None, help="score threshold (default: the stage's 0.25)")
-    ap.add_argument("--verifier", default="", help="a second-stage verifier ONNX (firebim.segment.verify) to re-judge "
-                    "the detections with, as `stage.segment.verifier` does in a survey")
+    ap.add_argument("--verifier", default="auto", help="the second-stage verifier (firebim.segment.verify) that "
+                    "re-judges the detections, as `stage.segment.verifier` in a survey: auto (the default: the bundled "
+                    "one with the bundled model), none (the detector alone) or an ONNX")
     ap.add_argument("--json", help="write the figures here")
     ap.add_argument("--require", action="store_true", help="fail when the data is absent")
     ap.add_argument("--panoramas", default=str(DEFAULT_PANORAMAS),
@@ -225,7 +226,8 @@ def main(argv=None) -> int:
         print(f"eval-real: no dataset at {data} (data.yaml missing); nothing to score", file=sys.stderr)
         return 2 if a.require else 0
     splits = None if a.splits == "all" else [x.strip() for x in a.splits.split(",") if x.strip()]
-    res = evaluate(a.model, data, a.survey_px, DEFAULT_MAP, a.threshold, splits, a.verifier)
+    verifier = "" if a.verifier == "none" else a.verifier
+    res = evaluate(a.model, data, a.survey_px, DEFAULT_MAP, a.threshold, splits, verifier)
     if not res["photos"]:
         print(f"eval-real: {data}: no photos in the splits {a.splits}", file=sys.stderr)
         return 2
@@ -237,7 +239,7 @@ def main(argv=None) -> int:
     print(f"Photos: {CREDIT}")
     pano_dir = pathlib.Path(a.panoramas)
     if a.panoramas != "none" and pano_dir.is_dir():
-        pr = panorama_detections(a.model, pano_dir, verifier=a.verifier)
+        pr = panorama_detections(a.model, pano_dir, verifier=verifier)
         res["panoramas"] = pr
         print(f"{pr['panoramas']} real panoramas without labels ({pano_dir.name}; one smoke detector in view): "
               f"{pr['detections']} detections on {pr['faces']} faces, {pr['per_panorama']:.1f} per panorama: "

@@ -63,10 +63,10 @@ def floor(c: dict, tolerance: int) -> float:
 
 def figures(model: pathlib.Path, work: pathlib.Path, scenes: list[str], verifier: pathlib.Path | None = None) -> dict:
     """{'scenes': {scene: pooled counts}, 'synthetic_counts', 'real_counts' (None without the photos)} of one
-    model (with a second-stage verifier, when given); each evaluation's output is cached by the model's
-    sha256 (and the verifier's) and scene in `work`."""
+    model, its detections re-judged by `verifier` (None: the detector alone); each evaluation's output is cached
+    by the model's sha256 (and the verifier's) and scene in `work`."""
     key = _sha(model)[:16]   # a 13 MB file: hashed once
-    extra = []
+    extra = ["--verifier", "none"]
     if verifier is not None:
         key += "-v" + _sha(verifier)[:12]
         extra = ["--verifier", str(verifier)]
@@ -113,8 +113,13 @@ def main(argv=None) -> int:
                     help="share of the bundled model's detections on the real panoramas without labels that the "
                          "candidate may add (default 0.05)")
     ap.add_argument("--json", help="write both models' figures here")
-    ap.add_argument("--candidate-verifier", help="judge the candidate with this second-stage verifier (ONNX, "
-                    "firebim.segment.verify) re-judging its detections; the candidate may be the bundled model itself")
+    bundled_verifier = resources.default_verifier()
+    dv = str(bundled_verifier) if bundled_verifier.is_file() else "none"
+    ap.add_argument("--candidate-verifier", default=dv,
+                    help="the second-stage verifier (ONNX, firebim.segment.verify) that re-judges the candidate's "
+                         f"detections, or none (default {dv}: the bundled one, which re-judges whatever model is "
+                         "bundled; the candidate may be the bundled model itself)")
+    ap.add_argument("--bundled-verifier", default=dv, help=f"the same for the bundled model (default {dv})")
     a = ap.parse_args(argv)
     cand, bund = pathlib.Path(a.candidate), pathlib.Path(a.bundled)
     for p in (cand, bund):
@@ -124,11 +129,12 @@ def main(argv=None) -> int:
     work = ROOT / "build" / "promote"
     work.mkdir(parents=True, exist_ok=True)
     scenes = [x.strip() for x in a.scenes.split(",") if x.strip()]
-    cver = pathlib.Path(a.candidate_verifier) if a.candidate_verifier else None
-    if cver is not None and not cver.is_file():
-        print(f"promote_check: {cver}: no such verifier", file=sys.stderr)
-        return 2
-    c, b = figures(cand, work, scenes, cver), figures(bund, work, scenes)
+    cver, bver = (None if v in ("", "none") else pathlib.Path(v) for v in (a.candidate_verifier, a.bundled_verifier))
+    for v in (cver, bver):
+        if v is not None and not v.is_file():
+            print(f"promote_check: {v}: no such verifier", file=sys.stderr)
+            return 2
+    c, b = figures(cand, work, scenes, cver), figures(bund, work, scenes, bver)
     ok = True
 
     def check(what: str, cc: dict, bc: dict) -> bool:

@@ -29,6 +29,7 @@ import cv2
 import numpy as np
 import onnxruntime as ort
 
+from firebim import resources
 from firebim.runtime import panorama as pano
 from firebim.runtime.classes import CLASS_NAMES, PERSON, normalise
 
@@ -61,10 +62,12 @@ class SegmentParams:
     intra_op_threads: int = 2
     graph_optimization: str = "all"
     # A second-stage verifier (firebim.segment.verify): a patch classifier that re-judges each asset
-    # detection's class and score; "" none. With one, the detector proposes down to `verifier_candidates`
-    # and the asset threshold is the verifier's calibrated one (`verifier_threshold` < 0) instead of
-    # score_threshold; weight and relabelling likewise (negative / "auto": the verifier's own).
-    verifier: str = ""
+    # detection's score (and class, with relabelling); "auto": the bundled one when the model is the bundled
+    # model (the detector it is calibrated with), else none; "": none; or a path. With one, the detector proposes
+    # down to `verifier_candidates` and the asset threshold is the verifier's calibrated one
+    # (`verifier_threshold` < 0) instead of score_threshold; weight and relabelling likewise (negative /
+    # "auto": the verifier's own).
+    verifier: str = "auto"
     verifier_candidates: float = 0.05
     verifier_threshold: float = -1.0
     verifier_weight: float = -1.0
@@ -124,6 +127,19 @@ def nms(boxes: np.ndarray, scores: np.ndarray, iou: float) -> np.ndarray:
         ov = inter / (area[i] + area[rest] - inter + 1e-12)
         order = rest[ov <= iou]
     return np.array(keep, np.int64)
+
+
+def _sha256_of(path: pathlib.Path) -> str:
+    try:
+        st = path.stat()
+    except OSError:
+        return ""
+    return _sha256_cached(str(path), st.st_mtime_ns, st.st_size)
+
+
+@functools.lru_cache(maxsize=8)
+def _sha256_cached(path: str, mtime_ns: int, size: int) -> str:
+    return hashlib.sha256(pathlib.Path(path).read_bytes()).hexdigest()
 
 
 class SegmentModel:
@@ -192,19 +208,36 @@ class SegmentModel:
         if not (self.label_of > 0).any() and not (self.label_of < 0).any():
             raise ModelError(f"{path}: none of its classes ({', '.join(self.names.values())}) is a Fire-ART id or person")
         self.verifier = None
-        if params.verifier:
-            if params.verifier_relabel not in ("auto", "yes", "no"):
-                raise ModelError(f"verifier_relabel {params.verifier_relabel!r}: one of auto, yes, no")
+        if params.verifier_relabel not in ("auto", "yes", "no"):
+            raise ModelError(f"verifier_relabel {params.verifier_relabel!r}: one of auto, yes, no")
+        if params.verifier == "auto":
+            self.verifier = self._bundled_verifier()
+        elif params.verifier:
             try:
                 self.verifier = Verifier(params.verifier, threads=params.intra_op_threads)
             except VerifierError as exc:
                 raise ModelError(str(exc)) from None
+        if self.verifier is not None:
             d = self.verifier.defaults
             self.verify_weight = params.verifier_weight if params.verifier_weight >= 0 else float(d.get("weight", 0.5))
             self.verify_relabel = (params.verifier_relabel == "yes" if params.verifier_relabel != "auto"
                                    else bool(d.get("relabel", False)))
             self.verify_threshold = (params.verifier_threshold if params.verifier_threshold >= 0
                                      else float(d.get("threshold", params.score_threshold)))
+
+    def _bundled_verifier(self) -> Verifier | None:
+        """The bundled verifier, when this model is the bundled model: its weight and threshold are tuned to that
+        detector's scores, not to a user's model (stage.segment.verifier names one explicitly for those). The
+        training campaign replaces the bundled model only if it is no worse with this verifier
+        (tools/promote_check.py)."""
+        path = resources.default_verifier()
+        if not path.is_file() or self.sha256 != _sha256_of(resources.default_model()):
+            return None
+        try:
+            return Verifier(path, threads=self.params.intra_op_threads)
+        except VerifierError as exc:
+            log.warning("the bundled verifier cannot be used (%s); detections are not re-judged", exc)
+            return None
 
     def run_raw(self, blob: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         out0, out1 = self.session.run(None, {self.input_name: blob})
@@ -218,8 +251,6 @@ class SegmentModel:
     def decode(self, out0: np.ndarray, out1: np.ndarray, face_shape, r: float, pad, conf: float | None = None):
         p = self.params
         conf = p.score_threshold if conf is None else conf
-        if self.verifier is not None:
-            conf = min(conf, p.verifier_candidates)
         if p.class_thresholds:
             conf = min([conf, p.person_threshold] + [float(v) for v in p.class_thresholds.values()])
         pred = out0[0].T  # (N, 4 + nc + nm)
@@ -272,11 +303,12 @@ class SegmentModel:
             dets.append((int(cls[k]), float(score[k]), b, m))
         return dets
 
-    def detect(self, face_bgr: np.ndarray) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
-        """Decoded detections (model class, score, box xyxy, mask) in face pixels."""
+    def detect(self, face_bgr: np.ndarray, conf: float | None = None) -> list[tuple[int, float, np.ndarray, np.ndarray]]:
+        """Decoded detections (model class, score, box xyxy, mask) in face pixels, scoring above `conf`
+        (default score_threshold)."""
         blob, r, pad = self.preprocess(face_bgr)
         out0, out1 = self.run_raw(blob)
-        return self.decode(out0, out1, face_bgr.shape, r, pad)
+        return self.decode(out0, out1, face_bgr.shape, r, pad, conf)
 
 
 @functools.lru_cache(maxsize=64)
@@ -294,9 +326,12 @@ def judged(model: SegmentModel, face_bgr: np.ndarray) -> tuple[list[tuple[str, f
     model's verifier when it has one, and the score an asset needs (unless a per-class threshold says otherwise):
     score_threshold, or with a verifier its calibrated threshold."""
     p = model.params
+    verifier = getattr(model, "verifier", None)
+    raw = model.detect(face_bgr) if verifier is None else model.detect(face_bgr, min(p.score_threshold,
+                                                                                    p.verifier_candidates))
     named = [(CLASS_NAMES[model.label_of[c] - 1] if model.label_of[c] > 0 else PERSON, s, b, m)
-             for c, s, b, m in model.detect(face_bgr) if model.label_of[c] != 0]
-    if getattr(model, "verifier", None) is None:
+             for c, s, b, m in raw if model.label_of[c] != 0]
+    if verifier is None:
         return named, p.score_threshold
     idx = [i for i, d in enumerate(named) if d[0] != PERSON]
     probs = model.verifier.probs(face_bgr, [named[i][2] for i in idx])

@@ -101,6 +101,8 @@ class Verifier:
         if not known:
             raise VerifierError(f"{path}: none of its classes ({', '.join(self.names)}) is a Fire-ART id")
         self.input_name = ins[0].name
+        # the detector it was calibrated with (its sha256; "" unknown)
+        self.detector_sha256 = meta.get("detector_sha256", "")
         # output column of each Fire-ART class (-1: the verifier does not know it) and of background
         self.column = np.array([self.names.index(c) if c in self.names else -1 for c in CLASS_NAMES])
         self.background = self.names.index(BACKGROUND)

@@ -77,12 +77,25 @@ def ap50(matched) -> dict:
     return out
 
 
-def f1_at(matched, t: float) -> tuple[float, int, int, int]:
-    """F1 pooled over classes of the detections scoring >= t: (F1, TP, FP, FN)."""
-    tp = sum(int(f[s >= t].sum()) for s, f, _ in matched.values())
-    n = sum(int((s >= t).sum()) for s, _, _ in matched.values())
+def f1_at(matched, t) -> tuple[float, int, int, int]:
+    """F1 pooled over classes of the detections scoring >= t (a number, or {class: threshold}): (F1, TP, FP, FN)."""
+    th = (lambda c: t.get(c, t["default"])) if isinstance(t, dict) else (lambda c: t)  # noqa: E731
+    tp = sum(int(f[s >= th(c)].sum()) for c, (s, f, _) in matched.items())
+    n = sum(int((s >= th(c)).sum()) for c, (s, _, _) in matched.items())
     gt = sum(g for _, _, g in matched.values())
     return 2 * tp / max(n + gt, 1), tp, n - tp, gt - tp
+
+
+def class_thresholds(matched, default: float, grid, min_gt: int = 30) -> dict:
+    """Per class the threshold of best F1 on `matched` (classes with at least `min_gt` instances; others keep
+    `default`)."""
+    out = {"default": default}
+    for c, (s, f, g) in matched.items():
+        if g < min_gt:
+            continue
+        f1s = [2 * int(f[s >= t].sum()) / max(int((s >= t).sum()) + g, 1) for t in grid]
+        out[c] = float(grid[int(np.argmax(f1s))])
+    return out
 
 
 class Net(nn.Module):
@@ -294,6 +307,10 @@ def main(argv=None) -> int:
     f1_base, f1_ver = f1_at(mb, 0.25), f1_at(mv, best_t[best])
     print(f"verifier: validation F1 at the stage's threshold: {f1_base[0]:.3f} (TP {f1_base[1]}, FP {f1_base[2]}, "
           f"FN {f1_base[3]}) at 0.25 -> {f1_ver[0]:.3f} (TP {f1_ver[1]}, FP {f1_ver[2]}, FN {f1_ver[3]}) at {best_t[best]}")
+    per_class = class_thresholds(matched(cal_images, *best), best_t[best], thresholds)
+    f1_pc = f1_at(mv, per_class)
+    print(f"verifier: per-class thresholds from the calibration ({', '.join(f'{targets[c]} {t}' for c, t in per_class.items() if c != 'default')}): "
+          f"validation F1 {f1_pc[0]:.3f} (TP {f1_pc[1]}, FP {f1_pc[2]}, FN {f1_pc[3]})")
     for c in sorted(base_per):
         print(f"  {names[c]:26s} {base_per[c]:.3f} -> {ver_per[c]:.3f}")
     out = pathlib.Path(a.out)
@@ -308,7 +325,8 @@ def main(argv=None) -> int:
     m = onnx.load(str(out))
     for key, val in {"names": repr(targets), "patch": json.dumps(geo),
                      "combine": json.dumps({"weight": best[0], "relabel": best[1], "threshold": best_t[best]}),
-                     "detector_sha256": meta.get("model_sha256", ""), "trained_on": meta.get("faces", "")}.items():
+                     "detector_sha256": meta.get("model_sha256", ""),
+                     "trained_on": " + ".join(pathlib.Path(p).name for p in a.data)}.items():
         e = m.metadata_props.add()
         e.key, e.value = key, val
     onnx.save(m, str(out))
