@@ -160,7 +160,7 @@ def test_auto_re_judges_the_bundled_model_only(tmp_path):
     """`verifier: auto` (the default): the bundled verifier re-judges the bundled detector, whose scores it is
     calibrated to; a user's own model runs alone unless a verifier is named."""
     from firebim import resources
-    from tests.test_ingest_segment import fake_yolo
+    from .test_ingest_segment import fake_yolo
     if not resources.default_verifier().is_file():
         pytest.skip("no bundled verifier")
     bundled = SegmentModel(str(resources.default_model()), SegmentParams())
