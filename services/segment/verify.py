@@ -10,8 +10,9 @@ patch around its box (`context` times the box's longer side, at least `min_side`
 How its verdict is used (`combine`): the detection keeps its box and mask; its class becomes the verifier's
 most likely asset class when `relabel` is on; its score becomes `det_score ** (1 - weight) * p ** weight`,
 where p is the verifier's probability of the class it ends up with. So a detection the verifier calls
-background loses score, and the stage's score thresholds drop it. The weight and the relabel choice are
-calibrated on training scenes (tools/train/verifier.py), never on the reference scenes.
+background loses score, and the stage's score thresholds drop it. The weight, the threshold and the relabel
+choice are calibrated on fresh scenes neither model trained on (tools/train/verifier.py), never on the reference
+scenes.
 
 The model is an ONNX export with one input [N, 3, size, size] (RGB, 0-1) and one output [N, K] of logits, its
 class names in the metadata (`names`, a list in output order; `background` among them) and its patch
@@ -54,7 +55,13 @@ def patch(img: np.ndarray, box, geo: PatchGeometry = PatchGeometry()) -> np.ndar
     src = img
     if s < 0.5:  # a large downscale: smooth first so the patch is not aliased (warpAffine samples points)
         k = int(round(1 / s)) | 1
-        src = cv2.GaussianBlur(img, (k, k), 0)
+        # only the square's window, with the kernel's reach as margin (at the image's edges the window's edge is
+        # the image's, so the blur reflects there as it would on the whole face), not the whole face per detection
+        h, w = img.shape[:2]
+        gx0, gy0 = min(max(int(cx - side / 2) - k, 0), w - 1), min(max(int(cy - side / 2) - k, 0), h - 1)
+        gx1, gy1 = max(min(int(cx + side / 2) + k + 2, w), gx0 + 1), max(min(int(cy + side / 2) + k + 2, h), gy0 + 1)
+        src = cv2.GaussianBlur(np.ascontiguousarray(img[gy0:gy1, gx0:gx1]), (k, k), 0)
+        m[:, 2] += [s * gx0, s * gy0]
     return cv2.warpAffine(src, m, (geo.size, geo.size), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
@@ -103,9 +110,8 @@ class Verifier:
         self.input_name = ins[0].name
         # the detector it was calibrated with (its sha256; "" unknown)
         self.detector_sha256 = meta.get("detector_sha256", "")
-        # output column of each Fire-ART class (-1: the verifier does not know it) and of background
+        # output column of each Fire-ART class (-1: the verifier does not know it)
         self.column = np.array([self.names.index(c) if c in self.names else -1 for c in CLASS_NAMES])
-        self.background = self.names.index(BACKGROUND)
         # the weight and relabel choice calibrated with it (tools/train/verifier.py), the stage's defaults
         try:
             self.defaults = json.loads(meta.get("combine", "{}"))
