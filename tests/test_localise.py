@@ -50,6 +50,40 @@ def test_paired_extinguishers_and_sprinkler_rows_stay_separate(pair_scene):
     assert all(a.frames for a in inst)  # every asset names the frames that support it
 
 
+def test_paired_extinguishers_stay_two_where_a_recogniser_joins_them_from_afar(pair_scene):
+    """Seen from more than 2.5 m along the wall, two extinguishers 0.5 m apart overlap, and a recogniser
+    gives one mask for both (case-two's pairs): those frames' rays go between them and to the first asset
+    found. The second is still kept, because its rays from near by, from either side, fix it on their own;
+    without that rule (min_free_angle_deg=0) it is lost."""
+    from firebim.cluster.triangulate import TriangulationParams
+    d = pair_scene
+    poses = {f["name"]: np.array(f["world_from_camera"]) for f in json.loads((d / "poses.json").read_text())["frames"]}
+    masks = gt_masks(d)
+    a, b = np.array([4.0, 0.1, 0.7]), np.array([4.5, 0.1, 0.7])
+    joined = 0
+    for n in sorted(poses):
+        classes, inst_map, labels = masks[n]
+        if np.linalg.norm(poses[n][:3, 3] - (a + b) / 2) < 2.5:
+            continue
+        rays = instance_rays(n, poses[n], inst_map, labels)
+        to = [min(rays, key=lambda r: np.linalg.norm(np.cross(t - r.origin, r.direction))) for t in (a, b)]
+        if to[0].instance != to[1].instance:
+            inst_map = np.where(inst_map == to[1].instance, to[0].instance, inst_map)
+            masks[n] = (classes, inst_map, labels)
+            joined += 1
+    assert joined >= 6
+    views = [FrameView(n, poses[n], masks[n][0]) for n in sorted(poses)]
+    rays = [r for n in sorted(poses) for r in instance_rays(n, poses[n], masks[n][1], masks[n][2])]
+
+    def extinguishers(params):
+        return sorted((x.centroid_m for x in triangulate(rays, views, params) if x.class_name == "fire_extinguisher"),
+                      key=lambda p: p[0])
+    found = extinguishers(TriangulationParams())
+    assert len(found) == 2, found
+    assert np.linalg.norm(found[0] - a) < 0.1 and np.linalg.norm(found[1] - b) < 0.1
+    assert len(extinguishers(TriangulationParams(min_free_angle_deg=0))) == 1
+
+
 def test_surface_rays_put_a_wall_sign_on_the_wall(tmp_path):
     """Rays from five camera positions to a sign on the corridor wall: the asset (triangulated 15 cm
     in front of the wall) is moved onto the wall where the rays meet it; other classes stay."""

@@ -46,6 +46,10 @@ class TriangulationParams:
     # a kept asset needs this many rays no other asset claimed, and this share of its own
     min_rays: int = 3
     min_free_share: float = 0.6
+    # ... or fewer free rays, when they alone fix the point: at least min_rays of them, two crossing at this
+    # angle or more. The far rays to the second of two extinguishers side by side pass near both and go to the
+    # first; its near rays, from either side, are its own (a ghost where rays cross has no such set); 0 disables.
+    min_free_angle_deg: float = 30.0
     min_mask_px: int = 6
 
 
@@ -157,6 +161,14 @@ def _views(p, label, fs: _Frames, P: TriangulationParams) -> tuple[int, int, lis
     return len(names), len(near), names
 
 
+def _fixes(D: np.ndarray, P: TriangulationParams) -> bool:
+    """Whether rays (unit directions, all passing near one point) fix it on their own: two of them cross at
+    min_free_angle_deg or more."""
+    if P.min_free_angle_deg <= 0 or len(D) < P.min_rays:
+        return False
+    return float((D @ D.T).min()) <= np.cos(np.radians(P.min_free_angle_deg))
+
+
 def _seeds(pts: np.ndarray, separation_m: float, max_seeds: int = 24) -> list[np.ndarray]:
     """Density peaks of a cluster of intersection points, at least `separation_m` apart."""
     tree = cKDTree(pts)
@@ -247,7 +259,7 @@ def triangulate(rays: list[Ray], frames, params: TriangulationParams = Triangula
                 if hits >= P.min_views and hits >= P.min_view_ratio * max(total, 1):
                     rays_used = {(label, int(i)) for i in sel}
                     cands.append((len(sel), label, p, rms, seen, hits / max(total, 1), rays_used,
-                                  np.concatenate([O[sel], D[sel]], 1)))
+                                  np.concatenate([O[sel], D[sel]], 1), sel))
     # Each ray belongs to one asset: accept candidates by support, each claiming its rays; a ghost
     # (where rays to different assets cross) loses the rays the real assets claimed before it.
     # Lazy greedy (a heap keyed on the free rays when last counted): a candidate's free rays only
@@ -263,14 +275,15 @@ def triangulate(rays: list[Ray], frames, params: TriangulationParams = Triangula
         if heap and (-len(free), rms_i, i) > heap[0]:
             heapq.heappush(heap, (-len(free), rms_i, i))
             continue
-        if len(free) < P.min_rays or len(free) < P.min_free_share * len(c[6]):
+        if len(free) < P.min_rays or (len(free) < P.min_free_share * len(c[6])
+                                      and not _fixes(c[7][[(c[1], int(i)) in free for i in c[8]], 3:], P)):
             continue
         if any(k[1] == c[1] and np.linalg.norm(k[2] - c[2]) < P.nms_m for k in kept):
             continue
         kept.append(c)
         claimed |= c[6]
     out = []
-    for support, label, p, rms, seen, ratio, _ids, ray_arr in kept:
+    for support, label, p, rms, seen, ratio, _ids, ray_arr, _sel in kept:
         conf = float(ratio * min(1.0, support / 8.0))
         inst = Instance(CLASS_NAMES[label - 1], p, np.full(3, rms), support, seen, conf, ray_arr)
         out.append(inst)
