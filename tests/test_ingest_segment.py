@@ -158,3 +158,40 @@ def test_person_masks_cut_the_asset_pixels_under_them():
     r = segment_face(Stub(), np.zeros((64, 64, 3), np.uint8))
     assert len(r.detections) == 1 and r.detections[0].mask.sum() == 200 and r.suppressed_px == 200
     assert not r.detections[0].mask[:, 20:].any() and r.label_map[15, 15] == 1 and r.label_map[15, 25] == 0
+
+
+def test_a_box_around_a_pair_of_extinguishers_goes_and_the_pair_stays():
+    """A detector's box over two extinguishers side by side, beside the boxes of the two (NMS keeps all
+    three: each IoU is about a half): the union goes, so the instance map holds two extinguishers, not one
+    bridging both. A smaller duplicate of one extinguisher, or a sign inside the box, takes nothing away."""
+    from firebim.segment.stage import SegmentParams, segment_face
+
+    def det(x0, x1, score, cls=0):
+        m = np.zeros((64, 64), bool)
+        m[20:40, x0:x1] = True
+        return (cls, score, np.array([x0, 20, x1, 40.0]), m)
+
+    class Stub:
+        params = SegmentParams(nadir_cone_deg=0)
+        label_of = np.array([1, 2, -1])     # extinguisher, exit sign, person
+
+        def __init__(self, dets):
+            self.dets = dets
+
+        def detect(self, face):
+            return self.dets
+
+    face = np.zeros((64, 64, 3), np.uint8)
+    pair = [det(10, 20, 0.8), det(30, 40, 0.7), det(10, 40, 0.9)]
+    r = segment_face(Stub(pair), face)
+    assert sorted(d.box[0] for d in r.detections) == [10, 30]
+    assert r.instance_map[30, 15] != r.instance_map[30, 35] and not r.label_map[30, 25]
+    off = Stub(pair)
+    off.params = SegmentParams(nadir_cone_deg=0, union_part_inside=0)
+    assert len(segment_face(off, face).detections) == 3
+    # one extinguisher and a smaller duplicate of it inside a larger box: nothing is a union of two
+    dup = [det(10, 20, 0.8), det(12, 18, 0.6), det(10, 24, 0.9)]
+    assert len(segment_face(Stub(dup), face).detections) == 3
+    # parts of another class do not make a union
+    mixed = [det(10, 20, 0.8), det(30, 40, 0.7, cls=1), det(10, 40, 0.9)]
+    assert len(segment_face(Stub(mixed), face).detections) == 3

@@ -72,6 +72,12 @@ class SegmentParams:
     verifier_threshold: float = -1.0
     verifier_weight: float = -1.0
     verifier_relabel: str = "auto"
+    # Drop a detection that is the union of two or more detections of its class (one box around a pair of
+    # extinguishers side by side, next to the two boxes of its parts): left in, it joins the pair into one
+    # instance and the pipeline finds one asset between them. A part lies at least `union_part_inside` inside
+    # it, the parts overlap each other by at most `union_part_overlap` of the smaller; 0 disables.
+    union_part_inside: float = 0.7
+    union_part_overlap: float = 0.2
 
 
 @dataclasses.dataclass
@@ -342,6 +348,33 @@ def judged(model: SegmentModel, face_bgr: np.ndarray) -> tuple[list[tuple[str, f
     return named, model.verify_threshold
 
 
+def drop_unions(dets: list[Detection], inside: float = 0.7, overlap: float = 0.2) -> list[Detection]:
+    """The detections less those that are a union of others of their class: a detection D goes when two other
+    detections of its class lie each at least `inside` (a share of their own mask) within D's mask, are each
+    smaller than D, and overlap each other by at most `overlap` of the smaller. NMS keeps such a D (its IoU
+    with either part is about a half), and its mask bridges the two objects. Masks are cropped to their boxes,
+    so they are compared within the boxes' intersection only."""
+    if len(dets) < 3:
+        return dets
+    area = [int(d.mask.sum()) for d in dets]
+
+    def common(a: Detection, b: Detection) -> int:
+        x0, y0 = (int(max(a.box[k], b.box[k])) for k in (0, 1))
+        x1, y1 = (int(math.ceil(min(a.box[k], b.box[k]))) + 1 for k in (2, 3))
+        if x1 <= x0 or y1 <= y0:
+            return 0
+        return int(np.count_nonzero(a.mask[y0:y1, x0:x1] & b.mask[y0:y1, x0:x1]))
+
+    drop = set()
+    for i, d in enumerate(dets):
+        parts = [j for j, e in enumerate(dets) if j != i and e.class_name == d.class_name and 0 < area[j] < area[i]
+                 and common(e, d) >= inside * area[j]]
+        if any(common(dets[a], dets[b]) <= overlap * min(area[a], area[b])
+               for k, a in enumerate(parts) for b in parts[k + 1:]):
+            drop.add(i)
+    return [d for i, d in enumerate(dets) if i not in drop]
+
+
 def segment_face(model: SegmentModel, face_bgr: np.ndarray, pitch_deg: float = 0.0, yaw_deg: float = 0.0,
                  fov_deg: float = 90.0, person_model: SegmentModel | None = None) -> FaceResult:
     p = model.params
@@ -358,6 +391,8 @@ def segment_face(model: SegmentModel, face_bgr: np.ndarray, pitch_deg: float = 0
         for c, s, b, m in person_model.detect(face_bgr):
             if person_model.label_of[c] < 0 and s > p.person_threshold:
                 persons.append(m)
+    if p.union_part_inside > 0:
+        assets = drop_unions(assets, p.union_part_inside, p.union_part_overlap)
     blocked = np.zeros((h, w), bool)
     if p.person_suppression:
         for m in persons:
