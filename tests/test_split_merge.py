@@ -146,6 +146,33 @@ def test_merge_keeps_neighbouring_instances_apart_and_joins_across_faces():
     assert sorted(len(s) for s in m.sources) == [1, 2]
 
 
+def test_merge_keeps_a_pair_apart_where_another_face_saw_one_mask_over_both():
+    """The yaw-0 face sees two extinguishers 10 px apart; the yaw+60 face draws one mask over both and the
+    gap (a detector's box around a pair). The pair stays two objects and that mask joins nothing: the gap,
+    which only it voted for, keeps its class but belongs to neither."""
+    layout = Layout(face_res_px=200)
+    w, h = 800, 400
+    maps = {f.index: FaceLabels(f.index, np.zeros((200, 200), np.uint8), np.zeros((200, 200), np.uint16))
+            for f in faces(layout)}
+    f0 = maps[3]
+    for k, (x0, x1) in enumerate(((150, 160), (170, 180))):
+        f0.labels[90:110, x0:x1] = 1
+        f0.instances[90:110, x0:x1] = k + 1
+    face3, face4 = faces(layout)[3], faces(layout)[4]
+    c, fpx = 99.5, face3.focal_px
+
+    def in_face4(x):
+        i = np.array([(x - c) / fpx, 0.0, 1.0]) @ face3.rotation.T @ face4.rotation
+        return int(round(i[0] / i[2] * fpx + c))
+    maps[4].labels[92:108, in_face4(150):in_face4(180)] = 1
+    maps[4].instances[92:108, in_face4(150):in_face4(180)] = 5
+    m = merge_label_maps(list(maps.values()), w, h, layout)
+    assert m.instances.max() == 2
+    assert sorted(len(s) for s in m.sources) == [1, 1]
+    gap = (m.classes == 1) & (m.instances == 0)
+    assert gap.sum() > 0 and m.areas.sum() == (m.instances > 0).sum()
+
+
 @pytest.mark.parametrize("seed", [0, 1])
 def test_merged_instance_areas_and_boxes_match_a_scan_of_the_mask(seed):
     """Area and box per frame-level instance, as the mask message reports them, equal a scan of the

@@ -7,9 +7,10 @@ face voted for it: Fig. 12 read literally would also give all-background pixels
 a "second-most-voted" class with zero votes, which is not the intent.
 
 Instance identity is carried through: instances of one class in different
-faces that vote for the same panorama pixel are the same object (connected
-components over co-votes), so neighbouring assets of one class stay apart
-unless their masks touch.
+faces that vote for the same panorama pixels are the same object (connected
+components over co-votes that cover a good share of the smaller instance), so
+neighbouring assets of one class stay apart even where their masks touch, and a
+mask that one face drew over two assets that others saw apart joins nothing.
 
 Cost: only foreground face pixels are gathered, so the work is proportional
 to the covered area (~2.4x the panorama) for the gather, and to the asset
@@ -18,6 +19,7 @@ area for the vote.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numpy as np
 from scipy.sparse import coo_matrix
@@ -87,18 +89,24 @@ def merge_label_maps(face_maps: list[FaceLabels], width: int, height: int,
     first[1:] = upix[order][1:] != upix[order][:-1]
     win = order[first]
     classes[upix[win]] = ucls[win]
-    # instances: connect global ids that co-vote the same class at the same pixel
-    n = len(gid_src)
-    o = np.lexsort((gid, key))
-    same = key[o][1:] == key[o][:-1]
-    a, b = gid[o][:-1][same], gid[o][1:][same]
-    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(n, n))
-    _, comp = connected_components(graph, directed=False)
-    # each winning (pixel, class) takes the component of its votes (all votes of a key share one)
-    key_comp = np.zeros(len(ukey), np.int64)
-    key_comp[inv] = comp[gid]
-    winner_comp = key_comp[win]
-    used, compact = np.unique(winner_comp, return_inverse=True)
+    # instances: the face instances that are one object (see `_objects`); each winning (pixel, class) takes the
+    # object of its largest voter, one that is not a union of others where it can
+    area = np.bincount(gid, minlength=len(gid_src))
+    face = np.array([f for f, _ in gid_src], np.int64)
+    bits = coverage(width, height, layout)[pix]
+    seen = np.stack([np.bincount(gid, weights=(bits >> f) & 1, minlength=len(gid_src))
+                     for f in range(len(index))], 1)
+    obj, union = _objects(key, gid, face, seen)
+    rank = np.where(union[gid], 0, area[gid] + 1)
+    o = np.lexsort((gid, rank, key))
+    last = np.ones(len(o), bool)
+    last[:-1] = key[o][1:] != key[o][:-1]
+    key_obj = np.empty(len(ukey), np.int64)
+    key_obj[inv[o[last]]] = obj[gid[o[last]]]
+    winner_obj = key_obj[win]
+    keep = winner_obj >= 0           # the pixels only a union voted for belong to no object
+    win, winner_obj = win[keep], winner_obj[keep]
+    used, compact = np.unique(winner_obj, return_inverse=True)
     if len(used) > np.iinfo(np.uint16).max:
         raise ValueError(f"{len(used)} instances in one frame exceed the uint16 instance map")
     instances[upix[win]] = (compact + 1).astype(np.uint16)
@@ -106,12 +114,72 @@ def merge_label_maps(face_maps: list[FaceLabels], width: int, height: int,
     inst_class[compact + 1] = ucls[win]
     sources: list[list[tuple[int, int]]] = [[] for _ in used]
     pos = {c: i for i, c in enumerate(used)}
-    for g, c in enumerate(comp):
+    for g, c in enumerate(obj):
         if c in pos:
             sources[pos[c]].append(gid_src[g])
     areas, boxes = _extents(upix[win], compact, len(used), width)
     return MergedMask(classes.reshape(height, width), instances.reshape(height, width), inst_class, sources,
                       areas, boxes)
+
+
+@functools.lru_cache(maxsize=4)
+def coverage(width: int, height: int, layout: Layout) -> np.ndarray:
+    """Per panorama pixel, a bit per face that covers it."""
+    bits = np.zeros(width * height, np.uint32)
+    for f, (pano_flat, _) in enumerate(inverse_index(width, height, layout)):
+        bits[pano_flat] |= np.uint32(1 << f)
+    return bits
+
+
+def _objects(key: np.ndarray, gid: np.ndarray, face: np.ndarray, seen: np.ndarray, link: float = 0.15,
+             inside: float = 0.7, part: float = 0.25, apart: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
+    """Which face instances (global ids; `face` the face of each) are one object. `seen[g, f]` counts the pixels of
+    g that face f covers, so two instances are compared where both faces look: they are one object when their
+    votes for the same (pixel, class) cover at least `link` of the smaller there (a mask that bleeds a few pixels
+    onto its neighbour's does not join them), joined transitively, except through a union: an instance that
+    holds two others, each at least `inside` of itself within it and at least `part` of its size, that are
+    apart (one face, or each seen by the other's face and overlapping there by at most `apart` of the smaller):
+    one face's mask over both extinguishers of a pair that other faces saw as two. A union joins nothing.
+    Returns the object of each id (-1 for a union) and the union flags."""
+    n = len(face)
+    o = np.lexsort((gid, key))
+    ks, gs = key[o], gid[o]
+    pairs = []
+    for k in range(1, n):                 # every pair of ids voting one (pixel, class): a few faces at most
+        same = ks[k:] == ks[:-k]
+        if not same.any():
+            break
+        pairs.append(gs[:-k][same] * n + gs[k:][same])
+    union = np.zeros(n, bool)
+    if not pairs:
+        return np.arange(n), union
+    pair, overlap = np.unique(np.concatenate(pairs), return_counts=True)
+    a, b = pair // n, pair % n
+    a_in_b, b_in_a = seen[a, face[b]], seen[b, face[a]]  # each one's pixels the other's face covers
+    shared = dict(zip(pair.tolist(), overlap.tolist()))
+    strong = overlap >= link * np.minimum(a_in_b, b_in_a)
+    a, b, overlap, a_in_b, b_in_a = a[strong], b[strong], overlap[strong], a_in_b[strong], b_in_a[strong]
+    held: dict[int, list[int]] = {}       # id -> the ids that are a part of it
+    for x, y, v, xy, yx in zip(a.tolist(), b.tolist(), overlap.tolist(), a_in_b.tolist(), b_in_a.tolist()):
+        for big, small, small_seen, big_seen in ((x, y, yx, xy), (y, x, xy, yx)):
+            if small_seen < big_seen and v >= inside * small_seen and small_seen >= part * big_seen:
+                held.setdefault(big, []).append(small)
+    total = seen[np.arange(n), face]
+
+    def apart_(p: int, q: int) -> bool:
+        if face[p] == face[q]:
+            return True
+        p_q, q_p = seen[p, face[q]], seen[q, face[p]]
+        if p_q < 0.5 * total[p] or q_p < 0.5 * total[q]:
+            return False                  # not seen together enough to tell
+        return shared.get(min(p, q) * n + max(p, q), 0) <= apart * min(p_q, q_p)
+
+    for big, parts in held.items():
+        union[big] = any(apart_(p, q) for i, p in enumerate(parts) for q in parts[i + 1:])
+    ok = ~(union[a] | union[b])
+    graph = coo_matrix((np.ones(int(ok.sum())), (a[ok], b[ok])), shape=(n, n))
+    _, comp = connected_components(graph, directed=False)
+    return np.where(union, -1, comp), union
 
 
 def _extents(pixels: np.ndarray, ids: np.ndarray, n: int, width: int) -> tuple[np.ndarray, np.ndarray]:
