@@ -37,6 +37,11 @@ def model_masks(d: pathlib.Path, names: list[str], model_path: str | None = None
     key = hashlib.sha256(pathlib.Path(model_path).read_bytes()).hexdigest()[:12]
     if model.verifier is not None:  # what re-judged the masks is part of their cache key
         key += "-v" + model.verifier.sha256[:12]
+    # and so is the code that made them from the detections (segment's and merge's rules)
+    import firebim.merge.stage as merge_stage
+    import firebim.segment.stage as segment_stage
+    key += "-c" + hashlib.sha256(b"".join(pathlib.Path(m.__file__).read_bytes()
+                                          for m in (segment_stage, merge_stage))).hexdigest()[:8]
     cache = d / f"model-masks-{key}"
     cache.mkdir(exist_ok=True)
     layout = Layout()
