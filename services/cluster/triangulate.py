@@ -275,9 +275,12 @@ def triangulate(rays: list[Ray], frames, params: TriangulationParams = Triangula
         if heap and (-len(free), rms_i, i) > heap[0]:
             heapq.heappush(heap, (-len(free), rms_i, i))
             continue
-        if len(free) < P.min_rays or (len(free) < P.min_free_share * len(c[6])
-                                      and not _fixes(c[7][[(c[1], int(i)) in free for i in c[8]], 3:], P)):
+        if len(free) < P.min_rays:
             continue
+        if len(free) < P.min_free_share * len(c[6]):
+            free_dirs = c[7][[(c[1], int(i)) in free for i in c[8]], 3:]   # ray_arr's rows follow sel
+            if not _fixes(free_dirs, P):
+                continue
         if any(k[1] == c[1] and np.linalg.norm(k[2] - c[2]) < P.nms_m for k in kept):
             continue
         kept.append(c)

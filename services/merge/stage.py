@@ -164,7 +164,7 @@ def _objects(key: np.ndarray, gid: np.ndarray, face: np.ndarray, seen: np.ndarra
         for big, small, small_seen, big_seen in ((x, y, yx, xy), (y, x, xy, yx)):
             if small_seen < big_seen and v >= inside * small_seen and small_seen >= part * big_seen:
                 held.setdefault(big, []).append(small)
-    total = seen[np.arange(n), face]
+    total = seen[np.arange(n), face]      # its own face sees all of it: its area
 
     def apart_(p: int, q: int) -> bool:
         if face[p] == face[q]:
