@@ -51,7 +51,6 @@ def merge_label_maps(face_maps: list[FaceLabels], width: int, height: int,
                      layout: Layout = Layout()) -> MergedMask:
     index = inverse_index(width, height, layout)
     pix_parts, cls_parts, gid_parts = [], [], []
-    gid_of: dict[tuple[int, int], int] = {}
     gid_src: list[tuple[int, int]] = []
     for fm in face_maps:
         if not fm.labels.any():
@@ -69,7 +68,6 @@ def merge_label_maps(face_maps: list[FaceLabels], width: int, height: int,
         uniq, inv = np.unique(keys_local, return_inverse=True)
         base = len(gid_src)
         for k in uniq:
-            gid_of[(fm.face_index, int(k))] = len(gid_src)
             gid_src.append((fm.face_index, int(k // (MAX_LABEL + 1))))
         gid_parts.append(base + inv)
     classes = np.zeros(height * width, np.uint8)
@@ -93,11 +91,8 @@ def merge_label_maps(face_maps: list[FaceLabels], width: int, height: int,
     # object of its largest voter, one that is not a union of others where it can
     area = np.bincount(gid, minlength=len(gid_src))
     face = np.array([f for f, _ in gid_src], np.int64)
-    bits = coverage(width, height, layout)[pix]
-    seen = np.stack([np.bincount(gid, weights=(bits >> f) & 1, minlength=len(gid_src))
-                     for f in range(len(index))], 1)
-    obj, union = _objects(key, gid, face, seen)
-    rank = np.where(union[gid], 0, area[gid] + 1)
+    obj = _objects(key, gid, face, area, coverage(width, height, layout)[pix])
+    rank = np.where(obj[gid] < 0, 0, area[gid] + 1)
     o = np.lexsort((gid, rank, key))
     last = np.ones(len(o), bool)
     last[:-1] = key[o][1:] != key[o][:-1]
@@ -131,16 +126,17 @@ def coverage(width: int, height: int, layout: Layout) -> np.ndarray:
     return bits
 
 
-def _objects(key: np.ndarray, gid: np.ndarray, face: np.ndarray, seen: np.ndarray, link: float = 0.15,
-             inside: float = 0.7, part: float = 0.25, apart: float = 0.2) -> tuple[np.ndarray, np.ndarray]:
-    """Which face instances (global ids; `face` the face of each) are one object. `seen[g, f]` counts the pixels of
-    g that face f covers, so two instances are compared where both faces look: they are one object when their
+def _objects(key: np.ndarray, gid: np.ndarray, face: np.ndarray, area: np.ndarray, bits: np.ndarray,
+             link: float = 0.15, inside: float = 0.7, part: float = 0.25, apart: float = 0.2) -> np.ndarray:
+    """Which face instances (global ids; `face` the face of each, `area` its votes) are one object, from the votes
+    (`key` (pixel, class), `gid`, `bits` the faces that cover the vote's pixel). Two instances are compared where
+    both faces look (`seen[g, f]`: the pixels of g that face f covers): they are one object when their
     votes for the same (pixel, class) cover at least `link` of the smaller there (a mask that bleeds a few pixels
     onto its neighbour's does not join them), joined transitively, except through a union: an instance that
     holds two others, each at least `inside` of itself within it and at least `part` of its size, that are
     apart (one face, or each seen by the other's face and overlapping there by at most `apart` of the smaller):
     one face's mask over both extinguishers of a pair that other faces saw as two. A union joins nothing.
-    Returns the object of each id (-1 for a union) and the union flags."""
+    Returns the object of each id, -1 for a union."""
     n = len(face)
     o = np.lexsort((gid, key))
     ks, gs = key[o], gid[o]
@@ -150,9 +146,10 @@ def _objects(key: np.ndarray, gid: np.ndarray, face: np.ndarray, seen: np.ndarra
         if not same.any():
             break
         pairs.append(gs[:-k][same] * n + gs[k:][same])
-    union = np.zeros(n, bool)
     if not pairs:
-        return np.arange(n), union
+        return np.arange(n)
+    seen = np.stack([np.bincount(gid, weights=(bits >> f) & 1, minlength=n)
+                     for f in range(int(bits.max()).bit_length())], 1)
     pair, overlap = np.unique(np.concatenate(pairs), return_counts=True)
     a, b = pair // n, pair % n
     a_in_b, b_in_a = seen[a, face[b]], seen[b, face[a]]  # each one's pixels the other's face covers
@@ -164,13 +161,13 @@ def _objects(key: np.ndarray, gid: np.ndarray, face: np.ndarray, seen: np.ndarra
         for big, small, small_seen, big_seen in ((x, y, yx, xy), (y, x, xy, yx)):
             if small_seen < big_seen and v >= inside * small_seen and small_seen >= part * big_seen:
                 held.setdefault(big, []).append(small)
-    total = seen[np.arange(n), face]      # its own face sees all of it: its area
+    union = np.zeros(n, bool)
 
     def apart_(p: int, q: int) -> bool:
         if face[p] == face[q]:
             return True
         p_q, q_p = seen[p, face[q]], seen[q, face[p]]
-        if p_q < 0.5 * total[p] or q_p < 0.5 * total[q]:
+        if p_q < 0.5 * area[p] or q_p < 0.5 * area[q]:
             return False                  # not seen together enough to tell
         return shared.get(min(p, q) * n + max(p, q), 0) <= apart * min(p_q, q_p)
 
@@ -179,7 +176,7 @@ def _objects(key: np.ndarray, gid: np.ndarray, face: np.ndarray, seen: np.ndarra
     ok = ~(union[a] | union[b])
     graph = coo_matrix((np.ones(int(ok.sum())), (a[ok], b[ok])), shape=(n, n))
     _, comp = connected_components(graph, directed=False)
-    return np.where(union, -1, comp), union
+    return np.where(union, -1, comp)
 
 
 def _extents(pixels: np.ndarray, ids: np.ndarray, n: int, width: int) -> tuple[np.ndarray, np.ndarray]:
