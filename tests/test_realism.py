@@ -248,6 +248,22 @@ def test_real_photo_check_scores_signs_and_leaves_out_exit_doors(tmp_path):
     assert r == {"fire_exit_sign": {"tp": 1, "fp": 1, "fn": 1, "recall": 0.5, "precision": 0.5}}
 
 
+def test_an_asset_cut_by_a_window_edge_is_one_detection_at_survey_scale():
+    """A sign that one 640² window cuts (found there in part, IoU 0.4 with the whole: NMS would keep both and the
+    part would count as a false positive) and that the next window sees whole is one detection, the union of
+    the two; two signs side by side in one window, and a sign beside an extinguisher, stay apart."""
+    ev = _module(ROOT / "tools" / "eval_real.py", "firebim_eval_real")
+    whole, part = np.array([400.0, 100, 500, 150]), np.array([400.0, 100, 440, 150])
+    out = ev.merge_windows([("fire_exit_sign", 0.8, part), ("fire_exit_sign", 0.7, whole)], [0, 1])
+    assert len(out) == 1 and out[0][1] == 0.8 and np.allclose(out[0][2], whole)
+    r = ev.score([([("fire_exit_sign", whole)], out)])
+    assert (r["fire_exit_sign"]["tp"], r["fire_exit_sign"]["fp"]) == (1, 0)
+    same = ev.merge_windows([("fire_exit_sign", 0.8, part), ("fire_exit_sign", 0.7, whole)], [0, 0])
+    assert len(same) == 2   # one window's own detections are its NMS's business
+    other = ev.merge_windows([("fire_exit_sign", 0.8, part), ("fire_extinguisher", 0.7, whole)], [0, 1])
+    assert len(other) == 2
+
+
 def test_real_panoramas_without_labels_are_counted_face_by_face_as_a_survey_segments_them(tmp_path, capsys):
     """The false-detection check on real panoramas: each 2:1 frame gives the survey's 18 faces, whatever is not a
     panorama is skipped with its name, and a frame with nothing on it gives no detection."""

@@ -6,7 +6,8 @@ The photos are scored two ways, with the project's own decoder (services/segment
   - as photographed: the whole photo letterboxed into the model's 640² input;
   - at survey scale: the photo scaled so that its median labelled asset is `--survey-px` (100) pixels
     across, as in a cube-map face 2-3 m from it, then covered by 640² windows (overlap 200 px) whose
-    detections are merged by class-wise NMS.
+    detections are merged as sliced inference merges them (an asset cut by one window's edge and whole in the
+    next is one detection: `merge_windows`), then by class-wise NMS.
 A detection matches a labelled asset of its class at box IoU >= 0.5 (one-to-one, by score). Only the
 classes the dataset labels are scored: a photo's unlabelled extinguishers or detectors found by the model
 are neither true nor false positives. The default set is "Exit-Sign v1" by Roboflow user kcw-xuoju
@@ -107,8 +108,8 @@ def detections(model: SegmentModel, img: np.ndarray, windows: bool) -> list[tupl
         xs = list(range(0, max(w - S, 0) + 1, step)) + ([w - S] if w > S and (w - S) % step else [])
         ys = list(range(0, max(h - S, 0) + 1, step)) + ([h - S] if h > S and (h - S) % step else [])
         tiles = [(x, y, img[y:y + S, x:x + S]) for y in ys for x in xs]
-    out = []
-    for x0, y0, tile in tiles:
+    out, window = [], []
+    for k, (x0, y0, tile) in enumerate(tiles):
         if windows and (tile.shape[0] < S or tile.shape[1] < S):  # pad, never upscale, a small photo
             pad = np.full((S, S, 3), 114, np.uint8)
             pad[:tile.shape[0], :tile.shape[1]] = tile
@@ -117,12 +118,44 @@ def detections(model: SegmentModel, img: np.ndarray, windows: bool) -> list[tupl
         for c, score, box, _ in named:
             if c != PERSON and score > float(model.params.class_thresholds.get(c, threshold)):
                 out.append((c, score, box + [x0, y0, x0, y0]))
+                window.append(k)
     if len(tiles) > 1 and out:
+        out = merge_windows(out, window)
         boxes = np.array([b for _, _, b in out])
         scores = np.array([s for _, s, _ in out])
         cls = np.array([CLASS_NAMES.index(c) for c, _, _ in out])
         keep = nms(boxes + (cls * 10000.0)[:, None], scores, 0.5)
         out = [out[k] for k in keep]
+    return out
+
+
+def merge_windows(dets: list[tuple[str, float, np.ndarray]], window: list[int], ios: float = 0.5):
+    """One detection per asset from overlapping windows: an asset that a window's edge cuts is found there in part
+    and in the next window whole, and the part (IoU with the whole often below 0.5, so NMS keeps both) would count
+    as a false positive. Greedy non-maximum merging, as sliced inference does it (SAHI's default: GREEDYNMM, class-
+    aware, intersection over the smaller box >= 0.5): by score, a detection absorbs those of its class from *other*
+    windows that overlap it by `ios` of the smaller box; the merged box is their union, its score the highest.
+    (The survey itself does this through the merge stage: a face's partial mask and its neighbour's whole one vote
+    for the same pixels.) Hand-written: a dozen lines, where the library would add a dependency to a check tool."""
+    order = sorted(range(len(dets)), key=lambda i: -dets[i][1])
+    used, out = set(), []
+    for i in order:
+        if i in used:
+            continue
+        used.add(i)
+        c, s, b = dets[i]
+        box = np.asarray(b, np.float64).copy()
+        for j in order:
+            if j in used or dets[j][0] != c or window[j] == window[i]:
+                continue
+            o = np.asarray(dets[j][2], np.float64)
+            ix = max(0.0, min(b[2], o[2]) - max(b[0], o[0]))
+            iy = max(0.0, min(b[3], o[3]) - max(b[1], o[1]))
+            small = min((b[2] - b[0]) * (b[3] - b[1]), (o[2] - o[0]) * (o[3] - o[1]))
+            if small > 0 and ix * iy / small >= ios:
+                used.add(j)
+                box = np.array([min(box[0], o[0]), min(box[1], o[1]), max(box[2], o[2]), max(box[3], o[3])])
+        out.append((c, s, box))
     return out
 
 
