@@ -61,11 +61,21 @@ def floor(c: dict, tolerance: int) -> float:
     return f1({"tp": c["tp"] - k, "fp": c["fp"], "fn": c["fn"] + k})
 
 
+def _code_digest() -> str:
+    stages = ("segment", "merge", "split", "project", "cluster")
+    files = sorted(p for d in stages for p in (ROOT / "services" / d).glob("*.py"))
+    files += [ROOT / "tools" / "eval_real.py", ROOT / "tools" / "eval_localisers.py"]
+    return hashlib.sha256(b"".join(p.read_bytes() for p in files)).hexdigest()[:8]
+
+
 def figures(model: pathlib.Path, work: pathlib.Path, scenes: list[str], verifier: pathlib.Path | None = None) -> dict:
     """{'scenes': {scene: pooled counts}, 'synthetic_counts', 'real_counts' (None without the photos)} of one
     model, its detections re-judged by `verifier` (None: the detector alone); each evaluation's output is cached
     by the model's sha256 (and the verifier's) and scene in `work`."""
     key = _sha(model)[:16]   # a 13 MB file: hashed once
+    # and the code that turns detections into the figures: a bundled model's figures cached before a change to
+    # segment, merge, projection, clustering or the two tools would be compared with a candidate's made after it
+    key += "-c" + _code_digest()
     extra = ["--verifier", "none"]
     if verifier is not None:
         key += "-v" + _sha(verifier)[:12]
