@@ -167,31 +167,38 @@ def process(model: SegmentModel, out: Out, img, gts, group, name, geo, rng, with
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
-    ap.add_argument("--faces", required=True, help="a firebim synth-faces dataset (data.yaml, images/, labels/)")
+    ap.add_argument("--faces", required=True, help="a firebim synth-faces dataset (data.yaml, images/, labels/), or "
+                    "none (only the real photos, e.g. more survey scales of them: --faces none --survey-px 70,140)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--model", default=str(resources.default_model()))
     ap.add_argument("--train-images", type=int, default=6000)
     ap.add_argument("--conf", type=float, default=0.05)
     ap.add_argument("--real", default=str(eval_real.DEFAULT_DATA))
-    ap.add_argument("--survey-px", type=int, default=100)
+    ap.add_argument("--survey-px", default="100",
+                    help="the real photos' scale: their median asset this many pixels across; a comma-separated list "
+                         "gives each photo at every scale (a cube-map face sees an asset 2-3 m away at 70-140 px)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--val-group", default="val",
                     help="what the validation faces are for: val (the figures reported) or calib (fresh scenes on "
                          "which tools/train/verifier.py calibrates the combination; e.g. --train-images 0 --real none)")
     a = ap.parse_args(argv)
     import yaml
+    survey_px = [int(v) for v in str(a.survey_px).split(",") if v.strip()]
     faces = pathlib.Path(a.faces)
-    doc = yaml.safe_load((faces / "data.yaml").read_text())
-    names = [doc["names"][i] for i in sorted(doc["names"])]
+    if a.faces != "none":
+        doc = yaml.safe_load((faces / "data.yaml").read_text())
+        names = [doc["names"][i] for i in sorted(doc["names"])]
     model = SegmentModel(a.model, SegmentParams(score_threshold=a.conf, nadir_cone_deg=0, person_suppression=False))
     geo = PatchGeometry()
     rng = random.Random(a.seed)
     out = Out()
     t0 = time.time()
-    train = sorted((faces / "images" / "train").iterdir())
-    rng.shuffle(train)
-    train = train[:a.train_images]
-    jobs = [("train", p) for p in train] + [("val", p) for p in sorted((faces / "images" / "val").iterdir())]
+    train, jobs = [], []
+    if a.faces != "none":
+        train = sorted((faces / "images" / "train").iterdir())
+        rng.shuffle(train)
+        train = train[:a.train_images]
+        jobs = [("train", p) for p in train] + [("val", p) for p in sorted((faces / "images" / "val").iterdir())]
     for k, (split, p) in enumerate(jobs):
         img = cv2.imread(str(p))
         if img is None:
@@ -214,11 +221,11 @@ def main(argv=None) -> int:
     real = pathlib.Path(a.real)
     n_real = 0
     if a.real != "none" and (real / "data.yaml").is_file():
-        for img_path, im, gts in eval_real.load_set(real, eval_real.DEFAULT_MAP, ["train"]):
-            if not gts:
-                continue
+        items = [(p, im, g, px) for p, im, g in eval_real.load_set(real, eval_real.DEFAULT_MAP, ["train"]) if g
+                 for px in survey_px]
+        for img_path, im, gts, px in items:
             size = np.median([max(b[2] - b[0], b[3] - b[1]) for _, b in gts])
-            s = a.survey_px / max(size, 1.0)
+            s = px / max(size, 1.0)
             scaled = cv2.resize(im, None, fx=s, fy=s, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
             h, w = scaled.shape[:2]
             canvas = np.full((max(h, S), max(w, S), 3), 114, np.uint8)
@@ -231,10 +238,10 @@ def main(argv=None) -> int:
                     tile = canvas[y:y + S, x:x + S]
                     tp = [(t, xy - [x, y]) for t, xy in polys
                           if x <= xy[:, 0].mean() < x + S and y <= xy[:, 1].mean() < y + S]
-                    process(model, out, tile, tp, "real", img_path.name, geo, rng, True)
+                    process(model, out, tile, tp, "real", f"{img_path.name}@{px}", geo, rng, True)
             n_real += 1
     meta = {"faces": str(faces), "model": a.model, "model_sha256": model.sha256, "conf": a.conf,
-            "train_images": len(train), "real_photos": n_real, "geometry": dataclasses.asdict(geo)}
+            "train_images": len(train), "real_photos": n_real // max(len(survey_px), 1), "survey_px": survey_px, "geometry": dataclasses.asdict(geo)}
     out.save(pathlib.Path(a.out), meta)
     t = np.array(out.target)
     print(f"verifier-data: {len(out.patch)} patches from {len(out.image_group)} images in {time.time() - t0:.0f} s; "
