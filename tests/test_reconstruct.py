@@ -465,6 +465,35 @@ def test_the_work_folder_is_kept_within_its_limit_least_recently_used_first(tmp_
     assert workdir.trim(work_entries(root), 1_000_000, keep={mine}, now=later + 1000) == [held]
 
 
+def test_a_held_folder_is_safe_from_the_moment_it_is_held_even_before_its_heartbeat_runs(tmp_path, monkeypatch):
+    """On a loaded machine the heartbeat thread may not have run when a trim looks (session 18: the suite beside a
+    data job failed 2 of 3 times: the trim saw the folder's own six-hour-old time and deleted the held SfM database
+    under the task). Being held is marked before the block runs."""
+    import os
+    import time
+    from firebim.runtime import workdir
+
+    class Idle:                      # a heartbeat thread that has not been scheduled yet
+        def __init__(self, *a, **k):
+            pass
+
+        def start(self):
+            pass
+
+        def join(self):
+            pass
+
+    monkeypatch.setattr(workdir.threading, "Thread", Idle)
+    held = tmp_path / "work" / "e5f6"
+    (held / "sfm").mkdir(parents=True)
+    (held / "sfm" / "database.db").write_bytes(b"x" * 1_000_000)
+    t = time.time() - 6 * 3600
+    os.utime(held, (t, t))
+    with workdir.in_use(held):
+        assert workdir.trim([held], 1, now=time.time()) == []
+    assert (held / "sfm" / "database.db").stat().st_size == 1_000_000
+
+
 def test_a_stuck_sfm_part_is_given_up_in_an_hour_and_a_mapping_in_the_survey_time():
     """All reconstruct tasks share one stage: a part of a few frames that has run an hour is stuck, while a
     survey's mapping (or the whole SfM in one task) may take the survey-sized limit."""

@@ -30,12 +30,14 @@ def in_use(path: pathlib.Path, beat_s: float = 60.0):
     stop = threading.Event()
 
     def beat():
-        while True:
+        while not stop.wait(beat_s):
             with contextlib.suppress(OSError):
                 marker.touch()
-            if stop.wait(beat_s):
-                return
 
+    # touched here, before the block runs: touched first by the thread, a loaded machine could run a trim (this
+    # worker's or another's) before the thread did, see the folder's own old time and remove what is held
+    with contextlib.suppress(OSError):
+        marker.touch()
     th = threading.Thread(target=beat, name=f"in-use:{path.name}", daemon=True)
     th.start()
     try:
