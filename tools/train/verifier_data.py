@@ -183,7 +183,14 @@ def main(argv=None) -> int:
                          "which tools/train/verifier.py calibrates the combination; e.g. --train-images 0 --real none)")
     a = ap.parse_args(argv)
     import yaml
-    survey_px = [int(v) for v in str(a.survey_px).split(",") if v.strip()]
+    try:
+        survey_px = [int(v) for v in str(a.survey_px).split(",") if v.strip()]
+    except ValueError:
+        survey_px = []
+    if not survey_px or min(survey_px) <= 0:
+        ap.error(f"--survey-px {a.survey_px!r}: give one or more positive pixel sizes, e.g. 100 or 70,100,140")
+    if a.faces == "none" and a.real == "none":
+        ap.error("--faces none and --real none: no images to make patches of")
     faces = pathlib.Path(a.faces)
     if a.faces != "none":
         doc = yaml.safe_load((faces / "data.yaml").read_text())
@@ -241,7 +248,8 @@ def main(argv=None) -> int:
                     process(model, out, tile, tp, "real", f"{img_path.name}@{px}", geo, rng, True)
             n_real += 1
     meta = {"faces": str(faces), "model": a.model, "model_sha256": model.sha256, "conf": a.conf,
-            "train_images": len(train), "real_photos": n_real // max(len(survey_px), 1), "survey_px": survey_px, "geometry": dataclasses.asdict(geo)}
+            "train_images": len(train), "real_photos": n_real // max(len(survey_px), 1), "survey_px": survey_px,
+            "geometry": dataclasses.asdict(geo)}
     out.save(pathlib.Path(a.out), meta)
     t = np.array(out.target)
     print(f"verifier-data: {len(out.patch)} patches from {len(out.image_group)} images in {time.time() - t0:.0f} s; "
