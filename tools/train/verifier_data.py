@@ -113,11 +113,14 @@ class Out:
 
 
 def process(model: SegmentModel, out: Out, img, gts, group, name, geo, rng, with_gt_patches: bool,
-            valid=None, source=None):
+            valid=None, source=None, labelled: set[int] | None = None):
     """Detections of one face (img: what the detector sees), labelled against gts (polygons in img px).
     With `valid` (x0, y0, x1, y1: where the crop `source` lies in img), detections centred outside it are left
     out and patches are cut from the crop itself, its edge repeated, as the stage cuts them from a whole face
-    (not from the grey canvas)."""
+    (not from the grey canvas). `labelled` (target indices) says which classes the image's labels cover, where
+    they do not cover all: a detection of another class that covers no label is then unknown (target -1, not
+    trained on), not background — the real exit-sign photos label only their signs, and their extinguishers,
+    smoke detectors and call points are real assets (session 18: 556 such patches had been taught as background)."""
     def cut(box):
         if source is None:
             return patch(img, box, geo)
@@ -149,6 +152,8 @@ def process(model: SegmentModel, out: Out, img, gts, group, name, geo, rng, with
         best = int(np.argmax(ious)) if len(ious) else -1
         if best >= 0 and ious[best] >= 0.5:
             target = gts[best][0]
+        elif labelled is not None and lab - 1 not in labelled:
+            target = -1  # a class these labels do not cover: unknown, not background
         elif not len(ious) or ious.max() < 0.3:
             target = TARGETS.index(BACKGROUND)
         else:
@@ -228,6 +233,7 @@ def main(argv=None) -> int:
     real = pathlib.Path(a.real)
     n_real = 0
     if a.real != "none" and (real / "data.yaml").is_file():
+        eval_real_classes = {c for c in eval_real.DEFAULT_MAP.values() if c}   # what the photos' labels cover
         items = [(p, im, g, px) for p, im, g in eval_real.load_set(real, eval_real.DEFAULT_MAP, ["train"]) if g
                  for px in survey_px]
         for img_path, im, gts, px in items:
@@ -245,7 +251,8 @@ def main(argv=None) -> int:
                     tile = canvas[y:y + S, x:x + S]
                     tp = [(t, xy - [x, y]) for t, xy in polys
                           if x <= xy[:, 0].mean() < x + S and y <= xy[:, 1].mean() < y + S]
-                    process(model, out, tile, tp, "real", f"{img_path.name}@{px}", geo, rng, True)
+                    process(model, out, tile, tp, "real", f"{img_path.name}@{px}", geo, rng, True,
+                            labelled={TARGETS.index(c) for c in eval_real_classes})
             n_real += 1
     meta = {"faces": str(faces), "model": a.model, "model_sha256": model.sha256, "conf": a.conf,
             "train_images": len(train), "real_photos": n_real // max(len(survey_px), 1), "survey_px": survey_px,
