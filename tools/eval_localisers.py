@@ -34,7 +34,7 @@ def model_masks(d: pathlib.Path, names: list[str], model_path: str | None = None
     model_path = model_path or DEFAULT_MODEL
     verifier = "" if verifier == "none" else verifier
     model, person = load({"segment": {"model": str(model_path), "verifier": verifier}})
-    key = hashlib.sha256(pathlib.Path(model_path).read_bytes()).hexdigest()[:12]
+    key = model.sha256[:12]   # the loaded model's own hash of its file
     if model.verifier is not None:  # what re-judged the masks is part of their cache key
         key += "-v" + model.verifier.sha256[:12]
     # and so is the code that made them from the detections (segment's and merge's rules)

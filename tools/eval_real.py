@@ -90,11 +90,17 @@ def load_set(data: pathlib.Path, table: dict, splits: list[str] | None = None):
     return items
 
 
+def _area(a: np.ndarray) -> float:
+    return (a[2] - a[0]) * (a[3] - a[1])
+
+
+def _intersection(a: np.ndarray, b: np.ndarray) -> float:
+    return max(0.0, min(a[2], b[2]) - max(a[0], b[0])) * max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+
+
 def iou(a: np.ndarray, b: np.ndarray) -> float:
-    ix = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    iy = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = ix * iy
-    union = (a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter
+    inter = _intersection(a, b)
+    union = _area(a) + _area(b) - inter
     return inter / union if union > 0 else 0.0
 
 
@@ -148,13 +154,11 @@ def merge_windows(dets: list[tuple[str, float, np.ndarray]], window: list[int], 
         for j in order:
             if j in used or dets[j][0] != c or window[j] == window[i]:
                 continue
-            o = np.asarray(dets[j][2], np.float64)
-            ix = max(0.0, min(b[2], o[2]) - max(b[0], o[0]))
-            iy = max(0.0, min(b[3], o[3]) - max(b[1], o[1]))
-            small = min((b[2] - b[0]) * (b[3] - b[1]), (o[2] - o[0]) * (o[3] - o[1]))
-            if small > 0 and ix * iy / small >= ios:
+            o = dets[j][2]
+            small = min(_area(b), _area(o))
+            if small > 0 and _intersection(b, o) / small >= ios:
                 used.add(j)
-                box = np.array([min(box[0], o[0]), min(box[1], o[1]), max(box[2], o[2]), max(box[3], o[3])])
+                box = np.concatenate([np.minimum(box[:2], o[:2]), np.maximum(box[2:], o[2:])])
         out.append((c, s, box))
     return out
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import itertools
 import json
 import pathlib
 import random
@@ -231,12 +232,11 @@ def main(argv=None) -> int:
             print(f"verifier-data: {k}/{len(jobs)} images, {len(out.patch)} patches, {time.time() - t0:.0f} s",
                   flush=True)
     real = pathlib.Path(a.real)
-    n_real = 0
+    photos = []
     if a.real != "none" and (real / "data.yaml").is_file():
-        eval_real_classes = {c for c in eval_real.DEFAULT_MAP.values() if c}   # what the photos' labels cover
-        items = [(p, im, g, px) for p, im, g in eval_real.load_set(real, eval_real.DEFAULT_MAP, ["train"]) if g
-                 for px in survey_px]
-        for img_path, im, gts, px in items:
+        labelled = {TARGETS.index(c) for c in eval_real.DEFAULT_MAP.values() if c}   # what the photos' labels cover
+        photos = [(p, im, g) for p, im, g in eval_real.load_set(real, eval_real.DEFAULT_MAP, ["train"]) if g]
+        for (img_path, im, gts), px in itertools.product(photos, survey_px):
             size = np.median([max(b[2] - b[0], b[3] - b[1]) for _, b in gts])
             s = px / max(size, 1.0)
             scaled = cv2.resize(im, None, fx=s, fy=s, interpolation=cv2.INTER_AREA if s < 1 else cv2.INTER_LINEAR)
@@ -251,11 +251,9 @@ def main(argv=None) -> int:
                     tile = canvas[y:y + S, x:x + S]
                     tp = [(t, xy - [x, y]) for t, xy in polys
                           if x <= xy[:, 0].mean() < x + S and y <= xy[:, 1].mean() < y + S]
-                    process(model, out, tile, tp, "real", f"{img_path.name}@{px}", geo, rng, True,
-                            labelled={TARGETS.index(c) for c in eval_real_classes})
-            n_real += 1
+                    process(model, out, tile, tp, "real", f"{img_path.name}@{px}", geo, rng, True, labelled=labelled)
     meta = {"faces": str(faces), "model": a.model, "model_sha256": model.sha256, "conf": a.conf,
-            "train_images": len(train), "real_photos": n_real // max(len(survey_px), 1), "survey_px": survey_px,
+            "train_images": len(train), "real_photos": len(photos), "survey_px": survey_px,
             "geometry": dataclasses.asdict(geo)}
     out.save(pathlib.Path(a.out), meta)
     t = np.array(out.target)
