@@ -51,15 +51,22 @@ $(PROTO_STAMP): $(PROTOS) tools/gen_proto.py $(STAMP_RUN)
 	$(BIN)/python tools/gen_proto.py
 	touch $@
 
+# two test processes (pytest-xdist; a file's tests stay together, sharing its fixtures): on 2 cores much of the
+# suite waits on processes, the bus and I/O, so the run takes ~12 instead of ~15 minutes. Tests marked `serial`
+# measure time against time (a throughput ratio) and run alone afterwards.
+PARALLEL := -n 2 --dist loadfile
+
 test: setup
-	$(BIN)/python -m pytest -q -m "not slow" tests
+	$(BIN)/python -m pytest -q -m "not slow and not serial" $(PARALLEL) tests
+	$(BIN)/python -m pytest -q -m "not slow and serial" tests
 
 test-fast: setup
 	$(BIN)/python -m pytest -q -m "not slow and not bus and not heavy" tests
 
 # the second tier: services on a bus, processes, SfM, the wheel, real IFC models (make test = both tiers)
 test-tier2: setup
-	$(BIN)/python -m pytest -q -m "not slow and (bus or heavy)" tests
+	$(BIN)/python -m pytest -q -m "not slow and not serial and (bus or heavy)" $(PARALLEL) tests
+	$(BIN)/python -m pytest -q -m "not slow and serial and (bus or heavy)" tests
 
 test-all: setup
 	$(BIN)/python -m pytest -q tests

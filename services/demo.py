@@ -8,6 +8,7 @@ eval: the same for case-one and case-two, each table beside the paper's.
 """
 from __future__ import annotations
 
+import fcntl
 import hashlib
 import json
 import os
@@ -43,15 +44,30 @@ def ensure_scene(scene_path: pathlib.Path, video: bool = False) -> pathlib.Path:
     from firebim.world.scene import load_scene
     from firebim.world.synth import synth
     d = scene_dir(scene_path)
-    if (d / "gt.json").exists() and (not video or (d / "video.mp4").exists()):
+
+    def cached() -> bool:
+        return (d / "gt.json").exists() and (not video or (d / "video.mp4").exists())
+    if cached():
         print(f"scene {scene_path.stem}: cached in {d}", file=sys.stderr)
         return d
-    print(f"scene {scene_path.stem}: rendering into {d}", file=sys.stderr)
+    d.parent.mkdir(parents=True, exist_ok=True)
+    # one renderer per scene: a second process (another run, a parallel test) waits for the first and then
+    # uses its frames, instead of both writing the same files (a reader could see a frame half written)
+    with open(d.parent / f".{d.name}.lock", "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(f"scene {scene_path.stem}: another process is rendering it into {d}; waiting", file=sys.stderr)
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        if cached():
+            print(f"scene {scene_path.stem}: cached in {d}", file=sys.stderr)
+            return d
+        print(f"scene {scene_path.stem}: rendering into {d}", file=sys.stderr)
 
-    def progress(i, n):
-        if i % 10 == 0 or i == n:
-            print(f"  rendered {i}/{n} frames", file=sys.stderr, flush=True)
-    synth(load_scene(scene_path), d, video, progress)
+        def progress(i, n):
+            if i % 10 == 0 or i == n:
+                print(f"  rendered {i}/{n} frames", file=sys.stderr, flush=True)
+        synth(load_scene(scene_path), d, video, progress)
     return d
 
 
@@ -65,7 +81,9 @@ def control_frames(d: pathlib.Path, n: int = 4, noise_m: float = 0.02, seed: int
         c = np.array(frames[i]["world_from_camera"])[:3, 3]
         lines.append(f"{frames[i]['name']},{c[0] + rng.normal(0, noise_m):.3f},{c[1] + rng.normal(0, noise_m):.3f}")
     p = d / "control_frames.csv"
-    p.write_text("\n".join(lines) + "\n")
+    tmp = p.with_suffix(f".{os.getpid()}.tmp")   # atomic: another run may be reading the same scene's file
+    tmp.write_text("\n".join(lines) + "\n")
+    tmp.replace(p)
     return p
 
 

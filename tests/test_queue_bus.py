@@ -209,6 +209,7 @@ def test_sigterm_clean_exit_keeps_task_in_hand(bus):
     assert depth.get(("echo", "leased"), 0) == 0
 
 
+@pytest.mark.serial
 def test_two_workers_double_throughput_when_the_model_step_is_the_bottleneck(bus):
     """Injected 0.25 s per task stands for the model's cost (2 cores cannot show it with real inference)."""
     start_coordinator(bus)

@@ -162,3 +162,26 @@ def test_real_models_render(tmp_path, model, storey, path):
     # the camera is inside the building: most rays hit geometry (misses render as a flat sky colour)
     sky = (np.abs(img.astype(int) - [235, 225, 215]).sum(axis=2) < 6).mean()
     assert sky < 0.5 and img.std() > 10
+
+
+def test_two_runs_needing_one_scene_render_it_once(tmp_path):
+    """Two runs (or two test processes) asking for the same uncached scene at once: one renders it, the other
+    says it waits and then uses those frames, instead of both writing the same files under each other."""
+    import subprocess
+    import sys
+    import yaml
+    scene = yaml.safe_load((ROOT / "scenes" / "smoke.yaml").read_text())
+    scene["survey"].update(resolution=[512, 256], path_m=[[1.0, 1.1], [6.0, 1.1]], spacing_m=0.5)
+    path = tmp_path / "tiny.yaml"
+    path.write_text(yaml.safe_dump(scene))
+    env = {**__import__("os").environ, "FIREBIM_CACHE": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
+    code = f"from firebim.demo import ensure_scene; import pathlib; print(ensure_scene(pathlib.Path({str(path)!r})))"
+    runs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                             text=True) for _ in range(2)]
+    out = [p.communicate(timeout=300) for p in runs]
+    assert all(p.returncode == 0 for p in runs), out
+    said = [err for _, err in out]
+    assert sum("rendering into" in e for e in said) == 1, said
+    assert sum("waiting" in e or "cached in" in e for e in said) == 1, said
+    d = pathlib.Path(out[0][0].strip())
+    assert out[1][0].strip() == str(d) and (d / "gt.json").exists() and len(list((d / "frames").glob("*.jpg"))) == 11
