@@ -242,6 +242,9 @@ def register_stage_commands(sub) -> None:
     p.add_argument("--clutter", type=int, default=0,
                    help="room-scale clutter with busy patterns per scene (textiles, pictures, screens, cabinets: "
                         "what real interiors have and the model mistook for assets; data version v5-clutter)")
+    p.add_argument("--household", type=int, default=0,
+                   help="household things per scene in the assets' signal colours (red and green items on the floor, "
+                        "towels, cookers, laptops: what a real flat's false positives were; data version v6-household)")
     p.add_argument("--clutter-crops", type=float, default=0.0,
                    help="chance that a face with assets and a distractor also gives a crop centred on the distractor")
     p.add_argument("--part", help="K/N: write only scenes with index %% N == K (run N processes, then --merge)")
@@ -369,7 +372,7 @@ def _synth_faces(a) -> int:
     doc = write_dataset(a.out, a.scenes, a.seed, val_fraction=a.val_fraction, crop_px=a.crop_px,
                         crops_per_face=a.crops_per_face, background_keep=a.background_keep, spacing_m=a.spacing_m,
                         look=a.look, real_share=a.real_share, n_assets=a.assets, scene_ids=ids,
-                        n_clutter=a.clutter, clutter_crops=a.clutter_crops,
+                        n_clutter=a.clutter, clutter_crops=a.clutter_crops, n_household=a.household,
                         progress=lambda m: print(m, file=sys.stderr, flush=True))
     print(json.dumps(doc["images"]))
     return 0

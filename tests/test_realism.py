@@ -171,6 +171,30 @@ def test_clutter_gives_training_crops_on_busy_patterns_and_leaves_the_scene_othe
     assert doc["train_kinds"]["hard_negative"] > base["train_kinds"]["hard_negative"] + 5
 
 
+def test_household_things_in_signal_colours_stand_on_the_floor_or_hang_on_a_wall_and_change_nothing_else():
+    """A real flat's false positives were red bags, boxes and towels (hose reels, extinguishers) and a green-and-white
+    mop (an exit sign, in 7 faces): v6 scenes put such things in the assets' colours on the floor and the walls.
+    Floor things stand on the floor (not at the height asked), red ones are red and green ones green, and adding
+    them leaves the rest of the scene (and so the v5 data) as it was."""
+    from firebim.world.assets import FLOOR, HOUSEHOLD_MOUNT, build_distractor
+    from firebim.world.randomscene import random_scene
+    from firebim.world.scene import parse_scene
+    from firebim.world.synth import build_world
+    plain, household = random_scene(11, n_clutter=3), random_scene(11, n_clutter=3, n_household=12)
+    assert household["assets"] == plain["assets"] and household["distractors"][:-12] == plain["distractors"]
+    kinds = [d["kind"] for d in household["distractors"][-12:]]
+    assert set(kinds) <= set(HOUSEHOLD_MOUNT) and len(set(kinds)) >= 3, kinds
+    for seed in range(8):
+        for kind, channel in (("red_item", 2), ("green_item", 1)):
+            m = build_distractor(kind, np.random.default_rng(seed))
+            b, g, r = m.parts[0].colour
+            assert (b, g, r)[channel] > max(v for i, v in enumerate((b, g, r)) if i != channel) + 40, (kind, seed)
+    *_, others = build_world(parse_scene(household, "household"), skip_unmounted=True)
+    on_floor = [o for o in others if HOUSEHOLD_MOUNT.get(o.cls) == FLOOR]
+    assert on_floor and all(abs(o.world_from_local[2, 3] - (o.model.extent[1] / 2 + 0.02)) < 0.03 for o in on_floor), \
+        [(o.cls, o.world_from_local[2, 3]) for o in on_floor]
+
+
 def test_crops_go_to_the_classes_seen_least():
     from firebim.world.faces import _pick_targets
     seen = np.zeros(16)

@@ -420,9 +420,111 @@ def _clutter(kind: str, rng: np.random.Generator) -> AssetModel:
                       (w, h, 0.4))
 
 
+# Household things in the assets' signal colours (session 19: on the real furnished flat the verified model's false
+# positives were a green-and-white floor mop called an exit sign in 7 faces, red bags, boxes and towels called hose
+# reels and extinguishers, a cooker's control panel a door sign, a laptop an exit sign). Red, green and white are the
+# colours the classes are told apart by, so the training data needs things of those colours that are not assets:
+# on the floor against a wall (boxes, bags, buckets, bins, a mop), hung on it (towels), a cooker, a laptop.
+HOUSEHOLD_MOUNT = {"red_item": FLOOR, "green_item": FLOOR, "towel": WALL, "appliance": WALL, "laptop": WALL}
+HOUSEHOLD_HEIGHTS = {"red_item": (0.3, 0.5), "green_item": (0.3, 0.5), "towel": (0.7, 1.4), "appliance": (0.75, 0.95),
+                     "laptop": (0.75, 1.0)}
+DISTRACTOR_MOUNT.update(HOUSEHOLD_MOUNT)
+
+
+def _signal(rng: np.random.Generator, hue: str) -> tuple:
+    """A household red (BGR: crimson to orange-red, pink now and then) or green (bright lime to dark)."""
+    if hue == "red":
+        return (int(rng.integers(10, 70)), int(rng.integers(10, 80 if rng.random() < 0.8 else 140)),
+                int(rng.integers(150, 240)))
+    return (int(rng.integers(20, 90)), int(rng.integers(120, 220)), int(rng.integers(10, 110)))
+
+
+def _household(kind: str, rng: np.random.Generator) -> AssetModel:
+    if kind in ("red_item", "green_item"):
+        hue = "red" if kind == "red_item" else "green"
+        col = _signal(rng, hue)
+        pick = int(rng.integers(4))
+        if pick == 0:   # a box or a carton with a printed white label
+            w, h, d = rng.uniform(0.2, 0.5), rng.uniform(0.15, 0.45), rng.uniform(0.15, 0.35)
+            img = _noise_tint(_canvas(int(300 * w), int(300 * h), col), rng, 8)
+            lw, lh = img.shape[1], img.shape[0]
+            cv2.rectangle(img, (int(lw * rng.uniform(0.1, 0.3)), int(lh * rng.uniform(0.2, 0.4))),
+                          (int(lw * rng.uniform(0.6, 0.9)), int(lh * rng.uniform(0.6, 0.8))), _jitter(WHITE, rng, 20), -1)
+            _text(img, str(rng.choice(["BRAND", "FRAGILE", "SALE", "NEW", "OK"])), 0.5, col, 0.8, 2)
+            return AssetModel(kind, [Part("box", (w, h, d), (0, 0, d / 2), col, front=img)], (w, h, d))
+        if pick == 1:   # a bag: a soft box with a dark handle on top
+            w, h, d = rng.uniform(0.25, 0.5), rng.uniform(0.25, 0.45), rng.uniform(0.1, 0.2)
+            img = woven(int(200 * w), int(200 * h), rng) if rng.random() < 0.3 else _canvas(int(200 * w), int(200 * h), col)
+            img = cv2.addWeighted(img, 0.3, _canvas(img.shape[1], img.shape[0], col), 0.7, 0)
+            return AssetModel(kind, [Part("box", (w, h, d), (0, -0.03, d / 2), col, front=_noise_tint(img, rng, 10)),
+                                     Part("box", (w * 0.5, 0.06, 0.02), (0, h / 2, d / 2), _jitter(col, rng, 40))],
+                              (w, h + 0.06, d))
+        if pick == 2:   # a bucket or a bin: a frustum or a cylinder standing on the floor
+            r, h = rng.uniform(0.12, 0.22), rng.uniform(0.25, 0.55)
+            side = _noise_tint(_canvas(128, 128, col), rng, 8)
+            top = _canvas(32, 32, tuple(int(c * 0.4) for c in col))
+            shape = Part("frustum", (r * 0.8, h, r), (0, 0, r + 0.01), col, cap=top, side=side, axis="y") \
+                if rng.random() < 0.5 else Part("cylinder", (r, h), (0, 0, r + 0.01), col, cap=top, side=side, axis="y")
+            return AssetModel(kind, [shape], (2 * r, h, 2 * r + 0.01))
+        # a mop or a broom leaning on the wall: a long handle, a head in the colour with a white pad
+        L, hw = rng.uniform(1.0, 1.4), rng.uniform(0.25, 0.4)
+        head = _canvas(int(300 * hw), 40, col)
+        head[int(40 * rng.uniform(0.4, 0.7)):] = _jitter(WHITE, rng, 20)
+        handle = _jitter(col if rng.random() < 0.5 else (200, 200, 200), rng, 20)
+        return AssetModel(kind, [
+            Part("box", (hw, 0.06, 0.12), (0, -L / 2 + 0.03, 0.07), col, front=head, side=head),
+            Part("cylinder", (0.012, L - 0.06), (0, 0.03, 0.07), handle, cap=_canvas(8, 8, handle),
+                 side=_canvas(16, 64, handle), axis="y")], (hw, L, 0.14))
+    if kind == "towel":   # a tea towel or a hand towel on a hook: a hanging cloth, plain, striped or checked
+        w, h = rng.uniform(0.3, 0.6), rng.uniform(0.4, 0.8)
+        hue = str(rng.choice(["red", "green", "white"]))
+        col = _signal(rng, hue) if hue != "white" else _jitter(WHITE, rng, 25)
+        img = woven(int(200 * w), int(200 * h), rng) if rng.random() < 0.6 else _canvas(int(200 * w), int(200 * h), col)
+        img = cv2.addWeighted(img, 0.5, _canvas(img.shape[1], img.shape[0], col), 0.5, 0)
+        for x in range(0, img.shape[1], max(img.shape[1] // int(rng.integers(3, 8)), 2)):   # the folds of a cloth
+            cv2.line(img, (x, 0), (x + int(rng.integers(-5, 6)), img.shape[0] - 1), tuple(int(c * 0.8) for c in col), 2)
+        return AssetModel(kind, [Part("box", (w, h, 0.02), (0, 0, 0.01), col, front=_noise_tint(img, rng, 8))],
+                          (w, h, 0.02))
+    if kind == "appliance":   # a cooker's or a washing machine's control panel: knobs and a small lit display
+        w, h = rng.uniform(0.5, 0.9), rng.uniform(0.15, 0.45)
+        body = _jitter((30, 30, 30) if rng.random() < 0.5 else (225, 225, 225), rng, 20)
+        img = _canvas(int(400 * w), int(400 * h), body)
+        n = int(rng.integers(2, 7))
+        for k in range(n):
+            cx = int(img.shape[1] * (k + 0.5) / (n + 1))
+            cv2.circle(img, (cx, img.shape[0] // 2), max(img.shape[0] // 6, 4), _jitter((150, 150, 150), rng, 60), -1,
+                       cv2.LINE_AA)
+        dx = int(img.shape[1] * n / (n + 1))
+        disp = _jitter((200, 120, 30) if rng.random() < 0.5 else (60, 200, 60), rng, 40)
+        cv2.rectangle(img, (dx - 5, img.shape[0] // 3), (min(dx + img.shape[1] // 6, img.shape[1] - 3),
+                                                          2 * img.shape[0] // 3), (10, 10, 10), -1)
+        _text(img[img.shape[0] // 3:2 * img.shape[0] // 3, dx:], f"{int(rng.integers(0, 24)):02d}:{int(rng.integers(0, 60)):02d}",
+              0.5, disp, 0.6, 1)
+        return AssetModel(kind, [Part("box", (w, h, 0.05), (0, 0, 0.025), body, front=img)], (w, h, 0.05))
+    # laptop: an open lid, a bright screen of windows and icons, on a table against the wall
+    w = rng.uniform(0.3, 0.4)
+    h = w * 0.65
+    img = _canvas(int(500 * w), int(500 * h), (25, 25, 25))
+    scr = _canvas(img.shape[1] - 16, img.shape[0] - 16, _palette(rng, 1)[0])
+    for _ in range(int(rng.integers(2, 6))):
+        x0, y0 = int(rng.integers(0, scr.shape[1] // 2)), int(rng.integers(0, scr.shape[0] // 2))
+        cv2.rectangle(scr, (x0, y0), (x0 + int(rng.integers(20, scr.shape[1] // 2 + 21)),
+                                      y0 + int(rng.integers(15, scr.shape[0] // 2 + 16))), _jitter(WHITE, rng, 30), -1)
+    for _ in range(int(rng.integers(3, 10))):
+        c = _palette(rng, 1)[0]
+        x0, y0 = int(rng.integers(0, scr.shape[1] - 12)), int(rng.integers(0, scr.shape[0] - 12))
+        cv2.rectangle(scr, (x0, y0), (x0 + 10, y0 + 10), c, -1)
+    img[8:-8, 8:-8] = scr
+    return AssetModel(kind, [Part("box", (w, h, 0.01), (0, 0, 0.005), (25, 25, 25), front=img),
+                             Part("box", (w, 0.02, 0.22), (0, -h / 2, 0.11), _jitter((150, 150, 150), rng, 40))],
+                      (w, h, 0.22))
+
+
 def build_distractor(kind: str, rng: np.random.Generator) -> AssetModel:
     if kind in CLUTTER_MOUNT:
         return _clutter(kind, rng)
+    if kind in HOUSEHOLD_MOUNT:
+        return _household(kind, rng)
     if kind == "room_sign":
         img = _canvas(240, 90, _jitter((200, 200, 200), rng, 40))
         _text(img, f"ROOM {rng.integers(1, 400)}", 0.5, _jitter((60, 60, 60), rng, 30), 1.0, 2)

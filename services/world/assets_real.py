@@ -488,6 +488,8 @@ def build_distractor_real(kind: str, rng: np.random.Generator) -> AssetModel:
         p.gloss = 0.3
         if kind == "ceiling_light" and rng.random() < 0.85:
             p.emissive = _u(rng, 1.05, 1.35)
+        if kind == "laptop" and p.front is not None and rng.random() < 0.7:   # its screen on
+            p.gloss, p.emissive = 0.6, _u(rng, 0.9, 1.2)
         if kind == "screen":    # a television that is on glows like a lit sign
             p.gloss = 0.6
             p.emissive = _u(rng, 0.9, 1.2) if rng.random() < 0.6 else 0.0

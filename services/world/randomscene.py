@@ -5,7 +5,8 @@ import numpy as np
 
 from firebim.runtime.classes import CLASS_NAMES
 
-from .assets import CLASSIC_DISTRACTORS, CLUTTER_HEIGHTS, CLUTTER_MOUNT, DISTRACTOR_MOUNT
+from .assets import (CLASSIC_DISTRACTORS, CLUTTER_HEIGHTS, CLUTTER_MOUNT, DISTRACTOR_MOUNT, HOUSEHOLD_HEIGHTS,
+                     HOUSEHOLD_MOUNT)
 
 # centre height ranges (m) of wall-mounted classes
 HEIGHTS = {
@@ -19,10 +20,11 @@ CEILING_CLASSES = ("smoke_detector", "sprinkler", "piping_system")
 
 def random_scene(seed: int, n_assets: int = 30, n_distractors: int = 12, resolution=(2048, 1024),
                  spacing_m: float = 1.2, look: str = "classic", class_weights: dict | None = None,
-                 n_clutter: int = 0) -> dict:
+                 n_clutter: int = 0, n_household: int = 0) -> dict:
     """A random corridor loop; `look: real` also draws the paint (plain to textured) and the light spacing;
     `n_clutter` adds room-scale clutter with busy patterns (textiles, pictures, screens, cabinets) as distractors,
-    drawn from their own random stream so the scene is otherwise the one without them."""
+    and `n_household` household things in the assets' signal colours (red and green items on the floor, towels,
+    cookers, laptops), each drawn from its own random stream so the scene is otherwise the one without them."""
     rng = np.random.default_rng(seed)
     L = float(rng.uniform(14, 26))
     D = float(rng.uniform(8, 14))
@@ -78,6 +80,14 @@ def random_scene(seed: int, n_assets: int = 30, n_distractors: int = 12, resolut
         p = c + off
         distractors.append({"kind": kind, "position_m": [float(p[0]), float(p[1]),
                                                           float(crng.uniform(*CLUTTER_HEIGHTS[kind]))]})
+    hrng = np.random.default_rng([seed, 8])
+    hkinds = list(HOUSEHOLD_MOUNT)
+    for _ in range(n_household):
+        kind = hkinds[int(hrng.integers(len(hkinds)))]
+        c, off = point_on_ring(hrng, margin=1.0)
+        p = c + off
+        distractors.append({"kind": kind, "position_m": [float(p[0]), float(p[1]),
+                                                          float(hrng.uniform(*HOUSEHOLD_HEIGHTS[kind]))]})
     render = {"look": look}
     if look == "real":
         lr = np.random.default_rng([seed, 5])
