@@ -95,3 +95,39 @@ def test_survey_scale_composites_put_a_real_sign_at_survey_size_on_a_rendered_cr
         dropped_centre += covered and not centre
         assert not centre or not (img[144:176, 144:176] != 40).all()   # a wholly covered asset keeps no label
     assert kept_corner > 0 and dropped_centre > 0
+
+
+@pytest.mark.skipif(not SHARED.exists(), reason="../shared/data is absent")
+def test_a_campaign_dataset_joins_more_rendered_training_crops_but_keeps_its_own_validation(tmp_path):
+    """mix_data --also: v6 is v5 plus the household scenes' training crops; validation stays v5's faces (the
+    learning curve stays comparable), and a crop name in both folders is refused, naming the folder."""
+    import importlib.util
+    import json
+    spec = importlib.util.spec_from_file_location(
+        "mix_data", pathlib.Path(__file__).resolve().parents[1] / "tools" / "train" / "mix_data.py")
+    mix = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mix)
+
+    def faces(name, stems, val):
+        d = tmp_path / name
+        for split, names in (("train", stems), ("val", val)):
+            (d / "images" / split).mkdir(parents=True)
+            (d / "labels" / split).mkdir(parents=True)
+            for s in names:
+                cv2.imwrite(str(d / "images" / split / f"{s}.jpg"), np.full((320, 320, 3), 90, np.uint8))
+                (d / "labels" / split / f"{s}.txt").write_text("0 0.4 0.4 0.6 0.4 0.6 0.6 0.4 0.6\n")
+        (d / "counts.json").write_text(json.dumps({"data_version": "test", "seed": len(name),
+                                                   "images": {"train": len(stems), "val": len(val)}}))
+        return d
+    v5 = faces("v5", ["s1_a", "s1_b"], ["s2_v"])
+    hh = faces("hh", ["s8_a", "s8_b", "s8_c"], ["s9_v"])
+    doc = mix.mix(v5, SHARED, tmp_path / "v6", 1, "v6-household", also=[hh])
+    train = {p.name for p in (tmp_path / "v6" / "images" / "train").iterdir()}
+    assert {"s1_a.jpg", "s8_c.jpg"} <= train and sum(n.startswith("real") for n in train) == 40
+    assert sorted(p.name for p in (tmp_path / "v6" / "images" / "val").iterdir()) == ["s2_v.jpg"]
+    assert (tmp_path / "v6" / "labels" / "train" / "s8_c.txt").is_file()
+    assert doc["data_version"] == "v6-household" and doc["also"][0]["images"] == 3
+    assert doc["images"]["train"] == 2 + 40 + 3
+    clash = faces("clash", ["s1_a"], [])
+    with pytest.raises(mix.TrainDataError, match="clash.*s1_a.jpg"):
+        mix.mix(v5, SHARED, tmp_path / "v6b", 1, "v6", also=[clash])

@@ -113,8 +113,27 @@ def survey_paste(photo: np.ndarray, photo_labels: str, bg: np.ndarray, bg_labels
 
 
 def mix(faces: pathlib.Path, real: pathlib.Path, out: pathlib.Path, repeat: int, version: str,
-        pastes: int = 0, seed: int = 0) -> dict:
+        pastes: int = 0, seed: int = 0, also: list[pathlib.Path] = ()) -> dict:
+    """`also`: more synth-faces folders whose training crops join the training set (their validation faces do
+    not: validation stays `faces`' own, so the learning curve stays comparable)."""
     counts = json.loads((faces / "counts.json").read_text())
+    joined = []
+    for extra in also:
+        n = 0
+        for img in sorted((extra / "images" / "train").iterdir()):
+            if (out / "images" / "train" / img.name).exists() or (faces / "images" / "train" / img.name).exists():
+                raise TrainDataError(f"{extra}: {img.name} is also in {faces} or another --also folder "
+                                     f"(render it with another --seed)")
+            (out / "images" / "train").mkdir(parents=True, exist_ok=True)
+            (out / "labels" / "train").mkdir(parents=True, exist_ok=True)
+            _link(img, out / "images" / "train" / img.name)
+            lbl = extra / "labels" / "train" / f"{img.stem}.txt"
+            if lbl.is_file():
+                _link(lbl, out / "labels" / "train" / lbl.name)
+            n += 1
+        extra_counts = json.loads((extra / "counts.json").read_text()) if (extra / "counts.json").is_file() else {}
+        joined.append({"source": str(extra.resolve()), "data_version": extra_counts.get("data_version"),
+                       "seed": extra_counts.get("seed"), "images": n})
     for split in ("train", "val"):
         for kind in ("images", "labels"):
             (out / kind / split).mkdir(parents=True, exist_ok=True)
@@ -158,7 +177,10 @@ def mix(faces: pathlib.Path, real: pathlib.Path, out: pathlib.Path, repeat: int,
     counts["mixed_in"] = {"source": str(real.resolve()), "split": "train", "photos": n_real, "repeat": repeat,
                           "survey_pastes": n_paste, "paste_px": [40, 120],
                           "instances": {k: v for k, v in inst.items() if v}, "class_map": doc["class_map"]}
-    counts["images"] = dict(counts["images"], train=counts["images"]["train"] + n_real * repeat + n_paste)
+    if joined:
+        counts["also"] = joined
+    counts["images"] = dict(counts["images"], train=counts["images"]["train"] + n_real * repeat + n_paste +
+                            sum(j["images"] for j in joined))
     (out / "counts.json").write_text(json.dumps(counts, indent=1))
     return counts
 
@@ -174,22 +196,26 @@ def main(argv=None) -> int:
                     help="composites per real photo at survey scale on rendered crops (default 0)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--version", default="v3-mix", help="the data version the learning curve records")
+    ap.add_argument("--also", action="append", default=[], metavar="FACES",
+                    help="another synth-faces folder whose training crops join (e.g. v6's household scenes); repeat")
     a = ap.parse_args(argv)
     faces, real = pathlib.Path(a.faces).expanduser(), pathlib.Path(a.real)
-    if not (faces / "counts.json").is_file():
-        print(f"mix_data: {faces}: no counts.json (make it with `firebim synth-faces`)", file=sys.stderr)
-        return 2
+    also = [pathlib.Path(p).expanduser() for p in a.also]
+    for d in [faces] + also:
+        if not (d / "counts.json").is_file() or not (d / "images" / "train").is_dir():
+            print(f"mix_data: {d}: no counts.json or images/train (make it with `firebim synth-faces`)", file=sys.stderr)
+            return 2
     if a.repeat < 1 or a.survey_pastes < 0:
         print("mix_data: --repeat must be at least 1 and --survey-pastes at least 0", file=sys.stderr)
         return 2
     try:
-        doc = mix(faces, real, pathlib.Path(a.out).expanduser(), a.repeat, a.version, a.survey_pastes, a.seed)
+        doc = mix(faces, real, pathlib.Path(a.out).expanduser(), a.repeat, a.version, a.survey_pastes, a.seed, also)
     except TrainDataError as exc:
         print(f"mix_data: {exc}", file=sys.stderr)
         return 2
     print(f"{a.out}: {doc['images']['train']} training images ({doc['mixed_in']['photos']} real photos x "
           f"{a.repeat}, {doc['mixed_in']['survey_pastes']} survey-scale composites), {doc['images']['val']} "
-          f"validation; data version {a.version}")
+          f"validation, {sum(j['images'] for j in doc.get('also', []))} from --also; data version {a.version}")
     return 0
 
 
