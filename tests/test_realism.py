@@ -173,7 +173,7 @@ def test_clutter_gives_training_crops_on_busy_patterns_and_leaves_the_scene_othe
 
 def test_household_things_in_signal_colours_stand_on_the_floor_or_hang_on_a_wall_and_change_nothing_else():
     """A real flat's false positives were red bags, boxes and towels (hose reels, extinguishers) and a green-and-white
-    mop (an exit sign, in 7 faces): v6 scenes put such things in the assets' colours on the floor and the walls.
+    mop (an exit sign, in 6 faces): v6 scenes put such things in the assets' colours on the floor and the walls.
     Floor things stand on the floor (not at the height asked), red ones are red and green ones green, and adding
     them leaves the rest of the scene (and so the v5 data) as it was."""
     from firebim.world.assets import FLOOR, HOUSEHOLD_MOUNT, build_distractor

@@ -420,11 +420,12 @@ def _clutter(kind: str, rng: np.random.Generator) -> AssetModel:
                       (w, h, 0.4))
 
 
-# Household things in the assets' signal colours (session 19: on the real furnished flat the verified model's false
-# positives were a green-and-white floor mop called an exit sign in 7 faces, red bags, boxes and towels called hose
-# reels and extinguishers, a cooker's control panel a door sign, a laptop an exit sign). Red, green and white are the
-# colours the classes are told apart by, so the training data needs things of those colours that are not assets:
-# on the floor against a wall (boxes, bags, buckets, bins, a mop), hung on it (towels), a cooker, a laptop.
+# Household things in the assets' signal colours (session 19: of the verified model's 17 false positives on the real
+# furnished flat, 6 were one green-and-white floor mop called an exit sign, 4 red bags and a towel called hose reels,
+# 3 a floral bedspread's red flowers called extinguishers, one a cooker's control panel (a door sign), one a laptop
+# (an exit sign)). Red, green and white are the colours the classes are told apart by, so the training data needs
+# things of those colours that are not assets: on the floor against a wall (boxes, bags, buckets, bins, a mop), hung
+# on it (towels), a cooker's panel, a laptop.
 HOUSEHOLD_MOUNT = {"red_item": FLOOR, "green_item": FLOOR, "towel": WALL, "appliance": WALL, "laptop": WALL}
 HOUSEHOLD_HEIGHTS = {"red_item": (0.3, 0.5), "green_item": (0.3, 0.5), "towel": (0.7, 1.4), "appliance": (0.75, 0.95),
                      "laptop": (0.75, 1.0)}

@@ -287,7 +287,7 @@ def main(argv=None) -> int:
         return float(np.mean(list(per.values()))), per
 
     thresholds = np.round(np.arange(0.05, 0.91, 0.05), 2)
-    grid, best_t = {}, {}
+    grid, best_t, f1_curves = {}, {}, {}
     for relabel in (False, True):
         for weight in (0.0, 0.25, 0.5, 0.75, 1.0):
             if weight == 0 and relabel:
@@ -295,6 +295,7 @@ def main(argv=None) -> int:
             m = matched(cal_images, weight, relabel)
             grid[(weight, relabel)] = mean_ap(m)[0]
             f1s = [f1_at(m, t)[0] for t in thresholds]
+            f1_curves[(weight, relabel)] = [round(v, 4) for v in f1s]
             best_t[(weight, relabel)] = float(thresholds[int(np.argmax(f1s))])
             print(f"verifier: calibration weight {weight} relabel {relabel}: mask AP50 {grid[(weight, relabel)]:.4f}, "
                   f"best F1 {max(f1s):.3f} at score {best_t[(weight, relabel)]}")
@@ -332,6 +333,8 @@ def main(argv=None) -> int:
     onnx.save(m, str(out))
     res = {"curve": curve, "calibration": {f"w{k_[0]}_relabel{k_[1]}": v for k_, v in grid.items()},
            "chosen": {"weight": best[0], "relabel": best[1], "threshold": best_t[best]},
+           # the chosen combination's pooled F1 on the calibration scenes at each threshold: how sharp the choice is
+           "calibration_f1_by_threshold": dict(zip((float(t) for t in thresholds), f1_curves[best])),
            "calibration_scenes": sorted(calib_scenes),
            "validation": {"detector": base_val, "verified": ver_val, "f1_detector": f1_base, "f1_verified": f1_ver,
                           "per_class": {names[c]: [base_per[c], ver_per[c]] for c in sorted(base_per)}},
