@@ -9,7 +9,7 @@ GEN := services/v1
 PROTOS := $(wildcard proto/firebim/v1/*.proto)
 PROTO_STAMP := $(GEN)/.stamp
 
-.PHONY: setup setup-run proto test test-fast test-tier2 test-all test-hosts demo bench bench-queue bench-queue-pg bench-tls eval lint model model-bg faces faces-v5 train-setup verifier eval-real clean help
+.PHONY: setup setup-run proto test test-fast test-tier2 test-all test-hosts demo bench bench-queue bench-queue-pg bench-tls eval lint model model-bg faces faces-v5 faces-v6 train-setup verifier eval-real clean help
 
 help:
 	@echo "make demo   - set up if needed, synthesise the demo scene, run it through the local stack, print results"
@@ -27,6 +27,7 @@ help:
 	@echo "make model  - continue the bundled model's training campaign for HOURS (default 10; optional deps)"
 	@echo "make model-bg - the same in the background, niced (tools/train/ctl.sh status|pause|resume|stop)"
 	@echo "make faces-v5 - render the v5-clutter training faces (resumable, lowest priority) and mix in the real photos"
+	@echo "make faces-v6 - v5 plus 8 scenes of household things in the assets' colours (the campaign's data since session 19)"
 	@echo "make verifier - train and calibrate the second-stage verifier (build/verifier; ~1 h CPU)"
 	@echo "make eval-real - the bundled model on real photos in ../shared/data (as photographed, survey scale)"
 	@echo "make bench-sfm-workers - SfM with one and two reconstruct workers (one thread each) beside the one-task path"
@@ -129,6 +130,24 @@ faces-v5: setup
 	elif [ -f $(REAL)/data.yaml ]; then $(BIN)/python tools/train/mix_data.py --faces $(FACES_V5)-render --real $(REAL) \
 	  --repeat 10 --survey-pastes 10 --version v5-clutter --out $(FACES_V5); \
 	else echo "faces-v5: no real photos at $(REAL): use $(FACES_V5)-render as it is"; fi
+
+# data v6-household (session 19): v5 plus 8 scenes (seed 8000) with household things in the assets' signal colours
+# (red and green items on the floor, towels, cooker panels, laptops: the real flat's false positives) and crops
+# centred on them (~7 min on 2 cores); validation stays v5's faces. make model-bg FACES=$(FACES_V6)
+FACES_HH ?= $(HOME)/.cache/firebim/faces-household
+FACES_V6 ?= $(HOME)/.cache/firebim/faces-v6
+HH_ARGS := --scenes 8 --seed 8000 --val-fraction 0.125 --clutter 10 --household 16 --clutter-crops 0.5
+faces-v6: faces-v5
+	@if [ ! -f $(FACES_HH)/counts.json ]; then \
+	  rm -rf $(FACES_HH); mkdir -p $(FACES_HH); \
+	  nice -n 19 $(BIN)/firebim synth-faces --out $(FACES_HH) $(HH_ARGS) --part 0/2 & p0=$$!; \
+	  nice -n 19 $(BIN)/firebim synth-faces --out $(FACES_HH) $(HH_ARGS) --part 1/2 & p1=$$!; \
+	  wait $$p0 && wait $$p1 && $(BIN)/firebim synth-faces --out $(FACES_HH) --merge; \
+	else echo "faces-v6: $(FACES_HH) exists"; fi
+	@if [ -f $(FACES_V6)/counts.json ]; then echo "faces-v6: $(FACES_V6) exists"; \
+	elif [ -f $(REAL)/data.yaml ]; then $(BIN)/python tools/train/mix_data.py --faces $(FACES_V5)-render --real $(REAL) \
+	  --repeat 10 --survey-pastes 10 --version v6-household --also $(FACES_HH) --out $(FACES_V6); \
+	else echo "faces-v6: no real photos at $(REAL) to mix in (tools/train/mix_data.py needs them)"; exit 2; fi
 
 train-setup:
 	bash tools/train/setup.sh
