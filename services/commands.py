@@ -238,6 +238,8 @@ def register_stage_commands(sub) -> None:
     p.add_argument("--crop-px", type=int, default=320)
     p.add_argument("--crops-per-face", type=int, default=2)
     p.add_argument("--background-keep", type=float, default=0.04, help="share of faces without assets kept")
+    p.add_argument("--val-background-keep", type=float, default=0.1,
+                   help="share of validation faces without assets kept (1: every face, as a survey sees them)")
     p.add_argument("--spacing-m", type=float, default=2.0, help="frame spacing of the random walks")
     p.add_argument("--clutter", type=int, default=0,
                    help="room-scale clutter with busy patterns per scene (textiles, pictures, screens, cabinets: "
@@ -373,6 +375,7 @@ def _synth_faces(a) -> int:
                         crops_per_face=a.crops_per_face, background_keep=a.background_keep, spacing_m=a.spacing_m,
                         look=a.look, real_share=a.real_share, n_assets=a.assets, scene_ids=ids,
                         n_clutter=a.clutter, clutter_crops=a.clutter_crops, n_household=a.household,
+                        val_background_keep=a.val_background_keep,
                         progress=lambda m: print(m, file=sys.stderr, flush=True))
     print(json.dumps(doc["images"]))
     return 0

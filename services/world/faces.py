@@ -178,6 +178,7 @@ def write_dataset(out_dir: str | pathlib.Path, n_scenes: int, seed: int = 100, v
     write_data_yaml(out)
     version = "v6-household" if n_household else "v5-clutter" if n_clutter else DATA_VERSION
     doc = {"data_version": version, "n_clutter": n_clutter, "n_household": n_household,
+           "val_background_keep": val_background_keep,
            "clutter_crops": clutter_crops, "scenes": n_scenes, "val_scenes": n_val, "images": n_images,
            "instances": counts, "crop_px": crop_px, "val_image": "whole 640 faces", "train_kinds": kinds,
            "looks": looks, "seed": seed}
