@@ -5,8 +5,7 @@ import numpy as np
 
 from firebim.runtime.classes import CLASS_NAMES
 
-from .assets import (CLASSIC_DISTRACTORS, CLUTTER_HEIGHTS, CLUTTER_MOUNT, DISTRACTOR_MOUNT, HOUSEHOLD_HEIGHTS,
-                     HOUSEHOLD_MOUNT)
+from .assets import CLASSIC_DISTRACTORS, CLUTTER_HEIGHTS, DISTRACTOR_MOUNT, HOUSEHOLD_HEIGHTS
 
 # centre height ranges (m) of wall-mounted classes
 HEIGHTS = {
@@ -72,22 +71,15 @@ def random_scene(seed: int, n_assets: int = 30, n_distractors: int = 12, resolut
         else:
             p = c + off
             distractors.append({"kind": kind, "position_m": [float(p[0]), float(p[1]), float(rng.uniform(1.0, 1.9))]})
-    crng = np.random.default_rng([seed, 7])
-    ckinds = list(CLUTTER_MOUNT)
-    for _ in range(n_clutter):
-        kind = ckinds[int(crng.integers(len(ckinds)))]
-        c, off = point_on_ring(crng, margin=1.0)   # wide clutter stays clear of the corners
-        p = c + off
-        distractors.append({"kind": kind, "position_m": [float(p[0]), float(p[1]),
-                                                          float(crng.uniform(*CLUTTER_HEIGHTS[kind]))]})
-    hrng = np.random.default_rng([seed, 8])
-    hkinds = list(HOUSEHOLD_MOUNT)
-    for _ in range(n_household):
-        kind = hkinds[int(hrng.integers(len(hkinds)))]
-        c, off = point_on_ring(hrng, margin=1.0)
-        p = c + off
-        distractors.append({"kind": kind, "position_m": [float(p[0]), float(p[1]),
-                                                          float(hrng.uniform(*HOUSEHOLD_HEIGHTS[kind]))]})
+    # clutter and household things: each from a random stream of its own, by a wall, clear of the corners
+    for stream, n, heights in ((7, n_clutter, CLUTTER_HEIGHTS), (8, n_household, HOUSEHOLD_HEIGHTS)):
+        r = np.random.default_rng([seed, stream])
+        kinds_ = list(heights)
+        for _ in range(n):
+            kind = kinds_[int(r.integers(len(kinds_)))]
+            c, off = point_on_ring(r, margin=1.0)
+            p = c + off
+            distractors.append({"kind": kind, "position_m": [float(p[0]), float(p[1]), float(r.uniform(*heights[kind]))]})
     render = {"look": look}
     if look == "real":
         lr = np.random.default_rng([seed, 5])

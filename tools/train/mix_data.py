@@ -118,14 +118,14 @@ def mix(faces: pathlib.Path, real: pathlib.Path, out: pathlib.Path, repeat: int,
     not: validation stays `faces`' own, so the learning curve stays comparable)."""
     counts = json.loads((faces / "counts.json").read_text())
     joined = []
+    for kind in ("images", "labels"):
+        (out / kind / "train").mkdir(parents=True, exist_ok=True)
     for extra in also:
         n = 0
         for img in sorted((extra / "images" / "train").iterdir()):
             if (out / "images" / "train" / img.name).exists() or (faces / "images" / "train" / img.name).exists():
                 raise TrainDataError(f"{extra}: {img.name} is also in {faces} or another --also folder "
                                      f"(render it with another --seed)")
-            (out / "images" / "train").mkdir(parents=True, exist_ok=True)
-            (out / "labels" / "train").mkdir(parents=True, exist_ok=True)
             _link(img, out / "images" / "train" / img.name)
             lbl = extra / "labels" / "train" / f"{img.stem}.txt"
             if lbl.is_file():
