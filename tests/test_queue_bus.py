@@ -166,9 +166,8 @@ def test_malformed_and_oversized_rejected_and_counted(bus):
     start_coordinator(bus, metrics_port=port)
     bus.procs[-1].p  # noqa: B018
     with bus.session() as s, bus.session("echo") as as_worker:   # only an echo worker may pull echo tasks
-        time.sleep(1.5)
-        # the client waits for the coordinator to come up (under load it takes longer than the 1.5 s above)
-        pull = Client(as_worker, keys.queue_pull("echo"), queue_pb2.PullReply, 60)
+        wait_coordinator(s)   # under load it takes longer to come up than a fixed sleep allowed
+        pull = Client(as_worker, keys.queue_pull("echo"), queue_pb2.PullReply, 5)
         with pytest.raises(RemoteError, match="not a valid firebim.v1.PullRequest"):
             pull.call_raw(b"\xff\xff\xff\x00garbage")
         big = Client(s, keys.BLOB_PUT, queue_pb2.AckReply, 10)

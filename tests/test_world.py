@@ -167,6 +167,7 @@ def test_real_models_render(tmp_path, model, storey, path):
 def test_two_runs_needing_one_scene_render_it_once(tmp_path):
     """Two runs (or two test processes) asking for the same uncached scene at once: one renders it, the other
     says it waits and then uses those frames, instead of both writing the same files under each other."""
+    import os
     import subprocess
     import sys
     import yaml
@@ -174,7 +175,7 @@ def test_two_runs_needing_one_scene_render_it_once(tmp_path):
     scene["survey"].update(resolution=[512, 256], path_m=[[1.0, 1.1], [6.0, 1.1]], spacing_m=0.5)
     path = tmp_path / "tiny.yaml"
     path.write_text(yaml.safe_dump(scene))
-    env = {**__import__("os").environ, "FIREBIM_CACHE": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
+    env = {**os.environ, "FIREBIM_CACHE": str(tmp_path / "cache"), "PYTHONPATH": str(ROOT)}
     code = f"from firebim.demo import ensure_scene; import pathlib; print(ensure_scene(pathlib.Path({str(path)!r})))"
     runs = [subprocess.Popen([sys.executable, "-c", code], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                              text=True) for _ in range(2)]
