@@ -214,6 +214,32 @@ def test_automatic_alignment_recovers_an_asymmetric_room_and_refuses_a_symmetric
         assert not res.accepted and "ambiguous" in res.reason, res.reason
 
 
+@pytest.mark.parametrize("scale_error", [1.06, 0.94])
+def test_automatic_alignment_survives_a_wrong_camera_height(scale_error):
+    """The reconstruction's metric scale comes from the camera height the survey gives: a guess 10 cm off
+    (1.6 m for 1.7 m) makes it 6 % too large or small. The walk is still placed, the scale corrected, and the
+    cameras at the right height (ICP with scale scales about the points' centroid: unchecked, the floor moves)."""
+    from firebim.bim_writer.align import _sample_walls, auto_align
+    from firebim.runtime.similarity import Similarity
+    walls = [_box(0, 0, 10, 0.2), _box(0, 5.8, 10, 6), _box(0, 0, 0.2, 6), _box(9.8, 0, 10, 6),
+             _box(7.0, 0.2, 7.2, 2.2), _box(2.0, 3.8, 2.2, 5.8)]
+    rng = np.random.default_rng(1)
+    model_pts = _sample_walls(walls, 0.0, spacing_m=0.08)
+    inside = (model_pts[:, 0] > 0.19) & (model_pts[:, 0] < 9.81) & (model_pts[:, 1] > 0.19) & (model_pts[:, 1] < 5.81)
+    model_pts = model_pts[inside] + rng.normal(0, 0.005, (inside.sum(), 3))
+    cams_model = np.array([[x, 3.0, 1.6] for x in np.linspace(1.5, 8.5, 8)])
+    a = np.radians(30.0)
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    # reconstruction = model turned, moved and scaled, the floor still at z = 0 (reconstruct's own frame)
+    to_rec = Similarity(scale_error, R.T, np.array([-4.0, 1.5, 0.0]))
+    res = auto_align(to_rec.apply(model_pts), to_rec.apply(cams_model), walls, 0.0)
+    assert res.accepted, res.reason
+    assert abs(res.similarity.scale * scale_error - 1.0) < 0.005, res.similarity.scale
+    err = res.similarity.apply(to_rec.apply(cams_model)) - cams_model
+    assert np.abs(err[:, 2]).max() < 0.02, err[:, 2]           # the cameras' height
+    assert np.linalg.norm(err, axis=1).max() < 0.03, err
+
+
 def test_report_reads_as_a_manager_expects():
     import numpy as np
     from firebim.bim_writer.report import alignment_summary, floor_plan_svg, scale_bar_m

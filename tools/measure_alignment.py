@@ -9,6 +9,10 @@ Each scene is aligned as a survey is (bim_writer.stage.align: every storey tried
 walk kept inside --spaces), and the first row says whether that accepted, on which storey, and the camera
 RMS against the rendered truth; the candidates listed are the raw fit to the scene's own storey.
 
+With --scale-errors 0.94,0.97,1.03,1.06, each scene is also aligned with its reconstruction scaled by each
+factor (about the walk's centre, the floor kept at z = 0): what a camera height given 10 cm off does (the
+reconstruction's metric scale comes from it). Each prints accepted or refused and the camera RMS.
+
 With --trials N, each scene is also aligned N more times from a disturbed start: the
 reconstruction turned by a random yaw, moved, and thinned to a random 70 % of its points
 (the SfM's own frame is arbitrary, so none of this changes the right answer). The summary
@@ -31,6 +35,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenes", nargs="+")
     ap.add_argument("--trials", type=int, default=0, help="extra runs per scene from a disturbed start")
+    ap.add_argument("--scale-errors", default="", help="comma-separated factors to scale the reconstruction by")
     ap.add_argument("--storey", help="the storey walked, as a survey's --storey (default: chosen by the fit)")
     ap.add_argument("--spaces", default="", help="the spaces walked, as a survey's --spaces (glob patterns, comma-separated)")
     args = ap.parse_args()
@@ -92,6 +97,18 @@ def main() -> int:
                            "reason": t.reason})
             print(f"  trial {k + 1}/{args.trials}: yaw {np.degrees(a):.0f}°, "
                   + (f"accepted, camera RMS {rms:.3f} m" if t.accepted else f"refused: {t.reason}"), flush=True)
+        scaled = []
+        for k in [float(x) for x in args.scale_errors.split(",") if x.strip()]:
+            c0 = np.r_[C[:, :2].mean(0), 0.0]
+            S = Similarity(k, np.eye(3), c0 - k * c0)                        # scaled about the walk's centre
+            t = auto_align(S.apply(res.xyz), S.apply(C), elements, z0)
+            rms = (float(np.sqrt(np.mean(np.sum((t.similarity.apply(S.apply(C)) - G) ** 2, 1))))
+                   if t.similarity is not None else None)
+            scaled.append({"factor": k, "accepted": t.accepted, "camera_rms_m": rms, "reason": t.reason})
+            print(f"  scaled by {k:g}: " + (f"accepted, camera RMS {rms:.3f} m" if t.accepted else f"refused: {t.reason}"),
+                  flush=True)
+        if scaled:
+            row["scale_errors"] = scaled
         if trials:
             ok = [t for t in trials if t["accepted"]]
             row["trials"] = {"runs": len(trials), "accepted": len(ok),

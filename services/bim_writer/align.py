@@ -7,10 +7,12 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import itertools
 import io
 import pathlib
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from firebim.runtime.similarity import AlignmentError, Similarity, residuals, umeyama, umeyama_upright
 
@@ -210,6 +212,14 @@ FINE_POINTS = 40_000
 ICP_STOP = dict(max_iteration=50, relative_fitness=1e-4, relative_rmse=1e-4)
 
 
+def _pin_floor(T: np.ndarray, xy: np.ndarray, floor_z_m: float) -> np.ndarray:
+    """T with its height moved so that the reconstruction's floor at `xy` (z = 0 there) lands on the model's floor."""
+    T = T.copy()
+    p = np.r_[xy, 0.0]
+    T[2, 3] += floor_z_m - float(T[2, :3] @ p + T[2, 3])
+    return T
+
+
 @dataclasses.dataclass
 class AutoAlignParams:
     """The automatic alignment's acceptance thresholds an operator may set (`stage.align`; see auto_align)."""
@@ -217,6 +227,11 @@ class AutoAlignParams:
     min_fitness: float = 0.35
     min_evidence_ratio: float = 3.0
     min_evidence_cells: int = 40
+    # the search also tries the reconstruction scaled by 1 +- k * scale_step up to +-scale_search: its metric
+    # scale comes from the camera height the survey gives, and a guess 10 cm off is 6 % (ICP alone recovers
+    # about half of a 3 % error, so the walk is refused; tools/measure_alignment.py --scale-errors)
+    scale_search: float = 0.06
+    scale_step: float = 0.03
 
 
 _AUTO = AutoAlignParams()
@@ -226,7 +241,8 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
                yaw_step_deg: float = 2.0, res_m: float = 0.2, inlier_m: float = _AUTO.inlier_m,
                min_fitness: float = _AUTO.min_fitness, min_evidence_ratio: float = _AUTO.min_evidence_ratio,
                min_evidence_cells: int = _AUTO.min_evidence_cells, max_candidates: int = 4,
-               inside=None, search_only: bool = False) -> AutoAlignment:
+               inside=None, search_only: bool = False, scale_search: float = _AUTO.scale_search,
+               scale_step: float = _AUTO.scale_step) -> AutoAlignment:
     """Align a gravity-aligned metric reconstruction (floor at z = 0) to the model's walls.
 
     `inside` (optional): a function of model xy points -> bool per point, where the walk may stand
@@ -250,7 +266,37 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
     asymmetric structure (a stair, a partition, a doorway) that a few stray points cannot give.
     A share of all points would not do: in a large survey of a near-symmetric building
     (a duplex's two mirrored flats) the structure that tells the placements apart is a small
-    share of everything seen, however clear it is."""
+    share of everything seen, however clear it is.
+
+    The reconstruction's metric scale comes from the camera height the survey gives, so it may be a few per
+    cent off. ICP with scale corrects a small error, but a 3 % one already defeats the search on a 50 m loop (the
+    walk is refused). When the walk is refused at its own scale, the search is repeated with the reconstruction
+    scaled by 1 +- k * `scale_step` up to +-`scale_search`, and that result is kept if it is accepted (it is
+    judged by the same rules). A walk accepted at its own scale is not searched again: a search over scales
+    would cost several times as much and, on plain walls, can trade a right scale for a slightly better fit.
+    ICP with scale scales about the points' centroid and vertical walls do not hold the height, so after each
+    ICP level the reconstruction's floor (z = 0) is put back on the model's floor."""
+    kw = dict(yaw_step_deg=yaw_step_deg, res_m=res_m, inlier_m=inlier_m, min_fitness=min_fitness,
+              min_evidence_ratio=min_evidence_ratio, min_evidence_cells=min_evidence_cells,
+              max_candidates=max_candidates, inside=inside, search_only=search_only)
+    own = _auto_align(recon_xyz, camera_centres, elements, floor_z_m, scales=(1.0,), **kw)
+    n_steps = int(round(scale_search / scale_step)) if scale_step > 0 else 0
+    if own.accepted or search_only or n_steps == 0:
+        return own
+    scales = [1.0 + k * scale_step for k in range(-n_steps, n_steps + 1)]
+    wide = _auto_align(recon_xyz, camera_centres, elements, floor_z_m, scales=scales, **kw)
+    if wide.accepted:
+        off = wide.similarity.scale - 1.0
+        return dataclasses.replace(wide, reason=wide.reason + (
+            f"; found by searching scales {scales[0]:.2f}-{scales[-1]:.2f}: the reconstruction was {abs(off):.1%} "
+            f"{'small' if off > 0 else 'large'} (is the survey's camera height right?)"))
+    return dataclasses.replace(own, reason=own.reason + f" (also searched scales {scales[0]:.2f}-{scales[-1]:.2f})")
+
+
+def _auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floor_z_m: float, yaw_step_deg: float,
+                res_m: float, inlier_m: float, min_fitness: float, min_evidence_ratio: float, min_evidence_cells: int,
+                max_candidates: int, inside, search_only: bool, scales) -> AutoAlignment:
+    """auto_align with the search over the given scales of the reconstruction."""
     import cv2
     import open3d as o3d
     from scipy import fft as sfft
@@ -262,7 +308,8 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
         return AutoAlignment(None, 0.0, 0.0, 1.0, False, f"only {len(rec)} reconstructed wall points", [])
     # model score image: high on walls, falling off over ~0.2 m
     rc = rec[:, :2].mean(0)
-    reach = float(np.linalg.norm(rec[:, :2] - rc, axis=1).max()) + 1.0  # any rotation of the cloud fits
+    # any rotation of the cloud at any scale searched fits
+    reach = max(scales) * float(np.linalg.norm(rec[:, :2] - rc, axis=1).max()) + 1.0
     lo = model[:, :2].min(0) - reach
     hi = model[:, :2].max(0) + reach
     shape = (int(np.ceil((hi[1] - lo[1]) / res_m)) + 1, int(np.ceil((hi[0] - lo[0]) / res_m)) + 1)
@@ -275,9 +322,9 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
     fshape = tuple(sfft.next_fast_len(n + rmax - 1, real=True) for n in shape)
     score_f = sfft.rfft2(score_img, fshape)
     cands = []
-    for yaw in np.arange(0.0, 360.0, yaw_step_deg):
+    for sc, yaw in itertools.product(scales, np.arange(0.0, 360.0, yaw_step_deg)):
         a = np.radians(yaw)
-        R2 = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+        R2 = sc * np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
         xy = (rec[:, :2] - rc) @ R2.T
         rlo = xy.min(0)
         rshape = (int(np.ceil((xy[:, 1].max() - rlo[1]) / res_m)) + 1, int(np.ceil((xy[:, 0].max() - rlo[0]) / res_m)) + 1)
@@ -298,7 +345,7 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
         k = int(np.argmax(corr))
         iy, ix = np.unravel_index(k, corr.shape)
         t = lo + np.array([ix, iy]) * res_m - rlo  # xy offset after rotation about rc
-        cands.append((float(corr[iy, ix] / r_img.sum()), yaw, t))
+        cands.append((float(corr[iy, ix] / r_img.sum()), yaw, t, sc))
     cands.sort(key=lambda c: -c[0])
     if search_only:
         return AutoAlignment(None, cands[0][0] if cands else 0.0, 0.0, 1.0, False, "search only", [])
@@ -333,17 +380,17 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
         box = o3d.geometry.AxisAlignedBoundingBox(moved.min(0) - margin_m, moved.max(0) + margin_m)
         return pcd.crop(box)
     refined, seeds = [], []
-    for score, yaw, t in cands:
+    for score, yaw, t, sc in cands:
         if len(seeds) >= max_candidates:
             break
-        # the search returns the same placement at neighbouring yaws: refine each placement once
+        # the search returns the same placement at neighbouring yaws and scales: refine each placement once
         if any(abs((yaw - y + 180.0) % 360.0 - 180.0) <= 3 * yaw_step_deg and np.linalg.norm(t - u) < 0.5
                for y, u in seeds):
             continue
         seeds.append((yaw, t))
         a = np.radians(yaw)
         T0 = np.eye(4)
-        T0[:2, :2] = [[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]]
+        T0[:3, :3] = sc * Rotation.from_euler("z", a).as_matrix()
         T0[:2, 3] = t - T0[:2, :2] @ rc
         T0[2, 3] = floor_z_m
         est = o3d.pipelines.registration.TransformationEstimationPointToPoint(with_scaling=True)
@@ -354,6 +401,7 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
             reg = o3d.pipelines.registration.registration_icp(src, dst, thr, T, est,
                                                               o3d.pipelines.registration.ICPConvergenceCriteria(**ICP_STOP))
             T = reg.transformation
+            T = _pin_floor(T, rc, floor_z_m)
         dist = walls_scene.compute_distance(
             o3d.core.Tensor(Similarity.from_matrix(T).apply(rec).astype(np.float32))).numpy()
         on_wall = dist < inlier_m
