@@ -189,13 +189,39 @@ def test_a_coordinator_whose_database_connection_is_dropped_carries_on(pg_server
     q.close()
 
 
+def test_one_database_given_to_both_the_queue_and_the_portfolio_is_refused_by_the_second(pg_server, tmp_path):
+    """The coordinator's queue and the portfolio each have a table `surveys`. Given one database URL for both, the
+    second used to fail on "column building_id does not exist" (or the coordinator on its first survey); it is
+    refused, whichever comes second, with a message that says what to do. The first one's data is untouched."""
+    from firebim.portfolio.db import Database
+    from firebim.runtime.sqldb import DatabaseError
+    url = pg_server.create_db(f"both_{time.time_ns()}")
+    Pipeline(TaskQueue(url), LocalBlobStore(tmp_path / "s1"))
+    with pytest.raises(DatabaseError, match="not a firebim portfolio database.*each need a database of their own"):
+        Database(url)
+    Pipeline(TaskQueue(url), LocalBlobStore(tmp_path / "s1"))   # the queue still opens
+    url2 = pg_server.create_db(f"both2_{time.time_ns()}")
+    Database(url2).execute("INSERT INTO buildings VALUES ('b1', 'Hall', 90, 0)")
+    with pytest.raises(DatabaseError, match="not a firebim queue database.*each need a database of their own"):
+        TaskQueue(url2)
+    assert Database(url2).query("SELECT name FROM buildings") == [("Hall",)]
+    # SQLite: a portfolio file given to a coordinator as its queue
+    Database(f"sqlite:///{tmp_path / 'portfolio.db'}")
+    with pytest.raises(DatabaseError, match="not a firebim queue database"):
+        TaskQueue(f"sqlite:///{tmp_path / 'portfolio.db'}")
+    assert "tasks" not in {r[0] for r in Database(f"sqlite:///{tmp_path / 'portfolio.db'}").query(
+        "SELECT name FROM sqlite_master WHERE type='table'")}       # nothing of the queue's written into it
+
+
 def test_coordinators_starting_together_on_a_new_database_all_come_up(pg_server, tmp_path):
     """Two coordinators (and portfolio processes) started at the same moment on an empty database both create
     the schema; without the schema lock one of them dies on the catalogue's unique index ("duplicate key ...
-    pg_type") and the deployment runs one coordinator short. Several rounds, each on a fresh database."""
+    pg_type") and the deployment runs one coordinator short. Several rounds, each on fresh databases (the queue's
+    and the portfolio's: each needs its own, see the next test)."""
     from firebim.portfolio.db import Database
     for rnd in range(4):
         url = pg_server.create_db(f"start{rnd}_{time.time_ns()}")
+        url_portfolio = pg_server.create_db(f"startp{rnd}_{time.time_ns()}")
         barrier = threading.Barrier(4)
         errors: list[BaseException] = []
 
@@ -203,7 +229,7 @@ def test_coordinators_starting_together_on_a_new_database_all_come_up(pg_server,
             try:
                 barrier.wait()
                 if k % 2:
-                    Database(url)
+                    Database(url_portfolio)
                 else:
                     Pipeline(TaskQueue(url), LocalBlobStore(tmp_path / f"store{rnd}"))
             except BaseException as exc:   # noqa: BLE001 - reported below

@@ -12,7 +12,7 @@ import pathlib
 import sqlite3
 import threading
 
-from firebim.runtime.sqldb import SCHEMA_LOCK, DatabaseError, connect_postgres, is_postgres, pg_ddl, pg_row, pg_sql
+from firebim.runtime.sqldb import SCHEMA_LOCK, DatabaseError, check_own_table, connect_postgres, is_postgres, pg_ddl, pg_row, pg_sql
 
 SCHEMA = [
     """CREATE TABLE IF NOT EXISTS buildings (
@@ -93,6 +93,7 @@ class Database:
         with self.transaction():
             if self.postgres:
                 self.execute(SCHEMA_LOCK)   # several portfolio or coordinator processes starting at once
+            check_own_table(self.query, self.postgres, url, "surveys", "building_id", "a firebim portfolio database")
             for stmt in SCHEMA:
                 self.execute(pg_ddl(stmt) if self.postgres else stmt)
 

@@ -131,14 +131,20 @@ class Connection:
         self.conn.executemany(sql, rows)
         return self.conn.total_changes - before
 
-    def script(self, ddl: str) -> None:
-        """Statements separated by `;` (schema creation; idempotent)."""
+    def script(self, ddl: str, expect: tuple[str, str, str] | None = None) -> None:
+        """Statements separated by `;` (schema creation; idempotent). `expect` (table, column, what it is): the
+        table, if it is there already, must have that column (see `check_own_table`)."""
+        def guard():
+            if expect:
+                check_own_table(lambda q, a: self.execute(q, a).fetchall(), self.postgres, self.url, *expect)
         if not self.postgres:
+            guard()
             self.conn.executescript(ddl)
             return
         body = "\n".join(line for line in ddl.splitlines() if not line.lstrip().startswith("--"))
         with self.conn.transaction():
             self.conn.execute(SCHEMA_LOCK)
+            guard()
             for stmt in body.split(";"):
                 if stmt.strip():
                     self.conn.execute(pg_ddl(stmt))
@@ -194,6 +200,22 @@ class Connection:
 
     def close(self) -> None:
         self.conn.close()
+
+
+def check_own_table(fetch, postgres: bool, url: str, table: str, column: str, what: str) -> None:
+    """DatabaseError when `table` exists without `column`: the database is another one's. The coordinator's
+    queue and the portfolio each have a table `surveys`, so one database given to both breaks whichever comes
+    second, on its first statement that names a column the other's table lacks ("column building_id does not
+    exist"). `fetch(sql, args)` gives rows; `what` names the database this code expects."""
+    if postgres:
+        cols = {r[0] for r in fetch("SELECT column_name FROM information_schema.columns"
+                                    " WHERE table_schema = current_schema() AND table_name = ?", (table,))}
+    else:
+        cols = {r[1] for r in fetch(f"PRAGMA table_info({table})", ())}
+    if cols and column not in cols:
+        raise DatabaseError(f"{redact(url)} is not {what}: its table {table!r} is another one's (it has no column "
+                            f"{column}). The coordinator's queue and the portfolio each need a database of their "
+                            f"own: give this one another database URL")
 
 
 def redact(url: str) -> str:
