@@ -88,8 +88,11 @@ def control_frames(d: pathlib.Path, n: int = 4, noise_m: float = 0.02, seed: int
 
 
 def camera_height(d: pathlib.Path) -> float:
+    """The camera height a rendered scene's survey is given: its `stated_camera_height_m` if it has one, else the
+    height it was rendered at."""
     survey = yaml.safe_load((d / "scene.yaml").read_text())["survey"]
-    return float(survey.get("camera_height_m", DEFAULT_CAMERA_HEIGHT_M))
+    stated = survey.get("stated_camera_height_m")
+    return float(stated if stated is not None else survey.get("camera_height_m", DEFAULT_CAMERA_HEIGHT_M))
 
 
 def run_scene(scene: str, out: pathlib.Path, in_process: bool = False, timeout_s: float = 7200,

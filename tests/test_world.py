@@ -127,6 +127,24 @@ def test_same_seed_same_bytes(tmp_path):
     assert stats["seconds_per_megapixel"] > 0
 
 
+def test_a_scene_can_tell_its_survey_a_wrong_camera_height(tmp_path):
+    """A surveyor's guess of the camera height, as a benchmark (scenes/shared/fzk-haus-survey-guess.yaml): the
+    frames are rendered at the true height and the survey is given the stated one."""
+    import yaml
+    from firebim.demo import camera_height
+    from firebim.world.synth import synth
+    raw = yaml.safe_load((ROOT / "scenes" / "smoke.yaml").read_text())
+    raw["survey"].update(resolution=[256, 128], path_m=[[1.0, 1.1], [4.0, 1.1]], spacing_m=1.0, camera_height_m=1.6,
+                         stated_camera_height_m=1.5)
+    synth(parse_scene(raw, "guess.yaml", str(ROOT / "scenes"), "guess"), tmp_path / "guess")
+    z = [np.array(f["world_from_camera"])[2, 3] for f in json.loads((tmp_path / "guess" / "poses.json").read_text())["frames"]]
+    assert abs(np.median(z) - 1.6) < 0.05, z
+    assert camera_height(tmp_path / "guess") == 1.5
+    (tmp_path / "told").mkdir()
+    (tmp_path / "told" / "scene.yaml").write_text("survey: {path_m: [[1, 1], [2, 1]], camera_height_m: 1.7}\n")
+    assert camera_height(tmp_path / "told") == 1.7
+
+
 def test_assets_are_mounted_on_surfaces_and_visible(tmp_path):
     from firebim.world.synth import synth
     import cv2

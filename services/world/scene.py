@@ -52,6 +52,9 @@ class Survey:
     sway_deg: float = 1.0
     sway_height_m: float = 0.01
     jpeg_quality: int = 92
+    # The camera height the survey is told, when it is not the one rendered (a surveyor's guess; default: the
+    # rendered one): what a wrong height costs end to end (firebim eval; the alignment corrects the scale)
+    stated_camera_height_m: float | None = None
 
 
 @dataclasses.dataclass
