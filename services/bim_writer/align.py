@@ -281,9 +281,10 @@ def auto_align(recon_xyz: np.ndarray, camera_centres: np.ndarray, elements, floo
               max_candidates=max_candidates, inside=inside, search_only=search_only)
     own = _auto_align(recon_xyz, camera_centres, elements, floor_z_m, scales=(1.0,), **kw)
     n_steps = int(round(scale_search / scale_step)) if scale_step > 0 else 0
-    if own.accepted or search_only or n_steps == 0:
+    # beyond a tenth the acceptance refuses the correction anyway ("implausible correction")
+    scales = [1.0 + k * scale_step for k in range(-n_steps, n_steps + 1) if abs(k * scale_step) <= 0.1]
+    if own.accepted or search_only or len(scales) < 2:
         return own
-    scales = [1.0 + k * scale_step for k in range(-n_steps, n_steps + 1)]
     wide = _auto_align(recon_xyz, camera_centres, elements, floor_z_m, scales=scales, **kw)
     if wide.accepted:
         off = wide.similarity.scale - 1.0
