@@ -250,6 +250,10 @@ def test_report_reads_as_a_manager_expects():
     auto = alignment_summary({"method": "automatic", "fitness": 0.41, "rms_m": 0.0123, "ambiguity": 0.95,
                               "accepted": True, "reason": "ok"})
     assert "automatically" in auto and "41 %" in auto and "1.2 cm RMS" in auto and "fits 95 % as well" in auto
+    assert "corrected" not in auto
+    wrong = alignment_summary({"method": "automatic", "fitness": 0.7, "rms_m": 0.017, "ambiguity": 0.2, "accepted": True,
+                               "reason": "ok", "scale": 1.0667, "camera_height_m": 1.5})
+    assert "corrected by +6.7 %" in wrong and "about 1.60 m above the floor, not the 1.50 m given" in wrong
     cf = alignment_summary({"method": "control frames", "frames": 5, "rms_m": 0.034, "scale": 1.0012})
     assert cf.startswith("Placed in the model by 5 control frames") and "3.4 cm (RMS)" in cf
 

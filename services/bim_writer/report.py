@@ -79,6 +79,10 @@ def scale_bar_m(view_width_m: float) -> float:
     return min((m * 10 ** k for m in (1, 2, 5, 10)), key=lambda v: abs(math.log(v / target)))
 
 
+# A scale correction by the automatic alignment that the report mentions (a camera height given ~3 cm off)
+SCALE_WORTH_SAYING = 0.02
+
+
 def alignment_summary(doc: dict) -> str:
     """How the survey was placed in the model, in words and centimetres."""
     if doc.get("method") == "control frames":
@@ -89,6 +93,12 @@ def alignment_summary(doc: dict) -> str:
         amb = doc.get("ambiguity")
         tail = (f" The best clearly different placement fits {100 * float(amb):.0f} % as well; the points that tell "
                 f"them apart favour this one." if amb is not None else "")
+        scale = float(doc.get("scale", 1.0))
+        if abs(scale - 1.0) >= SCALE_WORTH_SAYING and doc.get("camera_height_m"):
+            # the reconstruction's scale comes from the camera height given: a large correction says it was wrong
+            given = float(doc["camera_height_m"])
+            tail += (f" Its scale was corrected by {100 * (scale - 1):+.1f} %: the camera was about "
+                     f"{given * scale:.2f} m above the floor, not the {given:.2f} m given; give that height next time.")
         return (f"Placed in the model automatically, by fitting the reconstruction to the model's walls: "
                 f"{100 * float(doc.get('fitness', 0)):.0f} % of its points lie on the model's surfaces, "
                 f"{100 * float(doc.get('rms_m', 0)):.1f} cm RMS from them.{tail}")

@@ -124,6 +124,8 @@ def align(ifc_path: str, poses: dict[str, np.ndarray], points_xyz: np.ndarray | 
                         f"with --spaces (e.g. --spaces '{ids}')")
         raise AlignmentError(f"automatic alignment refused on storey {st.Name!r}: {auto.reason}{hint}")
     doc["walk_in"] = _where(sm, auto.similarity, C)
+    doc["scale"] = round(float(auto.similarity.scale), 5)
+    doc["camera_height_m"] = camera_height_m
     return auto.similarity, doc
 
 
