@@ -12,7 +12,8 @@ import pathlib
 import sqlite3
 import threading
 
-from firebim.runtime.sqldb import SCHEMA_LOCK, DatabaseError, check_own_table, connect_postgres, is_postgres, pg_ddl, pg_row, pg_sql
+from firebim.runtime.sqldb import (SCHEMA_LOCK, DatabaseError, check_own_table, connect_postgres, is_postgres, pg_ddl,
+                                   pg_row, pg_sql)
 
 SCHEMA = [
     """CREATE TABLE IF NOT EXISTS buildings (

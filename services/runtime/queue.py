@@ -161,8 +161,8 @@ class TaskQueue:
         self._unanalysed, self._analysed_rows = 0, 0   # PostgreSQL's planner statistics (see insert)
         # new tasks' place in the queue: a sequence on PostgreSQL (coordinators inserting at once), MAX + 1 here
         self._seq = "nextval('firebim_seq')" if self.db.postgres else "(SELECT COALESCE(MAX(seq),0)+1 FROM tasks)"
-        # the coordinator's table `surveys` (coordinator/pipeline.py) lives in this database too: one that holds another
-        # one's `surveys` (the portfolio's) is refused before anything is written to it
+        # the coordinator's table `surveys` (coordinator/pipeline.py) lives in this database too: one that holds
+        # another one's `surveys` (the portfolio's) is refused before anything is written to it
         self.db.script(_SCHEMA, expect=("surveys", "request", "a firebim queue database"))
         self.db.script(_PG_SCHEMA if self.db.postgres else _SQLITE_SCHEMA)
         with self.transaction():
