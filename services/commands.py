@@ -171,7 +171,8 @@ def register_stage_commands(sub) -> None:
                                    "metric from the camera height. Resumable: rerun with the same --out.")
     p.add_argument("frames_dir")
     p.add_argument("--out", required=True)
-    p.add_argument("--camera-height-m", type=float, default=DEFAULT_CAMERA_HEIGHT_M)
+    p.add_argument("--camera-height-m", type=float, default=DEFAULT_CAMERA_HEIGHT_M,
+                   help="camera height above the floor (m; default %(default)s): the metric scale comes from it")
     p.add_argument("--mapper", choices=["global", "incremental"], default="global")
     p.add_argument("--max-image-size", type=int, default=2048)
     p.add_argument("--import-model", action="store_true", help="FRAMES_DIR is an existing COLMAP model folder")
@@ -202,7 +203,9 @@ def register_stage_commands(sub) -> None:
     p.add_argument("--points", required=True)
     p.add_argument("--ifc", required=True)
     p.add_argument("--control-frames")
-    p.add_argument("--camera-height-m", type=float, default=DEFAULT_CAMERA_HEIGHT_M)
+    p.add_argument("--camera-height-m", type=float, default=DEFAULT_CAMERA_HEIGHT_M,
+                   help="the camera height the reconstruction was made with (m; default %(default)s): the automatic "
+                        "alignment corrects a scale up to about 6 %% off and says so")
     p.add_argument("--storey", help="the storey walked (default: the automatic alignment tries each)")
     p.add_argument("--spaces", help="comma-separated glob patterns of the IfcSpaces walked ('A1*'): the walk is "
                                     "kept inside them")

@@ -436,7 +436,8 @@ def add_survey_arguments(p) -> None:
     p.add_argument("--ifc", required=True, help="the building's IFC model (never modified)")
     p.add_argument("--survey-id", help="survey id (default: generated)")
     p.add_argument("--camera-height-m", type=float, default=DEFAULT_CAMERA_HEIGHT_M,
-                   help="camera height above the floor (m)")
+                   help="camera height above the floor (m; default %(default)s): it sets the reconstruction's scale; the "
+                        "automatic alignment corrects up to about 6 %% (10 cm at 1.6 m) and the report says when it did")
     p.add_argument("--control-frames", help="CSV frame,x_m,y_m[,z_m]: where the camera stood at >= 3 frames "
                                             "(default: automatic alignment to the model's walls)")
     p.add_argument("--sample-fps", type=float, default=3.0, help="video sampling rate (default 3, as the paper)")
