@@ -180,21 +180,27 @@ def _box(x0, y0, x1, y1, h=2.8):
     return ElementMesh(f"w{x0}{y0}", "IfcWall", "wall", v, t)
 
 
+def _seen_from_inside(walls, rng):
+    """What SfM sees of the 10 x 6 m room of `walls`: their samples inside it, with 5 mm noise (model frame)."""
+    from firebim.bim_writer.align import _sample_walls
+    pts = _sample_walls(walls, 0.0, spacing_m=0.08)
+    inside = (pts[:, 0] > 0.19) & (pts[:, 0] < 9.81) & (pts[:, 1] > 0.19) & (pts[:, 1] < 5.81)
+    return pts[inside] + rng.normal(0, 0.005, (inside.sum(), 3))
+
+
 @pytest.mark.parametrize("stub,clutter", [(True, False), (True, True), (False, False), (False, True)])
 def test_automatic_alignment_recovers_an_asymmetric_room_and_refuses_a_symmetric_one(stub, clutter):
     """The reconstruction is the room's own walls seen from inside, turned by 30° and moved: with a wall
     stub in one corner the placement is recovered; a plain rectangle fits equally well turned by 180°
     and must be refused, not guessed. Clutter the model does not hold (a fifth of the points on
     free-standing furniture) must not change either answer: it is unexplained under every placement."""
-    from firebim.bim_writer.align import _sample_walls, auto_align
+    from firebim.bim_writer.align import auto_align
     from firebim.runtime.similarity import Similarity
     walls = [_box(0, 0, 10, 0.2), _box(0, 5.8, 10, 6), _box(0, 0, 0.2, 6), _box(9.8, 0, 10, 6)]
     if stub:
         walls.append(_box(7.0, 0.2, 7.2, 2.2))
     rng = np.random.default_rng(0)
-    model_pts = _sample_walls(walls, 0.0, spacing_m=0.08)
-    inside = (model_pts[:, 0] > 0.19) & (model_pts[:, 0] < 9.81) & (model_pts[:, 1] > 0.19) & (model_pts[:, 1] < 5.81)
-    model_pts = model_pts[inside] + rng.normal(0, 0.005, (inside.sum(), 3))
+    model_pts = _seen_from_inside(walls, rng)
     if clutter:  # free-standing shelves and desks in the room
         n = len(model_pts) // 4
         model_pts = np.concatenate([model_pts, np.c_[rng.uniform(2.5, 6.0, n), rng.choice([2.0, 2.6, 3.9], n),
@@ -219,14 +225,11 @@ def test_automatic_alignment_survives_a_wrong_camera_height(scale_error):
     """The reconstruction's metric scale comes from the camera height the survey gives: a guess 10 cm off
     (1.6 m for 1.7 m) makes it 6 % too large or small. The walk is still placed, the scale corrected, and the
     cameras at the right height (ICP with scale scales about the points' centroid: unchecked, the floor moves)."""
-    from firebim.bim_writer.align import _sample_walls, auto_align
+    from firebim.bim_writer.align import auto_align
     from firebim.runtime.similarity import Similarity
     walls = [_box(0, 0, 10, 0.2), _box(0, 5.8, 10, 6), _box(0, 0, 0.2, 6), _box(9.8, 0, 10, 6),
              _box(7.0, 0.2, 7.2, 2.2), _box(2.0, 3.8, 2.2, 5.8)]
-    rng = np.random.default_rng(1)
-    model_pts = _sample_walls(walls, 0.0, spacing_m=0.08)
-    inside = (model_pts[:, 0] > 0.19) & (model_pts[:, 0] < 9.81) & (model_pts[:, 1] > 0.19) & (model_pts[:, 1] < 5.81)
-    model_pts = model_pts[inside] + rng.normal(0, 0.005, (inside.sum(), 3))
+    model_pts = _seen_from_inside(walls, np.random.default_rng(1))
     cams_model = np.array([[x, 3.0, 1.6] for x in np.linspace(1.5, 8.5, 8)])
     a = np.radians(30.0)
     R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])

@@ -59,11 +59,23 @@ def main() -> int:
         gt = {fr["name"]: np.array(fr["world_from_camera"])[:3, 3] for fr in json.loads((d / "poses.json").read_text())["frames"]}
         G = np.array([gt[n] for n in names])
         poses = {fr.name: fr.world_from_camera for fr in res.frames if fr.registered}
+
+        def camera_rms(sim, cams=C) -> float:
+            """RMS distance of the cameras `cams` (default: the reconstruction's) placed by `sim` from the truth."""
+            return float(np.sqrt(np.mean(np.sum((sim.apply(cams) - G) ** 2, 1))))
+
+        def realign(D, keep, label: str):
+            """The reconstruction moved by D (and thinned to `keep`) aligned again: (result, camera RMS or None)."""
+            t = auto_align(D.apply(res.xyz[keep]), D.apply(C), elements, z0)
+            rms = camera_rms(t.similarity, D.apply(C)) if t.similarity is not None else None
+            print(f"  {label}: " + (f"accepted, camera RMS {rms:.3f} m" if t.accepted else f"refused: {t.reason}"),
+                  flush=True)
+            return t, rms
         try:
             sim, rep = align(str(d / "model.ifc"), poses, res.xyz, storey=args.storey, spaces=parse_spaces(args.spaces))
             survey = {"accepted": True, "storey": rep["storey"], "right_storey": rep["storey"] == st.Name,
                       "storeys": rep["storeys"], "reason": rep["reason"], "walk_in": rep.get("walk_in"),
-                      "camera_rms_m": float(np.sqrt(np.mean(np.sum((sim.apply(C) - G) ** 2, 1))))}
+                      "camera_rms_m": camera_rms(sim)}
         except AlignmentError as exc:
             survey = {"accepted": False, "reason": str(exc)}
         print(f"{scene}: " + (f"accepted on {survey['storey']}, camera RMS {survey['camera_rms_m']:.3f} m"
@@ -72,16 +84,15 @@ def main() -> int:
         row = {"scene": scene, "survey": survey, "accepted": auto.accepted, "reason": auto.reason,
                "fitness": auto.fitness, "ambiguity": auto.ambiguity}
         best = umeyama(C, G)
-        row["best_possible_camera_rms_m"] = float(np.sqrt(np.mean(np.sum((best.apply(C) - G) ** 2, 1))))
+        row["best_possible_camera_rms_m"] = camera_rms(best)
         if auto.similarity is not None:
-            row["camera_rms_m"] = float(np.sqrt(np.mean(np.sum((auto.similarity.apply(C) - G) ** 2, 1))))
+            row["camera_rms_m"] = camera_rms(auto.similarity)
         else:
             # what the top candidate would have given: is the refusal right?
             top = auto.candidates[0]
             row["top_candidate"] = top
         row["candidates"] = [{**{k: (round(v, 4) if isinstance(v, float) else v) for k, v in c.items() if k != "matrix"},
-                              "camera_rms_m": round(float(np.sqrt(np.mean(np.sum(
-                                  (Similarity.from_matrix(np.array(c["matrix"])).apply(C) - G) ** 2, 1)))), 4)}
+                              "camera_rms_m": round(camera_rms(Similarity.from_matrix(np.array(c["matrix"]))), 4)}
                              for c in auto.candidates]
         rng = np.random.default_rng(0)
         trials = []
@@ -90,23 +101,15 @@ def main() -> int:
             R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
             D = Similarity(1.0, R, np.r_[rng.uniform(-20, 20, 2), 0.0])          # disturbed_from_sfm
             keep = rng.random(len(res.xyz)) < 0.7
-            t = auto_align(D.apply(res.xyz[keep]), D.apply(C), elements, z0)
-            rms = (float(np.sqrt(np.mean(np.sum((t.similarity.apply(D.apply(C)) - G) ** 2, 1))))
-                   if t.similarity is not None else None)
+            t, rms = realign(D, keep, f"trial {k + 1}/{args.trials}: yaw {np.degrees(a):.0f}°")
             trials.append({"yaw_deg": round(float(np.degrees(a)), 1), "accepted": t.accepted, "camera_rms_m": rms,
                            "reason": t.reason})
-            print(f"  trial {k + 1}/{args.trials}: yaw {np.degrees(a):.0f}°, "
-                  + (f"accepted, camera RMS {rms:.3f} m" if t.accepted else f"refused: {t.reason}"), flush=True)
         scaled = []
         for k in [float(x) for x in args.scale_errors.split(",") if x.strip()]:
             c0 = np.r_[C[:, :2].mean(0), 0.0]
             S = Similarity(k, np.eye(3), c0 - k * c0)                        # scaled about the walk's centre
-            t = auto_align(S.apply(res.xyz), S.apply(C), elements, z0)
-            rms = (float(np.sqrt(np.mean(np.sum((t.similarity.apply(S.apply(C)) - G) ** 2, 1))))
-                   if t.similarity is not None else None)
+            t, rms = realign(S, slice(None), f"scaled by {k:g}")
             scaled.append({"factor": k, "accepted": t.accepted, "camera_rms_m": rms, "reason": t.reason})
-            print(f"  scaled by {k:g}: " + (f"accepted, camera RMS {rms:.3f} m" if t.accepted else f"refused: {t.reason}"),
-                  flush=True)
         if scaled:
             row["scale_errors"] = scaled
         if trials:
