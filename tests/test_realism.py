@@ -299,6 +299,19 @@ def test_real_panoramas_without_labels_are_counted_face_by_face_as_a_survey_segm
     assert "square.jpg: not a readable 2:1 panorama, skipped" in capsys.readouterr().err
 
 
+def test_real_panoramas_that_do_not_reconstruct_say_why_instead_of_locating_nothing(tmp_path):
+    """eval-real's located inventory runs the survey's own reconstruction: frames of a blank room give the reason
+    the reconstruct stage gives a survey, not an empty inventory that reads as "no false assets"."""
+    ev = _module(ROOT / "tools" / "eval_real.py", "firebim_eval_real")
+    (tmp_path / "frames").mkdir()
+    for k in range(3):
+        cv2.imwrite(str(tmp_path / "frames" / f"f{k}.jpg"), np.full((512, 1024, 3), 128, np.uint8))
+    r = ev.located_assets(str(ROOT / "models" / "firebim-yolov8n-seg.onnx"), tmp_path / "frames",
+                          work=tmp_path / "sfm")
+    assert set(r) == {"folder", "error"} and r["error"]
+    assert "assets" not in r
+
+
 def test_model_check_names_the_class_mapping_and_refuses_a_model_without_names(tmp_path, capsys):
     import onnx
     from firebim.cli import main

@@ -22,6 +22,9 @@ a survey segments it (nadir cone and person suppression on), and the detections 
 holds one ceiling smoke detector (seen from several frames; the data README) and no other asset of the 15
 classes that we could see in its faces, so nearly
 every detection there is a false one: what a user's first survey of an ordinary furnished interior gets.
+Then the frames are reconstructed and their assets located as a survey locates them (the stages' own functions,
+their defaults, before the BIM writer: the flat has no IFC model): what the inventory of such a survey would
+list, each asset with its height above the floor and the frames that saw it (`--no-locate` skips this).
 
 The bundled model is fine-tuned on the set's `train` split (40 photos), so by default only its `valid` and
 `test` splits (17 photos, 17 signs), which no model of ours has trained on, are scored (`--splits all`
@@ -39,6 +42,7 @@ import numpy as np
 
 from firebim import resources
 from firebim.runtime.classes import CLASS_NAMES, PERSON, normalise
+from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 from firebim.segment.stage import SegmentModel, SegmentParams, judged, nms
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
@@ -240,6 +244,58 @@ def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096
             "highest": sorted(top, reverse=True)[:10]}
 
 
+def located_assets(model_path: str, folder: pathlib.Path, verifier: str = "auto",
+                   camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M, work: pathlib.Path | None = None) -> dict:
+    """The assets a survey of the panoramas in `folder` would locate, before the BIM writer: the frames
+    reconstructed (the reconstruct stage, its default settings), each frame split, segmented and merged as the
+    pipeline does (at its own resolution), then the default localiser (triangulation of the detections,
+    arbitrated by the projected point labels, as the cluster stage runs it). Heights are above the
+    reconstruction's floor (z = 0). The SfM is cached in `work` (default ~/.cache/firebim/sfm/<frames digest>);
+    frames that do not reconstruct give {"error": the reason}."""
+    import hashlib
+    from firebim.cluster.triangulate import TriangulationParams, arbitrate, instance_rays, triangulate
+    from firebim.merge.stage import FaceLabels, merge_label_maps
+    from firebim.project.stage import FrameView, ProjectParams, project_labels
+    from firebim.reconstruct.service import frames_digest
+    from firebim.reconstruct.stage import ReconstructParams, ReconstructionError, reconstruct
+    from firebim.segment.service import load
+    from firebim.segment.stage import segment_face
+    from firebim.split.stage import Layout, split_panorama
+    frames = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
+    if work is None:
+        digest = frames_digest([(p.name, hashlib.sha256(p.read_bytes()).hexdigest()) for p in frames])
+        work = pathlib.Path.home() / ".cache" / "firebim" / "sfm" / digest
+    try:
+        res = reconstruct(folder, work, camera_height_m, ReconstructParams(), frame_paths=frames)
+    except ReconstructionError as exc:
+        return {"folder": str(folder), "error": str(exc)}
+    poses = {f.name: f.world_from_camera for f in res.frames if f.registered}
+    model, person = load({"segment": {"model": str(model_path), "verifier": verifier}})   # as the segment stage
+    layout = Layout()
+    views, rays = [], []
+    for p in frames:
+        if p.name not in poses:
+            continue
+        img = cv2.imread(str(p))
+        maps = []
+        for face, pix in split_panorama(img, layout):
+            r = segment_face(model, pix, face.pitch_deg, face.yaw_deg, face.fov_deg, person)
+            maps.append(FaceLabels(face.index, r.label_map, r.instance_map))
+        m = merge_label_maps(maps, img.shape[1], img.shape[0], layout)
+        views.append(FrameView(p.name, poses[p.name], m.classes))
+        labels = {i: int(c) for i, c in enumerate(m.instance_class) if i > 0}
+        rays += instance_rays(p.name, poses[p.name], m.instances, labels)
+    point_labels, _votes = project_labels(res.xyz, views, ProjectParams())
+    found, _dropped = arbitrate(triangulate(rays, views, TriangulationParams()), res.xyz, point_labels)
+    by_class: dict[str, int] = {}
+    for a in found:
+        by_class[a.class_name] = by_class.get(a.class_name, 0) + 1
+    return {"folder": str(folder), "frames": len(frames), "registered": len(poses), "points": int(len(res.xyz)),
+            "assets": len(found), "by_class": dict(sorted(by_class.items(), key=lambda kv: -kv[1])),
+            "located": [{"class": a.class_name, "height_m": round(float(a.centroid_m[2]), 2),
+                         "frames": len(a.frames), "confidence": round(float(a.confidence), 2)} for a in found]}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
@@ -255,6 +311,9 @@ def main(argv=None) -> int:
     ap.add_argument("--panoramas", default=str(DEFAULT_PANORAMAS),
                     help="a folder of real equirectangular frames without labels whose detections are counted "
                          "(default: the shared openMVG flat; 'none' skips it)")
+    ap.add_argument("--no-locate", action="store_true",
+                    help="count the panoramas' face detections only; by default they are also reconstructed and "
+                         "their assets located as a survey locates them (about 2 min for the flat's 11 frames)")
     ap.add_argument("--splits", default="valid,test",
                     help="comma-separated splits to score (default valid,test: the photos never trained on), or all")
     a = ap.parse_args(argv)
@@ -281,6 +340,16 @@ def main(argv=None) -> int:
         print(f"{pr['panoramas']} real panoramas without labels ({pano_dir.name}; one smoke detector in view): "
               f"{pr['detections']} detections on {pr['faces']} faces, {pr['per_panorama']:.1f} per panorama: "
               + ", ".join(f"{c} {k}" for c, k in pr["by_class"].items()))
+        if not a.no_locate:
+            lr = located_assets(a.model, pano_dir, verifier=verifier)
+            res["panoramas"]["located"] = lr
+            if "error" in lr:
+                print(f"  located as a survey locates them: the frames do not reconstruct: {lr['error']}")
+            else:
+                print(f"  located as a survey locates them ({lr['registered']} of {lr['frames']} frames registered, "
+                      f"{lr['points']} points): {lr['assets']} asset(s)"
+                      + "".join(f"; {x['class']} {x['height_m']:.2f} m above the floor, seen in {x['frames']} "
+                                f"frames" for x in lr["located"]))
         if pano_dir == DEFAULT_PANORAMAS:
             print(f"Panoramas: {PANORAMA_CREDIT}")
     if a.json:
