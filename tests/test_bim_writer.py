@@ -348,3 +348,47 @@ def test_automatic_alignment_in_real_models(walk, given, expect):
     err = np.linalg.norm(sim.apply(np.array([T[:3, 3] for T in poses.values()])) - C, axis=1)
     assert doc["storey"] == storey and err.max() < 0.05, (doc, err.max())
     assert doc["walk_in"] and (not spaces or all(n.startswith(spaces[0][0]) for n in doc["walk_in"].split(", "))), doc
+
+
+def test_an_asset_at_a_height_no_installer_would_mount_it_is_flagged_for_review_and_stays_on_the_plan(tmp_path):
+    """The real flat's one located asset was a floor mop taken for an exit sign, 6 cm above the floor: written as
+    given, it read like every other. Such an asset is now flagged in the inventory and the report (and kept, on
+    the plan too: it may be real), while assets at their usual heights, a floor-standing extinguisher and a
+    low-level exit sign included, are not."""
+    from firebim.bim_writer.stage import write_outputs
+    from firebim.world.ifcgen import corridor_loop
+    from firebim.world.scene import Generate
+    corridor_loop(Generate(length_m=14.0, depth_m=8.0, rooms=2)).write(str(tmp_path / "m.ifc"))
+    at = {"mop": ("fire_exit_sign", 0.06), "low": ("smoke_detector", 0.8), "sign": ("fire_exit_sign", 2.3),
+          "lowsign": ("fire_exit_sign", 0.3), "stand": ("fire_extinguisher", 0.3), "det": ("smoke_detector", 2.7)}
+    assets = [{"id": k, "class": c, "position_m": [1.0 + i, 1.1, z], "confidence": 0.9}
+              for i, (k, (c, z)) in enumerate(at.items())]
+    write_outputs(str(tmp_path / "m.ifc"), tmp_path / "out", assets, "s1", {"method": "control frames"})
+    inv = {a["id"]: a for a in json.loads((tmp_path / "out" / "inventory.json").read_text())["assets"]}
+    assert set(inv) == set(at)
+    assert "0.06 m above the floor" in inv["mop"]["flag"] and "unusual for a fire exit sign" in inv["mop"]["flag"]
+    assert "0.80 m above the floor" in inv["low"]["flag"] and "1.80 m or higher" in inv["low"]["flag"]
+    assert not any("flag" in inv[k] for k in ("sign", "lowsign", "stand", "det"))
+    html = (tmp_path / "out" / "report.html").read_text()
+    assert "unusual for a fire exit sign" in html
+    assert "<title>mop: fire_exit_sign</title>" in html     # on the floor plan all the same
+
+
+def test_the_benchmark_worlds_assets_all_lie_at_heights_the_review_flag_accepts():
+    """The mounting-height flag must not fire on the truth: every asset of the bundled scenes, and of random
+    scenes as the training data draws them, lies within its class's MOUNTING_HEIGHT_M."""
+    import yaml
+    from firebim.bim_writer.stage import MOUNTING_HEIGHT_M
+    from firebim.runtime.classes import CLASS_NAMES
+    from firebim.world.randomscene import random_scene
+    assert set(MOUNTING_HEIGHT_M) == set(CLASS_NAMES)
+    docs = [yaml.safe_load(p.read_text()) for p in sorted((ROOT / "scenes").glob("*.yaml"))]
+    docs += [random_scene(seed, look=look) for seed in range(6) for look in ("classic", "real")]
+    seen = 0
+    for doc in docs:
+        for a in doc["assets"]:
+            lo, hi = MOUNTING_HEIGHT_M[a["class"]]
+            z = float(a["position_m"][2])
+            assert (lo is None or z >= lo) and (hi is None or z <= hi), (a, lo, hi)
+            seen += 1
+    assert seen > 300

@@ -163,23 +163,58 @@ def place_on_surfaces(ifc_path: str, assets: list[dict], sim, classes) -> int:
 OUTSIDE_MARGIN_M = 1.0
 
 
-def flag_outside(inventory: list[dict], elements, margin_m: float = OUTSIDE_MARGIN_M) -> int:
+# Where each class is mounted, as the height of its centre above its storey's floor (metres; None: no bound): wide
+# ranges from common practice, so that only what no installer would do is flagged for review: an exit sign lying on
+# the floor (the real flat's floor mop, 6 cm up: tools/eval_real.py), a smoke detector at knee height. Low-level exit
+# signs (ISO 16069 way guidance, top edge 0.4 m or lower) and floor-standing extinguishers stay within them; piping
+# and hidden equipment can be anywhere. The benchmark scenes' assets all lie within them (test).
+MOUNTING_HEIGHT_M = {
+    "fire_extinguisher": (None, 2.0), "fire_exit_sign": (0.15, None), "fire_door_sign": (0.5, None),
+    "fire_alarm": (1.0, None), "emergency_light": (1.5, None), "smoke_detector": (1.8, None),
+    "fire_hose_reel": (0.3, 2.2), "piping_system": (None, None), "sprinkler": (1.8, None),
+    "fire_call_point": (0.6, 2.0), "emergency_door_release": (0.6, 2.0), "fire_blanket": (0.5, 2.2),
+    "fire_equipment_sign": (0.5, None), "firefighting_lift_switch": (0.8, 2.5), "hidden_fire_equipment": (None, None),
+}
+
+
+def flag_height(inventory: list[dict], levels: list) -> list[str]:
+    """Mark (key "flag") the assets whose height above their storey's floor (`levels`: (elevation m, storey) by
+    elevation, as ifcmodel.storeys gives them) is outside their class's MOUNTING_HEIGHT_M; returns their ids. An
+    asset already flagged keeps its flag."""
+    elevation = {st.Name: z for z, st in levels}
+    ids = []
+    for a in inventory:
+        lo, hi = MOUNTING_HEIGHT_M.get(a["class"], (None, None))
+        if a.get("flag") or a.get("storey") not in elevation or (lo is None and hi is None):
+            continue
+        h = float(a["position_m"][2]) - elevation[a["storey"]]
+        if (lo is not None and h < lo) or (hi is not None and h > hi):
+            usual = (f"{lo:.2f} m or higher" if hi is None else f"up to {hi:.2f} m" if lo is None
+                     else f"{lo:.2f}-{hi:.2f} m")
+            a["flag"] = (f"{h:.2f} m above the floor of {a['storey']}: unusual for a {a['class'].replace('_', ' ')} "
+                         f"(usually {usual}); check it is one")
+            log.warning("asset %s (%s) is %.2f m above its storey's floor (usually %s)", a["id"], a["class"], h, usual)
+            ids.append(a["id"])
+    return ids
+
+
+def flag_outside(inventory: list[dict], elements, margin_m: float = OUTSIDE_MARGIN_M) -> list[str]:
     """Mark (key "flag") the assets outside the model's extent (its walls, slabs and ceilings, plus margin_m);
-    returns how many."""
+    returns their ids."""
     shell = [e.verts for e in elements if e.kind in ("wall", "slab", "ceiling") and len(e.verts)]
     if not shell:
-        return 0
+        return []
     v = np.concatenate(shell)
     lo, hi = v.min(0) - margin_m, v.max(0) + margin_m
-    n = 0
+    ids = []
     for a in inventory:
         p = np.asarray(a["position_m"], np.float64)
         d = float(np.linalg.norm(np.maximum(lo - p, 0) + np.maximum(p - hi, 0)))
         if d > 0:
             a["flag"] = f"outside the model's extent by {d:.1f} m: check the alignment"
             log.warning("asset %s (%s) is %.1f m outside the model's extent", a["id"], a["class"], d)
-            n += 1
-    return n
+            ids.append(a["id"])
+    return ids
 
 
 def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list[dict], survey_id: str,
@@ -228,12 +263,13 @@ def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list
     f = open_model(str(out / "enriched.ifc"))
     levels = storey_list(f)
     elements = tessellate(f)
-    if flag_outside(inv, elements):  # recorded in the deliverables, not only in a log
+    outside = set(flag_outside(inv, elements))
+    if outside | set(flag_height(inv, levels)):  # recorded in the deliverables, not only in a log
         write_inventory()
     plans = []
     for i, (z0, st) in enumerate(levels):
         z1 = levels[i + 1][0] if i + 1 < len(levels) else z0 + 4.0
-        on = [a for a in inv if a["storey"] == st.Name and not a.get("flag")]  # a far-off asset would shrink the plan
+        on = [a for a in inv if a["storey"] == st.Name and a["id"] not in outside]  # a far-off one would shrink it
         if not on:
             continue
         plans.append({"name": st.Name, "svg": floor_plan_svg(wall_footprints(elements, z0, z1), on)})
