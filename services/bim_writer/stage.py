@@ -18,7 +18,7 @@ import numpy as np
 from firebim.cluster.surface import rays_to_model, surface_position, surface_scene
 from firebim.runtime.config import build
 from firebim.runtime.ifcmodel import (choose_storey, open_model, space_map, storey_elements, storey_levels,
-                                      storeys as storey_list, tessellate)
+                                      storeys as storey_list, tessellate, SHELL)
 
 from .align import AlignmentError, AutoAlignParams, Similarity, auto_align, from_control_frames, read_control_frames
 from .report import evidence_crop, floor_plan_svg, render_report, wall_footprints
@@ -262,7 +262,7 @@ def write_outputs(ifc_path: str, out_dir: str | pathlib.Path, assets_model: list
                 crops[a["id"]] = evidence_crop(img, poses_model[best], p)
     f = open_model(str(out / "enriched.ifc"))
     levels = storey_list(f)
-    elements = tessellate(f)
+    elements = tessellate(f, classes=SHELL)   # walls for the plans, walls, slabs and ceilings for the extent
     outside = set(flag_outside(inv, elements))
     if outside | set(flag_height(inv, levels)):  # recorded in the deliverables, not only in a log
         write_inventory()

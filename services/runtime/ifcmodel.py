@@ -38,16 +38,25 @@ class ElementMesh:
 
     @property
     def kind(self) -> str:
-        c = self.ifc_class
-        if c.startswith("IfcWall") or c in ("IfcCurtainWall", "IfcPlate", "IfcColumn"):
-            return "wall"
-        if c == "IfcCovering":
-            return "ceiling"
-        if c in ("IfcSlab", "IfcRoof"):
-            return "slab"
-        if c == "IfcWindow":
-            return "window"
-        return "other"
+        return kind_of(self.ifc_class)
+
+
+def kind_of(c: str) -> str:
+    """What an IFC class is to the alignment, the report and the flags: wall, ceiling, slab, window or other."""
+    if c.startswith("IfcWall") or c in ("IfcCurtainWall", "IfcPlate", "IfcColumn"):
+        return "wall"
+    if c == "IfcCovering":
+        return "ceiling"
+    if c in ("IfcSlab", "IfcRoof"):
+        return "slab"
+    if c == "IfcWindow":
+        return "window"
+    return "other"
+
+
+# The rendered classes that bound a building (walls, slabs, ceilings): all the report's plans and the outside flag
+# need, so the writer need not tessellate furniture, windows, stairs and its own assets a second time.
+SHELL = tuple(c for c in RENDERED if kind_of(c) in ("wall", "slab", "ceiling"))
 
 
 def open_model(path: str) -> ifcopenshell.file:
