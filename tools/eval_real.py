@@ -253,6 +253,7 @@ def located_assets(model_path: str, folder: pathlib.Path, verifier: str = "auto"
     reconstruction's floor (z = 0). The SfM is cached in `work` (default ~/.cache/firebim/sfm/<frames digest>);
     frames that do not reconstruct give {"error": the reason}."""
     import hashlib
+    from firebim.bim_writer.stage import unusual_height
     from firebim.cluster.triangulate import TriangulationParams, arbitrate, instance_rays, triangulate
     from firebim.merge.stage import FaceLabels, merge_label_maps
     from firebim.project.stage import FrameView, ProjectParams, project_labels
@@ -293,7 +294,9 @@ def located_assets(model_path: str, folder: pathlib.Path, verifier: str = "auto"
     return {"folder": str(folder), "frames": len(frames), "registered": len(poses), "points": int(len(res.xyz)),
             "assets": len(found), "by_class": dict(sorted(by_class.items(), key=lambda kv: -kv[1])),
             "located": [{"class": a.class_name, "height_m": round(float(a.centroid_m[2]), 2),
-                         "frames": len(a.frames), "confidence": round(float(a.confidence), 2)} for a in found]}
+                         "frames": len(a.frames), "confidence": round(float(a.confidence), 2),
+                         # what the BIM writer would flag for review in the survey's inventory and report
+                         "flag": unusual_height(a.class_name, float(a.centroid_m[2]))} for a in found]}
 
 
 def main(argv=None) -> int:
@@ -349,7 +352,8 @@ def main(argv=None) -> int:
                 print(f"  located as a survey locates them ({lr['registered']} of {lr['frames']} frames registered, "
                       f"{lr['points']} points): {lr['assets']} asset(s)"
                       + "".join(f"; {x['class']} {x['height_m']:.2f} m above the floor, seen in {x['frames']} "
-                                f"frames" for x in lr["located"]))
+                                f"frames" + (f" (flagged for review: {x['flag']})" if x["flag"] else "")
+                                for x in lr["located"]))
         if pano_dir == DEFAULT_PANORAMAS:
             print(f"Panoramas: {PANORAMA_CREDIT}")
     if a.json:

@@ -177,6 +177,16 @@ MOUNTING_HEIGHT_M = {
 }
 
 
+def unusual_height(cls: str, height_m: float) -> str | None:
+    """Why an asset of class `cls` with its centre `height_m` above the floor is worth a check (its class's
+    MOUNTING_HEIGHT_M), or None where the height is usual."""
+    lo, hi = MOUNTING_HEIGHT_M.get(cls, (None, None))
+    if (lo is None or height_m >= lo) and (hi is None or height_m <= hi):
+        return None
+    usual = f"{lo:.2f} m or higher" if hi is None else f"up to {hi:.2f} m" if lo is None else f"{lo:.2f}-{hi:.2f} m"
+    return f"unusual for a {cls.replace('_', ' ')} (usually {usual}); check it is one"
+
+
 def flag_height(inventory: list[dict], levels: list) -> list[str]:
     """Mark (key "flag") the assets whose height above their storey's floor (`levels`: (elevation m, storey) by
     elevation, as ifcmodel.storeys gives them) is outside their class's MOUNTING_HEIGHT_M; returns their ids. An
@@ -184,16 +194,13 @@ def flag_height(inventory: list[dict], levels: list) -> list[str]:
     elevation = {st.Name: z for z, st in levels}
     ids = []
     for a in inventory:
-        lo, hi = MOUNTING_HEIGHT_M.get(a["class"], (None, None))
-        if a.get("flag") or a.get("storey") not in elevation or (lo is None and hi is None):
+        if a.get("flag") or a.get("storey") not in elevation:
             continue
         h = float(a["position_m"][2]) - elevation[a["storey"]]
-        if (lo is not None and h < lo) or (hi is not None and h > hi):
-            usual = (f"{lo:.2f} m or higher" if hi is None else f"up to {hi:.2f} m" if lo is None
-                     else f"{lo:.2f}-{hi:.2f} m")
-            a["flag"] = (f"{h:.2f} m above the floor of {a['storey']}: unusual for a {a['class'].replace('_', ' ')} "
-                         f"(usually {usual}); check it is one")
-            log.warning("asset %s (%s) is %.2f m above its storey's floor (usually %s)", a["id"], a["class"], h, usual)
+        why = unusual_height(a["class"], h)
+        if why:
+            a["flag"] = f"{h:.2f} m above the floor of {a['storey']}: {why}"
+            log.warning("asset %s (%s) is %.2f m above its storey's floor: %s", a["id"], a["class"], h, why)
             ids.append(a["id"])
     return ids
 
