@@ -9,7 +9,7 @@ GEN := services/v1
 PROTOS := $(wildcard proto/firebim/v1/*.proto)
 PROTO_STAMP := $(GEN)/.stamp
 
-.PHONY: setup setup-run proto test test-fast test-tier2 test-all test-hosts demo bench bench-queue bench-queue-pg bench-tls eval lint model model-bg faces faces-v5 faces-v6 train-setup verifier eval-real clean help
+.PHONY: setup setup-run proto test test-fast test-tier2 test-all test-hosts demo bench bench-queue bench-queue-pg bench-tls eval lint model model-bg faces faces-v5 faces-v6 faces-v7 train-setup verifier eval-real clean help
 
 help:
 	@echo "make demo   - set up if needed, synthesise the demo scene, run it through the local stack, print results"
@@ -28,6 +28,7 @@ help:
 	@echo "make model-bg - the same in the background, niced (tools/train/ctl.sh status|pause|resume|stop)"
 	@echo "make faces-v5 - render the v5-clutter training faces (resumable, lowest priority) and mix in the real photos"
 	@echo "make faces-v6 - v5 plus 8 scenes of household things in the assets' colours (the campaign's data since session 19)"
+	@echo "make faces-v7 - v6 with plain white ceilings lit as real ones are (session 21; validation stays v5's)"
 	@echo "make verifier - train and calibrate the second-stage verifier (build/verifier; ~1 h CPU)"
 	@echo "make eval-real - the bundled model on real photos in ../shared/data (as photographed, survey scale)"
 	@echo "make bench-sfm-workers - SfM with one and two reconstruct workers (one thread each) beside the one-task path"
@@ -148,6 +149,27 @@ faces-v6: faces-v5
 	elif [ -f $(REAL)/data.yaml ]; then $(BIN)/python tools/train/mix_data.py --faces $(FACES_V5)-render --real $(REAL) \
 	  --repeat 10 --survey-pastes 10 --version v6-household --also $(FACES_HH) --out $(FACES_V6); \
 	else echo "faces-v6: no real photos at $(REAL) to mix in (tools/train/mix_data.py needs them)"; exit 2; fi
+
+# data v7-ceilings (session 21): v6's scenes with the real look's ceilings in plain white paint lit by the room's
+# bounce light, as real ceilings are (`firebim synth-faces --plain-ceilings`; tools/measure_ceilings.py: ceiling/wall
+# brightness 0.74 -> 0.97, the real flat 1.00) and half the smoke detectors low smooth domes (render.asset_version 2);
+# ~75 min on 2 cores, resumable; validation stays v5's faces.
+# make model-bg FACES=$(FACES_V7)
+FACES_V7 ?= $(HOME)/.cache/firebim/faces-v7
+faces-v7: faces-v6
+	OUT=$(FACES_V7)-render SCENES=44 JOBS=2 ARGS="--clutter 10 --clutter-crops 0.5 --plain-ceilings" \
+	  bash tools/train/render_faces.sh
+	@if [ ! -f $(FACES_HH)-v7/counts.json ]; then \
+	  rm -rf $(FACES_HH)-v7; mkdir -p $(FACES_HH)-v7; \
+	  nice -n 19 $(BIN)/firebim synth-faces --out $(FACES_HH)-v7 $(HH_ARGS) --plain-ceilings --part 0/2 & p0=$$!; \
+	  nice -n 19 $(BIN)/firebim synth-faces --out $(FACES_HH)-v7 $(HH_ARGS) --plain-ceilings --part 1/2 & p1=$$!; \
+	  wait $$p0 && wait $$p1 && $(BIN)/firebim synth-faces --out $(FACES_HH)-v7 --merge; \
+	else echo "faces-v7: $(FACES_HH)-v7 exists"; fi
+	@if [ -f $(FACES_V7)/counts.json ]; then echo "faces-v7: $(FACES_V7) exists"; \
+	elif [ -f $(REAL)/data.yaml ]; then $(BIN)/python tools/train/mix_data.py --faces $(FACES_V7)-render --real $(REAL) \
+	  --repeat 10 --survey-pastes 10 --version v7-ceilings --also $(FACES_HH)-v7 --val-from $(FACES_V5)-render \
+	  --out $(FACES_V7); \
+	else echo "faces-v7: no real photos at $(REAL) to mix in (tools/train/mix_data.py needs them)"; exit 2; fi
 
 train-setup:
 	bash tools/train/setup.sh

@@ -250,6 +250,10 @@ def register_stage_commands(sub) -> None:
     p.add_argument("--household", type=int, default=0,
                    help="household things per scene in the assets' signal colours (red and green items on the floor, "
                         "towels, cookers, laptops: what a real flat's false positives were; data version v6-household)")
+    p.add_argument("--plain-ceilings", action="store_true",
+                   help="real look: ceilings in plain white paint, lit by the room's bounce light, as real ceilings are "
+                        "(the look drew them as the floor, dark and mottled), and half the smoke detectors low smooth "
+                        "domes (render.asset_version 2; data version v7-ceilings)")
     p.add_argument("--clutter-crops", type=float, default=0.0,
                    help="chance that a face with assets and a distractor also gives a crop centred on the distractor")
     p.add_argument("--part", help="K/N: write only scenes with index %% N == K (run N processes, then --merge)")
@@ -378,7 +382,7 @@ def _synth_faces(a) -> int:
                         crops_per_face=a.crops_per_face, background_keep=a.background_keep, spacing_m=a.spacing_m,
                         look=a.look, real_share=a.real_share, n_assets=a.assets, scene_ids=ids,
                         n_clutter=a.clutter, clutter_crops=a.clutter_crops, n_household=a.household,
-                        val_background_keep=a.val_background_keep,
+                        val_background_keep=a.val_background_keep, plain_ceilings=a.plain_ceilings,
                         progress=lambda m: print(m, file=sys.stderr, flush=True))
     print(json.dumps(doc["images"]))
     return 0

@@ -119,6 +119,82 @@ def test_a_floor_can_be_textured_under_plain_walls(tmp_path):
         parse_scene({**load_scene(ROOT / "scenes" / "smoke.yaml").raw, "render": {"floor_texture": 2}}, "x.yaml")
 
 
+def test_ceilings_can_be_plain_white_paint_lit_by_the_room_and_nothing_else_changes(tmp_path):
+    """Real ceilings are plain white paint about as bright as the walls (the shared flat: ceiling/wall 1.00, fine
+    grain a sixth of the walls'), where the real look drew them as the floor: dark and mottled (0.74 over six random
+    scenes; tools/measure_ceilings.py). render.ceiling_texture paints the undersides of slabs plain white, and
+    ceiling_bounce adds the room's bounce light to what faces down; the walls and floor render as before, and
+    without them the frames are what they were."""
+    from firebim.world.synth import synth
+    runs = {"before": {}, "plain": {"ceiling_texture": 0.0}, "lit": {"ceiling_texture": 0.0, "ceiling_bounce": 0.1}}
+    for name, extra in runs.items():
+        sc = tiny("real", wall_texture=1.0, floor_texture=1.0, camera=False, **extra)
+        sc.survey.surveyor = False
+        synth(sc, tmp_path / name)
+    img = {n: cv2.imread(str(tmp_path / n / "frames" / "frame_0002.jpg"), cv2.IMREAD_GRAYSCALE).astype(np.float32)
+           for n in runs}
+    inst = cv2.imread(str(tmp_path / "plain" / "instances" / "frame_0002.png"), cv2.IMREAD_UNCHANGED)
+    h = img["plain"].shape[0]
+    up = slice(0, int(0.12 * h))
+    ceiling = np.zeros_like(inst, bool)
+    ceiling[up] = inst[up] == 0
+    grain = {n: np.abs(im - cv2.GaussianBlur(im, (0, 0), 4)) for n, im in img.items()}
+    assert grain["plain"][ceiling].mean() < 0.5 * grain["before"][ceiling].mean()     # plain paint
+    assert img["plain"][ceiling].mean() > 1.1 * img["before"][ceiling].mean()         # white paint
+    assert img["lit"][ceiling].mean() > img["plain"][ceiling].mean() + 8              # and lit by the room
+    below = slice(h // 2 + 1, h)   # below the horizon no ceiling is seen: the walls and floor there are as they were
+    for name in ("plain", "lit"):
+        building = inst[below] == 0    # (the assets' undersides do get the bounce light)
+        assert np.abs(img[name][below] - img["before"][below])[building].mean() < 0.5, name
+    sc = tiny("real", wall_texture=1.0, floor_texture=1.0, camera=False)
+    sc.survey.surveyor = False
+    synth(sc, tmp_path / "again")
+    assert (tmp_path / "again" / "frames" / "frame_0002.jpg").read_bytes() == \
+        (tmp_path / "before" / "frames" / "frame_0002.jpg").read_bytes()
+    with pytest.raises(SceneError, match="ceiling_texture"):
+        parse_scene({**load_scene(ROOT / "scenes" / "smoke.yaml").raw, "render": {"ceiling_texture": -1}}, "x.yaml")
+    with pytest.raises(SceneError, match="ceiling_bounce"):
+        parse_scene({**load_scene(ROOT / "scenes" / "smoke.yaml").raw, "render": {"ceiling_bounce": "lots"}}, "x.yaml")
+
+
+def test_random_scenes_get_plain_ceilings_only_when_asked_and_are_otherwise_the_same():
+    """Data v7's plain ceilings come from a stream of their own: a scene drawn with them is the scene drawn without
+    them plus its ceilings' paint and bounce light, so v5's and v6's scenes render as they did."""
+    from firebim.world.randomscene import CEILING_BOUNCE, random_scene
+    for seed in (3, 1007):
+        old, new = random_scene(seed, look="real", n_clutter=4), random_scene(seed, look="real", n_clutter=4,
+                                                                               plain_ceilings=True)
+        assert "ceiling_texture" not in old["render"] and "ceiling_bounce" not in old["render"]
+        extra = {k: v for k, v in new["render"].items() if k not in old["render"]}
+        assert set(extra) == {"ceiling_texture", "ceiling_bounce", "asset_version"} and extra["asset_version"] == 2
+        assert {k: v for k, v in new.items() if k != "render"} == {k: v for k, v in old.items() if k != "render"}
+        assert 0.0 <= extra["ceiling_texture"] <= 0.1 and CEILING_BOUNCE[0] <= extra["ceiling_bounce"] <= CEILING_BOUNCE[1]
+    assert "ceiling_texture" not in random_scene(3, look="classic", plain_ceilings=True)["render"]
+
+
+def test_asset_version_2_adds_the_low_profile_smoke_detector_and_version_1_is_as_it_was():
+    """The shared flat's one smoke detector is a smooth low dome; the real look drew every detector tall, with
+    high-contrast vent slots. Asset version 2 (data v7) draws half of them as low smooth domes; version 1, the
+    default, draws what it drew (the same parts for the same seed)."""
+    from firebim.world.assets_real import build_real, smoke_detector
+    v1 = [build_real("smoke_detector", np.random.default_rng(s)) for s in range(40)]
+    same = [smoke_detector(np.random.default_rng(s)) for s in range(40)]
+    assert all(a.extent == b.extent and len(a.parts) == len(b.parts) for a, b in zip(v1, same))
+    assert min(m.extent[2] for m in v1) > 0.05                     # all tall (base, vented frustum, dome)
+    v2 = [build_real("smoke_detector", np.random.default_rng(s), 2) for s in range(40)]
+    low = [m for m in v2 if m.extent[2] < 0.04]
+    assert 10 <= len(low) <= 30                                    # about half
+    for m in low:
+        assert 0.10 <= m.extent[0] <= 0.14 and m.cls == "smoke_detector"
+        cap = m.parts[0].cap.astype(np.float32)
+        assert cap.max() - cap.min() < 60                          # faint detail, no black slots
+    tall = [m for m in v2 if m.extent[2] >= 0.04]
+    assert tall and min(float(m.parts[1].side.min()) for m in tall) < 150   # the vented style stays too
+    assert build_real("sprinkler", np.random.default_rng(3), 2).extent == build_real("sprinkler", np.random.default_rng(3)).extent
+    with pytest.raises(SceneError, match="asset_version"):
+        parse_scene({**load_scene(ROOT / "scenes" / "smoke.yaml").raw, "render": {"asset_version": 3}}, "x.yaml")
+
+
 def test_camera_effects_are_seeded_and_visible():
     from firebim.world import camera
     img = np.full((128, 256, 3), 120, np.uint8)

@@ -131,3 +131,11 @@ def test_a_campaign_dataset_joins_more_rendered_training_crops_but_keeps_its_own
     clash = faces("clash", ["s1_a"], [])
     with pytest.raises(mix.TrainDataError, match="clash.*s1_a.jpg"):
         mix.mix(v5, SHARED, tmp_path / "v6b", 1, "v6", also=[clash])
+    # a new look's data (v7: v5's scenes re-rendered) keeps validating on the faces the curve has (--val-from)
+    v7r = faces("v7r", ["s1_a", "s1_b"], ["s2_v", "s3_v"])
+    doc = mix.mix(v7r, SHARED, tmp_path / "v7", 1, "v7-ceilings", val_from=v5)
+    val = sorted((tmp_path / "v7" / "images" / "val").iterdir())
+    assert [p.name for p in val] == ["s2_v.jpg"] and val[0].resolve() == (v5 / "images" / "val" / "s2_v.jpg").resolve()
+    assert (tmp_path / "v7" / "labels" / "val" / "s2_v.txt").resolve().parent == (v5 / "labels" / "val").resolve()
+    assert (tmp_path / "v7" / "images" / "train" / "s1_a.jpg").resolve().parent == (v7r / "images" / "train").resolve()
+    assert doc["images"]["val"] == 1 and doc["validation_from"] == str(v5.resolve())

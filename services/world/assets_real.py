@@ -400,7 +400,9 @@ def emergency_light(rng):
              emissive=1.2)])
 
 
-def smoke_detector(rng):
+def smoke_detector(rng, version: int = 1):
+    if version >= 2 and rng.random() < 0.5:
+        return _low_profile_detector(rng)
     r = _u(rng, 0.045, 0.065)
     body = _jitter((232, 236, 236), rng, 14)
     vents = _canvas(128, 32, body)
@@ -418,6 +420,32 @@ def smoke_detector(rng):
         Part("sphere", (0.7 * r, 0.7 * r, 0.012), (0, 0, 0.048), body, side=_canvas(16, 16, body), gloss=0.4),
         Part("sphere", (0.004, 0.004, 0.003), (0.6 * r, 0, 0.043), led, side=_canvas(4, 4, led),
              emissive=1.3 if rng.random() < 0.5 else 0.0, gloss=0.8)])
+
+
+def _low_profile_detector(rng):
+    """The smooth low dome most homes and many offices have (the shared flat's one): a white disc 10-14 cm across
+    and 2-3.5 cm deep, with a faint rim and, on some, faint vent slits, and a small LED; the vented style above is
+    what the real look drew before asset version 2."""
+    r = _u(rng, 0.05, 0.07)
+    body = _jitter((236, 238, 238), rng, 10)
+    faint = tuple(max(0, c - int(rng.integers(8, 22))) for c in body)
+    cap = _canvas(128, 128, body)
+    cv2.circle(cap, (64, 64), int(rng.integers(44, 58)), faint, 2)
+    if rng.random() < 0.5:   # a faint ring of vent slits
+        for k in range(24):
+            a = 2 * np.pi * k / 24
+            p0 = (int(64 + 30 * np.cos(a)), int(64 + 30 * np.sin(a)))
+            p1 = (int(64 + 38 * np.cos(a)), int(64 + 38 * np.sin(a)))
+            cv2.line(cap, p0, p1, faint, 1)
+    depth = _u(rng, 0.012, 0.022)
+    led = (30, 30, 230) if rng.random() < 0.7 else (40, 200, 40)
+    return _assemble("smoke_detector", [
+        Part("cylinder", (r, 0.012), (0, 0, 0.006), body, cap=_grime(cap, rng, 3), side=_canvas(16, 8, faint),
+             axis="z", gloss=_u(rng, 0.2, 0.4)),                                                          # base
+        Part("sphere", (0.85 * r, 0.85 * r, depth), (0, 0, 0.012), body, side=_grime(_canvas(64, 64, body), rng, 3),
+             gloss=_u(rng, 0.2, 0.4)),                                                                     # dome
+        Part("sphere", (0.003, 0.003, 0.002), (0.55 * r, 0, 0.012 + 0.5 * depth), led, side=_canvas(4, 4, led),
+             emissive=1.3 if rng.random() < 0.4 else 0.0, gloss=0.8)])
 
 
 def sprinkler(rng):
@@ -476,9 +504,15 @@ BUILDERS = {
 }
 
 
-def build_real(cls: str, rng: np.random.Generator) -> AssetModel:
-    """A varied model of class `cls` in the "real" look."""
-    return BUILDERS[cls](rng)
+# The real look's asset models by version (render.asset_version): 1, as drawn since session 12; 2 adds the low-profile
+# smooth smoke detector (half of them; data v7). A builder not named here is the same in every version.
+ASSET_VERSIONS = (1, 2)
+VERSIONED = {"smoke_detector"}
+
+
+def build_real(cls: str, rng: np.random.Generator, version: int = 1) -> AssetModel:
+    """A varied model of class `cls` in the "real" look (its `version`: ASSET_VERSIONS)."""
+    return BUILDERS[cls](rng, version) if cls in VERSIONED else BUILDERS[cls](rng)
 
 
 def build_distractor_real(kind: str, rng: np.random.Generator) -> AssetModel:

@@ -86,7 +86,7 @@ def write_dataset(out_dir: str | pathlib.Path, n_scenes: int, seed: int = 100, v
                   resolution=(2048, 1024), spacing_m: float = 1.2, progress=print, look: str = "mix",
                   real_share: float = 0.75, hard_negative_keep: float = 0.35, val_background_keep: float = 0.1,
                   n_assets: int = 30, scene_ids: list[int] | None = None, n_clutter: int = 0,
-                  clutter_crops: float = 0.0, n_household: int = 0) -> dict:
+                  clutter_crops: float = 0.0, n_household: int = 0, plain_ceilings: bool = False) -> dict:
     """Training crops and validation faces from random scenes.
 
     Train: native-scale `crop_px` crops of the faces, centred on the instances of the classes seen least
@@ -100,7 +100,8 @@ def write_dataset(out_dir: str | pathlib.Path, n_scenes: int, seed: int = 100, v
     cabinets; data version v5-clutter), and `clutter_crops` is the chance that a training face showing a
     distractor also gives a crop centred on it even when the face has assets (labelled as usual): in v4 only faces
     without assets gave hard negatives, 2 % of the crops. `n_household` adds household things in the assets'
-    signal colours (red and green items, towels, cookers, laptops; data version v6-household).
+    signal colours (red and green items, towels, cookers, laptops; data version v6-household). `plain_ceilings`
+    paints the real look's ceilings plain white and lights them as a room does (data version v7-ceilings).
     """
     out = pathlib.Path(out_dir)
     layout = Layout()
@@ -119,7 +120,8 @@ def write_dataset(out_dir: str | pathlib.Path, n_scenes: int, seed: int = 100, v
         scene_look = look if look != "mix" else ("real" if rng.random() < real_share else "classic")
         looks[seed + k] = scene_look
         raw = random_scene(seed + k, resolution=resolution, spacing_m=spacing_m, look=scene_look, n_assets=n_assets,
-                           class_weights=CLASS_WEIGHTS, n_clutter=n_clutter, n_household=n_household)
+                           class_weights=CLASS_WEIGHTS, n_clutter=n_clutter, n_household=n_household,
+                           plain_ceilings=plain_ceilings)
         scene = parse_scene(raw, raw["name"])
         with tempfile.TemporaryDirectory() as tmp:
             synth(scene, tmp, skip_unmounted=True, distractor_ids=True)

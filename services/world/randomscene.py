@@ -15,15 +15,21 @@ HEIGHTS = {
     "fire_equipment_sign": (1.5, 2.2), "firefighting_lift_switch": (1.3, 1.8), "hidden_fire_equipment": (0.6, 1.2),
 }
 CEILING_CLASSES = ("smoke_detector", "sprinkler", "piping_system")
+# the bounce light of plain ceilings: a range that puts them about as bright as the walls, as in the shared flat
+# (ceiling/wall 1.00; tools/measure_ceilings.py)
+CEILING_BOUNCE = (0.03, 0.15)
 
 
 def random_scene(seed: int, n_assets: int = 30, n_distractors: int = 12, resolution=(2048, 1024),
                  spacing_m: float = 1.2, look: str = "classic", class_weights: dict | None = None,
-                 n_clutter: int = 0, n_household: int = 0) -> dict:
+                 n_clutter: int = 0, n_household: int = 0, plain_ceilings: bool = False) -> dict:
     """A random corridor loop; `look: real` also draws the paint (plain to textured) and the light spacing;
     `n_clutter` adds room-scale clutter with busy patterns (textiles, pictures, screens, cabinets) as distractors,
     and `n_household` household things in the assets' signal colours (red and green items on the floor, towels,
-    cookers, laptops), each drawn from its own random stream so the scene is otherwise the one without them."""
+    cookers, laptops), each drawn from its own random stream so the scene is otherwise the one without them.
+    `plain_ceilings` (real look; data v7): ceilings in plain white paint lit by the room's bounce light, as real
+    ceilings are (render.ceiling_texture, ceiling_bounce, from a stream of their own), and what hangs on them as
+    real ones look (render.asset_version 2: low-profile smooth smoke detectors)."""
     rng = np.random.default_rng(seed)
     L = float(rng.uniform(14, 26))
     D = float(rng.uniform(8, 14))
@@ -85,6 +91,10 @@ def random_scene(seed: int, n_assets: int = 30, n_distractors: int = 12, resolut
         lr = np.random.default_rng([seed, 5])
         render.update(wall_texture=float(lr.choice([0.0, 0.1, 0.25, 0.5, 1.0])),
                       light_spacing_m=float(lr.uniform(2.2, 4.5)))
+        if plain_ceilings:
+            cr = np.random.default_rng([seed, 9])
+            render.update(ceiling_texture=float(cr.choice([0.0, 0.0, 0.05, 0.1])),
+                          ceiling_bounce=float(cr.uniform(*CEILING_BOUNCE)), asset_version=2)
     return {
         "name": f"random-{seed}",
         "render": render,

@@ -103,12 +103,15 @@ class World:
     """A building, its assets and the textures; renders panoramas."""
 
     def __init__(self, elements: list[ElementMesh], assets: list[PlacedAsset], seed: int = 0, look: str = "classic",
-                 wall_texture: float = 1.0, lights: np.ndarray | None = None, floor_texture: float | None = None):
+                 wall_texture: float = 1.0, lights: np.ndarray | None = None, floor_texture: float | None = None,
+                 ceiling_texture: float | None = None, ceiling_bounce: float = 0.0):
         if look not in LOOKS:
             raise ValueError(f"unknown look {look!r} (one of {', '.join(LOOKS)})")
         self.look = look
         self.wall_texture = float(wall_texture)
         self.floor_texture = self.wall_texture if floor_texture is None else float(floor_texture)
+        self.ceiling_texture = None if ceiling_texture is None else float(ceiling_texture)
+        self.ceiling_bounce = float(ceiling_bounce)
         self.lights = np.zeros((0, 4), np.float32) if lights is None else np.asarray(lights, np.float32).reshape(-1, 4)
         rng = np.random.default_rng(seed)
         self.textures = [noise_texture(rng) for _ in range(3)]
@@ -122,6 +125,11 @@ class World:
             palette = BASE_COLOURS.get(el.kind, BASE_COLOURS["other"])
             colour = np.array(palette[rng.integers(len(palette))], np.float32)
             self.geom[gid] = ("building", colour, rng.uniform(0, TEX_SIZE, 2), el.kind)
+        # the ceilings' paint, from a stream of its own: the draws above (and so every scene rendered before
+        # ceiling_texture existed) stay as they were
+        crng = np.random.default_rng([seed, 21])
+        self.ceiling_colour = {gid: np.array(BASE_COLOURS["ceiling"][crng.integers(len(BASE_COLOURS["ceiling"]))],
+                                             np.float32) for gid in sorted(self.geom)}
         self.assets = assets
         for a in assets:
             for part in a.model.parts:
@@ -168,6 +176,11 @@ class World:
             if info[0] == "building":
                 colour[sel] = self._surface(p[sel], normals[sel], info[1], info[2],
                                             self.floor_texture if info[3] == "slab" else self.wall_texture)
+                if self.ceiling_texture is not None:   # what is seen from below: a ceiling
+                    up = sel[(np.abs(normals[sel, 2]) > 0.7) & (d[sel, 2] > 0)]
+                    if len(up):
+                        colour[up] = self._surface(p[up], normals[up], self.ceiling_colour[int(gid)], info[2],
+                                                   self.ceiling_texture)
             else:
                 a, part, part_from_world = info[1], info[2], info[3]
                 colour[sel] = _asset_colour(part, part_from_world, p[sel], normals[sel])
@@ -207,6 +220,8 @@ class World:
         v = -d
         cosv = np.abs(np.einsum("ij,ij->i", n, v))
         shade = 0.30 + 0.12 * cosv
+        if self.ceiling_bounce > 0:   # the floor's and walls' light, thrown back onto what faces down
+            shade += self.ceiling_bounce * np.clip(-n[:, 2], 0.0, 1.0)
         spec = np.zeros(len(p), np.float32)
         if len(self.lights):
             near = self.lights[np.argsort(np.linalg.norm(self.lights[:, :3] - cam[None, :], axis=1))[:8]]

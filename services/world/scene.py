@@ -88,6 +88,15 @@ class Render:
     # the floor's own texture (vinyl, tiles, carpet are rarely plain even where the walls are); default: as the walls
     floor_texture: float | None = None
     camera: bool | None = None     # default: on for "real", off for "classic"
+    # the ceilings' own paint (the undersides of slabs and coverings): real ceilings are plain white paint, where
+    # these surfaces took the floor's texture and colour (a dark mottled ceiling); default: as before
+    ceiling_texture: float | None = None
+    # "real": light that the floor and walls throw back up, as extra fill on surfaces facing down (the ceilings and
+    # what hangs on them); 0: the ceiling lights alone, which barely reach a ceiling they hang on
+    ceiling_bounce: float = 0.0
+    # "real": the version of its asset models (assets_real.ASSET_VERSIONS): 1 as before; 2 adds low-profile
+    # smooth smoke detectors
+    asset_version: int = 1
     light_spacing_m: float = 3.0   # "real": a ceiling light every this many metres along the walk
 
 
@@ -153,6 +162,15 @@ def parse_scene(raw: dict, where: str = "scene", base_dir: str = ".", name: str 
         if not (isinstance(render.floor_texture, (int, float)) and 0.0 <= render.floor_texture <= 1.0):
             raise SceneError(f"{where}: render.floor_texture must be a number from 0 (plain) to 1 (noise), or absent")
         render.floor_texture = float(render.floor_texture)
+    if render.ceiling_texture is not None:
+        if not (isinstance(render.ceiling_texture, (int, float)) and 0.0 <= render.ceiling_texture <= 1.0):
+            raise SceneError(f"{where}: render.ceiling_texture must be a number from 0 (plain) to 1 (noise), or absent")
+        render.ceiling_texture = float(render.ceiling_texture)
+    if not (isinstance(render.ceiling_bounce, (int, float)) and 0.0 <= render.ceiling_bounce <= 1.0):
+        raise SceneError(f"{where}: render.ceiling_bounce must be a number from 0 (none) to 1")
+    render.ceiling_bounce = float(render.ceiling_bounce)
+    if render.asset_version not in (1, 2) or isinstance(render.asset_version, bool):
+        raise SceneError(f"{where}: render.asset_version must be 1 or 2")
     b = dict(top.get("building") or {})
     gen = b.get("generate")
     if gen is not None:

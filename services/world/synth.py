@@ -172,7 +172,10 @@ def build_world(scene: Scene, out: pathlib.Path | None = None, skip_unmounted: b
     probe = _Probe(elements)
     rng = np.random.default_rng(scene.seed + 1000)
     real = scene.render.look == "real"
-    build = assets_real.build_real if real else asset_lib.build
+    version = scene.render.asset_version
+
+    def build(cls, r):
+        return assets_real.build_real(cls, r, version) if real else asset_lib.build(cls, r)
     build_distractor = assets_real.build_distractor_real if real else asset_lib.build_distractor
 
     def mounted(spec, model):
@@ -238,7 +241,8 @@ def synth(scene: Scene, out_dir: str | pathlib.Path, video: bool = False, progre
         lights = ceiling_lights(_Probe(elements), scene.survey.path_m, z0, look.light_spacing_m, others,
                                 np.random.default_rng([scene.seed, 77]))
     world = World(elements, placed + others, scene.seed, look=look.look, wall_texture=look.wall_texture,
-                  floor_texture=look.floor_texture, lights=lights)
+                  floor_texture=look.floor_texture, lights=lights, ceiling_texture=look.ceiling_texture,
+                  ceiling_bounce=look.ceiling_bounce)
     camera_on = look.camera if look.camera is not None else look.look == "real"
     cam_rng = np.random.default_rng([scene.seed, 78])
     rng = np.random.default_rng(scene.seed)

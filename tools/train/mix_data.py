@@ -113,10 +113,14 @@ def survey_paste(photo: np.ndarray, photo_labels: str, bg: np.ndarray, bg_labels
 
 
 def mix(faces: pathlib.Path, real: pathlib.Path, out: pathlib.Path, repeat: int, version: str,
-        pastes: int = 0, seed: int = 0, also: list[pathlib.Path] = ()) -> dict:
+        pastes: int = 0, seed: int = 0, also: list[pathlib.Path] = (), val_from: pathlib.Path | None = None) -> dict:
     """`also`: more synth-faces folders whose training crops join the training set (their validation faces do
-    not: validation stays `faces`' own, so the learning curve stays comparable)."""
+    not: validation stays `faces`' own, so the learning curve stays comparable). `val_from`: take the validation
+    faces from that synth-faces folder instead (a new look's data keeps validating on the faces the curve has)."""
     counts = json.loads((faces / "counts.json").read_text())
+    if val_from is not None:
+        counts = dict(counts, images=dict(counts["images"],
+                                          val=json.loads((val_from / "counts.json").read_text())["images"]["val"]))
     joined = []
     for kind in ("images", "labels"):
         (out / kind / "train").mkdir(parents=True, exist_ok=True)
@@ -137,9 +141,10 @@ def mix(faces: pathlib.Path, real: pathlib.Path, out: pathlib.Path, repeat: int,
     for split in ("train", "val"):
         for kind in ("images", "labels"):
             (out / kind / split).mkdir(parents=True, exist_ok=True)
-        for img in sorted((faces / "images" / split).iterdir()):
+        src = val_from if (split == "val" and val_from is not None) else faces
+        for img in sorted((src / "images" / split).iterdir()):
             _link(img, out / "images" / split / img.name)
-            lbl = faces / "labels" / split / f"{img.stem}.txt"
+            lbl = src / "labels" / split / f"{img.stem}.txt"
             if lbl.is_file():
                 _link(lbl, out / "labels" / split / lbl.name)
     with tempfile.TemporaryDirectory(prefix="firebim-mix-") as tmp:
@@ -179,6 +184,8 @@ def mix(faces: pathlib.Path, real: pathlib.Path, out: pathlib.Path, repeat: int,
                           "instances": {k: v for k, v in inst.items() if v}, "class_map": doc["class_map"]}
     if joined:
         counts["also"] = joined
+    if val_from is not None:
+        counts["validation_from"] = str(val_from.resolve())
     counts["images"] = dict(counts["images"], train=counts["images"]["train"] + n_real * repeat + n_paste +
                             sum(j["images"] for j in joined))
     (out / "counts.json").write_text(json.dumps(counts, indent=1))
@@ -198,10 +205,14 @@ def main(argv=None) -> int:
     ap.add_argument("--version", default="v3-mix", help="the data version the learning curve records")
     ap.add_argument("--also", action="append", default=[], metavar="FACES",
                     help="another synth-faces folder whose training crops join (e.g. v6's household scenes); repeat")
+    ap.add_argument("--val-from", metavar="FACES",
+                    help="take the validation faces from this synth-faces folder (e.g. v5's, for a new look's data: "
+                         "the learning curve stays comparable); default: --faces' own")
     a = ap.parse_args(argv)
     faces, real = pathlib.Path(a.faces).expanduser(), pathlib.Path(a.real)
     also = [pathlib.Path(p).expanduser() for p in a.also]
-    for d in [faces] + also:
+    val_from = pathlib.Path(a.val_from).expanduser() if a.val_from else None
+    for d in [faces] + also + ([val_from] if val_from else []):
         if not (d / "counts.json").is_file() or not (d / "images" / "train").is_dir():
             print(f"mix_data: {d}: no counts.json or images/train (make it with `firebim synth-faces`)", file=sys.stderr)
             return 2
@@ -209,7 +220,8 @@ def main(argv=None) -> int:
         print("mix_data: --repeat must be at least 1 and --survey-pastes at least 0", file=sys.stderr)
         return 2
     try:
-        doc = mix(faces, real, pathlib.Path(a.out).expanduser(), a.repeat, a.version, a.survey_pastes, a.seed, also)
+        doc = mix(faces, real, pathlib.Path(a.out).expanduser(), a.repeat, a.version, a.survey_pastes, a.seed, also,
+                  val_from)
     except TrainDataError as exc:
         print(f"mix_data: {exc}", file=sys.stderr)
         return 2
