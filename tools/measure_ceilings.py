@@ -43,19 +43,14 @@ def summary(frames: list[np.ndarray]) -> dict:
 def rendered(seeds: list[int], plain_ceilings: bool) -> list[np.ndarray]:
     from firebim.world import camera as camera_lib
     from firebim.world.randomscene import random_scene
-    from firebim.world.render import World
     from firebim.world.scene import parse_scene
-    from firebim.world.synth import _Probe, build_world, ceiling_lights, walk_poses
+    from firebim.world.synth import build_world, make_world, walk_poses
     out = []
     for seed in seeds:
         scene = parse_scene(random_scene(seed, look="real", n_clutter=10, plain_ceilings=plain_ceilings), f"random-{seed}")
         _f, _m, _st, z0, elements, placed, others = build_world(scene, None, True, False)
-        look, sv = scene.render, scene.survey
-        lights = ceiling_lights(_Probe(elements), sv.path_m, z0, look.light_spacing_m, others,
-                                np.random.default_rng([scene.seed, 77]))
-        world = World(elements, placed + others, scene.seed, look=look.look, wall_texture=look.wall_texture,
-                      floor_texture=look.floor_texture, lights=lights, ceiling_texture=look.ceiling_texture,
-                      ceiling_bounce=look.ceiling_bounce)
+        sv = scene.survey
+        world = make_world(scene, elements, z0, placed, others)
         poses = walk_poses(sv.path_m, sv.spacing_m, z0, sv.camera_height_m, sv.sway_deg, sv.sway_height_m,
                            np.random.default_rng(scene.seed))
         cam_rng = np.random.default_rng([scene.seed, 78])

@@ -424,7 +424,7 @@ def smoke_detector(rng, version: int = 1):
 
 def _low_profile_detector(rng):
     """The smooth low dome most homes and many offices have (the shared flat's one): a white disc 10-14 cm across
-    and 2-3.5 cm deep, with a faint rim and, on some, faint vent slits, and a small LED; the vented style above is
+    and 2.4-3.4 cm deep, with a faint rim and, on some, faint vent slits, and a small LED; the vented style above is
     what the real look drew before asset version 2."""
     r = _u(rng, 0.05, 0.07)
     body = _jitter((236, 238, 238), rng, 10)

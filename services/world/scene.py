@@ -11,6 +11,7 @@ from firebim.runtime.classes import CLASS_NAMES, UnknownClassError, normalise
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 from .assets import DISTRACTOR_MOUNT
+from .assets_real import ASSET_VERSIONS
 
 
 # "classic": flat colours under a soft headlight (the reference scenes' look, kept byte-identical);
@@ -169,8 +170,8 @@ def parse_scene(raw: dict, where: str = "scene", base_dir: str = ".", name: str 
     if not (isinstance(render.ceiling_bounce, (int, float)) and 0.0 <= render.ceiling_bounce <= 1.0):
         raise SceneError(f"{where}: render.ceiling_bounce must be a number from 0 (none) to 1")
     render.ceiling_bounce = float(render.ceiling_bounce)
-    if render.asset_version not in (1, 2) or isinstance(render.asset_version, bool):
-        raise SceneError(f"{where}: render.asset_version must be 1 or 2")
+    if render.asset_version not in ASSET_VERSIONS or isinstance(render.asset_version, bool):
+        raise SceneError(f"{where}: render.asset_version must be one of {', '.join(map(str, ASSET_VERSIONS))}")
     b = dict(top.get("building") or {})
     gen = b.get("generate")
     if gen is not None:

@@ -224,6 +224,19 @@ def ceiling_lights(probe: _Probe, path_m, floor_z: float, spacing_m: float, othe
     return np.asarray(lights, np.float32).reshape(-1, 4)
 
 
+def make_world(scene: Scene, elements, z0: float, placed, others) -> World:
+    """The renderable world of a scene's building (build_world's elements, storey floor, placed assets and
+    distractors), in its look: the real look's ceiling lights along the walk, its paint and ceilings."""
+    look = scene.render
+    lights = None
+    if look.look == "real":
+        lights = ceiling_lights(_Probe(elements), scene.survey.path_m, z0, look.light_spacing_m, others,
+                                np.random.default_rng([scene.seed, 77]))
+    return World(elements, placed + others, scene.seed, look=look.look, wall_texture=look.wall_texture,
+                 floor_texture=look.floor_texture, lights=lights, ceiling_texture=look.ceiling_texture,
+                 ceiling_bounce=look.ceiling_bounce)
+
+
 def synth(scene: Scene, out_dir: str | pathlib.Path, video: bool = False, progress=None,
           skip_unmounted: bool = False, distractor_ids: bool = False) -> dict:
     out = pathlib.Path(out_dir)
@@ -236,13 +249,7 @@ def synth(scene: Scene, out_dir: str | pathlib.Path, video: bool = False, progre
     else:
         shutil.copyfile(model_path, out / "model.ifc")
     look = scene.render
-    lights = None
-    if look.look == "real":
-        lights = ceiling_lights(_Probe(elements), scene.survey.path_m, z0, look.light_spacing_m, others,
-                                np.random.default_rng([scene.seed, 77]))
-    world = World(elements, placed + others, scene.seed, look=look.look, wall_texture=look.wall_texture,
-                  floor_texture=look.floor_texture, lights=lights, ceiling_texture=look.ceiling_texture,
-                  ceiling_bounce=look.ceiling_bounce)
+    world = make_world(scene, elements, z0, placed, others)
     camera_on = look.camera if look.camera is not None else look.look == "real"
     cam_rng = np.random.default_rng([scene.seed, 78])
     rng = np.random.default_rng(scene.seed)
