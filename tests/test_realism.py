@@ -153,8 +153,11 @@ def test_ceilings_can_be_plain_white_paint_lit_by_the_room_and_nothing_else_chan
         (tmp_path / "before" / "frames" / "frame_0002.jpg").read_bytes()
     with pytest.raises(SceneError, match="ceiling_texture"):
         parse_scene({**load_scene(ROOT / "scenes" / "smoke.yaml").raw, "render": {"ceiling_texture": -1}}, "x.yaml")
-    with pytest.raises(SceneError, match="ceiling_bounce"):
-        parse_scene({**load_scene(ROOT / "scenes" / "smoke.yaml").raw, "render": {"ceiling_bounce": "lots"}}, "x.yaml")
+    for bad in ("lots", True, 2.0):
+        with pytest.raises(SceneError, match="ceiling_bounce"):
+            parse_scene({**load_scene(ROOT / "scenes" / "smoke.yaml").raw, "render": {"ceiling_bounce": bad}}, "x.yaml")
+    with pytest.raises(SceneError, match="ceiling_texture"):
+        parse_scene({**load_scene(ROOT / "scenes" / "smoke.yaml").raw, "render": {"ceiling_texture": True}}, "x.yaml")
 
 
 def test_random_scenes_get_plain_ceilings_only_when_asked_and_are_otherwise_the_same():

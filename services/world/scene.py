@@ -164,10 +164,12 @@ def parse_scene(raw: dict, where: str = "scene", base_dir: str = ".", name: str 
             raise SceneError(f"{where}: render.floor_texture must be a number from 0 (plain) to 1 (noise), or absent")
         render.floor_texture = float(render.floor_texture)
     if render.ceiling_texture is not None:
-        if not (isinstance(render.ceiling_texture, (int, float)) and 0.0 <= render.ceiling_texture <= 1.0):
+        if isinstance(render.ceiling_texture, bool) or not (isinstance(render.ceiling_texture, (int, float))
+                                                           and 0.0 <= render.ceiling_texture <= 1.0):
             raise SceneError(f"{where}: render.ceiling_texture must be a number from 0 (plain) to 1 (noise), or absent")
         render.ceiling_texture = float(render.ceiling_texture)
-    if not (isinstance(render.ceiling_bounce, (int, float)) and 0.0 <= render.ceiling_bounce <= 1.0):
+    if isinstance(render.ceiling_bounce, bool) or not (isinstance(render.ceiling_bounce, (int, float))
+                                                       and 0.0 <= render.ceiling_bounce <= 1.0):
         raise SceneError(f"{where}: render.ceiling_bounce must be a number from 0 (none) to 1")
     render.ceiling_bounce = float(render.ceiling_bounce)
     if render.asset_version not in ASSET_VERSIONS or isinstance(render.asset_version, bool):
