@@ -391,6 +391,30 @@ def test_real_panoramas_that_do_not_reconstruct_say_why_instead_of_locating_noth
     assert "assets" not in r
 
 
+def test_promotion_gates_on_the_flats_face_detections_and_shows_what_a_survey_would_list(tmp_path, monkeypatch, capsys):
+    """tools/promote_check.py: a candidate as good on the scenes and photos but with more face detections on the real
+    flat than the bundled model's plus 5 % is refused; within it, promoted; the located inventory of the flat is
+    printed for both, and it does not decide."""
+    pc = _module(ROOT / "tools" / "promote_check.py", "firebim_promote_check")
+    for name in ("cand.onnx", "bund.onnx"):
+        (tmp_path / name).write_bytes(name.encode())
+
+    def figs(pano, located):
+        return {"scenes": {"smoke": {"tp": 12, "fp": 0, "fn": 0}}, "synthetic_counts": {"tp": 12, "fp": 0, "fn": 0},
+                "real_counts": {"tp": 23, "fp": 8, "fn": 11}, "real_panoramas": pano,
+                "real_panoramas_by_class": {}, "real_panoramas_located": located}
+    for cand_pano, cand_located, expect in ((27, {"fire_exit_sign": 1, "fire_hose_reel": 1}, 1), (17, {}, 0)):
+        monkeypatch.setattr(pc, "figures", lambda model, work, scenes, verifier=None, c=(cand_pano, cand_located):
+                            figs(*c) if model.name == "cand.onnx" else figs(17, {"fire_exit_sign": 1}))
+        rc = pc.main([str(tmp_path / "cand.onnx"), "--bundled", str(tmp_path / "bund.onnx"), "--scenes", "smoke",
+                      "--candidate-verifier", "none", "--bundled-verifier", "none"])
+        out = capsys.readouterr().out
+        assert rc == expect, out
+        assert f"candidate {cand_pano} detections vs bundled 17 (at most 18)" in out
+        assert "located as a survey locates them" in out and "vs bundled 1 (fire_exit_sign 1)" in out
+        assert ("promote: no" if expect else "promote: yes") in out
+
+
 def test_model_check_names_the_class_mapping_and_refuses_a_model_without_names(tmp_path, capsys):
     import onnx
     from firebim.cli import main

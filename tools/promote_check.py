@@ -18,6 +18,8 @@ on the classic look's, yet case-one F1 56 % -> 45 % by the per-class average and
   11 found the campaign's checkpoints calling a floral bedspread a piping system and a hose reel: 544
   detections on the flat's 198 faces with the session-8 model, 646 with chunk 34, 890 with the bundled chunk
   31, while every other check held. This check only stops that getting worse; the data must make it better.
+  The assets a survey of the flat would list (eval_real's located inventory: the bundled model gives one false
+  exit sign) are printed beside it, not gated: one flat gives 0-2, too coarse to rank checkpoints by.
 
 "No lower" allows one asset (`--tolerance`, default 1): the candidate's F1 may fall short of the bundled
 model's by at most what one found asset turned missed would cost it. On the smoke scene alone (12 assets)
@@ -105,7 +107,9 @@ def figures(model: pathlib.Path, work: pathlib.Path, scenes: list[str], verifier
     out = {"scenes": per_scene, "synthetic_counts": synthetic, "real_counts": counts, "real_scales": by_scale,
            "real_credit": doc.get("credit"),
            "real_panoramas": (doc.get("panoramas") or {}).get("detections"),
-           "real_panoramas_by_class": (doc.get("panoramas") or {}).get("by_class")}
+           "real_panoramas_by_class": (doc.get("panoramas") or {}).get("by_class"),
+           # what a survey of the flat would list (eval_real's located inventory, session 21): shown, not a gate
+           "real_panoramas_located": ((doc.get("panoramas") or {}).get("located") or {}).get("by_class")}
     cache.write_text(json.dumps(out, indent=1))
     return out
 
@@ -171,6 +175,12 @@ def main(argv=None) -> int:
         print(f"real panoramas without labels (nearly every detection false): candidate {c['real_panoramas']} "
               f"detections vs bundled {b['real_panoramas']} (at most {bar:.0f})" + ("" if passed else ": WORSE"))
         ok &= passed
+        cl, bl = c.get("real_panoramas_located"), b.get("real_panoramas_located")
+        if cl is not None and bl is not None:
+            def listed(d):
+                return f"{sum(d.values())} ({', '.join(f'{k} {v}' for k, v in d.items()) or 'none'})"
+            print(f"  located as a survey locates them (shown, not a gate: one flat gives 0-2): candidate "
+                  f"{listed(cl)} vs bundled {listed(bl)}")
     if a.json:
         # the model card's promotion section is rendered from this (tools/train/train.py)
         pathlib.Path(a.json).write_text(json.dumps(
