@@ -10,22 +10,13 @@ from __future__ import annotations
 
 import argparse
 import pathlib
-import statistics
 import sys
 import tempfile
-import time
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 SHARED_IFC = REPO.parent / "shared" / "data" / "ifc"
-
-
-def median_time(fn, runs: int) -> float:
-    out = []
-    for _ in range(runs):
-        t0 = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t0)
-    return statistics.median(out)
+sys.path.insert(0, str(REPO / "tools"))
+from bench import timeit as median_time  # noqa: E402  (make bench's median of repeats)
 
 
 def main(argv=None) -> int:
