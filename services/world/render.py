@@ -128,8 +128,9 @@ class World:
         # the ceilings' paint, from a stream of its own: the draws above (and so every scene rendered before
         # ceiling_texture existed) stay as they were
         crng = np.random.default_rng([seed, 21])
-        self.ceiling_colour = {gid: np.array(BASE_COLOURS["ceiling"][crng.integers(len(BASE_COLOURS["ceiling"]))],
-                                             np.float32) for gid in sorted(self.geom)}
+        self.ceiling_colour = {} if self.ceiling_texture is None else {
+            gid: np.array(BASE_COLOURS["ceiling"][crng.integers(len(BASE_COLOURS["ceiling"]))], np.float32)
+            for gid in sorted(self.geom)}
         self.assets = assets
         for a in assets:
             for part in a.model.parts:
@@ -174,13 +175,15 @@ class World:
             sel = np.flatnonzero((gids == gid) & hit & ~sv)
             info = self.geom[int(gid)]
             if info[0] == "building":
-                colour[sel] = self._surface(p[sel], normals[sel], info[1], info[2],
-                                            self.floor_texture if info[3] == "slab" else self.wall_texture)
-                if self.ceiling_texture is not None:   # what is seen from below: a ceiling
-                    up = sel[(np.abs(normals[sel, 2]) > 0.7) & (d[sel, 2] > 0)]
+                if self.ceiling_texture is not None:   # what is seen from below: a ceiling, in its own paint
+                    below = (np.abs(normals[sel, 2]) > 0.7) & (d[sel, 2] > 0)
+                    up, sel = sel[below], sel[~below]
                     if len(up):
                         colour[up] = self._surface(p[up], normals[up], self.ceiling_colour[int(gid)], info[2],
                                                    self.ceiling_texture)
+                if len(sel):
+                    colour[sel] = self._surface(p[sel], normals[sel], info[1], info[2],
+                                                self.floor_texture if info[3] == "slab" else self.wall_texture)
             else:
                 a, part, part_from_world = info[1], info[2], info[3]
                 colour[sel] = _asset_colour(part, part_from_world, p[sel], normals[sel])
