@@ -153,11 +153,16 @@ faces-v6: faces-v5
 # data v7-ceilings (session 21): v6's scenes with the real look's ceilings in plain white paint lit by the room's
 # bounce light, as real ceilings are (`firebim synth-faces --plain-ceilings`; tools/measure_ceilings.py: ceiling/wall
 # brightness 0.74 -> 0.97, the real flat 1.00) and half the smoke detectors low smooth domes (render.asset_version 2);
-# ~75 min on 2 cores, resumable; validation stays v5's faces.
+# validation stays v5's faces, so only v5's 9 validation scenes and v7's own 35 training scenes are rendered (not
+# all of v5 and v6 first: ~70 min on 2 cores on a fresh machine instead of ~2 h), resumably.
 # make model-bg FACES=$(FACES_V7)
 FACES_V7 ?= $(HOME)/.cache/firebim/faces-v7
-faces-v7: faces-v6
-	OUT=$(FACES_V7)-render SCENES=44 JOBS=2 ARGS="--clutter 10 --clutter-crops 0.5 --plain-ceilings" \
+faces-v7: setup
+	@if [ ! -f $(GUARD)/counts.json ]; then \
+	  nice -n 19 $(BIN)/firebim synth-faces --out $(GUARD) --scenes 2 --seed 5000 --val-fraction 1.0 --look classic; fi
+	OUT=$(FACES_V5)-render SCENES=44 JOBS=2 SPLIT=val ARGS="--clutter 10 --clutter-crops 0.5" \
+	  bash tools/train/render_faces.sh
+	OUT=$(FACES_V7)-render SCENES=44 JOBS=2 SPLIT=train ARGS="--clutter 10 --clutter-crops 0.5 --plain-ceilings" \
 	  bash tools/train/render_faces.sh
 	@if [ ! -f $(FACES_HH)-v7/counts.json ]; then \
 	  rm -rf $(FACES_HH)-v7; mkdir -p $(FACES_HH)-v7; \

@@ -227,6 +227,12 @@ def test_training_set_balances_classes_and_validates_on_whole_faces(tmp_path):
                 n += 1
         assert n == sum(doc["instances"][split].values())
     assert doc["train_kinds"]["asset"] > 0 and set(doc["looks"].values()) == {"real"}
+    # the validation scenes are the ones val_scene_ids names (tools/train/render_faces.sh SPLIT=val renders them
+    # alone): here scene 1 (seed 6); in the campaign's 44-scene sets the last nine
+    from firebim.world.faces import val_scene_ids
+    assert val_scene_ids(2, 0.5) == [1] and val_scene_ids(44) == list(range(35, 44)) and val_scene_ids(1) == []
+    assert {p.name[:3] for p in (tmp_path / "images" / "val").glob("*.jpg")} == {"s6_"}
+    assert {p.name[:3] for p in (tmp_path / "images" / "train").glob("*.jpg")} == {"s5_"}
 
 
 def test_clutter_gives_training_crops_on_busy_patterns_and_leaves_the_scene_otherwise_as_it_was(tmp_path):

@@ -81,6 +81,13 @@ def _crop_origin(mask: np.ndarray, crop_px: int, res: int, rng) -> tuple[int, in
     return x0, y0
 
 
+def val_scene_ids(n_scenes: int, val_fraction: float = 0.2) -> list[int]:
+    """The scene indices `write_dataset` makes validation scenes: the last round(n × val_fraction), at least one when
+    there are two scenes or more (so that a render can do only a dataset's validation or training scenes)."""
+    n_val = max(1, int(round(n_scenes * val_fraction))) if n_scenes > 1 else 0
+    return list(range(n_scenes - n_val, n_scenes))
+
+
 def write_dataset(out_dir: str | pathlib.Path, n_scenes: int, seed: int = 100, val_fraction: float = 0.2,
                   crop_px: int = 320, crops_per_face: int = 2, background_keep: float = 0.08,
                   resolution=(2048, 1024), spacing_m: float = 1.2, progress=print, look: str = "mix",
@@ -108,14 +115,15 @@ def write_dataset(out_dir: str | pathlib.Path, n_scenes: int, seed: int = 100, v
     counts = {split: {n: 0 for n in NAMES} for split in ("train", "val")}
     n_images = {"train": 0, "val": 0}
     kinds = {"asset": 0, "hard_negative": 0, "background": 0}
-    n_val = max(1, int(round(n_scenes * val_fraction))) if n_scenes > 1 else 0
+    val_ids = set(val_scene_ids(n_scenes, val_fraction))
+    n_val = len(val_ids)
     seen = np.zeros(len(NAMES), np.int64)
     looks = {}
     for split in ("train", "val"):
         (out / "images" / split).mkdir(parents=True, exist_ok=True)
         (out / "labels" / split).mkdir(parents=True, exist_ok=True)
     for k in (range(n_scenes) if scene_ids is None else scene_ids):
-        split = "val" if k >= n_scenes - n_val else "train"
+        split = "val" if k in val_ids else "train"
         rng = np.random.default_rng([seed, k])
         scene_look = look if look != "mix" else ("real" if rng.random() < real_share else "classic")
         looks[seed + k] = scene_look
