@@ -384,6 +384,41 @@ def test_real_panoramas_without_labels_are_counted_face_by_face_as_a_survey_segm
     assert "square.jpg: not a readable 2:1 panorama, skipped" in capsys.readouterr().err
 
 
+def test_a_marked_real_asset_is_looked_for_on_every_face_that_sees_it(tmp_path):
+    """eval-real's marked asset (the flat's smoke detector, FLAT_MARKS): a panorama made from a face of the decoder
+    fixture (a rendered face with the bundled model's detections) and marked at its strongest detection's centre is
+    found there as that class, from the faces that see the mark; marked on the plain grey around it, nothing is found; and a
+    frame of another size than the marks were made on is not looked at."""
+    from firebim.split.stage import Layout, faces, pano_to_face
+    ev = _module(ROOT / "tools" / "eval_real.py", "firebim_eval_real")
+    fx = np.load(ROOT / "tests" / "fixtures" / "decoder_fixture.npz")
+    face_img = cv2.imdecode(fx["face0_jpeg"], cv2.IMREAD_COLOR)
+    k = int(np.argmax(fx["face0_conf"]))
+    box = fx["face0_boxes"][k]
+    model = ev.SegmentModel(str(ROOT / "models" / "firebim-yolov8n-seg.onnx"), ev.SegmentParams(verifier=""))
+    cls = ev.CLASS_NAMES[model.label_of[int(fx["face0_cls"][k])] - 1]
+    w, h = 4096, 2048
+    spec = next(f for f in faces(Layout()) if f.pitch_deg == 0 and f.yaw_deg == 0)
+    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    i, j, ok = pano_to_face(u, v, w, h, spec)
+    pano = np.full((h, w, 3), 128, np.uint8)
+    pano[ok] = cv2.remap(face_img, i.astype(np.float32), j.astype(np.float32), cv2.INTER_LINEAR)[ok]
+    cv2.imwrite(str(tmp_path / "p.png"), pano)
+    centre = ((box[0] + box[2]) / 2, (box[1] + box[3]) / 2)
+    at = np.argmin((i - centre[0]) ** 2 + (j - centre[1]) ** 2 + 1e9 * ~ok)
+    mark = (int(at % w), int(at // w))
+    for where, expect in ((mark, 1), ((w // 2, h // 2 - 700), 0)):
+        r = ev.panorama_detections(str(ROOT / "models" / "firebim-yolov8n-seg.onnx"), tmp_path, width=w,
+                                   verifier="", marks={"class": cls, "size": (w, h), "frames": {"p.png": where}})
+        kn = r["known"]
+        assert (kn["class"], kn["frames"], kn["found"]) == (cls, 1, expect), kn
+        assert (kn["detector_max"] > 0.25) == bool(expect), kn
+        assert ev.known_summary(kn).startswith(f"the marked {cls}: found in {expect} of 1 frames")
+    r = ev.panorama_detections(str(ROOT / "models" / "firebim-yolov8n-seg.onnx"), tmp_path, width=w, verifier="",
+                               marks={"class": cls, "size": (2 * w, w), "frames": {"p.png": mark}})
+    assert "known" not in r
+
+
 def test_real_panoramas_that_do_not_reconstruct_say_why_instead_of_locating_nothing(tmp_path):
     """eval-real's located inventory runs the survey's own reconstruction: frames of a blank room give the reason
     the reconstruct stage gives a survey, not an empty inventory that reads as "no false assets"."""
@@ -408,7 +443,9 @@ def test_promotion_gates_on_the_flats_face_detections_and_shows_what_a_survey_wo
     def figs(pano, located):
         return {"scenes": {"smoke": {"tp": 12, "fp": 0, "fn": 0}}, "synthetic_counts": {"tp": 12, "fp": 0, "fn": 0},
                 "real_counts": {"tp": 23, "fp": 8, "fn": 11}, "real_panoramas": pano,
-                "real_panoramas_by_class": {}, "real_panoramas_located": located}
+                "real_panoramas_by_class": {}, "real_panoramas_located": located,
+                "real_panoramas_known": {"class": "smoke_detector", "frames": 11, "found": 0, "detector_median": 0.03,
+                                         "detector_max": 0.24}}
     for cand_pano, cand_located, expect in ((27, {"fire_exit_sign": 1, "fire_hose_reel": 1}, 1), (17, {}, 0)):
         monkeypatch.setattr(pc, "figures", lambda model, work, scenes, verifier=None, c=(cand_pano, cand_located):
                             figs(*c) if model.name == "cand.onnx" else figs(17, {"fire_exit_sign": 1}))
@@ -418,6 +455,7 @@ def test_promotion_gates_on_the_flats_face_detections_and_shows_what_a_survey_wo
         assert rc == expect, out
         assert f"candidate {cand_pano} detections vs bundled 17 (at most 18)" in out
         assert "located as a survey locates them" in out and "vs bundled 1 (fire_exit_sign 1)" in out
+        assert "the flat's smoke detector (shown, not a gate): candidate found in 0 of 11 frames" in out
         assert ("promote: no" if expect else "promote: yes") in out
 
 

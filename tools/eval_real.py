@@ -215,33 +215,102 @@ def evaluate(model_path: str, data: pathlib.Path, survey_px: int, table: dict, t
             "as_photographed": score(photographed), "survey_scale": score(survey), "credit": CREDIT}
 
 
-def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096, verifier: str = "auto") -> dict:
+# The shared flat's one asset, marked by hand (session 22) at the centre of the smoke detector's dome in each of the
+# 11 frames (pixels of the 5376 x 2688 originals, +-10 px; near the zenith, frames 218-219, the dome is stretched
+# across the top rows): what the model is asked to find there, a real asset's score from checkpoint to checkpoint
+# where the face counts above say only how many false ones there are.
+FLAT_MARKS = {"class": "smoke_detector", "size": (5376, 2688), "frames": {
+    "R0010210.JPG": (4088, 866), "R0010211.JPG": (4084, 817), "R0010212.JPG": (4092, 767),
+    "R0010213.JPG": (4165, 701), "R0010214.JPG": (4192, 610), "R0010215.JPG": (4230, 507),
+    "R0010216.JPG": (4226, 379), "R0010217.JPG": (4260, 234), "R0010218.JPG": (4548, 95),
+    "R0010219.JPG": (1165, 75), "R0010220.JPG": (1393, 239)}}
+# the lowest score the marked asset's detections are looked for at (the stage itself needs 0.25)
+MARK_SCORE = 0.01
+
+
+def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096, verifier: str = "auto",
+                        marks: dict | None = None) -> dict:
     """Detections by class on the 18 faces of each equirectangular frame in `folder`, segmented as a survey
     segments them (default SegmentParams: nadir cone, person suppression). Frames are resized to `width` x
-    width/2 first (the faces sample a 4096-wide panorama at about their own resolution)."""
+    width/2 first (the faces sample a 4096-wide panorama at about their own resolution).
+    `marks` (as FLAT_MARKS: a class, the frames' size, a pixel per frame): on every face that sees a marked
+    pixel, whether the survey's detections (the stage's threshold, the verifier) hold it as that class or as
+    another, and the detector's best score for each class there down to MARK_SCORE (under "known")."""
     from firebim.segment.stage import segment_face
-    from firebim.split.stage import split_panorama
+    from firebim.split.stage import pano_to_face, split_panorama
     model = SegmentModel(model_path, SegmentParams(verifier=verifier))
     frames = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
     by_class: dict[str, int] = {}
     faces = 0
     top = []
+    known = []
     for p in frames:
         img = cv2.imread(str(p))
         if img is None or img.shape[1] != 2 * img.shape[0]:
             print(f"eval-real: {p}: not a readable 2:1 panorama, skipped", file=sys.stderr)
             continue
+        size = img.shape[1::-1]
         img = cv2.resize(img, (width, width // 2), interpolation=cv2.INTER_AREA)
+        mark = (marks or {}).get("frames", {}).get(p.name)
+        if mark is not None and tuple(size) != tuple(marks["size"]):
+            mark = None   # another camera's frame of that name: the marks are not for it
+        seen = None
+        if mark is not None:
+            s = width / marks["size"][0]
+            seen = {"frame": p.name, "found": False, "as": {}, "detector": {}}
         for spec, face in split_panorama(img):
             faces += 1
-            for d in segment_face(model, face, spec.pitch_deg, spec.yaw_deg, spec.fov_deg).detections:
+            dets = segment_face(model, face, spec.pitch_deg, spec.yaw_deg, spec.fov_deg).detections
+            for d in dets:
                 by_class[d.class_name] = by_class.get(d.class_name, 0) + 1
                 top.append((round(float(d.score), 3), d.class_name, spec.name(p.stem)))
+            if seen is None:
+                continue
+            i, j, ok = pano_to_face(np.array(mark[0] * s), np.array(mark[1] * s), width, width // 2, spec)
+            if not ok:
+                continue
+            def holds(b):
+                return b[0] <= i <= b[2] and b[1] <= j <= b[3]
+            for d in dets:
+                if holds(d.box):
+                    seen["found"] |= d.class_name == marks["class"]
+                    seen["as"][d.class_name] = max(seen["as"].get(d.class_name, 0.0), round(float(d.score), 3))
+            for c, sc, b, _m in model.detect(face, MARK_SCORE):
+                name = CLASS_NAMES[model.label_of[c] - 1] if model.label_of[c] > 0 else PERSON
+                if holds(b):
+                    seen["detector"][name] = max(seen["detector"].get(name, 0.0), round(float(sc), 3))
+        if seen is not None:
+            known.append(seen)
     n = faces // 18 if faces else 0
-    return {"folder": str(folder), "panoramas": n, "faces": faces, "detections": sum(by_class.values()),
-            "per_panorama": sum(by_class.values()) / max(n, 1),
-            "by_class": dict(sorted(by_class.items(), key=lambda kv: -kv[1])),
-            "highest": sorted(top, reverse=True)[:10]}
+    out = {"folder": str(folder), "panoramas": n, "faces": faces, "detections": sum(by_class.values()),
+           "per_panorama": sum(by_class.values()) / max(n, 1),
+           "by_class": dict(sorted(by_class.items(), key=lambda kv: -kv[1])),
+           "highest": sorted(top, reverse=True)[:10]}
+    if known:
+        cls = marks["class"]
+        best = [k["detector"].get(cls, 0.0) for k in known]
+        out["known"] = {"class": cls, "frames": len(known), "found": sum(k["found"] for k in known),
+                        "detector_median": float(np.median(best)), "detector_max": float(max(best)),
+                        "per_frame": known}
+    return out
+
+
+def known_summary(k: dict) -> str:
+    """One line on the marked asset: in how many frames the survey's detections hold it (and as what else), what
+    the detector scores it, and which class it scores highest there frame by frame."""
+    held: dict[str, int] = {}
+    tops: dict[str, int] = {}
+    for f in k["per_frame"]:
+        for c in f["as"]:
+            if c != k["class"]:
+                held[c] = held.get(c, 0) + 1
+        top = max(f["detector"].items(), key=lambda kv: kv[1], default=(f"nothing above {MARK_SCORE}", 0))[0]
+        tops[top] = tops.get(top, 0) + 1
+    return (f"the marked {k['class']}: found in {k['found']} of {k['frames']} frames"
+            + ("".join(f", held as {c} in {n}" for c, n in held.items()))
+            + f"; the detector's {k['class']} score there median {k['detector_median']:.2f}, "
+            f"max {k['detector_max']:.2f}; its best class there: "
+            + ", ".join(f"{c} in {n}" for c, n in sorted(tops.items(), key=lambda kv: -kv[1])))
 
 
 def located_assets(model_path: str, folder: pathlib.Path, verifier: str = "auto",
@@ -338,11 +407,14 @@ def main(argv=None) -> int:
     print(f"Photos: {CREDIT}")
     pano_dir = pathlib.Path(a.panoramas)
     if a.panoramas != "none" and pano_dir.is_dir():
-        pr = panorama_detections(a.model, pano_dir, verifier=verifier)
+        pr = panorama_detections(a.model, pano_dir, verifier=verifier,
+                                 marks=FLAT_MARKS if pano_dir.resolve() == DEFAULT_PANORAMAS.resolve() else None)
         res["panoramas"] = pr
         print(f"{pr['panoramas']} real panoramas without labels ({pano_dir.name}; one smoke detector in view): "
               f"{pr['detections']} detections on {pr['faces']} faces, {pr['per_panorama']:.1f} per panorama: "
               + ", ".join(f"{c} {k}" for c, k in pr["by_class"].items()))
+        if "known" in pr:
+            print("  " + known_summary(pr["known"]))
         if not a.no_locate:
             lr = located_assets(a.model, pano_dir, verifier=verifier)
             res["panoramas"]["located"] = lr

@@ -109,7 +109,10 @@ def figures(model: pathlib.Path, work: pathlib.Path, scenes: list[str], verifier
            "real_panoramas": (doc.get("panoramas") or {}).get("detections"),
            "real_panoramas_by_class": (doc.get("panoramas") or {}).get("by_class"),
            # what a survey of the flat would list (eval_real's located inventory, session 21): shown, not a gate
-           "real_panoramas_located": ((doc.get("panoramas") or {}).get("located") or {}).get("by_class")}
+           "real_panoramas_located": ((doc.get("panoramas") or {}).get("located") or {}).get("by_class"),
+           # the flat's one real asset, marked by hand (eval_real.FLAT_MARKS, session 22): shown, not a gate
+           "real_panoramas_known": {k: v for k, v in ((doc.get("panoramas") or {}).get("known") or {}).items()
+                                    if k != "per_frame"} or None}
     cache.write_text(json.dumps(out, indent=1))
     return out
 
@@ -181,6 +184,12 @@ def main(argv=None) -> int:
                 return f"{sum(d.values())} ({', '.join(f'{k} {v}' for k, v in d.items()) or 'none'})"
             print(f"  located as a survey locates them (shown, not a gate: one flat gives 0-2): candidate "
                   f"{listed(cl)} vs bundled {listed(bl)}")
+        ck, bk = c.get("real_panoramas_known"), b.get("real_panoramas_known")
+        if ck and bk:
+            def scored(k):
+                return (f"found in {k['found']} of {k['frames']} frames, its {k['class']} score median "
+                        f"{k['detector_median']:.2f} (max {k['detector_max']:.2f})")
+            print(f"  the flat's smoke detector (shown, not a gate): candidate {scored(ck)} vs bundled {scored(bk)}")
     if a.json:
         # the model card's promotion section is rendered from this (tools/train/train.py)
         pathlib.Path(a.json).write_text(json.dumps(
