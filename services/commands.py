@@ -233,6 +233,7 @@ def register_stage_commands(sub) -> None:
     p.add_argument("--out", required=True)
     p.add_argument("--scenes", type=int, default=44)
     p.add_argument("--seed", type=int, default=1000)
+    # firebim.world.faces.DEFAULT_VAL_FRACTION (not imported here: the CLI starts without cv2); a test holds them equal
     p.add_argument("--val-fraction", type=float, default=4 / 44)
     p.add_argument("--look", choices=["mix", "real", "classic"], default="mix",
                    help="render look of the scenes; mix: each scene real with probability --real-share")

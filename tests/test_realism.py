@@ -229,8 +229,15 @@ def test_training_set_balances_classes_and_validates_on_whole_faces(tmp_path):
     assert doc["train_kinds"]["asset"] > 0 and set(doc["looks"].values()) == {"real"}
     # the validation scenes are the ones val_scene_ids names (tools/train/render_faces.sh SPLIT=val renders them
     # alone): here scene 1 (seed 6); in the campaign's 44-scene sets the last nine
-    from firebim.world.faces import val_scene_ids
-    assert val_scene_ids(2, 0.5) == [1] and val_scene_ids(44) == list(range(35, 44)) and val_scene_ids(1) == []
+    from firebim.world.faces import DEFAULT_VAL_FRACTION, val_scene_ids
+    assert val_scene_ids(2, 0.5) == [1] and val_scene_ids(44) == [40, 41, 42, 43] and val_scene_ids(1, 0.5) == []
+    # the render script's default is synth-faces' own (session 22 first took 0.2, and rendered 5 of v7's training
+    # scenes as v5's validation ones)
+    import argparse
+    from firebim.commands import register_stage_commands
+    sub = argparse.ArgumentParser().add_subparsers()
+    register_stage_commands(sub)
+    assert sub.choices["synth-faces"].get_default("val_fraction") == DEFAULT_VAL_FRACTION
     assert {p.name[:3] for p in (tmp_path / "images" / "val").glob("*.jpg")} == {"s6_"}
     assert {p.name[:3] for p in (tmp_path / "images" / "train").glob("*.jpg")} == {"s5_"}
 

@@ -81,7 +81,11 @@ def _crop_origin(mask: np.ndarray, crop_px: int, res: int, rng) -> tuple[int, in
     return x0, y0
 
 
-def val_scene_ids(n_scenes: int, val_fraction: float = 0.2) -> list[int]:
+# `firebim synth-faces`' share of validation scenes (4 of the campaign's 44)
+DEFAULT_VAL_FRACTION = 4 / 44
+
+
+def val_scene_ids(n_scenes: int, val_fraction: float = DEFAULT_VAL_FRACTION) -> list[int]:
     """The scene indices `write_dataset` makes validation scenes: the last round(n × val_fraction), at least one when
     there are two scenes or more (so that a render can do only a dataset's validation or training scenes)."""
     n_val = max(1, int(round(n_scenes * val_fraction))) if n_scenes > 1 else 0
