@@ -418,7 +418,7 @@ def test_a_marked_real_asset_is_looked_for_on_every_face_that_sees_it(tmp_path):
         r = ev.panorama_detections(str(ROOT / "models" / "firebim-yolov8n-seg.onnx"), tmp_path, width=w,
                                    verifier="", marks={"class": cls, "size": (w, h), "frames": {"p.png": where}})
         kn = r["known"]
-        assert (kn["class"], kn["frames"], kn["found"]) == (cls, 1, expect), kn
+        assert (kn["class"], kn["frames"], kn["on_faces"], kn["found"]) == (cls, 1, 1, expect), kn
         assert (kn["detector_max"] > 0.25) == bool(expect), kn
         assert ev.known_summary(kn).startswith(f"the marked {cls}: found in {expect} of 1 frames")
     r = ev.panorama_detections(str(ROOT / "models" / "firebim-yolov8n-seg.onnx"), tmp_path, width=w, verifier="",
@@ -451,8 +451,8 @@ def test_promotion_gates_on_the_flats_face_detections_and_shows_what_a_survey_wo
         return {"scenes": {"smoke": {"tp": 12, "fp": 0, "fn": 0}}, "synthetic_counts": {"tp": 12, "fp": 0, "fn": 0},
                 "real_counts": {"tp": 23, "fp": 8, "fn": 11}, "real_panoramas": pano,
                 "real_panoramas_by_class": {}, "real_panoramas_located": located,
-                "real_panoramas_known": {"class": "smoke_detector", "frames": 11, "found": 0, "detector_median": 0.03,
-                                         "detector_max": 0.24}}
+                "real_panoramas_known": {"class": "smoke_detector", "frames": 11, "on_faces": 8, "found": 0,
+                                         "detector_median": 0.03, "detector_max": 0.24}}
     for cand_pano, cand_located, expect in ((27, {"fire_exit_sign": 1, "fire_hose_reel": 1}, 1), (17, {}, 0)):
         monkeypatch.setattr(pc, "figures", lambda model, work, scenes, verifier=None, c=(cand_pano, cand_located):
                             figs(*c) if model.name == "cand.onnx" else figs(17, {"fire_exit_sign": 1}))
@@ -462,7 +462,7 @@ def test_promotion_gates_on_the_flats_face_detections_and_shows_what_a_survey_wo
         assert rc == expect, out
         assert f"candidate {cand_pano} detections vs bundled 17 (at most 18)" in out
         assert "located as a survey locates them" in out and "vs bundled 1 (fire_exit_sign 1)" in out
-        assert "the flat's smoke detector (shown, not a gate): candidate found in 0 of 11 frames" in out
+        assert "the flat's smoke detector (shown, not a gate): candidate found in 0 of 11 frames (8 on a face)" in out
         assert ("promote: no" if expect else "promote: yes") in out
 
 

@@ -257,7 +257,7 @@ def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096
         seen = None
         if mark is not None:
             s = width / marks["size"][0]
-            seen = {"frame": p.name, "found": False, "as": {}, "detector": {}}
+            seen = {"frame": p.name, "faces": 0, "found": False, "as": {}, "detector": {}}
         for spec, face in split_panorama(img):
             faces += 1
             dets = segment_face(model, face, spec.pitch_deg, spec.yaw_deg, spec.fov_deg).detections
@@ -269,6 +269,8 @@ def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096
             i, j, ok = pano_to_face(np.array(mark[0] * s), np.array(mark[1] * s), width, width // 2, spec)
             if not ok:
                 continue
+            seen["faces"] += 1
+
             def holds(b):
                 return b[0] <= i <= b[2] and b[1] <= j <= b[3]
             for d in dets:
@@ -289,7 +291,9 @@ def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096
     if known:
         cls = marks["class"]
         best = [k["detector"].get(cls, 0.0) for k in known]
-        out["known"] = {"class": cls, "frames": len(known), "found": sum(k["found"] for k in known),
+        # frames where no face covers the mark (above the layout's top row, ~75 degrees up, or below its bottom)
+        out["known"] = {"class": cls, "frames": len(known), "on_faces": sum(k["faces"] > 0 for k in known),
+                        "found": sum(k["found"] for k in known),
                         "detector_median": float(np.median(best)), "detector_max": float(max(best)),
                         "per_frame": known}
     return out
@@ -301,12 +305,15 @@ def known_summary(k: dict) -> str:
     held: dict[str, int] = {}
     tops: dict[str, int] = {}
     for f in k["per_frame"]:
+        if not f["faces"]:
+            continue
         for c in f["as"]:
             if c != k["class"]:
                 held[c] = held.get(c, 0) + 1
         top = max(f["detector"].items(), key=lambda kv: kv[1], default=(f"nothing above {MARK_SCORE}", 0))[0]
         tops[top] = tops.get(top, 0) + 1
-    return (f"the marked {k['class']}: found in {k['found']} of {k['frames']} frames"
+    return (f"the marked {k['class']}: found in {k['found']} of {k['frames']} frames ({k['on_faces']} of them show "
+            f"it on a face of the layout)"
             + ("".join(f", held as {c} in {n}" for c, n in held.items()))
             + f"; the detector's {k['class']} score there median {k['detector_median']:.2f}, "
             f"max {k['detector_max']:.2f}; its best class there: "

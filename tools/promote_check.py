@@ -187,7 +187,8 @@ def main(argv=None) -> int:
         ck, bk = c.get("real_panoramas_known"), b.get("real_panoramas_known")
         if ck and bk:
             def scored(k):
-                return (f"found in {k['found']} of {k['frames']} frames, its {k['class']} score median "
+                return (f"found in {k['found']} of {k['frames']} frames ({k.get('on_faces', '?')} on a face), its "
+                        f"{k['class']} score median "
                         f"{k['detector_median']:.2f} (max {k['detector_max']:.2f})")
             print(f"  the flat's smoke detector (shown, not a gate): candidate {scored(ck)} vs bundled {scored(bk)}")
     if a.json:
