@@ -154,7 +154,7 @@ faces-v6: faces-v5
 # bounce light, as real ceilings are (`firebim synth-faces --plain-ceilings`; tools/measure_ceilings.py: ceiling/wall
 # brightness 0.74 -> 0.97, the real flat 1.00) and half the smoke detectors low smooth domes (render.asset_version 2);
 # validation stays v5's faces, so only v5's 4 validation scenes and v7's own 40 training scenes are rendered (not
-# all of v5 and v6 first: ~70 min on 2 cores on a fresh machine instead of ~2 h), resumably.
+# all of v5 and v6 first: 43 min on 2 cores on a fresh machine, session 22, instead of ~2 h), resumably.
 # make model-bg FACES=$(FACES_V7)
 FACES_V7 ?= $(HOME)/.cache/firebim/faces-v7
 faces-v7: setup
