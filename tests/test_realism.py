@@ -314,6 +314,28 @@ def test_campaign_schedule_and_sampling():
     assert tr.fixed_subset(rows, 10) == tr.fixed_subset(rows, 10) and len(tr.fixed_subset(rows, 10)) == 10
 
 
+def test_the_curve_forecast_solves_its_fit_for_the_target_and_says_when_the_curve_does_not_rise(tmp_path, capsys):
+    """tools/train/forecast.py: rows that rise 0.05 per doubling from 0.45 at 100k give 0.80 at 2^7 x 100k; rows of
+    another validation set or before --since are left out; a flat curve predicts nothing; no curve is an error."""
+    fc = _module(ROOT / "tools" / "train" / "forecast.py", "firebim_forecast")
+    head = "chunk,data_version,image_iterations,train_hours,mask_map50"
+    rows = [f"{k},v6-household:1000:44,{n},{n / 20000:.3f},{0.45 + 0.05 * np.log2(n / 100000):.4f}"
+            for k, n in enumerate((100000, 140000, 200000, 280000))]
+    rows += ["9,v2-real:1000:44,300000,15,0.9", "10,v6-household:1000:44,50000,2.5,0.1"]
+    (tmp_path / "curve.csv").write_text("\n".join([head] + rows) + "\n")
+    f = fc.forecast(list(__import__("csv").DictReader((tmp_path / "curve.csv").open())), 0.80)
+    assert f["rows"] == 4 and f["per_doubling"] == pytest.approx(0.05, abs=1e-3)
+    assert f["images"] == pytest.approx(2 ** 7 * 100000, rel=0.01) and f["images_per_hour"] == pytest.approx(20000)
+    assert fc.main(["--curve", str(tmp_path / "curve.csv")]) == 0
+    out = capsys.readouterr().out
+    assert "0.80 predicted at 12," in out and "at the curve's pace of 20,000 image-iterations per training hour" in out
+    flat = [f"{k},v6-household:1000:44,{n},{n / 20000:.3f},0.5" for k, n in enumerate((100000, 150000, 200000))]
+    (tmp_path / "flat.csv").write_text("\n".join([head] + flat) + "\n")
+    assert fc.main(["--curve", str(tmp_path / "flat.csv")]) == 0
+    assert "the curve does not rise" in capsys.readouterr().out
+    assert fc.main(["--curve", str(tmp_path / "none.csv")]) == 2 and "no learning curve" in capsys.readouterr().err
+
+
 def test_model_card_credits_the_photos_and_says_what_promoted_it(tmp_path):
     """A dataset whose licence asks for credit is credited in the card, and the card says how the model did
     against the one it replaced (the figures a reviewer needs before trusting the new model)."""
