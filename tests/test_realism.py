@@ -446,6 +446,12 @@ def test_a_marked_real_asset_is_looked_for_on_every_face_that_sees_it(tmp_path):
     r = ev.panorama_detections(str(ROOT / "models" / "firebim-yolov8n-seg.onnx"), tmp_path, width=w, verifier="",
                                marks={"class": cls, "size": (2 * w, w), "frames": {"p.png": mark}})
     assert "known" not in r
+    # with the bundled verifier: its re-judged score there too, against its own threshold
+    r = ev.panorama_detections(str(ROOT / "models" / "firebim-yolov8n-seg.onnx"), tmp_path, width=w,
+                               marks={"class": cls, "size": (w, h), "frames": {"p.png": mark}})
+    kn = r["known"]
+    assert kn["threshold"] > 0.25 and (kn["verified_max"] >= kn["threshold"]) == bool(kn["found"]), kn
+    assert f"with the verifier at most {kn['verified_max']:.2f}; it needs {kn['threshold']:.2f}" in ev.known_summary(kn)
 
 
 def test_real_panoramas_that_do_not_reconstruct_say_why_instead_of_locating_nothing(tmp_path):

@@ -257,7 +257,7 @@ def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096
         seen = None
         if mark is not None:
             s = width / marks["size"][0]
-            seen = {"frame": p.name, "faces": 0, "found": False, "as": {}, "detector": {}}
+            seen = {"frame": p.name, "faces": 0, "found": False, "as": {}, "detector": {}, "verified": {}}
         for spec, face in split_panorama(img):
             faces += 1
             dets = segment_face(model, face, spec.pitch_deg, spec.yaw_deg, spec.fov_deg).detections
@@ -281,6 +281,12 @@ def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096
                 name = CLASS_NAMES[model.label_of[c] - 1] if model.label_of[c] > 0 else PERSON
                 if holds(b):
                     seen["detector"][name] = max(seen["detector"].get(name, 0.0), round(float(sc), 3))
+            if getattr(model, "verifier", None) is not None:
+                # the verifier's re-judged score of the candidates there, whether or not it passes its threshold
+                named, _threshold = judged(model, face)
+                for name, sc, b, _m in named:
+                    if holds(b):
+                        seen["verified"][name] = max(seen["verified"].get(name, 0.0), round(float(sc), 3))
         if seen is not None:
             known.append(seen)
     n = faces // 18 if faces else 0
@@ -292,8 +298,12 @@ def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096
         cls = marks["class"]
         best = [k["detector"].get(cls, 0.0) for k in known]
         # frames where no face covers the mark (above the layout's top row, ~75 degrees up, or below its bottom)
+        verified = [k["verified"].get(cls, 0.0) for k in known]
         out["known"] = {"class": cls, "frames": len(known), "on_faces": sum(k["faces"] > 0 for k in known),
                         "found": sum(k["found"] for k in known),
+                        "verified_max": float(max(verified)) if getattr(model, "verifier", None) else None,
+                        "threshold": float(getattr(model, "verify_threshold", model.params.score_threshold)
+                                           if getattr(model, "verifier", None) else model.params.score_threshold),
                         "detector_median": float(np.median(best)), "detector_max": float(max(best)),
                         "per_frame": known}
     return out
@@ -316,7 +326,10 @@ def known_summary(k: dict) -> str:
             f"it on a face of the layout)"
             + ("".join(f", held as {c} in {n}" for c, n in held.items()))
             + f"; the detector's {k['class']} score there median {k['detector_median']:.2f}, "
-            f"max {k['detector_max']:.2f}; its best class there: "
+            f"max {k['detector_max']:.2f}"
+            + (f" (with the verifier at most {k['verified_max']:.2f}; it needs {k['threshold']:.2f})"
+               if k.get("verified_max") is not None else f" (it needs {k.get('threshold', 0.25):.2f})")
+            + "; its best class there: "
             + ", ".join(f"{c} in {n}" for c, n in sorted(tops.items(), key=lambda kv: -kv[1])))
 
 
