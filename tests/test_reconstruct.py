@@ -402,6 +402,10 @@ def test_the_coordinators_parts_cover_every_frame_and_every_sequential_pair_once
 
 
 @pytest.mark.heavy
+# ~2 min in the suite (a full SfM of the demo's walk at 1024 px: at 800 px the loop closes with 5 verified pairs, at
+# 640 with none, so it cannot be made cheaper): `make test-all`, so that the default run stays under 15 minutes
+# (session 22: 15:01 with it, nothing beside)
+@pytest.mark.slow
 def test_frames_named_with_spaces_close_their_loop_as_others_do(tmp_path):
     """COLMAP's pairs file splits names at whitespace: frames called "IMG 0001.jpg" silently matched no revisit pair
     (the loop stayed open: 0 verified on this walk, against 40-41 with plain names; session 14). The revisit pass
