@@ -239,6 +239,7 @@ def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096
     from firebim.segment.stage import segment_face
     from firebim.split.stage import pano_to_face, split_panorama
     model = SegmentModel(model_path, SegmentParams(verifier=verifier))
+    verified_by = getattr(model, "verifier", None)
     frames = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
     by_class: dict[str, int] = {}
     faces = 0
@@ -281,7 +282,7 @@ def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096
                 name = CLASS_NAMES[model.label_of[c] - 1] if model.label_of[c] > 0 else PERSON
                 if holds(b):
                     seen["detector"][name] = max(seen["detector"].get(name, 0.0), round(float(sc), 3))
-            if getattr(model, "verifier", None) is not None:
+            if verified_by is not None:
                 # the verifier's re-judged score of the candidates there, whether or not it passes its threshold
                 named, _threshold = judged(model, face)
                 for name, sc, b, _m in named:
@@ -297,13 +298,13 @@ def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096
     if known:
         cls = marks["class"]
         best = [k["detector"].get(cls, 0.0) for k in known]
-        # frames where no face covers the mark (above the layout's top row, ~75 degrees up, or below its bottom)
         verified = [k["verified"].get(cls, 0.0) for k in known]
+        # on_faces leaves out the frames where no face covers the mark (above the layout's top row, ~75 degrees up)
         out["known"] = {"class": cls, "frames": len(known), "on_faces": sum(k["faces"] > 0 for k in known),
                         "found": sum(k["found"] for k in known),
-                        "verified_max": float(max(verified)) if getattr(model, "verifier", None) else None,
-                        "threshold": float(getattr(model, "verify_threshold", model.params.score_threshold)
-                                           if getattr(model, "verifier", None) else model.params.score_threshold),
+                        "verified_max": float(max(verified)) if verified_by is not None else None,
+                        "threshold": float(model.verify_threshold if verified_by is not None
+                                           else model.params.score_threshold),
                         "detector_median": float(np.median(best)), "detector_max": float(max(best)),
                         "per_frame": known}
     return out
