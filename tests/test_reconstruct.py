@@ -120,6 +120,47 @@ def test_quality_gates_refuse_a_degenerate_reconstruction_and_drop_weak_frames()
     assert refusal is None and kept == walk[:7]
 
 
+def _bent_corridor(bow_m: float, units_per_m: float = 0.5, floor: bool = True):
+    """A 50 m corridor whose reconstructed floor bows `bow_m` up in the middle (the drift of a long walk), walls
+    either side, the camera 1.6 m above the floor beneath it; in model units (`units_per_m`), down axes level."""
+    rng = np.random.default_rng(3)
+    fz = lambda x: bow_m * np.sin(np.pi * x / 50.0)  # noqa: E731
+    xs = np.arange(0.0, 50.0, 0.2)
+    pts = []
+    if floor:
+        gx, gy = np.meshgrid(xs, np.arange(-1.2, 1.21, 0.2))
+        pts.append(np.c_[gx.ravel(), gy.ravel(), fz(gx.ravel())])
+    for y in (-1.25, 1.25):
+        wx, wz = np.meshgrid(xs, np.arange(0.0, 3.0, 0.1))
+        pts.append(np.c_[wx.ravel(), np.full(wx.size, y), fz(wx.ravel()) + wz.ravel()])
+    xyz = np.concatenate(pts) + rng.normal(0, 0.002, (sum(map(len, pts)), 3))
+    cx = np.arange(0.0, 50.0, 0.8)
+    centres = np.c_[cx, np.zeros_like(cx), fz(cx) + 1.6]
+    downs = np.tile([0.0, 0.0, -1.0], (len(cx), 1))
+    return centres * units_per_m, downs, xyz * units_per_m
+
+
+def test_metric_scale_comes_from_the_floor_under_each_camera_not_one_plane_for_a_bent_walk():
+    """#17: on case-two-plain-floor's 52 x 32 m loop the reconstructed floor bends a few centimetres, the cameras
+    stood 1.70-1.94 m above the one floor plane for 1.75, and the scale was 1.9 % off; each camera's own floor
+    holds it."""
+    from firebim.reconstruct.stage import gravity_and_scale
+    centres, downs, xyz = _bent_corridor(0.15)
+    T, info = gravity_and_scale(centres, downs, xyz, 1.6)
+    under = int(info["scale_source"].split("the floor under ")[1].split(" of ")[0])
+    assert info["scale_source"].endswith(f" of {len(centres)} cameras") and under >= 0.8 * len(centres), info
+    assert abs(info["metric_scale"] / 2.0 - 1) < 0.003, info                 # 0.5 model units per metre
+    assert abs(info["global_scale"] / 2.0 - 1) > 0.02, info                  # what one plane gave
+    # walls beside the camera run through the same drops as the floor: the floor's peak is taken, not their median
+    centres, downs, xyz = _bent_corridor(0.0)
+    assert abs(gravity_and_scale(centres, downs, xyz, 1.6)[1]["metric_scale"] / 2.0 - 1) < 0.002
+    # no floor near the cameras (walls only): the plane's scale stands, and says so
+    centres, downs, xyz = _bent_corridor(0.0, floor=False)
+    far = np.c_[np.arange(0, 50.0, 0.05), np.full(1000, 8.0), np.zeros(1000)] * 0.5   # floor out of reach, 8 m off
+    T, info = gravity_and_scale(centres, downs, np.concatenate([xyz, far]), 1.6)
+    assert info["scale_source"] == "the floor plane" and abs(info["metric_scale"] / 2.0 - 1) < 0.01, info
+
+
 @pytest.mark.heavy
 def test_frames_of_two_unrelated_places_are_refused_with_a_reason(small_survey, tmp_path):
     other = load_scene(ROOT / "scenes" / "smoke.yaml")

@@ -655,6 +655,48 @@ def _points(rec) -> tuple:
     return xyz, rgb, tl, observers, err
 
 
+# Each camera's own floor: the points this far (metres, horizontally) around it whose drop below it is 0.8-1.2 times
+# its height above the floor plane. A long walk bends a little (case-two-plain-floor, a 52 x 32 m loop on plain
+# walls: camera heights above the one plane 1.70-1.94 m for 1.75), so the plane's median height misjudged the scale
+# by 1.9 %; the local floors by 0.2 %. The walls beside a camera run through the same band, spread evenly, so the
+# floor is the band's sharp peak, not its median.
+LOCAL_FLOOR_RADIUS_M = 2.0
+LOCAL_FLOOR_MIN_POINTS = 20
+_BAND, _BIN, _HALF = (0.8, 1.2), 0.01, 0.02     # drop band, histogram bin and the peak's half-width, x the height
+
+
+def local_floor_heights(centres: np.ndarray, xyz: np.ndarray, up: np.ndarray, heights: np.ndarray,
+                        radius: float) -> np.ndarray:
+    """Per camera, its height above the floor around it: the median drop, along `up`, to the points within
+    `radius` (horizontally) at the densest drop of the band 0.8-1.2 x the camera's height above the floor plane
+    (`heights`). NaN where that peak holds fewer than LOCAL_FLOOR_MIN_POINTS points or is not sharp (under three
+    times its width's share of the band: walls and furniture, no floor)."""
+    from scipy.spatial import cKDTree
+
+    up = up / np.linalg.norm(up)
+    a = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(up, a)
+    flat = cKDTree(np.c_[xyz @ a, xyz @ b])
+    z = xyz @ up
+    edges = np.arange(_BAND[0], _BAND[1] + _BIN / 2, _BIN)
+    share = 2 * _HALF / (_BAND[1] - _BAND[0])
+    out = np.full(len(centres), np.nan)
+    for i, (c, h) in enumerate(zip(centres, heights)):
+        if not h > 0:
+            continue
+        rel = (c @ up - z[flat.query_ball_point([c @ a, c @ b], radius)]) / h
+        rel = rel[(rel > _BAND[0]) & (rel < _BAND[1])]
+        if len(rel) < LOCAL_FLOOR_MIN_POINTS:
+            continue
+        counts = np.convolve(np.histogram(rel, edges)[0], [1, 2, 1], "same")
+        peak = 0.5 * (edges[int(np.argmax(counts))] + edges[int(np.argmax(counts)) + 1])
+        near = rel[np.abs(rel - peak) <= _HALF]
+        if len(near) >= LOCAL_FLOOR_MIN_POINTS and len(near) >= 3 * share * len(rel):
+            out[i] = float(np.median(near)) * h
+    return out
+
+
 def gravity_and_scale(centres: np.ndarray, down_axes: np.ndarray, xyz: np.ndarray, camera_height_m: float):
     """Similarity (as 4x4) into the gravity-aligned metric frame, and its diagnostics."""
     import open3d as o3d
@@ -696,6 +738,16 @@ def gravity_and_scale(centres: np.ndarray, down_axes: np.ndarray, xyz: np.ndarra
     if heights is not None and np.median(heights) > 0:
         scale = camera_height_m / float(np.median(heights))
         info["height_cv"] = float(np.std(heights) / np.mean(heights))
+        local = local_floor_heights(centres, xyz, up, heights, LOCAL_FLOOR_RADIUS_M * float(np.median(heights))
+                                    / camera_height_m)
+        ok = np.isfinite(local)
+        if ok.sum() >= max(3, 0.3 * len(centres)):
+            scale = camera_height_m / float(np.median(local[ok]))
+            info.update(scale_source=f"the floor under {int(ok.sum())} of {len(centres)} cameras",
+                        local_height_cv=float(np.std(local[ok]) / np.mean(local[ok])),
+                        global_scale=camera_height_m / float(np.median(heights)))
+        else:
+            info["scale_source"] = "the floor plane"
     else:
         info["scale_source"] = "none (no floor plane): unit scale"
     T = np.eye(4)
