@@ -29,7 +29,9 @@ def small_survey(tmp_path_factory):
 
 
 @pytest.mark.heavy
-def test_synthetic_survey_registers_accurately_with_metric_scale(small_survey, tmp_path):
+def test_synthetic_survey_registers_accurately_with_metric_scale(small_survey, tmp_path, monkeypatch):
+    from firebim.reconstruct import stage
+    monkeypatch.setattr(stage, "HEIGHT_DRIFT_WINDOW", 5)   # the survey has 15 frames: judge its drift 5 at a time
     frames = small_survey / "frames"
     (frames / "zz_broken.jpg").write_bytes(b"\xff\xd8\xff\xe0 not really a jpeg")
     cv2.imwrite(str(frames / "zz_square.jpg"), np.zeros((100, 100, 3), np.uint8))
@@ -66,6 +68,31 @@ def test_synthetic_survey_registers_accurately_with_metric_scale(small_survey, t
     assert abs(res2.stats["points"] - res.stats["points"]) < 0.1 * res.stats["points"]
     A2 = np.array([f.world_from_camera[:3, 3] for f in res2.frames if f.registered])
     assert len(A2) == len(A) and float(np.sqrt(np.mean(residuals(umeyama(A2, B), A2, B) ** 2))) < 0.05
+    # the camera's height above the floor around it holds along the walk; asked for a drift it cannot meet, the
+    # same reconstruction is refused, saying where the camera stood how high and how to accept it
+    assert res.stats["scale_source"] == f"the floor under {len(reg)} of {len(reg)} cameras"
+    assert res.stats["height_drift"] < 0.03
+    with pytest.raises(ReconstructionError, match=r"reconstruction refused: the camera stands 1\.\d\d m above the "
+                       r"floor around frame_\d+\.jpg and 1\.\d\d m around .*max_height_drift=0` accepts it"):
+        reconstruct(frames, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=1024, max_height_drift=1e-4))
+
+
+def test_a_drifting_camera_height_is_told_from_a_hand_held_one():
+    """The camera is carried at one height: its height above the floor creeping up along the walk is the
+    reconstruction's scale drifting (case-two-plain-floor without loop closure: 1.69 m to 1.93 m, the path 0.89 m
+    wrong), while a surveyor's hand moving a few centimetres frame to frame is not."""
+    from firebim.reconstruct.stage import height_drift
+    rng = np.random.default_rng(5)
+    names = [f"frame_{i:04d}.jpg" for i in range(120)]
+    hand = 1.6 + rng.normal(0, 0.03, 120)                       # 3 cm of jitter, no trend
+    hand[40:44] = np.nan                                         # frames that saw no floor
+    d = height_drift(hand / 2.0, names, 2.0)                     # model units: half a metre each
+    assert d["drift"] < 0.04
+    creep = np.linspace(1.6, 1.84, 120) + rng.normal(0, 0.01, 120)
+    d = height_drift(creep / 2.0, names, 2.0)
+    assert 0.12 < d["drift"] < 0.16 and d["low_at"] < "frame_0015.jpg" and d["high_at"] > "frame_0105.jpg"
+    assert abs(d["low_m"] - 1.61) < 0.03 and abs(d["high_m"] - 1.83) < 0.03
+    assert height_drift(creep[:14], names[:14], 1.0) is None    # too short a walk to judge
 
 
 def test_unreconstructable_frames_fail_with_a_reason(tmp_path):

@@ -65,7 +65,8 @@ def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False, s
             "cpu_seconds": round(cpu, 1), "cpu_seconds_per_frame": round(cpu / len(frames), 2),
             **{k: res.stats[k] for k in ("extract_seconds", "match_seconds", "map_seconds", "revisit_seconds", "points_seconds",
                                          "revisit_pairs", "revisit_pairs_verified", "revisit_used", "points", "mode",
-                                         "up_source", "mean_reprojection_error_px") if k in res.stats}}
+                                         "up_source", "mean_reprojection_error_px", "scale_source", "height_drift",
+                                         "local_height_cv") if k in res.stats}}
 
 
 def main() -> int:

@@ -124,6 +124,11 @@ class ReconstructParams:
     # parts on either side are joined only through frames that see too little, so the walk's shape is not known
     # (case-one with plain walls: frames 36-57 unregistered or weak, every gate above passed, the path 8 m wrong).
     max_gap_frames: int = 5
+    # How far the camera's height above the floor around it may drift along the walk (the range of its median over
+    # 15 registered frames at a time, as a share of its median). The camera is carried at one height, so a drift
+    # is the reconstruction's scale drifting: a loop left open or folded (case-two-plain-floor without the revisit
+    # pass: 12.8 %, path 0.89 m wrong; with it: 2.6 %, 7.9 cm). 0: not judged.
+    max_height_drift: float = 0.08
     random_seed: int = 0
     num_threads: int = -1
     # The reconstruct worker's work folder (frames, COLMAP databases and models, cached parts, kept so that a survey
@@ -181,7 +186,7 @@ def nadir_mask(width: int, height: int, deg: float) -> np.ndarray:
     return m
 
 
-_NOT_IN_DIGEST = ("min_points", "min_frame_points", "max_second_model_share", "max_gap_frames",
+_NOT_IN_DIGEST = ("min_points", "min_frame_points", "max_second_model_share", "max_gap_frames", "max_height_drift",
           "per_frame_tasks", "frames_per_part",   # (how the work is cut into tasks does not change the result either)
           "work_limit_gb")
 # Settings of the revisit pass only: they do not change the features, sequential matches or first mapping, so they
@@ -741,6 +746,7 @@ def gravity_and_scale(centres: np.ndarray, down_axes: np.ndarray, xyz: np.ndarra
         local = local_floor_heights(centres, xyz, up, heights, LOCAL_FLOOR_RADIUS_M * float(np.median(heights))
                                     / camera_height_m)
         ok = np.isfinite(local)
+        info["local_heights"] = local
         if ok.sum() >= max(3, 0.3 * len(centres)):
             scale = camera_height_m / float(np.median(local[ok]))
             info.update(scale_source=f"the floor under {int(ok.sum())} of {len(centres)} cameras",
@@ -759,6 +765,24 @@ def gravity_and_scale(centres: np.ndarray, down_axes: np.ndarray, xyz: np.ndarra
     T[:2, 3] -= c0[:2]
     info["metric_scale"] = scale
     return T, info
+
+
+HEIGHT_DRIFT_WINDOW = 15
+
+
+def height_drift(local: np.ndarray, names: list[str], scale: float) -> dict | None:
+    """How the camera's height above the floor around it (`local`, model units, walk order) moves along the walk:
+    its median over HEIGHT_DRIFT_WINDOW frames at a time (windows holding at least 5 heights), the lowest and the
+    highest, in metres (x `scale`), where they are, and their range as a share of the median. None when the walk
+    is too short or too few frames see a floor."""
+    w = HEIGHT_DRIFT_WINDOW
+    meds = [(float(np.nanmedian(local[i:i + w])), i) for i in range(0, len(local) - w + 1)
+            if np.isfinite(local[i:i + w]).sum() >= 5]
+    if len(meds) < 2:
+        return None
+    (lo, i), (hi, j) = min(meds), max(meds)
+    return {"drift": (hi - lo) / float(np.nanmedian(local)), "low_m": lo * scale, "high_m": hi * scale,
+            "low_at": names[i + w // 2], "high_at": names[j + w // 2]}
 
 
 def _rotation_to(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -784,6 +808,10 @@ def to_metric_frame(poses: dict[str, np.ndarray], order: list[str], xyz: np.ndar
     centres = np.array([poses[n][:3, 3] for n in order])
     downs = np.array([poses[n][:3, 1] for n in order])
     T, info = gravity_and_scale(centres, downs, xyz, camera_height_m)
+    local = info.pop("local_heights", None)
+    drift = height_drift(local, order, info["metric_scale"]) if local is not None else None
+    if drift is not None:
+        info.update({f"height_{k}": (round(v, 4) if isinstance(v, float) else v) for k, v in drift.items()})
     T = _heading_align(T, poses[order[0]][:3, :3])
     R = T[:3, :3] / info["metric_scale"]
     moved = {}
@@ -861,6 +889,14 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
         raise ReconstructionError(f"{frames_dir}: reconstruction refused: {refusal}")
     poses = {n: poses[n] for n in kept}
     moved, xyz_m, info = to_metric_frame(poses, [n for n in names if n in poses], xyz, camera_height_m)
+    if 0 < params.max_height_drift < info.get("height_drift", 0.0):
+        raise ReconstructionError(
+            f"{frames_dir}: reconstruction refused: the camera stands {info['height_low_m']:.2f} m above the floor "
+            f"around {info['height_low_at']} and {info['height_high_m']:.2f} m around {info['height_high_at']} "
+            f"({info['height_drift']:.0%} apart, more than {params.max_height_drift:.0%}), though it was carried at "
+            f"one height: the reconstruction's scale drifts along the walk, so its shape is wrong (a loop not "
+            f"closed, or walls too bare to hold it). Walk the loop's start again at the end, or add frames near "
+            f"doors, signs and fixtures; `--set stage.reconstruct.max_height_drift=0` accepts it as it is")
     out_frames = [FrameResult(p.name, True, moved[p.name]) if p.name in moved
                   else FrameResult(p.name, False, np.eye(4)) for p in paths]
     stats = {"frames_total": len(paths), "frames_usable": len(good), "frames_registered": len(poses),
