@@ -21,9 +21,14 @@ Resumable: the COLMAP database in the work folder keeps features and matches;
 a restart skips the steps whose stamp files exist for the same inputs.
 
 Gravity and metric scale: the floor is the dominant plane below the cameras
-(RANSAC, Open3D); its normal is "up", and the mean camera height above it,
-equated with the known `camera_height_m`, gives the scale. Without a floor
-plane, "up" is minus the mean camera down axis (the camera is held level).
+(RANSAC, Open3D); its normal is "up". Each camera's height above the floor
+points around it (`local_floor_heights`; a long walk bends, so one plane
+misjudges it), their median equated with the known `camera_height_m`, gives
+the scale; the plane's median height where too few cameras see a floor. The
+camera is carried at one height, so a height that drifts along the walk is a
+scale that drifts, and refuses the reconstruction (`max_height_drift`).
+Without a floor plane, "up" is minus the mean camera down axis (the camera is
+held level).
 The output frame: z up, floor at z = 0, metres, the first camera above the
 origin looking along +x.
 """
