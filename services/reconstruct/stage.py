@@ -47,6 +47,7 @@ import time
 
 import cv2
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
@@ -681,8 +682,6 @@ def local_floor_heights(centres: np.ndarray, xyz: np.ndarray, up: np.ndarray, he
     `radius` (horizontally) at the densest drop of the band 0.8-1.2 x the camera's height above the floor plane
     (`heights`). NaN where that peak holds fewer than LOCAL_FLOOR_MIN_POINTS points or is not sharp (under three
     times its width's share of the band: walls and furniture, no floor)."""
-    from scipy.spatial import cKDTree
-
     up = up / np.linalg.norm(up)
     a = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
     a /= np.linalg.norm(a)
