@@ -255,13 +255,14 @@ def test_split_and_segment_refuse_inputs_whose_outputs_would_overwrite_each_othe
 
 
 @pytest.mark.heavy
-def test_skipped_frames_are_said_on_the_console_not_only_in_timings_json(model_ifc, frames, tmp_path, capsys):
-    import shutil
+def test_skipped_frames_are_said_on_the_console_not_only_in_timings_json(model_ifc, tmp_path, capsys):
     d = tmp_path / "frames"
-    shutil.copytree(frames, d)
+    d.mkdir()
+    for i in range(3):   # blank frames: SfM finds nothing, and fast (noise frames cost 35 s of SIFT matching)
+        cv2.imwrite(str(d / f"f{i}.jpg"), np.full((256, 512, 3), 90 + 40 * i, np.uint8))
     (d / "f9.jpg").write_bytes(b"\xff\xd8 a frame that did not upload")
     assert main(["run", "--in-process", "--frames", str(d), "--ifc", str(model_ifc / "model.ifc"),
-                 "--out", str(tmp_path / "out")]) == 1         # noise frames: SfM finds nothing
+                 "--out", str(tmp_path / "out")]) == 1
     err = capsys.readouterr().err
     assert "note: skipped f9.jpg: unreadable image" in err and "SfM registered 0 of 3 frames" in err, err[-1500:]
 
