@@ -336,6 +336,7 @@ def test_real_prometheus_scrapes_the_stack(stack, tmp_path):
         proc.wait(10)
 
 
+@pytest.mark.slow   # ~40 s: `make test-all` (the default run stays under 15 minutes; video ingest itself: test_ingest_segment)
 def test_video_and_frames_give_the_same_inventory(survey, tmp_path, monkeypatch):
     """The same walk as video.mp4 and as its frames: same assets, positions within 5 cm. Recognition is
     the ground truth here (services/world/oracle_segment.py): with the bundled weak model, detections
