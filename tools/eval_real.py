@@ -228,6 +228,10 @@ FLAT_MARKS = {"class": "smoke_detector", "size": (5376, 2688), "frames": {
 MARK_SCORE = 0.01
 
 
+def _keep_max(best: dict, name: str, score) -> None:
+    best[name] = max(best.get(name, 0.0), round(float(score), 3))
+
+
 def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096, verifier: str = "auto",
                         marks: dict | None = None) -> dict:
     """Detections by class on the 18 faces of each equirectangular frame in `folder`, segmented as a survey
@@ -277,17 +281,17 @@ def panorama_detections(model_path: str, folder: pathlib.Path, width: int = 4096
             for d in dets:
                 if holds(d.box):
                     seen["found"] |= d.class_name == marks["class"]
-                    seen["as"][d.class_name] = max(seen["as"].get(d.class_name, 0.0), round(float(d.score), 3))
+                    _keep_max(seen["as"], d.class_name, d.score)
             for c, sc, b, _m in model.detect(face, MARK_SCORE):
                 name = CLASS_NAMES[model.label_of[c] - 1] if model.label_of[c] > 0 else PERSON
                 if holds(b):
-                    seen["detector"][name] = max(seen["detector"].get(name, 0.0), round(float(sc), 3))
+                    _keep_max(seen["detector"], name, sc)
             if verified_by is not None:
                 # the verifier's re-judged score of the candidates there, whether or not it passes its threshold
                 named, _threshold = judged(model, face)
                 for name, sc, b, _m in named:
                     if holds(b):
-                        seen["verified"][name] = max(seen["verified"].get(name, 0.0), round(float(sc), 3))
+                        _keep_max(seen["verified"], name, sc)
         if seen is not None:
             known.append(seen)
     n = faces // 18 if faces else 0

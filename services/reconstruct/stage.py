@@ -698,8 +698,8 @@ def local_floor_heights(centres: np.ndarray, xyz: np.ndarray, up: np.ndarray, he
         rel = rel[(rel > _BAND[0]) & (rel < _BAND[1])]
         if len(rel) < LOCAL_FLOOR_MIN_POINTS:
             continue
-        counts = np.convolve(np.histogram(rel, edges)[0], [1, 2, 1], "same")
-        peak = 0.5 * (edges[int(np.argmax(counts))] + edges[int(np.argmax(counts)) + 1])
+        k = int(np.argmax(np.convolve(np.histogram(rel, edges)[0], [1, 2, 1], "same")))
+        peak = 0.5 * (edges[k] + edges[k + 1])
         near = rel[np.abs(rel - peak) <= _HALF]
         if len(near) >= LOCAL_FLOOR_MIN_POINTS and len(near) >= 3 * share * len(rel):
             out[i] = float(np.median(near)) * h
@@ -745,17 +745,16 @@ def gravity_and_scale(centres: np.ndarray, down_axes: np.ndarray, xyz: np.ndarra
     R_up = _rotation_to(up, np.array([0.0, 0.0, 1.0]))
     scale = 1.0
     if heights is not None and np.median(heights) > 0:
-        scale = camera_height_m / float(np.median(heights))
+        h0 = float(np.median(heights))
+        scale = camera_height_m / h0
         info["height_cv"] = float(np.std(heights) / np.mean(heights))
-        local = local_floor_heights(centres, xyz, up, heights, LOCAL_FLOOR_RADIUS_M * float(np.median(heights))
-                                    / camera_height_m)
+        local = local_floor_heights(centres, xyz, up, heights, LOCAL_FLOOR_RADIUS_M * h0 / camera_height_m)
         ok = np.isfinite(local)
-        info["local_heights"] = local
+        info["local_heights"] = local   # (taken out by to_metric_frame, which judges their drift)
         if ok.sum() >= max(3, 0.3 * len(centres)):
-            scale = camera_height_m / float(np.median(local[ok]))
             info.update(scale_source=f"the floor under {int(ok.sum())} of {len(centres)} cameras",
-                        local_height_cv=float(np.std(local[ok]) / np.mean(local[ok])),
-                        global_scale=camera_height_m / float(np.median(heights)))
+                        local_height_cv=float(np.std(local[ok]) / np.mean(local[ok])), global_scale=scale)
+            scale = camera_height_m / float(np.median(local[ok]))
         else:
             info["scale_source"] = "the floor plane"
     else:
