@@ -108,11 +108,13 @@ def test_unreconstructable_frames_fail_with_a_reason(tmp_path):
 
 @pytest.mark.skipif(not FLAT.exists(), reason="../shared/data is absent")
 @pytest.mark.heavy
-def test_real_openmvg_flat_frames_all_register(tmp_path):
-    """Real 5376x2688 frames of a flat, with the settings a survey uses: every frame registers on its own points,
-    not a handful (session 10: 1,319-2,428 points per frame, 4,800 in all; at 1600 px with global positioning
-    on 1,000 tracks per frame 997-1,779 and 3,553, for 0.58x the CPU)."""
-    res = reconstruct(FLAT, tmp_path / "work", 1.6, ReconstructParams())
+@pytest.mark.parametrize("sift", ["colmap", "opencv"])
+def test_real_openmvg_flat_frames_all_register(tmp_path, sift):
+    """Real 5376x2688 frames of a flat, with the settings a survey uses (and with OpenCV's SIFT, the cheaper
+    option): every frame registers on its own points, not a handful (session 10: 1,319-2,428 points per frame,
+    4,800 in all; at 1600 px with global positioning on 1,000 tracks per frame 997-1,779 and 3,553, for 0.58x the
+    CPU; session 24, OpenCV's SIFT: at least 1,038 per frame, 4,281 in all, for 0.46x the CPU)."""
+    res = reconstruct(FLAT, tmp_path / "work", 1.6, ReconstructParams(sift=sift))
     assert res.stats["frames_registered"] == 11
     assert res.stats["mode"] == "equirectangular-global"
     assert min(res.stats["frame_points"].values()) >= 500
@@ -210,7 +212,7 @@ def test_frames_of_two_unrelated_places_are_refused_with_a_reason(small_survey, 
 
 def test_a_cached_reconstruction_survives_settings_added_later(tmp_path):
     """Hours of SfM are cached under a digest of the frames and the settings. Settings added later (SIFT's first
-    octave, positioning on a subset of tracks), left at what was done before them, and the quality gates leave
+    octave, positioning on a subset of tracks, whose SIFT), left at what was done before them, and the quality gates leave
     the digest as it was before they existed (eb010eb15a8dbbc1 for this frame, from session 9's code);
     changing one is a new reconstruction."""
     import os
@@ -225,6 +227,7 @@ def test_a_cached_reconstruction_survives_settings_added_later(tmp_path):
     assert _digest([p], dataclasses.replace(before, revisit_radius_steps=0, revisit_pairs_per_frame=2)) == \
         "eb010eb15a8dbbc1"
     assert _digest([p], dataclasses.replace(before, first_octave=0)) != "eb010eb15a8dbbc1"
+    assert _digest([p], dataclasses.replace(before, sift="opencv")) != "eb010eb15a8dbbc1"   # other features
     assert _digest([p], ReconstructParams()) != "eb010eb15a8dbbc1"   # positioning on 1,000 tracks per frame
 
 
@@ -368,10 +371,11 @@ def test_sequential_partners_are_the_pairs_colmap_matches(tmp_path):
 
 
 @pytest.mark.heavy
-def test_parts_assemble_the_database_of_the_one_task_path_and_the_same_walk(small_survey, tmp_path):
+@pytest.mark.parametrize("sift", ["colmap", "opencv"])
+def test_parts_assemble_the_database_of_the_one_task_path_and_the_same_walk(small_survey, tmp_path, sift):
     import pycolmap
     frames = small_survey / "frames"
-    P = ReconstructParams(max_image_size_px=768)
+    P = ReconstructParams(max_image_size_px=768, sift=sift)
     names, features, matches = _survey_parts(frames, tmp_path / "parts", P)
     a = reconstruct(frames, tmp_path / "a", 1.6, P, parts=(features, matches))
     b = reconstruct(frames, tmp_path / "b", 1.6, P)
@@ -399,6 +403,66 @@ def test_parts_assemble_the_database_of_the_one_task_path_and_the_same_walk(smal
     B = np.array([cb[n] for n in names])
     assert float(np.sqrt(np.mean(residuals(umeyama(A, B), A, B) ** 2))) < 0.01   # the same walk, within 1 cm
     assert abs(len(a.xyz) - len(b.xyz)) < 0.03 * len(b.xyz)
+
+
+def test_opencv_sift_gives_colmaps_keypoints_in_colmaps_layout(small_survey, tmp_path):
+    """OpenCV's SIFT (the cheaper extractor, `sift: opencv`) written as COLMAP writes its own: the same keypoints
+    of a frame agree with COLMAP's in position (COLMAP's pixel centres at +0.5), scale and orientation, and their
+    descriptors are the same RootSIFT bytes to within rounding; nothing under the nadir mask; the cap keeps the
+    largest scales, as COLMAP's does."""
+    import pycolmap
+    from scipy.spatial import cKDTree
+    from firebim.reconstruct.stage import nadir_mask, opencv_features
+    frame = sorted((small_survey / "frames").glob("*.jpg"))[3]
+    P = ReconstructParams(sift="opencv", max_image_size_px=512)
+    mask = nadir_mask(512, 256, 35.0)
+    kp, de = opencv_features(frame, P, mask)
+    assert kp.shape[1] == 6 and de.shape == (len(kp), 128) and de.dtype == np.uint8 and len(kp) > 500
+    w = cv2.imread(str(frame), cv2.IMREAD_UNCHANGED).shape[1]
+    assert w == 1024 and kp[:, 0].max() > 950   # in the frame's own pixels, though found at 512
+    assert kp[:, 1].max() < (90 + 55) / 180 * 512   # none within 35 degrees of the nadir
+    cv2.imwrite(str(tmp_path / "mask.png"), nadir_mask(1024, 512, 35.0))
+    db_path = tmp_path / "c.db"
+    ext = pycolmap.FeatureExtractionOptions(max_image_size=512, use_gpu=False)
+    ext.sift.peak_threshold = P.peak_threshold
+    pycolmap.extract_features(db_path, frame.parent, image_names=[frame.name], camera_mode=pycolmap.CameraMode.SINGLE,
+                              reader_options=pycolmap.ImageReaderOptions(camera_model="EQUIRECTANGULAR",
+                                                                         camera_mask_path=str(tmp_path / "mask.png")),
+                              extraction_options=ext)
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        image_id = db.read_all_images()[0].image_id
+        ck, cd = np.asarray(db.read_keypoints(image_id)), np.asarray(db.read_descriptors(image_id).data)
+    finally:
+        db.close()
+    assert 0.6 < len(kp) / len(ck) < 1.5     # about as many features at the same peak threshold
+    dist, j = cKDTree(ck[:, :2]).query(kp[:, :2])
+    near = dist < 1.0
+    assert near.mean() > 0.7
+    assert np.abs(np.median(kp[near, :2] - ck[j[near], :2], axis=0)).max() < 0.05
+    scale = np.hypot(kp[near, 2], kp[near, 3]) / np.hypot(ck[j[near], 2], ck[j[near], 3])
+    assert abs(np.median(scale) - 1.0) < 0.02
+    turn = np.angle(np.exp(1j * (np.arctan2(kp[near, 3], kp[near, 2]) - np.arctan2(ck[j[near], 3], ck[j[near], 2]))))
+    assert np.mean(np.abs(turn) < 0.2) > 0.6   # (a point with two orientations may pair with the other one)
+    a, b = de[near].astype(float), cd[j[near]].astype(float)
+    cos = (a * b).sum(1) / np.linalg.norm(a, axis=1) / np.linalg.norm(b, axis=1)
+    assert np.median(cos[np.abs(turn) < 0.2]) > 0.98
+    assert abs(np.median(np.linalg.norm(a, axis=1)) - 512) < 5   # scaled as COLMAP stores unit descriptors
+    capped, _ = opencv_features(frame, dataclasses.replace(P, max_num_features=300), mask)
+    locations = np.unique(np.round(capped[:, :2], 2), axis=0)
+    assert len(locations) <= 300 < len(capped) + 1
+    assert np.median(np.hypot(capped[:, 2], capped[:, 3])) > 2 * np.median(np.hypot(kp[:, 2], kp[:, 3]))
+
+
+def test_an_unknown_or_impossible_sift_setting_is_refused_naming_it(tmp_path):
+    with pytest.raises(ReconstructionError, match=r"stage.reconstruct.sift: 'vlfeat' is neither 'colmap' nor"):
+        reconstruct(tmp_path, tmp_path / "w", 1.6, ReconstructParams(sift="vlfeat"))
+    with pytest.raises(ReconstructionError, match=r"'opencv' starts at octave -1 only; first_octave 0 needs"):
+        parts.extract([], tmp_path / "w", ReconstructParams(sift="opencv", first_octave=0))
+    from firebim.reconstruct.stage import opencv_features
+    (tmp_path / "cut.jpg").write_bytes(b"\xff\xd8\xff\xe0 truncated")
+    with pytest.raises(ReconstructionError, match=r"cut.jpg: unreadable image"):
+        opencv_features(tmp_path / "cut.jpg", ReconstructParams(sift="opencv"))
 
 
 def test_a_part_that_is_not_one_is_refused_naming_it(tmp_path):

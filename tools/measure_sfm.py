@@ -2,6 +2,11 @@
 time per frame, and growth with the number of frames.
 
     python tools/measure_sfm.py case-one case-two [--subsets 50,100] [--stack-cache] [--set overlap=6 ...]
+    python tools/measure_sfm.py ../shared/data/pano/openmvg-360-flat --fresh [--set ...]
+
+A folder of panoramas in place of a scene (real frames, no ground truth) is reconstructed in a work folder of
+its own and reported without the ground-truth figures: frames registered, points, the fewest points a registered
+frame observes, time.
 
 --stack-cache runs in the folder the local stack's reconstruct service uses for the same frames, so a later
 `make eval` resumes from these features and matches instead of recomputing them.
@@ -9,6 +14,7 @@ time per frame, and growth with the number of frames.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import pathlib
 import shutil
@@ -28,14 +34,20 @@ def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False, s
     from firebim.reconstruct.stage import ReconstructionError, ReconstructParams, reconstruct
     from firebim.runtime.config import build
     params = build(ReconstructParams, dict(settings or {}), "--set")
+    if pathlib.Path(scene).is_dir():
+        return measure_folder(pathlib.Path(scene), n, fresh, params, settings)
     from sfmcache import scene_yaml
     d = ensure_scene(scene_yaml(scene))
     frames = sorted((d / "frames").glob("*.jpg"))[:n] if n else sorted((d / "frames").glob("*.jpg"))
     cam_h = float(yaml.safe_load((d / "scene.yaml").read_text())["survey"].get("camera_height_m", 1.6))
     from sfmcache import scene_sfm_dir
     base = scene_sfm_dir(frames, stack_cache)
+    # a run with settings of its own works in a folder of its own: the default reconstruction cached for the scene
+    # (which `make eval` and the promote check resume from) is not replaced by an experiment's
+    work = base / ("sfm" if not settings else "sfm-" + hashlib.sha256(json.dumps(settings, sort_keys=True)
+                                                                      .encode()).hexdigest()[:8])
     if fresh:
-        shutil.rmtree(base / "sfm", ignore_errors=True)
+        shutil.rmtree(work, ignore_errors=True)
     (base / "frames").mkdir(parents=True, exist_ok=True)
     paths = []
     for p in frames:
@@ -45,7 +57,7 @@ def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False, s
         paths.append(q)
     t0, c0 = time.perf_counter(), time.process_time()
     try:
-        res = reconstruct(base / "frames", base / "sfm", cam_h, params, frame_paths=paths)
+        res = reconstruct(base / "frames", work, cam_h, params, frame_paths=paths)
     except ReconstructionError as exc:   # the quality gates at work (e.g. plain walls): a result in its own right
         return {"scene": scene, "settings": settings or {}, "frames": len(frames), "refused": str(exc),
                 "seconds": round(time.perf_counter() - t0, 1), "cpu_seconds": round(time.process_time() - c0, 1)}
@@ -67,6 +79,36 @@ def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False, s
                                          "revisit_pairs", "revisit_pairs_verified", "revisit_used", "points", "mode",
                                          "up_source", "mean_reprojection_error_px", "scale_source", "height_drift",
                                          "local_height_cv") if k in res.stats}}
+
+
+def measure_folder(folder: pathlib.Path, n: int | None, fresh: bool, params, settings: dict | None) -> dict:
+    """Real frames (no ground truth): registration, points and time, in ~/.cache/firebim/sfm-measure/<name>."""
+    from firebim.reconstruct.stage import ReconstructionError, reconstruct
+    frames = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))[:n]
+    tag = hashlib.sha256(json.dumps(settings or {}, sort_keys=True).encode()).hexdigest()[:8]
+    work = pathlib.Path.home() / ".cache" / "firebim" / "sfm-measure" / f"{folder.name}-{len(frames)}-{tag}"
+    if fresh:
+        shutil.rmtree(work, ignore_errors=True)
+    cam_h = 1.6   # no surveyed height: the scale is the default camera height's, and not judged
+    t0, c0 = time.perf_counter(), time.process_time()
+    try:
+        res = reconstruct(folder, work, cam_h, params, frame_paths=frames)
+    except ReconstructionError as exc:
+        return {"scene": str(folder), "settings": settings or {}, "frames": len(frames), "refused": str(exc),
+                "seconds": round(time.perf_counter() - t0, 1), "cpu_seconds": round(time.process_time() - c0, 1)}
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    reg = [f.name for f in res.frames if f.registered]
+    seen = {name: 0 for name in reg}
+    for obs in res.observers:
+        for name in set(obs):
+            if name in seen:
+                seen[name] += 1
+    return {"scene": str(folder), "settings": settings or {}, "frames": len(frames), "registered": len(reg),
+            "points": int(len(res.xyz)), "fewest_frame_points": min(seen.values(), default=0),
+            "seconds": round(wall, 1), "cpu_seconds": round(cpu, 1),
+            "cpu_seconds_per_frame": round(cpu / max(1, len(frames)), 2),
+            **{k: res.stats[k] for k in ("extract_seconds", "match_seconds", "map_seconds", "mode",
+                                         "mean_reprojection_error_px") if k in res.stats}}
 
 
 def main() -> int:

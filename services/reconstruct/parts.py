@@ -21,7 +21,8 @@ import time
 import cv2
 import numpy as np
 
-from .stage import ReconstructionError, ReconstructParams, colmap_extraction, colmap_matching, nadir_mask
+from .stage import (ReconstructionError, ReconstructParams, check_sift, colmap_extraction, colmap_matching, nadir_mask,
+                    opencv_features_of)
 
 # inlier matches that make a pair verified (stage._verified's threshold, COLMAP's min_num_inliers default)
 MIN_VERIFIED = 15
@@ -90,6 +91,10 @@ def extract(images: list[pathlib.Path], work: pathlib.Path, params: ReconstructP
             continue
         by_size.setdefault(size, []).append(p)
     work.mkdir(parents=True, exist_ok=True)
+    check_sift(params)
+    if params.sift == "opencv":
+        _opencv_extract(by_size, work, params, out, problems)
+        return out, problems
     for size, group in by_size.items():
         db_path = work / f"features-{os.getpid()}-{size[0]}x{size[1]}.db"
         db_path.unlink(missing_ok=True)
@@ -115,6 +120,23 @@ def extract(images: list[pathlib.Path], work: pathlib.Path, params: ReconstructP
             db.close()
             db_path.unlink(missing_ok=True)
     return out, problems
+
+
+def _opencv_extract(by_size: dict[tuple[int, int], list[pathlib.Path]], work: pathlib.Path, params: ReconstructParams,
+                    out: dict[str, bytes], problems: dict[str, str]) -> None:
+    """`extract` with OpenCV's SIFT (`stage.opencv_features_of`)."""
+    for size, group in by_size.items():
+        mask = cv2.imread(str(_mask(work, size, params)), cv2.IMREAD_GRAYSCALE)
+        t0 = time.process_time()
+        got = list(opencv_features_of(group, params, mask))
+        cpu = (time.process_time() - t0) / len(group)
+        for p, result in got:
+            if isinstance(result, ReconstructionError):
+                problems[p.name] = str(result).split(": ", 1)[1]
+                continue
+            out[p.name] = _npz(kind=np.array(_FEATURES), name=np.array(p.name), width=np.array(size[0]),
+                               height=np.array(size[1]), keypoints=result[0], descriptors=result[1],
+                               cpu_seconds=np.array(cpu))
 
 
 def summary(blob: bytes, kind: str, what: str) -> tuple[int, int, float]:

@@ -79,6 +79,13 @@ class ReconstructParams:
     # Frames per part task (features; matches of those frames with their partners): a few, so that COLMAP's
     # threads share one task's frames and pairs on a worker with several cores (read by the coordinator).
     frames_per_part: int = FRAMES_PER_PART
+    # Whose SIFT finds the features: "colmap" (COLMAP's own, VLFeat's detector) or "opencv" (OpenCV's SIFT: the
+    # same DoG detector and 128-D descriptor, written into COLMAP's database as RootSIFT bytes as COLMAP writes its
+    # own). Matching and mapping are COLMAP's either way. OpenCV's extraction is ~3x cheaper: case-two 3.93 CPU s per
+    # frame against 6.0 at 7.9 mm against 7.4 mm (session 24). Not the default: on plain walls the loop came out
+    # 10.4 cm off (COLMAP's 7.3-7.9 cm), and on the real flat it keeps 84 % of the points (4,281 against 5,123):
+    # at the same keypoint count its features give ~82 % of COLMAP's verified matches on real frames.
+    sift: str = "colmap"
     # Lower SIFT peak threshold finds features on low-contrast (white) walls.
     peak_threshold: float = 0.004
     max_num_features: int = 8192
@@ -205,7 +212,7 @@ _MAPPING = ("points_after_mapping",)
 
 # Settings added after reconstructions were cached, with the value that does what was done before them: at that
 # value they stay out of the digest, so caches made before they existed (hours of SfM) stay valid.
-_ADDED_LATER = {"first_octave": -1, "positioning_tracks_per_frame": 0}
+_ADDED_LATER = {"first_octave": -1, "positioning_tracks_per_frame": 0, "sift": "colmap"}
 
 
 def sfm_settings(params: ReconstructParams) -> str:
@@ -242,6 +249,117 @@ def colmap_extraction(params: ReconstructParams, mask_path: pathlib.Path):
     return reader, ext
 
 
+# OpenCV's contrastThreshold for a COLMAP peak threshold. The two scale the DoG differently: on the real flat's
+# frames (5376 px, taken at 2048, the nadir masked) OpenCV at 2x COLMAP's peak threshold finds as many keypoints
+# (6.1k against 6.2k per frame at 0.004; at 3x 4.9k); rendered textured frames reach `max_num_features` either way.
+OPENCV_CONTRAST_PER_PEAK = 2.0
+
+
+def check_sift(params: ReconstructParams) -> None:
+    if params.sift not in ("colmap", "opencv"):
+        raise ReconstructionError(f"stage.reconstruct.sift: {params.sift!r} is neither 'colmap' nor 'opencv'")
+    if params.sift == "opencv" and params.first_octave != -1:
+        # OpenCV's SIFT always doubles the image before its first octave
+        raise ReconstructionError("stage.reconstruct.sift: 'opencv' starts at octave -1 only; "
+                                  f"first_octave {params.first_octave} needs sift 'colmap'")
+
+
+def opencv_features(image: pathlib.Path, params: ReconstructParams, mask: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """SIFT keypoints (N x 6: x, y and the affine shape, COLMAP's layout and pixel convention, in the frame's own
+    pixels) and descriptors (N x 128 uint8, RootSIFT scaled as COLMAP stores them) of one frame by OpenCV's SIFT:
+    the image downscaled to `max_image_size_px` as COLMAP does, the features under `mask` (0: none) dropped, the
+    largest-scale `max_num_features` locations kept with all their orientations, as COLMAP's extractor keeps them
+    (OpenCV's own cap keeps the strongest responses, which cut case-one's low-contrast floor until no floor plane
+    was found). ReconstructionError naming the frame when it is not an image."""
+    img = cv2.imread(str(image), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise ReconstructionError(f"{pathlib.Path(image).name}: unreadable image")
+    h, w = img.shape
+    s = 1.0
+    if params.max_image_size_px > 0 and max(w, h) > params.max_image_size_px:
+        s = max(w, h) / params.max_image_size_px
+        img = cv2.resize(img, (round(w / s), round(h / s)), interpolation=cv2.INTER_AREA)
+    if mask is not None:
+        mask = cv2.resize(mask, (img.shape[1], img.shape[0]), interpolation=cv2.INTER_NEAREST)
+    sift = cv2.SIFT_create(nfeatures=0, nOctaveLayers=3,
+                           contrastThreshold=OPENCV_CONTRAST_PER_PEAK * params.peak_threshold,
+                           edgeThreshold=10, sigma=1.6, enable_precise_upscale=True)
+    kps, desc = sift.detectAndCompute(img, mask)
+    if not kps:
+        return np.zeros((0, 6), np.float32), np.zeros((0, 128), np.uint8)
+    xy = np.array([k.pt for k in kps], np.float64)
+    size = np.array([k.size for k in kps], np.float64)
+    if params.max_num_features > 0:
+        # one location per keypoint position (a second orientation shares it), the largest scales first
+        _, first, loc = np.unique(np.round(xy, 3), axis=0, return_index=True, return_inverse=True)
+        loc = loc.ravel()
+        if len(first) > params.max_num_features:
+            keep_loc = np.zeros(len(first), bool)
+            keep_loc[np.argsort(-size[first], kind="stable")[:params.max_num_features]] = True
+            keep = keep_loc[loc]
+            kps = [k for k, ok in zip(kps, keep) if ok]
+            xy, size, desc = xy[keep], size[keep], desc[keep]
+    scale = size / 2.0 * s
+    # OpenCV's angle is in degrees, COLMAP's orientation the same angle in radians (measured: the same keypoints of
+    # the two extractors agree in position to 0 px median, scale to 0.01 %, descriptor cosine 0.996)
+    theta = np.deg2rad(np.array([k.angle for k in kps], np.float64))
+    c, n = scale * np.cos(theta), scale * np.sin(theta)
+    kp = np.column_stack([(xy + 0.5) * s, c, -n, n, c]).astype(np.float32)   # COLMAP: pixel centres at +0.5
+    d = desc.astype(np.float64)
+    d = np.sqrt(d / np.maximum(d.sum(axis=1, keepdims=True), 1e-12))        # L1 then square root: RootSIFT
+    return kp, np.clip(np.round(512.0 * d), 0, 255).astype(np.uint8)
+
+
+def opencv_features_of(images: list[pathlib.Path], params: ReconstructParams, mask: np.ndarray | None = None):
+    """`opencv_features` of each image, as (image, (keypoints, descriptors) or the ReconstructionError), in order:
+    one frame per thread (`num_threads`; -1: every core), as COLMAP's extractor spreads its frames, each frame on
+    one OpenCV thread (OpenCV's SIFT releases the GIL; spread inside a frame it left a core idle part of the time)."""
+    import concurrent.futures
+
+    def one(image):
+        try:
+            return image, opencv_features(image, params, mask)
+        except ReconstructionError as exc:
+            return image, exc
+
+    threads = params.num_threads if params.num_threads > 0 else (os.cpu_count() or 1)
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        with concurrent.futures.ThreadPoolExecutor(max(1, threads)) as pool:
+            yield from pool.map(one, images)
+    finally:
+        cv2.setNumThreads(before)
+
+
+def opencv_extract(db_path: pathlib.Path, image_dir: pathlib.Path, names: list[str], params: ReconstructParams,
+                   mask_path: pathlib.Path) -> list[str]:
+    """The frames imported into the COLMAP database as `pycolmap.extract_features` imports them, with OpenCV's
+    features. Returns the frames that could not be read (imported without features, so they stay unregistered)."""
+    import pycolmap
+
+    reader, _ = colmap_extraction(params, mask_path)
+    pycolmap.Database.open(str(db_path)).close()
+    pycolmap.import_images(db_path, image_dir, camera_mode=pycolmap.CameraMode.SINGLE, image_names=names,
+                           options=reader)
+    mask = cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE)
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        ids = {im.name: im.image_id for im in db.read_all_images()}
+        bad = [n for n in names if n not in ids]
+        for image, got in opencv_features_of([image_dir / n for n in names if n in ids], params, mask):
+            if isinstance(got, ReconstructionError):
+                bad.append(image.name)
+                got = np.zeros((0, 6), np.float32), np.zeros((0, 128), np.uint8)
+            db.write_keypoints(ids[image.name], got[0])
+            db.write_descriptors(ids[image.name], pycolmap.FeatureDescriptors(pycolmap.FeatureExtractorType.SIFT,
+                                                                              got[1]))
+    finally:
+        db.close()
+    return bad
+
+
 def colmap_matching(params: ReconstructParams):
     """COLMAP's matching options for a survey's frames."""
     import pycolmap
@@ -268,9 +386,12 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
         timings["assemble_seconds"] = time.perf_counter() - t0
     if not (work / "extracted.stamp").exists():
         db.unlink(missing_ok=True)
-        reader, ext = colmap_extraction(params, mask_path)
-        pycolmap.extract_features(db, image_dir, image_names=names, reader_options=reader,
-                                  camera_mode=pycolmap.CameraMode.SINGLE, extraction_options=ext)
+        if params.sift == "opencv":
+            opencv_extract(db, image_dir, names, params, mask_path)
+        else:
+            reader, ext = colmap_extraction(params, mask_path)
+            pycolmap.extract_features(db, image_dir, image_names=names, reader_options=reader,
+                                      camera_mode=pycolmap.CameraMode.SINGLE, extraction_options=ext)
         (work / "extracted.stamp").write_text("ok")
     timings["extract_seconds"] = time.perf_counter() - t0
     progress(0.3)
@@ -838,6 +959,7 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
     work = pathlib.Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
     paths = frame_paths or sorted(p for p in frames_dir.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
+    check_sift(params)
     good, bad, size = check_frames(paths)
     for name, why in bad:
         log.warning("skipping frame %s: %s", name, why)
