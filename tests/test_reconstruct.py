@@ -210,12 +210,13 @@ def test_frames_of_two_unrelated_places_are_refused_with_a_reason(small_survey, 
         reconstruct(d, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=1024, rig_fallback=False))
 
 
-def test_a_cached_reconstruction_survives_settings_added_later(tmp_path):
+def test_a_cached_reconstruction_survives_settings_added_later(tmp_path, monkeypatch):
     """Hours of SfM are cached under a digest of the frames and the settings. Settings added later (SIFT's first
     octave, positioning on a subset of tracks, whose SIFT), left at what was done before them, and the quality gates leave
     the digest as it was before they existed (eb010eb15a8dbbc1 for this frame, from session 9's code);
     changing one is a new reconstruction."""
     import os
+    from firebim.reconstruct import stage
     from firebim.reconstruct.stage import _digest
     p = tmp_path / "f.jpg"
     p.write_bytes(b"x" * 100)
@@ -227,7 +228,11 @@ def test_a_cached_reconstruction_survives_settings_added_later(tmp_path):
     assert _digest([p], dataclasses.replace(before, revisit_radius_steps=0, revisit_pairs_per_frame=2)) == \
         "eb010eb15a8dbbc1"
     assert _digest([p], dataclasses.replace(before, first_octave=0)) != "eb010eb15a8dbbc1"
-    assert _digest([p], dataclasses.replace(before, sift="opencv")) != "eb010eb15a8dbbc1"   # other features
+    opencv = _digest([p], dataclasses.replace(before, sift="opencv"))
+    assert opencv != "eb010eb15a8dbbc1"   # other features
+    monkeypatch.setattr(stage, "OPENCV_CONTRAST_PER_PEAK", stage.OPENCV_CONTRAST_PER_PEAK + 1)
+    assert _digest([p], dataclasses.replace(before, sift="opencv")) != opencv   # and OpenCV's threshold with them
+    assert _digest([p], before) == "eb010eb15a8dbbc1"
     assert _digest([p], ReconstructParams()) != "eb010eb15a8dbbc1"   # positioning on 1,000 tracks per frame
 
 

@@ -44,8 +44,7 @@ def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False, s
     base = scene_sfm_dir(frames, stack_cache)
     # a run with settings of its own works in a folder of its own: the default reconstruction cached for the scene
     # (which `make eval` and the promote check resume from) is not replaced by an experiment's
-    work = base / ("sfm" if not settings else "sfm-" + hashlib.sha256(json.dumps(settings, sort_keys=True)
-                                                                      .encode()).hexdigest()[:8])
+    work = base / ("sfm" if not settings else f"sfm-{_tag(settings)}")
     if fresh:
         shutil.rmtree(work, ignore_errors=True)
     (base / "frames").mkdir(parents=True, exist_ok=True)
@@ -59,8 +58,7 @@ def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False, s
     try:
         res = reconstruct(base / "frames", work, cam_h, params, frame_paths=paths)
     except ReconstructionError as exc:   # the quality gates at work (e.g. plain walls): a result in its own right
-        return {"scene": scene, "settings": settings or {}, "frames": len(frames), "refused": str(exc),
-                "seconds": round(time.perf_counter() - t0, 1), "cpu_seconds": round(time.process_time() - c0, 1)}
+        return _refused(scene, settings, frames, exc, t0, c0)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     gt = {f["name"]: np.array(f["world_from_camera"]) for f in json.loads((d / "poses.json").read_text())["frames"]}
     reg = [f for f in res.frames if f.registered]
@@ -81,12 +79,20 @@ def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False, s
                                          "local_height_cv") if k in res.stats}}
 
 
+def _tag(settings: dict | None) -> str:
+    return hashlib.sha256(json.dumps(settings or {}, sort_keys=True).encode()).hexdigest()[:8]
+
+
+def _refused(scene: str, settings: dict | None, frames: list, exc: Exception, t0: float, c0: float) -> dict:
+    return {"scene": scene, "settings": settings or {}, "frames": len(frames), "refused": str(exc),
+            "seconds": round(time.perf_counter() - t0, 1), "cpu_seconds": round(time.process_time() - c0, 1)}
+
+
 def measure_folder(folder: pathlib.Path, n: int | None, fresh: bool, params, settings: dict | None) -> dict:
     """Real frames (no ground truth): registration, points and time, in ~/.cache/firebim/sfm-measure/<name>."""
     from firebim.reconstruct.stage import ReconstructionError, reconstruct
     frames = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))[:n]
-    tag = hashlib.sha256(json.dumps(settings or {}, sort_keys=True).encode()).hexdigest()[:8]
-    work = pathlib.Path.home() / ".cache" / "firebim" / "sfm-measure" / f"{folder.name}-{len(frames)}-{tag}"
+    work = pathlib.Path.home() / ".cache" / "firebim" / "sfm-measure" / f"{folder.name}-{len(frames)}-{_tag(settings)}"
     if fresh:
         shutil.rmtree(work, ignore_errors=True)
     cam_h = 1.6   # no surveyed height: the scale is the default camera height's, and not judged
@@ -94,17 +100,11 @@ def measure_folder(folder: pathlib.Path, n: int | None, fresh: bool, params, set
     try:
         res = reconstruct(folder, work, cam_h, params, frame_paths=frames)
     except ReconstructionError as exc:
-        return {"scene": str(folder), "settings": settings or {}, "frames": len(frames), "refused": str(exc),
-                "seconds": round(time.perf_counter() - t0, 1), "cpu_seconds": round(time.process_time() - c0, 1)}
+        return _refused(str(folder), settings, frames, exc, t0, c0)
     wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     reg = [f.name for f in res.frames if f.registered]
-    seen = {name: 0 for name in reg}
-    for obs in res.observers:
-        for name in set(obs):
-            if name in seen:
-                seen[name] += 1
     return {"scene": str(folder), "settings": settings or {}, "frames": len(frames), "registered": len(reg),
-            "points": int(len(res.xyz)), "fewest_frame_points": min(seen.values(), default=0),
+            "points": int(len(res.xyz)), "fewest_frame_points": min(res.stats["frame_points"].values(), default=0),
             "seconds": round(wall, 1), "cpu_seconds": round(cpu, 1),
             "cpu_seconds_per_frame": round(cpu / max(1, len(frames)), 2),
             **{k: res.stats[k] for k in ("extract_seconds", "match_seconds", "map_seconds", "mode",

@@ -84,7 +84,7 @@ class ReconstructParams:
     # own). Matching and mapping are COLMAP's either way. OpenCV's extraction is ~3x cheaper: case-two 3.93 CPU s per
     # frame against 6.0 at 7.9 mm against 7.4 mm (session 24). Not the default: on plain walls the loop came out
     # 10.4 cm off (COLMAP's 7.3-7.9 cm), and on the real flat it keeps 84 % of the points (4,281 against 5,123):
-    # at the same keypoint count its features give ~82 % of COLMAP's verified matches on real frames.
+    # at the same keypoint count its features give 80 % of COLMAP's verified matches on real frames.
     sift: str = "colmap"
     # Lower SIFT peak threshold finds features on low-contrast (white) walls.
     peak_threshold: float = 0.004
@@ -218,10 +218,11 @@ _ADDED_LATER = {"first_octave": -1, "positioning_tracks_per_frame": 0, "sift": "
 def sfm_settings(params: ReconstructParams) -> str:
     """The settings that change the features, matches and first mapping, as canonical JSON (cache keys)."""
     # the quality gates judge a finished reconstruction: they do not change it, so they are not in its digest
-    return json.dumps({k: v for k, v in dataclasses.asdict(params).items()
-                       if k not in _NOT_IN_DIGEST + _REVISIT + _MAPPING
-                       and not (k in _ADDED_LATER and v == _ADDED_LATER[k])},
-                      sort_keys=True)
+    settings = {k: v for k, v in dataclasses.asdict(params).items()
+                if k not in _NOT_IN_DIGEST + _REVISIT + _MAPPING and not (k in _ADDED_LATER and v == _ADDED_LATER[k])}
+    if params.sift == "opencv":   # how OpenCV's threshold follows the peak threshold changes its features too
+        settings["opencv_contrast_per_peak"] = OPENCV_CONTRAST_PER_PEAK
+    return json.dumps(settings, sort_keys=True)
 
 
 def _digest(paths: list[pathlib.Path], params: ReconstructParams) -> str:
@@ -256,6 +257,7 @@ OPENCV_CONTRAST_PER_PEAK = 2.0
 
 
 def check_sift(params: ReconstructParams) -> None:
+    """ReconstructionError naming the setting when `sift` is not one this stage has, or cannot do what is asked."""
     if params.sift not in ("colmap", "opencv"):
         raise ReconstructionError(f"stage.reconstruct.sift: {params.sift!r} is neither 'colmap' nor 'opencv'")
     if params.sift == "opencv" and params.first_octave != -1:
@@ -314,7 +316,7 @@ def opencv_features(image: pathlib.Path, params: ReconstructParams, mask: np.nda
 def opencv_features_of(images: list[pathlib.Path], params: ReconstructParams, mask: np.ndarray | None = None):
     """`opencv_features` of each image, as (image, (keypoints, descriptors) or the ReconstructionError), in order:
     one frame per thread (`num_threads`; -1: every core), as COLMAP's extractor spreads its frames, each frame on
-    one OpenCV thread (OpenCV's SIFT releases the GIL; spread inside a frame it left a core idle part of the time)."""
+    one OpenCV thread (OpenCV's SIFT releases the GIL)."""
     import concurrent.futures
 
     def one(image):
