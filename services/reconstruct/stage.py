@@ -292,6 +292,9 @@ def opencv_features(image: pathlib.Path, params: ReconstructParams, mask: np.nda
         return np.zeros((0, 6), np.float32), np.zeros((0, 128), np.uint8)
     xy = np.array([k.pt for k in kps], np.float64)
     size = np.array([k.size for k in kps], np.float64)
+    # OpenCV's angle is in degrees, COLMAP's orientation the same angle in radians (measured: the same keypoints of
+    # the two extractors agree in position to 0 px median, scale to 0.01 %, descriptor cosine 0.996)
+    theta = np.deg2rad(np.array([k.angle for k in kps], np.float64))
     if params.max_num_features > 0:
         # one location per keypoint position (a second orientation shares it), the largest scales first
         _, first, loc = np.unique(np.round(xy, 3), axis=0, return_index=True, return_inverse=True)
@@ -300,12 +303,8 @@ def opencv_features(image: pathlib.Path, params: ReconstructParams, mask: np.nda
             keep_loc = np.zeros(len(first), bool)
             keep_loc[np.argsort(-size[first], kind="stable")[:params.max_num_features]] = True
             keep = keep_loc[loc]
-            kps = [k for k, ok in zip(kps, keep) if ok]
-            xy, size, desc = xy[keep], size[keep], desc[keep]
+            xy, size, theta, desc = xy[keep], size[keep], theta[keep], desc[keep]
     scale = size / 2.0 * s
-    # OpenCV's angle is in degrees, COLMAP's orientation the same angle in radians (measured: the same keypoints of
-    # the two extractors agree in position to 0 px median, scale to 0.01 %, descriptor cosine 0.996)
-    theta = np.deg2rad(np.array([k.angle for k in kps], np.float64))
     c, n = scale * np.cos(theta), scale * np.sin(theta)
     kp = np.column_stack([(xy + 0.5) * s, c, -n, n, c]).astype(np.float32)   # COLMAP: pixel centres at +0.5
     d = desc.astype(np.float64)
@@ -335,33 +334,6 @@ def opencv_features_of(images: list[pathlib.Path], params: ReconstructParams, ma
         cv2.setNumThreads(before)
 
 
-def opencv_extract(db_path: pathlib.Path, image_dir: pathlib.Path, names: list[str], params: ReconstructParams,
-                   mask_path: pathlib.Path) -> list[str]:
-    """The frames imported into the COLMAP database as `pycolmap.extract_features` imports them, with OpenCV's
-    features. Returns the frames that could not be read (imported without features, so they stay unregistered)."""
-    import pycolmap
-
-    reader, _ = colmap_extraction(params, mask_path)
-    pycolmap.Database.open(str(db_path)).close()
-    pycolmap.import_images(db_path, image_dir, camera_mode=pycolmap.CameraMode.SINGLE, image_names=names,
-                           options=reader)
-    mask = cv2.imread(str(mask_path), cv2.IMREAD_GRAYSCALE)
-    db = pycolmap.Database.open(str(db_path))
-    try:
-        ids = {im.name: im.image_id for im in db.read_all_images()}
-        bad = [n for n in names if n not in ids]
-        for image, got in opencv_features_of([image_dir / n for n in names if n in ids], params, mask):
-            if isinstance(got, ReconstructionError):
-                bad.append(image.name)
-                got = np.zeros((0, 6), np.float32), np.zeros((0, 128), np.uint8)
-            db.write_keypoints(ids[image.name], got[0])
-            db.write_descriptors(ids[image.name], pycolmap.FeatureDescriptors(pycolmap.FeatureExtractorType.SIFT,
-                                                                              got[1]))
-    finally:
-        db.close()
-    return bad
-
-
 def colmap_matching(params: ReconstructParams):
     """COLMAP's matching options for a survey's frames."""
     import pycolmap
@@ -389,7 +361,10 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
     if not (work / "extracted.stamp").exists():
         db.unlink(missing_ok=True)
         if params.sift == "opencv":
-            opencv_extract(db, image_dir, names, params, mask_path)
+            # the per-frame tasks' extraction and database writer, so the two paths' databases are the same
+            from .parts import _new_database, extract
+            features, _ = extract([image_dir / n for n in names], work, params)
+            _new_database(db, image_dir, names, mask_path, params, features)[0].close()
         else:
             reader, ext = colmap_extraction(params, mask_path)
             pycolmap.extract_features(db, image_dir, image_names=names, reader_options=reader,
