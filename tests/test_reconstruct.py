@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import io
 import json
 import pathlib
 
@@ -221,7 +222,9 @@ def test_a_cached_reconstruction_survives_settings_added_later(tmp_path, monkeyp
     p = tmp_path / "f.jpg"
     p.write_bytes(b"x" * 100)
     os.utime(p, (1700000000, 1700000000))
-    before = ReconstructParams(positioning_tracks_per_frame=0)   # session 9's settings (a default since session 13)
+    # session 9's settings (positioning on a subset of tracks a default since session 13, the first octave chosen
+    # per frame since session 25)
+    before = ReconstructParams(positioning_tracks_per_frame=0, octave0_min_density=0)
     assert _digest([p], before) == "eb010eb15a8dbbc1"
     assert _digest([p], dataclasses.replace(before, max_gap_frames=9, min_points=10)) == "eb010eb15a8dbbc1"
     # the revisit pass stamps its own folder: changing it keeps the features, matches and first mapping
@@ -234,6 +237,8 @@ def test_a_cached_reconstruction_survives_settings_added_later(tmp_path, monkeyp
     assert _digest([p], dataclasses.replace(before, sift="opencv")) != opencv   # and OpenCV's threshold with them
     assert _digest([p], before) == "eb010eb15a8dbbc1"
     assert _digest([p], ReconstructParams()) != "eb010eb15a8dbbc1"   # positioning on 1,000 tracks per frame
+    # and SIFT's first octave chosen per frame: other features for rich frames
+    assert _digest([p], dataclasses.replace(before, octave0_min_density=30.0)) != "eb010eb15a8dbbc1"
 
 
 def test_revisit_pairs_close_a_loop_that_sequential_matching_leaves_open():
@@ -376,16 +381,25 @@ def test_sequential_partners_are_the_pairs_colmap_matches(tmp_path):
 
 
 @pytest.mark.heavy
-@pytest.mark.parametrize("sift", ["colmap", "opencv"])
+@pytest.mark.parametrize("sift", ["colmap", "opencv", "colmap-mixed-octaves"])
 def test_parts_assemble_the_database_of_the_one_task_path_and_the_same_walk(small_survey, tmp_path, sift):
     import pycolmap
+    from firebim.reconstruct.stage import first_octaves, octave0_density
     frames = small_survey / "frames"
-    P = ReconstructParams(max_image_size_px=768, sift=sift)
+    P = ReconstructParams(max_image_size_px=768, sift=sift.split("-")[0])
+    if sift == "colmap-mixed-octaves":   # half the frames from octave 0, half from -1, in both paths
+        scaled = [octave0_density(f, P)[0] * (768 / 2048) ** 2 for f in sorted(frames.glob("*.jpg"))]
+        P = dataclasses.replace(P, octave0_min_density=float(np.median(scaled)))
+        chosen = collections.Counter(first_octaves(sorted(frames.glob("*.jpg")), P).values())
+        assert chosen[0] >= 4 and chosen[-1] >= 4
     names, features, matches = _survey_parts(frames, tmp_path / "parts", P)
     a = reconstruct(frames, tmp_path / "a", 1.6, P, parts=(features, matches))
     b = reconstruct(frames, tmp_path / "b", 1.6, P)
     assert a.stats["frames_registered"] == b.stats["frames_registered"] == len(names)
     assert "assemble_seconds" in a.stats and "assemble_seconds" not in b.stats
+    # the report says which frames were extracted from which octave
+    expect = {"-1": len(names)} if sift != "colmap-mixed-octaves" else {str(k): v for k, v in sorted(chosen.items())}
+    assert a.stats["first_octave_frames"] == b.stats["first_octave_frames"] == expect
     da, db = (pycolmap.Database.open(str(tmp_path / w / "database.db")) for w in "ab")
     try:
         ia, ib = ({im.name: im.image_id for im in d.read_all_images()} for d in (da, db))
@@ -468,6 +482,51 @@ def test_an_unknown_or_impossible_sift_setting_is_refused_naming_it(tmp_path):
     (tmp_path / "cut.jpg").write_bytes(b"\xff\xd8\xff\xe0 truncated")
     with pytest.raises(ReconstructionError, match=r"cut.jpg: unreadable image"):
         opencv_features(tmp_path / "cut.jpg", ReconstructParams(sift="opencv"))
+
+
+def test_sifts_first_octave_is_chosen_per_frame_by_how_rich_it_is_in_large_features(small_survey, tmp_path):
+    """Octave -1 (the frame upsampled 2x) costs ~3x octave 0 and only adds small features: a frame whose octave 0
+    already finds plenty is extracted from octave 0, the rest from -1. The rendered survey's textured walls are rich
+    at the size a survey extracts (2048 px); blurred to plain paint, or extracted at a quarter of the area, the
+    same frame is not."""
+    from firebim.reconstruct.stage import first_octaves, octave0_density
+    rich = sorted((small_survey / "frames").glob("*.jpg"))[0]
+    img = cv2.imread(str(rich))
+    big, plain, cut = tmp_path / "big.jpg", tmp_path / "plain.jpg", tmp_path / "cut.jpg"
+    cv2.imwrite(str(big), cv2.resize(img, (2048, 1024), interpolation=cv2.INTER_CUBIC))
+    cv2.imwrite(str(plain), cv2.GaussianBlur(cv2.resize(img, (2048, 1024)), (0, 0), 30))
+    cut.write_bytes(rich.read_bytes()[:300])
+    P = ReconstructParams()
+    d_big, w = octave0_density(big, P)
+    d_plain, _ = octave0_density(plain, P)
+    assert w == 2048 and d_big > P.octave0_min_density > 3 * d_plain
+    assert first_octaves([big, plain, cut], P) == {big: 0, plain: -1, cut: -1}   # (its extraction reports it)
+    assert first_octaves([big], dataclasses.replace(P, max_image_size_px=1024)) == {big: -1}
+    for off in (dict(octave0_min_density=0), dict(first_octave=0), dict(sift="opencv")):
+        q = dataclasses.replace(P, **off)
+        assert set(first_octaves([big, plain], q).values()) == {q.first_octave}
+    with pytest.raises(ReconstructionError, match=r"cut.jpg: unreadable image"):
+        octave0_density(cut, P)
+    # extracted as chosen: the rich frame from octave 0 has no features finer than octave 0 can find, and the
+    # setting off gives it octave -1's
+    got, _ = parts.extract([big, plain], tmp_path / "w", P)
+    off, _ = parts.extract([big], tmp_path / "w2", dataclasses.replace(P, octave0_min_density=0))
+    with np.load(io.BytesIO(got["big.jpg"])) as a, np.load(io.BytesIO(off["big.jpg"])) as b:
+        assert int(a["first_octave"]) == 0 and int(b["first_octave"]) == -1
+        fine = lambda k: np.mean(np.hypot(k[:, 2], k[:, 3]) < 1.6)   # scale under the first octave's base scale
+        assert fine(a["keypoints"]) < 0.01 < fine(b["keypoints"])
+    with np.load(io.BytesIO(got["plain.jpg"])) as c:
+        assert int(c["first_octave"]) == -1
+
+
+@pytest.mark.skipif(not FLAT.exists(), reason="../shared/data is absent")
+def test_real_frames_keep_octave_minus_one():
+    """The real flat's frames are poor in large features (octave 0 would keep only a third of their locations and
+    of their 3-D points): every one is extracted from octave -1, as before the choice existed."""
+    from firebim.reconstruct.stage import first_octaves
+    frames = sorted(FLAT.glob("*.JPG"))
+    assert len(frames) == 11
+    assert set(first_octaves(frames, ReconstructParams()).values()) == {-1}
 
 
 def test_a_part_that_is_not_one_is_refused_naming_it(tmp_path):

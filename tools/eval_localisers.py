@@ -3,7 +3,7 @@ table measures localisation alone (issue 10): the paper's projection + DBSCAN (r
 modes) vs triangulation of detections, alone and with the visibility projection's point
 labels arbitrating the class (the default), and BIM-surface rays.
 
-    python tools/eval_localisers.py case-one case-two [--masks gt|model]
+    python tools/eval_localisers.py case-one case-two [--masks gt|model] [--set KEY=VALUE]
 
 Uses the SfM of tools/measure_sfm.py (run it first; same cache), aligns with the demo's control frames
 (4 frames, 2 cm error), and prints per-class tables and the time of each localiser.
@@ -85,10 +85,18 @@ def main() -> int:
     ap.add_argument("--verifier", default="auto", help="with --masks model: the second-stage verifier "
                     "(stage.segment.verifier): auto (the bundled one with the bundled model), none, or an ONNX")
     ap.add_argument("--json", help="write the summary here (default build/localisers_<masks>_masks_<scenes>.json)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a stage.reconstruct setting: localise on the SfM tools/measure_sfm.py --set made with it")
     args = ap.parse_args()
+    from firebim.runtime.config import ConfigError
+    from firebim.serve import parse_sets
+    try:
+        settings = parse_sets(args.set)
+    except ConfigError as exc:
+        ap.error(str(exc))
     summary = {}
     for scene in args.scenes:
-        d, res, cam_h = scene_sfm(scene)
+        d, res, cam_h = scene_sfm(scene, settings)
         poses = {f.name: f.world_from_camera for f in res.frames if f.registered}
         sim, _ = from_control_frames(read_control_frames(control_frames(d).read_text(), cam_h), res.centres())
         masks = gt_masks(d) if args.masks == "gt" else model_masks(d, sorted(poses), args.model, args.verifier)

@@ -14,7 +14,6 @@ frame observes, time.
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import pathlib
 import shutil
@@ -25,6 +24,7 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tools"))
+from sfmcache import settings_tag  # noqa: E402
 
 
 def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False, settings: dict | None = None) -> dict:
@@ -44,7 +44,7 @@ def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False, s
     base = scene_sfm_dir(frames, stack_cache)
     # a run with settings of its own works in a folder of its own: the default reconstruction cached for the scene
     # (which `make eval` and the promote check resume from) is not replaced by an experiment's
-    work = base / ("sfm" if not settings else f"sfm-{_tag(settings)}")
+    work = base / ("sfm" if not settings else f"sfm-{settings_tag(settings)}")
     if fresh:
         shutil.rmtree(work, ignore_errors=True)
     (base / "frames").mkdir(parents=True, exist_ok=True)
@@ -79,10 +79,6 @@ def measure(scene: str, n: int | None, stack_cache: bool, fresh: bool = False, s
                                          "local_height_cv") if k in res.stats}}
 
 
-def _tag(settings: dict | None) -> str:
-    return hashlib.sha256(json.dumps(settings or {}, sort_keys=True).encode()).hexdigest()[:8]
-
-
 def _refused(scene: str, settings: dict | None, frames: list, exc: Exception, t0: float, c0: float) -> dict:
     return {"scene": scene, "settings": settings or {}, "frames": len(frames), "refused": str(exc),
             "seconds": round(time.perf_counter() - t0, 1), "cpu_seconds": round(time.process_time() - c0, 1)}
@@ -92,7 +88,7 @@ def measure_folder(folder: pathlib.Path, n: int | None, fresh: bool, params, set
     """Real frames (no ground truth): registration, points and time, in ~/.cache/firebim/sfm-measure/<name>."""
     from firebim.reconstruct.stage import ReconstructionError, reconstruct
     frames = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))[:n]
-    work = pathlib.Path.home() / ".cache" / "firebim" / "sfm-measure" / f"{folder.name}-{len(frames)}-{_tag(settings)}"
+    work = pathlib.Path.home() / ".cache" / "firebim" / "sfm-measure" / f"{folder.name}-{len(frames)}-{settings_tag(settings)}"
     if fresh:
         shutil.rmtree(work, ignore_errors=True)
     cam_h = 1.6   # no surveyed height: the scale is the default camera height's, and not judged

@@ -26,11 +26,19 @@ def scene_yaml(scene: str) -> pathlib.Path:
     return p.resolve() if p.suffix in (".yaml", ".yml") else ROOT / "scenes" / f"{scene}.yaml"
 
 
-def scene_sfm(scene: str):
-    """(scene folder, reconstruction Result, camera height) of a rendered scene, from the cache."""
+def settings_tag(settings: dict | None) -> str:
+    """The name part of the work folder an SfM run with its own settings (`--set`) is cached in."""
+    import json
+    return hashlib.sha256(json.dumps(settings or {}, sort_keys=True).encode()).hexdigest()[:8]
+
+
+def scene_sfm(scene: str, settings: dict | None = None):
+    """(scene folder, reconstruction Result, camera height) of a rendered scene, from the cache; `settings`
+    (stage.reconstruct keys): the reconstruction with those, in the folder tools/measure_sfm.py caches it in."""
     import yaml
     from firebim.demo import ensure_scene
     from firebim.reconstruct.stage import ReconstructParams, reconstruct
+    from firebim.runtime.config import build
     d = ensure_scene(scene_yaml(scene))
     frames = sorted((d / "frames").glob("*.jpg"))
     base = scene_sfm_dir(frames)
@@ -41,6 +49,7 @@ def scene_sfm(scene: str):
             for f in frames:
                 (base / "frames" / f.name).symlink_to(f.resolve())
     cam_h = float(yaml.safe_load((d / "scene.yaml").read_text())["survey"].get("camera_height_m", 1.6))
-    res = reconstruct(base / "frames", base / "sfm", cam_h, ReconstructParams(),
+    work = base / ("sfm" if not settings else f"sfm-{settings_tag(settings)}")
+    res = reconstruct(base / "frames", work, cam_h, build(ReconstructParams, dict(settings or {}), "--set"),
                       frame_paths=[base / "frames" / p.name for p in frames])
     return d, res, cam_h

@@ -21,8 +21,8 @@ import time
 import cv2
 import numpy as np
 
-from .stage import (ReconstructionError, ReconstructParams, check_sift, colmap_extraction, colmap_matching, nadir_mask,
-                    opencv_features_of)
+from .stage import (ReconstructionError, ReconstructParams, check_sift, colmap_extraction, colmap_matching,
+                    first_octaves, nadir_mask, opencv_features_of)
 
 # inlier matches that make a pair verified (stage._verified's threshold, COLMAP's min_num_inliers default)
 MIN_VERIFIED = 15
@@ -70,7 +70,7 @@ def extract(images: list[pathlib.Path], work: pathlib.Path, params: ReconstructP
             ) -> tuple[dict[str, bytes], dict[str, str]]:
     """SIFT keypoints (N x 6, COLMAP's affine layout) and descriptors (N x 128 uint8) of each frame, as the survey's
     extraction computes them (same reader, camera mask and SIFT options), in one COLMAP extraction per image size
-    (so its threads share the frames). The images must share a folder. Returns (features by frame name, why each
+    and first octave (so its threads share the frames). The images must share a folder. Returns (features by frame name, why each
     frame without features has none). `work`: a scratch folder."""
     import pycolmap
 
@@ -95,15 +95,23 @@ def extract(images: list[pathlib.Path], work: pathlib.Path, params: ReconstructP
     if params.sift == "opencv":
         _opencv_extract(by_size, work, params, out, problems)
         return out, problems
+    # one extraction per image size and SIFT first octave (`stage.first_octaves`: chosen per frame, or the setting's)
+    t0 = time.process_time()
+    octave = first_octaves([p for group in by_size.values() for p in group], params)
+    probe_cpu = (time.process_time() - t0) / max(1, len(octave))
+    groups: dict[tuple[tuple[int, int], int], list[pathlib.Path]] = {}
     for size, group in by_size.items():
-        db_path = work / f"features-{os.getpid()}-{size[0]}x{size[1]}.db"
+        for p in group:
+            groups.setdefault((size, octave[p]), []).append(p)
+    for (size, first_octave), group in groups.items():
+        db_path = work / f"features-{os.getpid()}-{size[0]}x{size[1]}-{first_octave}.db"
         db_path.unlink(missing_ok=True)
-        reader, ext = colmap_extraction(params, _mask(work, size, params))
+        reader, ext = colmap_extraction(params, _mask(work, size, params), first_octave)
         t0 = time.process_time()
         pycolmap.extract_features(db_path, group[0].parent, image_names=[p.name for p in group],
                                   reader_options=reader, camera_mode=pycolmap.CameraMode.SINGLE,
                                   extraction_options=ext)
-        cpu = (time.process_time() - t0) / len(group)
+        cpu = (time.process_time() - t0) / len(group) + probe_cpu
         db = pycolmap.Database.open(str(db_path))
         try:
             ids = {im.name: im.image_id for im in db.read_all_images()}
@@ -115,7 +123,7 @@ def extract(images: list[pathlib.Path], work: pathlib.Path, params: ReconstructP
                 de = np.asarray(db.read_descriptors(ids[p.name]).data, np.uint8)
                 out[p.name] = _npz(kind=np.array(_FEATURES), name=np.array(p.name), width=np.array(size[0]),
                                    height=np.array(size[1]), keypoints=kp, descriptors=de,
-                                   cpu_seconds=np.array(cpu))
+                                   cpu_seconds=np.array(cpu), first_octave=np.array(first_octave))
         finally:
             db.close()
             db_path.unlink(missing_ok=True)
@@ -136,7 +144,18 @@ def _opencv_extract(by_size: dict[tuple[int, int], list[pathlib.Path]], work: pa
                 continue
             out[p.name] = _npz(kind=np.array(_FEATURES), name=np.array(p.name), width=np.array(size[0]),
                                height=np.array(size[1]), keypoints=result[0], descriptors=result[1],
-                               cpu_seconds=np.array(cpu))
+                               cpu_seconds=np.array(cpu), first_octave=np.array(-1))
+
+
+def first_octave_of(features: dict[str, bytes]) -> dict[str, int]:
+    """The SIFT first octave each frame's features came from (OpenCV's SIFT: -1), where its part says (those
+    made before session 25 do not)."""
+    out = {}
+    for name, blob in features.items():
+        with np.load(io.BytesIO(blob), allow_pickle=False) as z:
+            if "first_octave" in z.files:
+                out[name] = int(z["first_octave"])
+    return out
 
 
 def summary(blob: bytes, kind: str, what: str) -> tuple[int, int, float]:

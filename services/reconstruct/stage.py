@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import hashlib
 import json
 import logging
@@ -90,8 +91,18 @@ class ReconstructParams:
     peak_threshold: float = 0.004
     max_num_features: int = 8192
     # SIFT's first octave: -1 upsamples the image 2x before the pyramid (finds the smallest blobs, at about
-    # 4x the extraction cost), 0 starts at the image's own size.
+    # 3x the extraction cost: 3.25 against 1.08 CPU s per 2048-px frame), 0 starts at the image's own size.
     first_octave: int = -1
+    # ... chosen per frame when `first_octave` is -1 (COLMAP's SIFT only): a frame rich in large features is
+    # extracted from octave 0, the rest from -1. Rich: SIFT from octave 0 on a 512-px-wide copy of the frame (the
+    # survey's peak threshold and nadir mask; ~2 % of an extraction) finds at least this many locations per 10,000
+    # unmasked pixels, scaled by the extraction's area against 2048 px wide (extracted at 1024 px, a frame needs 4x
+    # the density: octave 0 at half the size finds about a quarter of the features). At 2048 px, rendered textured
+    # walls find 36-44 there and 5,400-6,500 locations per frame at octave 0 (enough: octave -1's 8,700-11,000 are
+    # cut to `max_num_features` anyway, and 96 % of octave 0's have a twin among them); the real flat's frames find
+    # 13-20 (octave 0 keeps only 1,350-1,750 of their 4,500-5,000 locations, and a third of their 3-D points),
+    # plain walls 5-9: those keep octave -1. 0: off.
+    octave0_min_density: float = 30.0
     # Global positioning solves on a subset of the tracks, enough that each frame keeps this many (0: all);
     # retriangulation afterwards restores the full point cloud. Session 10 kept it off: without revisits,
     # case-two's 197-frame loop got worse with it (4.7 cm against 3.1). With the revisit pass (on by default,
@@ -212,7 +223,7 @@ _MAPPING = ("points_after_mapping",)
 
 # Settings added after reconstructions were cached, with the value that does what was done before them: at that
 # value they stay out of the digest, so caches made before they existed (hours of SfM) stay valid.
-_ADDED_LATER = {"first_octave": -1, "positioning_tracks_per_frame": 0, "sift": "colmap"}
+_ADDED_LATER = {"first_octave": -1, "positioning_tracks_per_frame": 0, "sift": "colmap", "octave0_min_density": 0.0}
 
 
 def sfm_settings(params: ReconstructParams) -> str:
@@ -237,8 +248,9 @@ def _digest(paths: list[pathlib.Path], params: ReconstructParams) -> str:
 # module for ReconstructParams (stageparams), and only a reconstruct worker needs them.
 
 
-def colmap_extraction(params: ReconstructParams, mask_path: pathlib.Path):
-    """COLMAP's reader and SIFT options for a survey's frames (the one-task path and the parts share them)."""
+def colmap_extraction(params: ReconstructParams, mask_path: pathlib.Path, first_octave: int | None = None):
+    """COLMAP's reader and SIFT options for a survey's frames (the one-task path and the parts share them);
+    `first_octave`: the one chosen for the frames at hand (`first_octaves`), else the setting's."""
     import pycolmap
 
     reader = pycolmap.ImageReaderOptions(camera_model="EQUIRECTANGULAR", camera_mask_path=str(mask_path))
@@ -246,8 +258,75 @@ def colmap_extraction(params: ReconstructParams, mask_path: pathlib.Path):
                                             use_gpu=False)
     ext.sift.peak_threshold = params.peak_threshold
     ext.sift.max_num_features = params.max_num_features
-    ext.sift.first_octave = params.first_octave
+    ext.sift.first_octave = params.first_octave if first_octave is None else first_octave
     return reader, ext
+
+
+PROBE_WIDTH = 512
+
+
+@functools.lru_cache(maxsize=4)
+def _probe_sift(peak_threshold: float):
+    """COLMAP's SIFT from octave 0 at the probe's size, uncapped (the count is the measure); one per threshold."""
+    import pycolmap
+
+    opts = pycolmap.FeatureExtractionOptions(max_image_size=PROBE_WIDTH, num_threads=1, use_gpu=False)
+    opts.sift.first_octave = 0
+    opts.sift.peak_threshold = peak_threshold
+    opts.sift.max_num_features = PROBE_WIDTH * PROBE_WIDTH
+    return pycolmap.FeatureExtractor.create(opts)
+
+
+def octave0_density(image: pathlib.Path, params: ReconstructParams) -> tuple[float, int]:
+    """SIFT locations from octave 0 per 10,000 unmasked pixels of a `PROBE_WIDTH`-wide copy of a panorama (the
+    survey's peak threshold and nadir mask): how rich the frame is in large features (`octave0_min_density`); and
+    the frame's width. JPEG frames are decoded at a reduced size where that is still at least the probe's width
+    (the real flat's 5376-px frames at 1/8). ReconstructionError naming the frame when it is not an image."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(image) as im:
+            w = im.size[0]
+    except (OSError, UnidentifiedImageError, ValueError):
+        raise ReconstructionError(f"{pathlib.Path(image).name}: unreadable image") from None
+    flag = next((f for k, f in ((8, cv2.IMREAD_REDUCED_GRAYSCALE_8), (4, cv2.IMREAD_REDUCED_GRAYSCALE_4),
+                                (2, cv2.IMREAD_REDUCED_GRAYSCALE_2)) if w // k >= PROBE_WIDTH), cv2.IMREAD_GRAYSCALE)
+    img = cv2.imread(str(image), flag)
+    if img is None:
+        raise ReconstructionError(f"{pathlib.Path(image).name}: unreadable image")
+    size = (PROBE_WIDTH, PROBE_WIDTH // 2)
+    img = cv2.resize(img, size, interpolation=cv2.INTER_AREA)
+    kp, _ = _probe_sift(params.peak_threshold).extract_from_uint8_array(np.ascontiguousarray(img))
+    xy = np.array([(k.x, k.y) for k in kp], np.float64).reshape(-1, 2)
+    mask = nadir_mask(*size, params.nadir_mask_deg)
+    at = np.clip(xy.astype(int), 0, [size[0] - 1, size[1] - 1])
+    xy = xy[mask[at[:, 1], at[:, 0]] > 0]
+    locations = len(np.unique(np.round(xy, 2), axis=0))
+    return locations / max(1, int((mask > 0).sum())) * 1e4, w
+
+
+def octaves_per_frame(params: ReconstructParams) -> bool:
+    """Whether SIFT's first octave is chosen frame by frame (`octave0_min_density`)."""
+    return params.sift == "colmap" and params.first_octave == -1 and params.octave0_min_density > 0
+
+
+def first_octaves(images: list[pathlib.Path], params: ReconstructParams) -> dict[pathlib.Path, int]:
+    """The SIFT first octave each frame is extracted from: the setting's, or with `octave0_min_density` on (and
+    `first_octave` -1, COLMAP's SIFT) 0 for a frame at least that rich in large features, -1 for the rest; a frame
+    that cannot be read keeps the setting's (its extraction reports it)."""
+    if not octaves_per_frame(params):
+        return {p: params.first_octave for p in images}
+    out = {}
+    for p in images:
+        try:
+            density, w = octave0_density(p, params)
+        except ReconstructionError:
+            out[p] = params.first_octave
+            continue
+        if params.max_image_size_px > 0:
+            w = min(w, params.max_image_size_px)
+        out[p] = 0 if density * (w / 2048.0) ** 2 >= params.octave0_min_density else -1
+    return out
 
 
 # OpenCV's contrastThreshold for a COLMAP peak threshold. The two scale the DoG differently: on the real flat's
@@ -343,6 +422,21 @@ def colmap_matching(params: ReconstructParams):
     return matching
 
 
+def _write_octaves(work: pathlib.Path, octaves: dict[str, int]) -> None:
+    """The SIFT first octave each frame's features came from, kept beside the database it describes."""
+    (work / "first_octaves.json").write_text(json.dumps(octaves, sort_keys=True))
+
+
+def _octave_counts(work: pathlib.Path, names: list[str]) -> dict[str, int]:
+    """{"0": frames extracted from octave 0, "-1": ...} of the survey's frames; {} for a cache made before it was
+    kept (session 25)."""
+    try:
+        octaves = json.loads((work / "first_octaves.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return {str(k): v for k, v in sorted(collections.Counter(octaves[n] for n in names if n in octaves).items())}
+
+
 def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], size, params, progress, parts=None):
     import pycolmap
 
@@ -353,22 +447,26 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
     t0 = time.perf_counter()
     if parts is not None and not (work / "matched.stamp").exists():
         # features and matches computed as the survey's per-frame tasks (parts.py): only their assembly here
-        from .parts import assemble
+        from .parts import assemble, first_octave_of
         assemble(db, image_dir, names, parts[0], parts[1], params)
+        _write_octaves(work, first_octave_of(parts[0]))
         (work / "extracted.stamp").write_text("parts")
         (work / "matched.stamp").write_text("parts")
         timings["assemble_seconds"] = time.perf_counter() - t0
     if not (work / "extracted.stamp").exists():
         db.unlink(missing_ok=True)
-        if params.sift == "opencv":
-            # the per-frame tasks' extraction and database writer, so the two paths' databases are the same
-            from .parts import _new_database, extract
+        if params.sift == "opencv" or octaves_per_frame(params):
+            # the per-frame tasks' extraction (OpenCV's, or one COLMAP extraction per first octave) and database
+            # writer, so the two paths' databases are the same
+            from .parts import _new_database, extract, first_octave_of
             features, _ = extract([image_dir / n for n in names], work, params)
             _new_database(db, image_dir, names, mask_path, params, features)[0].close()
+            _write_octaves(work, first_octave_of(features))
         else:
             reader, ext = colmap_extraction(params, mask_path)
             pycolmap.extract_features(db, image_dir, image_names=names, reader_options=reader,
                                       camera_mode=pycolmap.CameraMode.SINGLE, extraction_options=ext)
+            _write_octaves(work, {n: params.first_octave for n in names})
         (work / "extracted.stamp").write_text("ok")
     timings["extract_seconds"] = time.perf_counter() - t0
     progress(0.3)
@@ -1004,7 +1102,8 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
     stats = {"frames_total": len(paths), "frames_usable": len(good), "frames_registered": len(poses),
              "frame_points": {n: int(seen[n]) for n in names}, "weak_frames": weak,
              "skipped": [{"name": n, "reason": w} for n, w in bad], "points": int(len(xyz)),
-             "mean_reprojection_error_px": err, "mode": mode, **revisit_stats,
+             "mean_reprojection_error_px": err, "mode": mode, "first_octave_frames": _octave_counts(work, names),
+             **revisit_stats,
              **{k: round(v, 3) for k, v in timings.items()},
              "total_seconds": round(time.perf_counter() - t_all, 3), **info}
     progress(1.0)
