@@ -455,18 +455,23 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
         timings["assemble_seconds"] = time.perf_counter() - t0
     if not (work / "extracted.stamp").exists():
         db.unlink(missing_ok=True)
-        if params.sift == "opencv" or octaves_per_frame(params):
-            # the per-frame tasks' extraction (OpenCV's, or one COLMAP extraction per first octave) and database
-            # writer, so the two paths' databases are the same
+        if params.sift == "opencv":
+            # the per-frame tasks' extraction and database writer, so the two paths' databases are the same
             from .parts import _new_database, extract, first_octave_of
             features, _ = extract([image_dir / n for n in names], work, params)
             _new_database(db, image_dir, names, mask_path, params, features)[0].close()
             _write_octaves(work, first_octave_of(features))
         else:
-            reader, ext = colmap_extraction(params, mask_path)
-            pycolmap.extract_features(db, image_dir, image_names=names, reader_options=reader,
-                                      camera_mode=pycolmap.CameraMode.SINGLE, extraction_options=ext)
-            _write_octaves(work, {n: params.first_octave for n in names})
+            # one extraction per first octave (most surveys: one), the later ones onto the first one's camera
+            octaves = {n: o for n, o in zip(names, first_octaves([image_dir / n for n in names], params).values())}
+            for k, octave in enumerate(sorted(set(octaves.values()), reverse=True)):
+                reader, ext = colmap_extraction(params, mask_path, octave)
+                if k:
+                    reader.existing_camera_id = 1
+                pycolmap.extract_features(db, image_dir, image_names=[n for n in names if octaves[n] == octave],
+                                          reader_options=reader, camera_mode=pycolmap.CameraMode.SINGLE,
+                                          extraction_options=ext)
+            _write_octaves(work, octaves)
         (work / "extracted.stamp").write_text("ok")
     timings["extract_seconds"] = time.perf_counter() - t0
     progress(0.3)
