@@ -98,10 +98,13 @@ class ReconstructParams:
     # survey's peak threshold and nadir mask; ~2 % of an extraction) finds at least this many locations per 10,000
     # unmasked pixels, scaled by the extraction's area against 2048 px wide (extracted at 1024 px, a frame needs 4x
     # the density: octave 0 at half the size finds about a quarter of the features). At 2048 px, rendered textured
-    # walls find 36-44 there and 5,400-6,500 locations per frame at octave 0 (enough: octave -1's 8,700-11,000 are
-    # cut to `max_num_features` anyway, and 96 % of octave 0's have a twin among them); the real flat's frames find
-    # 13-20 (octave 0 keeps only 1,350-1,750 of their 4,500-5,000 locations, and a third of their 3-D points),
-    # plain walls 5-9: those keep octave -1. 0: off.
+    # walls find 35-47 there (case-two, case-one) and 5,400-6,500 locations per frame at octave 0 (enough: octave
+    # -1's 8,700-11,000 are cut to `max_num_features` anyway, and 96 % of octave 0's have a twin among them); the
+    # real flat's frames find 13-20 (octave 0 keeps only 1,350-1,750 of their 4,500-5,000 locations, and a third of
+    # their 3-D points), plain walls over a textured floor 2-10 (case-two-plain-floor): those keep octave -1.
+    # case-two: 2.73 against 3.44 CPU s per frame, camera RMSE 1.2 against 0.74 cm, 120,555 points against 163,767;
+    # assets from perfect masks 2.6 -> 3.2 cm and one false extinguisher; case-one 1.68 against 3.64 s, 1.5
+    # against 0.65 mm, its assets as before (session 25). 0: off (every frame from `first_octave`).
     octave0_min_density: float = 30.0
     # Global positioning solves on a subset of the tracks, enough that each frame keeps this many (0: all);
     # retriangulation afterwards restores the full point cloud. Session 10 kept it off: without revisits,
