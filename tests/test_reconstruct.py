@@ -223,8 +223,8 @@ def test_a_cached_reconstruction_survives_settings_added_later(tmp_path, monkeyp
     p.write_bytes(b"x" * 100)
     os.utime(p, (1700000000, 1700000000))
     # session 9's settings (positioning on a subset of tracks a default since session 13, the first octave chosen
-    # per frame since session 25)
-    before = ReconstructParams(positioning_tracks_per_frame=0, octave0_min_density=0)
+    # per frame and affine shapes on the poor ones since session 25)
+    before = ReconstructParams(positioning_tracks_per_frame=0, octave0_min_density=0, estimate_affine_shape="off")
     assert _digest([p], before) == "eb010eb15a8dbbc1"
     assert _digest([p], dataclasses.replace(before, max_gap_frames=9, min_points=10)) == "eb010eb15a8dbbc1"
     # the revisit pass stamps its own folder: changing it keeps the features, matches and first mapping
@@ -239,6 +239,8 @@ def test_a_cached_reconstruction_survives_settings_added_later(tmp_path, monkeyp
     assert _digest([p], ReconstructParams()) != "eb010eb15a8dbbc1"   # positioning on 1,000 tracks per frame
     # and SIFT's first octave chosen per frame: other features for rich frames
     assert _digest([p], dataclasses.replace(before, octave0_min_density=30.0)) != "eb010eb15a8dbbc1"
+    assert _digest([p], dataclasses.replace(before, estimate_affine_shape="off")) == "eb010eb15a8dbbc1"
+    assert _digest([p], dataclasses.replace(before, estimate_affine_shape="poor")) != "eb010eb15a8dbbc1"
 
 
 def test_revisit_pairs_close_a_loop_that_sequential_matching_leaves_open():
@@ -517,6 +519,33 @@ def test_sifts_first_octave_is_chosen_per_frame_by_how_rich_it_is_in_large_featu
         assert fine(a["keypoints"]) < 0.01 < fine(b["keypoints"])
     with np.load(io.BytesIO(got["plain.jpg"])) as c:
         assert int(c["first_octave"]) == -1
+
+
+def test_affine_shapes_are_estimated_for_the_frames_asked_for(small_survey, tmp_path):
+    """estimate_affine_shape: 'poor' fits each keypoint's shape on the frames extracted from octave -1 only (the
+    rich ones keep the cheaper similarity keypoints), 'all' on every frame; a value it does not know, or affine
+    shapes asked of OpenCV's SIFT, is refused naming the setting."""
+    from firebim.reconstruct.stage import colmap_extraction
+    for mode, octave, want in (("off", -1, False), ("poor", -1, True), ("poor", 0, False), ("all", 0, True)):
+        _, ext = colmap_extraction(ReconstructParams(estimate_affine_shape=mode), tmp_path / "m.png", octave)
+        assert ext.sift.estimate_affine_shape is want, (mode, octave)
+    frame = sorted((small_survey / "frames").glob("*.jpg"))[0]   # 1024 px: extracted from octave -1
+    P = ReconstructParams(max_image_size_px=512)
+    assert P.estimate_affine_shape == "poor"   # the default
+    plain, _ = parts.extract([frame], tmp_path / "a", dataclasses.replace(P, estimate_affine_shape="off"))
+    affine, _ = parts.extract([frame], tmp_path / "b", P)
+
+    def anisotropy(blob):   # ratio of the keypoint shape's singular values: 1 for a similarity
+        with np.load(io.BytesIO(blob)) as z:
+            a = z["keypoints"][:, 2:6].reshape(-1, 2, 2).astype(np.float64)
+        sv = np.linalg.svd(a, compute_uv=False)
+        return sv[:, 0] / sv[:, 1]
+    assert np.allclose(anisotropy(plain[frame.name]), 1.0, atol=1e-3)
+    assert np.mean(anisotropy(affine[frame.name]) > 1.2) > 0.3
+    with pytest.raises(ReconstructionError, match=r"estimate_affine_shape: 'some' is not 'off', 'poor' or 'all'"):
+        parts.extract([frame], tmp_path / "c", ReconstructParams(estimate_affine_shape="some"))
+    with pytest.raises(ReconstructionError, match=r"'opencv' has no affine shapes; estimate_affine_shape 'all' needs"):
+        parts.extract([frame], tmp_path / "c", ReconstructParams(sift="opencv", estimate_affine_shape="all"))
 
 
 @pytest.mark.skipif(not FLAT.exists(), reason="../shared/data is absent")

@@ -106,6 +106,15 @@ class ReconstructParams:
     # assets from perfect masks 2.6 -> 3.2 cm and one false extinguisher; case-one 1.68 against 3.64 s, 1.5
     # against 0.65 mm, its assets as before (session 25). 0: off (every frame from `first_octave`).
     octave0_min_density: float = 30.0
+    # COLMAP's affine-adapted SIFT (each keypoint's shape fitted to its blob, so a patch of floor or wall seen at
+    # another slant from another place still matches): "off", "poor" (the frames extracted from octave -1, those
+    # poor in large features: real and plain-walled ones) or "all". On "poor" since session 25, same machine, fresh
+    # features: case-two-plain-floor 197/197, camera RMSE 4.4 and 4.9 cm (two runs), scale 0.13 / 0.05 %, against
+    # 7.7 cm (195/197), 1.1-1.2x the CPU (the revisit pass verifies 32 of 177 pairs, against 21 of 411); the real flat
+    # 11/11, 6,371 points against 5,121, at least 1,713 per frame against 1,353, 1.15x the CPU; case-one-plain-floor
+    # 2.6 against 2.3 cm, 8,232 points against 6,164, the same CPU; case-two and case-one (octave 0) unchanged.
+    # OpenCV's SIFT has no affine shapes: "poor" leaves it as it is, "all" is refused.
+    estimate_affine_shape: str = "poor"
     # Global positioning solves on a subset of the tracks, enough that each frame keeps this many (0: all);
     # retriangulation afterwards restores the full point cloud. Session 10 kept it off: without revisits,
     # case-two's 197-frame loop got worse with it (4.7 cm against 3.1). With the revisit pass (on by default,
@@ -226,7 +235,8 @@ _MAPPING = ("points_after_mapping",)
 
 # Settings added after reconstructions were cached, with the value that does what was done before them: at that
 # value they stay out of the digest, so caches made before they existed (hours of SfM) stay valid.
-_ADDED_LATER = {"first_octave": -1, "positioning_tracks_per_frame": 0, "sift": "colmap", "octave0_min_density": 0.0}
+_ADDED_LATER = {"first_octave": -1, "positioning_tracks_per_frame": 0, "sift": "colmap", "octave0_min_density": 0.0,
+                "estimate_affine_shape": "off"}
 
 
 def sfm_settings(params: ReconstructParams) -> str:
@@ -262,6 +272,8 @@ def colmap_extraction(params: ReconstructParams, mask_path: pathlib.Path, first_
     ext.sift.peak_threshold = params.peak_threshold
     ext.sift.max_num_features = params.max_num_features
     ext.sift.first_octave = params.first_octave if first_octave is None else first_octave
+    ext.sift.estimate_affine_shape = params.estimate_affine_shape == "all" or (
+        params.estimate_affine_shape == "poor" and ext.sift.first_octave == -1)
     return reader, ext
 
 
@@ -342,6 +354,12 @@ def check_sift(params: ReconstructParams) -> None:
     """ReconstructionError naming the setting when `sift` is not one this stage has, or cannot do what is asked."""
     if params.sift not in ("colmap", "opencv"):
         raise ReconstructionError(f"stage.reconstruct.sift: {params.sift!r} is neither 'colmap' nor 'opencv'")
+    if params.estimate_affine_shape not in ("off", "poor", "all"):
+        raise ReconstructionError(f"stage.reconstruct.estimate_affine_shape: {params.estimate_affine_shape!r} is "
+                                  "not 'off', 'poor' or 'all'")
+    if params.sift == "opencv" and params.estimate_affine_shape == "all":   # ("poor", the default: none then)
+        raise ReconstructionError("stage.reconstruct.sift: 'opencv' has no affine shapes; estimate_affine_shape "
+                                  f"{params.estimate_affine_shape!r} needs sift 'colmap'")
     if params.sift == "opencv" and params.first_octave != -1:
         # OpenCV's SIFT always doubles the image before its first octave
         raise ReconstructionError("stage.reconstruct.sift: 'opencv' starts at octave -1 only; "
