@@ -70,8 +70,8 @@ def extract(images: list[pathlib.Path], work: pathlib.Path, params: ReconstructP
             ) -> tuple[dict[str, bytes], dict[str, str]]:
     """SIFT keypoints (N x 6, COLMAP's affine layout) and descriptors (N x 128 uint8) of each frame, as the survey's
     extraction computes them (same reader, camera mask and SIFT options), in one COLMAP extraction per image size
-    and first octave (so its threads share the frames). The images must share a folder. Returns (features by frame name, why each
-    frame without features has none). `work`: a scratch folder."""
+    and first octave (so its threads share the frames). The images must share a folder. Returns (features by frame
+    name, why each frame without features has none). `work`: a scratch folder."""
     import pycolmap
 
     images = [pathlib.Path(p) for p in images]

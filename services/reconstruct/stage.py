@@ -115,7 +115,7 @@ class ReconstructParams:
     # 2.6 against 2.3 cm, 8,232 points against 6,164, the same CPU; case-two and case-one (octave 0) unchanged. Not
     # the default: on plain walls over a plain floor (case-one-plain) 116 of 124 frames register from 2,378 points
     # with no floor plane found, 7.7 m wrong, and every quality gate passes it, where without it the survey is
-    # refused (22 frames in a row see too little): it needs a gate for that first.
+    # refused (frames 89-104 see too little): it needs a gate for that first.
     # OpenCV's SIFT has no affine shapes: "poor" leaves it as it is, "all" is refused.
     estimate_affine_shape: str = "off"
     # Global positioning solves on a subset of the tracks, enough that each frame keeps this many (0: all);
@@ -486,12 +486,16 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
             _new_database(db, image_dir, names, mask_path, params, features)[0].close()
             _write_octaves(work, first_octave_of(features))
         else:
-            # one extraction per first octave (most surveys: one), the later ones onto the first one's camera
-            octaves = {n: o for n, o in zip(names, first_octaves([image_dir / n for n in names], params).values())}
-            for k, octave in enumerate(sorted(set(octaves.values()), reverse=True)):
+            # one extraction per first octave (most surveys: one); with several, the frames are imported first, so
+            # that their ids (the order COLMAP matches each pair in) are those of one extraction and of the parts
+            chosen = first_octaves([image_dir / n for n in names], params)
+            octaves = {n: chosen[image_dir / n] for n in names}
+            if len(set(octaves.values())) > 1:
+                pycolmap.Database.open(str(db)).close()
+                pycolmap.import_images(db, image_dir, camera_mode=pycolmap.CameraMode.SINGLE, image_names=names,
+                                       options=colmap_extraction(params, mask_path)[0])
+            for octave in sorted(set(octaves.values()), reverse=True):
                 reader, ext = colmap_extraction(params, mask_path, octave)
-                if k:
-                    reader.existing_camera_id = 1
                 pycolmap.extract_features(db, image_dir, image_names=[n for n in names if octaves[n] == octave],
                                           reader_options=reader, camera_mode=pycolmap.CameraMode.SINGLE,
                                           extraction_options=ext)
