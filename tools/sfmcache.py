@@ -7,6 +7,7 @@ reused by the other.
 from __future__ import annotations
 
 import hashlib
+import json
 import pathlib
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
@@ -28,7 +29,6 @@ def scene_yaml(scene: str) -> pathlib.Path:
 
 def settings_tag(settings: dict | None) -> str:
     """The name part of the work folder an SfM run with its own settings (`--set`) is cached in."""
-    import json
     return hashlib.sha256(json.dumps(settings or {}, sort_keys=True).encode()).hexdigest()[:8]
 
 

@@ -22,7 +22,7 @@ import cv2
 import numpy as np
 
 from .stage import (ReconstructionError, ReconstructParams, check_sift, colmap_extraction, colmap_matching,
-                    first_octaves, nadir_mask, opencv_features_of)
+                    first_octaves, image_size, nadir_mask, opencv_features_of)
 
 # inlier matches that make a pair verified (stage._verified's threshold, COLMAP's min_num_inliers default)
 MIN_VERIFIED = 15
@@ -52,18 +52,6 @@ def _load(blob: bytes, kind: str, what: str) -> dict[str, np.ndarray]:
     if str(arrays.get(_KIND, "")) != kind:
         raise ReconstructionError(f"{what}: not {kind} (holds {arrays.get(_KIND, 'nothing recognisable')})")
     return arrays
-
-
-def image_size(image: pathlib.Path) -> tuple[int, int]:
-    """(width, height) from the header only (COLMAP decodes the image itself); ReconstructionError naming it when
-    it is not an image."""
-    from PIL import Image, UnidentifiedImageError
-
-    try:
-        with Image.open(image) as im:
-            return im.size
-    except (OSError, UnidentifiedImageError, ValueError):
-        raise ReconstructionError(f"{pathlib.Path(image).name}: unreadable image") from None
 
 
 def extract(images: list[pathlib.Path], work: pathlib.Path, params: ReconstructParams

@@ -280,6 +280,18 @@ def colmap_extraction(params: ReconstructParams, mask_path: pathlib.Path, first_
     return reader, ext
 
 
+def image_size(image: pathlib.Path) -> tuple[int, int]:
+    """(width, height) from the header only (COLMAP decodes the image itself); ReconstructionError naming it when
+    it is not an image."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with Image.open(image) as im:
+            return im.size
+    except (OSError, UnidentifiedImageError, ValueError):
+        raise ReconstructionError(f"{pathlib.Path(image).name}: unreadable image") from None
+
+
 PROBE_WIDTH = 512
 
 
@@ -300,13 +312,7 @@ def octave0_density(image: pathlib.Path, params: ReconstructParams) -> tuple[flo
     survey's peak threshold and nadir mask): how rich the frame is in large features (`octave0_min_density`); and
     the frame's width. JPEG frames are decoded at a reduced size where that is still at least the probe's width
     (the real flat's 5376-px frames at 1/8). ReconstructionError naming the frame when it is not an image."""
-    from PIL import Image, UnidentifiedImageError
-
-    try:
-        with Image.open(image) as im:
-            w = im.size[0]
-    except (OSError, UnidentifiedImageError, ValueError):
-        raise ReconstructionError(f"{pathlib.Path(image).name}: unreadable image") from None
+    w = image_size(image)[0]
     flag = next((f for k, f in ((8, cv2.IMREAD_REDUCED_GRAYSCALE_8), (4, cv2.IMREAD_REDUCED_GRAYSCALE_4),
                                 (2, cv2.IMREAD_REDUCED_GRAYSCALE_2)) if w // k >= PROBE_WIDTH), cv2.IMREAD_GRAYSCALE)
     img = cv2.imread(str(image), flag)
