@@ -78,6 +78,28 @@ def test_synthetic_survey_registers_accurately_with_metric_scale(small_survey, t
         reconstruct(frames, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=1024, max_height_drift=1e-4))
 
 
+@pytest.mark.heavy
+def test_a_survey_that_sees_no_floor_is_refused_for_want_of_scale(small_survey, tmp_path):
+    """The floor gives a survey its up direction and metric scale; with every frame's lower half blank (no floor
+    seen, the walls above the camera still textured) the frames register, but at no known scale and tilted as the
+    cameras' axes say: refused, naming why and how to accept it, and accepted at unit scale when asked."""
+    blank = tmp_path / "frames"
+    blank.mkdir()
+    for p in sorted((small_survey / "frames").glob("frame_*.jpg")):
+        im = cv2.imread(str(p))
+        im[im.shape[0] // 2:] = 128
+        cv2.imwrite(str(blank / p.name), im)
+    with pytest.raises(ReconstructionError, match=r"frames: reconstruction refused: no floor plane was found under "
+                       r"the cameras among the \d+ 3-D points of 1\d registered frames, so the survey has neither a "
+                       r"metric scale .*require_floor=false` accepts it"):
+        reconstruct(blank, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=1024))
+    res = reconstruct(blank, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=1024, require_floor=False))
+    assert res.stats["frames_registered"] >= 12 and res.stats["points"] > 1000
+    assert res.stats["up_source"] == "camera axes"
+    assert res.stats["scale_source"] == "none (no floor plane): unit scale" and res.stats["metric_scale"] == 1.0
+    assert res.stats["extract_seconds"] < 0.5            # the refused run's features were kept for the second
+
+
 def test_a_drifting_camera_height_is_told_from_a_hand_held_one():
     """The camera is carried at one height: its height above the floor creeping up along the walk is the
     reconstruction's scale drifting (case-two-plain-floor without loop closure: 1.69 m to 1.93 m, the path 0.89 m

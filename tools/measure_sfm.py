@@ -104,7 +104,8 @@ def measure_folder(folder: pathlib.Path, n: int | None, fresh: bool, params, set
             "seconds": round(wall, 1), "cpu_seconds": round(cpu, 1),
             "cpu_seconds_per_frame": round(cpu / max(1, len(frames)), 2),
             **{k: res.stats[k] for k in ("extract_seconds", "match_seconds", "map_seconds", "mode",
-                                         "mean_reprojection_error_px") if k in res.stats}}
+                                         "mean_reprojection_error_px", "up_source", "scale_source",
+                                         "height_drift") if k in res.stats}}
 
 
 def main() -> int:

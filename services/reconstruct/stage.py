@@ -168,6 +168,13 @@ class ReconstructParams:
     # is the reconstruction's scale drifting: a loop left open or folded (case-two-plain-floor without the revisit
     # pass: 12.8 %, path 0.89 m wrong; with it: 2.6 %, 7.9 cm). 0: not judged.
     max_height_drift: float = 0.08
+    # Refuse a reconstruction in which no floor plane is found under the cameras: the floor gives the survey its up
+    # direction and its metric scale (the camera's carried height), so without one the poses are at unit scale,
+    # tilted as the cameras' mean axis says, and untested by the height gate above. It is also what a degenerate
+    # reconstruction lacks: case-one-plain (plain walls over a plain floor) with affine shapes registered 116 of 124
+    # frames from 2,378 points, every other gate passed, no floor plane among them, the path 7.7 m wrong
+    # (session 25). False: accept it at unit scale (the model's own units), as before session 26.
+    require_floor: bool = True
     random_seed: int = 0
     num_threads: int = -1
     # The reconstruct worker's work folder (frames, COLMAP databases and models, cached parts, kept so that a survey
@@ -226,6 +233,7 @@ def nadir_mask(width: int, height: int, deg: float) -> np.ndarray:
 
 
 _NOT_IN_DIGEST = ("min_points", "min_frame_points", "max_second_model_share", "max_gap_frames", "max_height_drift",
+          "require_floor",
           "per_frame_tasks", "frames_per_part",   # (how the work is cut into tasks does not change the result either)
           "work_limit_gb")
 # Settings of the revisit pass only: they do not change the features, sequential matches or first mapping, so they
@@ -1128,6 +1136,14 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
         raise ReconstructionError(f"{frames_dir}: reconstruction refused: {refusal}")
     poses = {n: poses[n] for n in kept}
     moved, xyz_m, info = to_metric_frame(poses, [n for n in names if n in poses], xyz, camera_height_m)
+    if params.require_floor and info["up_source"] != "floor plane":
+        raise ReconstructionError(
+            f"{frames_dir}: reconstruction refused: no floor plane was found under the cameras among the "
+            f"{len(xyz)} 3-D points of {len(poses)} registered frames, so the survey has neither a metric scale (the "
+            f"camera's height above the floor) nor a known up direction, and a reconstruction this short of floor is "
+            f"often one whose shape is wrong (too little texture: plain walls and a plain floor?). Walk closer to "
+            f"doors, signs and fixtures, or put a patterned mat or tape on the floor along the walk; "
+            f"`--set stage.reconstruct.require_floor=false` accepts it at the model's own unit scale")
     if 0 < params.max_height_drift < info.get("height_drift", 0.0):
         raise ReconstructionError(
             f"{frames_dir}: reconstruction refused: the camera stands {info['height_low_m']:.2f} m above the floor "
