@@ -553,9 +553,9 @@ def test_affine_shapes_are_estimated_for_the_frames_asked_for(small_survey, tmp_
         assert ext.sift.estimate_affine_shape is want, (mode, octave)
     frame = sorted((small_survey / "frames").glob("*.jpg"))[0]   # 1024 px: extracted from octave -1
     P = ReconstructParams(max_image_size_px=512)
-    assert P.estimate_affine_shape == "off"   # the default
-    plain, _ = parts.extract([frame], tmp_path / "a", P)
-    affine, _ = parts.extract([frame], tmp_path / "b", dataclasses.replace(P, estimate_affine_shape="poor"))
+    assert P.estimate_affine_shape == "poor"   # the default
+    plain, _ = parts.extract([frame], tmp_path / "a", dataclasses.replace(P, estimate_affine_shape="off"))
+    affine, _ = parts.extract([frame], tmp_path / "b", P)
 
     def anisotropy(blob):   # ratio of the keypoint shape's singular values: 1 for a similarity
         with np.load(io.BytesIO(blob)) as z:

@@ -112,12 +112,11 @@ class ReconstructParams:
     # features: case-two-plain-floor 197/197, camera RMSE 4.4 and 4.9 cm (two runs), scale 0.13 / 0.05 %, against
     # 7.7 cm (195/197), 1.1-1.2x the CPU (the revisit pass verifies 32 of 177 pairs, against 21 of 411); the real flat
     # 11/11, 6,371 points against 5,121, at least 1,713 per frame against 1,353, 1.15x the CPU; case-one-plain-floor
-    # 2.6 against 2.3 cm, 8,232 points against 6,164, the same CPU; case-two and case-one (octave 0) unchanged. Not
-    # the default: on plain walls over a plain floor (case-one-plain) 116 of 124 frames register from 2,378 points
-    # with no floor plane found, 7.7 m wrong, and every quality gate passes it, where without it the survey is
-    # refused (frames 89-104 see too little): it needs a gate for that first.
+    # 2.6 against 2.3 cm, 8,232 points against 6,164, the same CPU; case-two and case-one (octave 0) unchanged. On
+    # plain walls over a plain floor (case-one-plain) 114-116 of 124 frames register from ~2,400 points with no floor
+    # plane found, 7.7 m wrong: the default since session 26, once `require_floor` refuses that.
     # OpenCV's SIFT has no affine shapes: "poor" leaves it as it is, "all" is refused.
-    estimate_affine_shape: str = "off"
+    estimate_affine_shape: str = "poor"
     # Global positioning solves on a subset of the tracks, enough that each frame keeps this many (0: all);
     # retriangulation afterwards restores the full point cloud. Session 10 kept it off: without revisits,
     # case-two's 197-frame loop got worse with it (4.7 cm against 3.1). With the revisit pass (on by default,
