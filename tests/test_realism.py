@@ -508,3 +508,25 @@ def test_model_check_names_the_class_mapping_and_refuses_a_model_without_names(t
     assert main(["model", "check", str(tmp_path / "nameless.onnx")]) == 2
     err = capsys.readouterr().err
     assert "cannot be used" in err and "no class names in the model metadata" in err
+
+
+def test_ap_by_size_ignores_the_instances_too_small_to_judge():
+    """tools/ap_by_size.py: a detection on an instance under the size asked is neither a hit nor a false alarm,
+    and the instance is not counted as missed; a detection of the wrong class or at IoU < 0.5 is a false alarm;
+    each instance is taken once, by the best-scoring detection."""
+    ab = _module(ROOT / "tools" / "ap_by_size.py", "firebim_ap_by_size")
+
+    def box(x0, y0, x1, y1):
+        m = np.zeros((64, 64), bool)
+        m[y0:y1, x0:x1] = True
+        return m
+    big, small = box(10, 10, 40, 40), box(50, 50, 56, 56)
+    gts = [(0, big, 30.0), (1, small, 6.0)]
+    found = [(0, 0.9, big), (0, 0.8, big), (1, 0.7, small), (1, 0.6, box(10, 10, 40, 40)), (2, 0.5, big)]
+    got = ab.match_face(found, gts, 0)
+    assert got == [(0, 0.9, True), (0, 0.8, False), (1, 0.7, True), (1, 0.6, False), (2, 0.5, False)]
+    got = ab.match_face(found, gts, 8)          # the 6-px instance ignored: its detection leaves the count
+    assert got == [(0, 0.9, True), (0, 0.8, False), (1, 0.6, False), (2, 0.5, False)]
+    # AP50 over COCO's 101 recall points: one hit then one false alarm for two instances reaches recall 0.5
+    assert ab.ap101(np.array([0.9, 0.8]), np.array([True, False]), 2) == pytest.approx(51 / 101)
+    assert ab.ap101(np.array([]), np.array([], bool), 3) == 0.0 and np.isnan(ab.ap101(np.array([]), np.array([]), 0))

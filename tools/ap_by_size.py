@@ -1,0 +1,151 @@
+"""Mask AP50 per class on a YOLO-seg validation split, over all instances and over those at least S px across.
+
+    .venv/bin/python tools/ap_by_size.py --data ~/.cache/firebim/faces-v7 [--model M.onnx] [--min-px 8,12,16]
+
+The campaign's validation faces are whole 640-px cube-map faces, as a survey segments them, so they hold
+assets seen from across a room: on data v7 most sprinklers are under 12 px wide there, and half the smoke
+detectors. Which part of the gap to the 0.80 asked is those? This runs the product's own decoder
+(firebim.segment.stage.SegmentModel, no verifier: the detector's masks, as Ultralytics' val judges them) at a
+low threshold on every face, matches each detection to the unmatched ground truth of its class with the
+highest mask IoU >= 0.5 (greedy by score), and computes AP50 (COCO's 101 points) per class:
+- over every instance (what `train.py` records, up to the two evaluators' small differences);
+- with the instances under S px (the larger side of their box) ignored, as COCO's area ranges do: they count
+  neither as missed nor, when a detection matches one, as a false positive (a detection whose best match is
+  an ignored instance is dropped).
+A survey sees an asset from several places and keeps its best views, so the second figure is closer to what
+recall end to end depends on; it is a diagnosis, not a replacement for the issue's measure.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+import cv2
+import numpy as np
+
+
+def polygons(label: pathlib.Path, size: int) -> list[tuple[int, np.ndarray]]:
+    out = []
+    for line in label.read_text().splitlines():
+        v = line.split()
+        if len(v) < 7:
+            continue
+        out.append((int(v[0]), (np.array(v[1:], np.float64).reshape(-1, 2) * size)))
+    return out
+
+
+def ap101(scores: np.ndarray, tp: np.ndarray, n_gt: int) -> float:
+    if not n_gt:
+        return float("nan")
+    if not len(tp):
+        return 0.0
+    order = np.argsort(-scores, kind="stable")
+    ctp = np.cumsum(tp[order])
+    recall = ctp / n_gt
+    prec = np.maximum.accumulate((ctp / np.arange(1, len(ctp) + 1))[::-1])[::-1]
+    k = np.searchsorted(recall, np.linspace(0, 1, 101), side="left")
+    return float(np.where(k < len(prec), prec[np.minimum(k, len(prec) - 1)], 0.0).sum() / 101)
+
+
+def match_face(found: list[tuple[int, float, np.ndarray]], gts: list[tuple[int, np.ndarray, float]], min_px: float
+               ) -> list[tuple[int, float, bool]]:
+    """One face's detections (class, score, mask), by score, judged against its ground truth (class, mask, size in
+    px): (class, score, hit) for each detection that counts. A detection takes the unmatched instance of its
+    class with the highest mask IoU >= 0.5; one that takes an instance under `min_px` is left out (ignored)."""
+    used, out = set(), []
+    for c, score, m in sorted(found, key=lambda d: -d[1]):
+        best, at = 0.5, None
+        for g, (gc, gm, _) in enumerate(gts):
+            if gc != c or g in used:
+                continue
+            iou = np.logical_and(m, gm).sum() / max(np.logical_or(m, gm).sum(), 1)
+            if iou >= best:
+                best, at = iou, g
+        if at is not None:
+            used.add(at)
+            if gts[at][2] < min_px:
+                continue          # matched an ignored instance: neither hit nor false alarm
+        out.append((c, score, at is not None))
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--data", required=True, help="YOLO-seg dataset with data.yaml and images/val, labels/val")
+    ap.add_argument("--model", default=None, help="ONNX (default: the bundled model)")
+    ap.add_argument("--min-px", default="8,12,16", help="sizes under which instances are ignored, comma-separated")
+    ap.add_argument("--conf", type=float, default=0.001, help="lowest detector score kept (without --verifier)")
+    ap.add_argument("--verifier", action="store_true",
+                    help="the detections as a survey judges them: the bundled verifier re-scores (and may relabel) "
+                         "the detector's candidates above its candidate threshold (0.05)")
+    ap.add_argument("--json", help="write the table here")
+    a = ap.parse_args()
+    import yaml
+    from firebim import resources
+    from firebim.segment.stage import SegmentModel, SegmentParams, judged
+    data = pathlib.Path(a.data).expanduser()
+    names = yaml.safe_load((data / "data.yaml").read_text())["names"]
+    names = [names[i] for i in sorted(names)] if isinstance(names, dict) else list(names)
+    model = SegmentModel(str(a.model or resources.default_model()), SegmentParams(verifier="auto" if a.verifier else ""))
+    if a.verifier and model.verifier is None:
+        print("--verifier: the bundled verifier does not apply to this model", file=sys.stderr)
+        return 2
+    sizes = [0] + [int(s) for s in a.min_px.split(",") if s]
+    dets = {s: {c: ([], []) for c in range(len(names))} for s in sizes}   # size -> class -> (scores, tp)
+    n_gt = {s: np.zeros(len(names), int) for s in sizes}
+    faces = sorted(p for p in (data / "images" / "val").iterdir() if p.suffix.lower() in (".jpg", ".png"))
+    if not faces:
+        print(f"{data}/images/val: no faces", file=sys.stderr)
+        return 2
+    for i, f in enumerate(faces):
+        img = cv2.imread(str(f))
+        if img is None:
+            print(f"{f}: unreadable, skipped", file=sys.stderr)
+            continue
+        h, w = img.shape[:2]
+        lab = data / "labels" / "val" / (f.stem + ".txt")
+        gts = []
+        for c, xy in (polygons(lab, 1) if lab.exists() else []):
+            xy = xy * [w, h]
+            m = np.zeros((h, w), np.uint8)
+            cv2.fillPoly(m, [np.round(xy).astype(np.int32)], 1)
+            side = float(max(np.ptp(xy[:, 0]), np.ptp(xy[:, 1])))
+            gts.append((c, m.astype(bool), side))
+        if a.verifier:
+            found = [(names.index(n), s, m) for n, s, _, m in judged(model, img)[0]]
+        else:
+            found = [(int(model.label_of[c]) - 1 if model.label_of[c] > 0 else len(names) - 1, s, m)
+                     for c, s, _, m in model.detect(img, a.conf) if model.label_of[c] != 0]
+        for s in sizes:
+            for c, _, side in gts:
+                n_gt[s][c] += side >= s
+            for c, score, hit in match_face(found, gts, s):
+                dets[s][c][0].append(score)
+                dets[s][c][1].append(hit)
+        if (i + 1) % 100 == 0:
+            print(f"{i + 1}/{len(faces)} faces", file=sys.stderr, flush=True)
+    table = {}
+    for s in sizes:
+        per = {names[c]: ap101(np.array(dets[s][c][0]), np.array(dets[s][c][1], bool), int(n_gt[s][c]))
+               for c in range(len(names))}
+        fire = [v for k, v in per.items() if k != "person" and np.isfinite(v)]
+        table[f">= {s} px" if s else "all"] = {"mask_ap50": round(float(np.mean(fire)), 4),
+                                                "instances": int(n_gt[s][:15].sum()),
+                                                "by_class": {k: (round(v, 4) if np.isfinite(v) else None)
+                                                             for k, v in per.items()}}
+    cols = list(table)
+    print(f"{'class':26s}" + "".join(f"{c:>12s}" for c in cols))
+    for k in names:
+        print(f"{k:26s}" + "".join(f"{table[c]['by_class'][k] if table[c]['by_class'][k] is not None else float('nan'):12.3f}"
+                                  for c in cols))
+    print(f"{'mean of the 15 classes':26s}" + "".join(f"{table[c]['mask_ap50']:12.3f}" for c in cols))
+    print(f"{'instances (15 classes)':26s}" + "".join(f"{table[c]['instances']:12d}" for c in cols))
+    if a.json:
+        pathlib.Path(a.json).write_text(json.dumps(table, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
