@@ -530,3 +530,8 @@ def test_ap_by_size_ignores_the_instances_too_small_to_judge():
     # AP50 over COCO's 101 recall points: one hit then one false alarm for two instances reaches recall 0.5
     assert ab.ap101(np.array([0.9, 0.8]), np.array([True, False]), 2) == pytest.approx(51 / 101)
     assert ab.ap101(np.array([]), np.array([], bool), 3) == 0.0 and np.isnan(ab.ap101(np.array([]), np.array([]), 0))
+    # who takes each instance at the kept score, whatever its class: the best-covering detection, or none
+    taken = ab.what_took(found, gts, 0.65)
+    assert taken == [(0, 0), (1, 1)]
+    assert ab.what_took(found, gts, 0.75) == [(0, 0), (1, -1)]
+    assert ab.what_took([(2, 0.9, big)], gts, 0.5) == [(0, 2), (1, -1)]

@@ -71,6 +71,23 @@ def match_face(found: list[tuple[int, float, np.ndarray]], gts: list[tuple[int, 
     return out
 
 
+def what_took(found: list[tuple[int, float, np.ndarray]], gts: list[tuple[int, np.ndarray, float]], threshold: float
+              ) -> list[tuple[int, int]]:
+    """For each ground-truth instance (class, mask, size): (its class, the class of the detection scoring at least
+    `threshold` that covers it best, at mask IoU >= 0.5, whatever its class; -1 when none does)."""
+    out = []
+    for gc, gm, _ in gts:
+        best, took = 0.5, -1
+        for c, score, m in found:
+            if score < threshold:
+                continue
+            iou = np.logical_and(m, gm).sum() / max(np.logical_or(m, gm).sum(), 1)
+            if iou >= best:
+                best, took = iou, c
+        out.append((gc, took))
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True, help="YOLO-seg dataset with data.yaml and images/val, labels/val")
@@ -95,6 +112,10 @@ def main() -> int:
     sizes = [0] + [int(s) for s in a.min_px.split(",") if s]
     dets = {s: {c: ([], []) for c in range(len(names))} for s in sizes}   # size -> class -> (scores, tp)
     n_gt = {s: np.zeros(len(names), int) for s in sizes}
+    # who takes each instance at the score a survey keeps (the detector's threshold, or the verifier's): confusions
+    threshold = model.verify_threshold if a.verifier else model.params.score_threshold
+    took = np.zeros((len(names), len(names) + 1), int)   # [instance class, detection class or the last: missed]
+    unseen = np.zeros(len(names), int)                    # instances no detection covers at any score kept
     faces = sorted(p for p in (data / "images" / "val").iterdir() if p.suffix.lower() in (".jpg", ".png"))
     if not faces:
         print(f"{data}/images/val: no faces", file=sys.stderr)
@@ -118,6 +139,10 @@ def main() -> int:
         else:
             found = [(int(model.label_of[c]) - 1 if model.label_of[c] > 0 else len(names) - 1, s, m)
                      for c, s, _, m in model.detect(img, a.conf) if model.label_of[c] != 0]
+        for gc, tc in what_took(found, gts, threshold):
+            took[gc, tc] += 1
+        for gc, tc in what_took(found, gts, -np.inf):
+            unseen[gc] += tc < 0
         for s in sizes:
             for c, _, side in gts:
                 n_gt[s][c] += side >= s
@@ -142,6 +167,20 @@ def main() -> int:
                                   for c in cols))
     print(f"{'mean of the 15 classes':26s}" + "".join(f"{table[c]['mask_ap50']:12.3f}" for c in cols))
     print(f"{'instances (15 classes)':26s}" + "".join(f"{table[c]['instances']:12d}" for c in cols))
+    lowest = min(model.params.score_threshold, model.params.verifier_candidates) if a.verifier else a.conf
+    print(f"\nwho takes each instance at score >= {threshold:.2f} (mask IoU >= 0.5, any class; 'of them unseen': "
+          f"covered by no detection at all, the detector's score >= {lowest:g}):")
+    confusion = {}
+    for c, k in enumerate(names):
+        n = int(took[c].sum())
+        if not n:
+            continue
+        others = sorted(((int(took[c, o]), names[o]) for o in range(len(names)) if o != c and took[c, o]), reverse=True)
+        confusion[k] = {"instances": n, "right": int(took[c, c]), "missed": int(took[c, -1]),
+                        "unseen": int(unseen[c]), "as": {o: v for v, o in others}}
+        print(f"  {k:26s} {n:4d}: right {took[c, c]:4d}, missed {took[c, -1]:4d} (of them unseen {unseen[c]:4d})"
+              + "".join(f", as {o} {v}" for v, o in others[:3]))
+    table["confusion"] = {"threshold": threshold, "by_class": confusion}
     if a.json:
         pathlib.Path(a.json).write_text(json.dumps(table, indent=1))
     return 0
