@@ -26,13 +26,14 @@ import cv2
 import numpy as np
 
 
-def polygons(label: pathlib.Path, size: int) -> list[tuple[int, np.ndarray]]:
+def polygons(label: pathlib.Path) -> list[tuple[int, np.ndarray]]:
+    """A YOLO-seg label file's instances: (class, polygon in 0-1 image coordinates)."""
     out = []
     for line in label.read_text().splitlines():
         v = line.split()
         if len(v) < 7:
             continue
-        out.append((int(v[0]), (np.array(v[1:], np.float64).reshape(-1, 2) * size)))
+        out.append((int(v[0]), np.array(v[1:], np.float64).reshape(-1, 2)))
     return out
 
 
@@ -101,6 +102,7 @@ def main() -> int:
     a = ap.parse_args()
     import yaml
     from firebim import resources
+    from firebim.runtime.classes import CLASS_NAMES, PERSON
     from firebim.segment.stage import SegmentModel, SegmentParams, judged
     data = pathlib.Path(a.data).expanduser()
     names = yaml.safe_load((data / "data.yaml").read_text())["names"]
@@ -109,6 +111,10 @@ def main() -> int:
     if a.verifier and model.verifier is None:
         print("--verifier: the bundled verifier does not apply to this model", file=sys.stderr)
         return 2
+    # the model's classes in the dataset's order, by name (label_of: a Fire-ART id + 1, person -1, neither 0)
+    named = [CLASS_NAMES[lab - 1] if lab > 0 else (PERSON if lab < 0 else None) for lab in model.label_of.tolist()]
+    ds_of = [names.index(n) if n in names else -1 for n in named]
+    fire = np.array([n != PERSON for n in names])
     sizes = [0] + [int(s) for s in a.min_px.split(",") if s]
     dets = {s: {c: ([], []) for c in range(len(names))} for s in sizes}   # size -> class -> (scores, tp)
     n_gt = {s: np.zeros(len(names), int) for s in sizes}
@@ -128,17 +134,16 @@ def main() -> int:
         h, w = img.shape[:2]
         lab = data / "labels" / "val" / (f.stem + ".txt")
         gts = []
-        for c, xy in (polygons(lab, 1) if lab.exists() else []):
+        for c, xy in (polygons(lab) if lab.exists() else []):
             xy = xy * [w, h]
             m = np.zeros((h, w), np.uint8)
             cv2.fillPoly(m, [np.round(xy).astype(np.int32)], 1)
             side = float(max(np.ptp(xy[:, 0]), np.ptp(xy[:, 1])))
             gts.append((c, m.astype(bool), side))
-        if a.verifier:
-            found = [(names.index(n), s, m) for n, s, _, m in judged(model, img)[0]]
+        if a.verifier:   # (a class the dataset does not have, e.g. person, is dropped)
+            found = [(names.index(n), s, m) for n, s, _, m in judged(model, img)[0] if n in names]
         else:
-            found = [(int(model.label_of[c]) - 1 if model.label_of[c] > 0 else len(names) - 1, s, m)
-                     for c, s, _, m in model.detect(img, a.conf) if model.label_of[c] != 0]
+            found = [(ds_of[c], s, m) for c, s, _, m in model.detect(img, a.conf) if ds_of[c] >= 0]
         for gc, tc in what_took(found, gts, threshold):
             took[gc, tc] += 1
         for gc, tc in what_took(found, gts, -np.inf):
@@ -155,9 +160,9 @@ def main() -> int:
     for s in sizes:
         per = {names[c]: ap101(np.array(dets[s][c][0]), np.array(dets[s][c][1], bool), int(n_gt[s][c]))
                for c in range(len(names))}
-        fire = [v for k, v in per.items() if k != "person" and np.isfinite(v)]
-        table[f">= {s} px" if s else "all"] = {"mask_ap50": round(float(np.mean(fire)), 4),
-                                                "instances": int(n_gt[s][:15].sum()),
+        aps = [v for k, v in per.items() if k != PERSON and np.isfinite(v)]
+        table[f">= {s} px" if s else "all"] = {"mask_ap50": round(float(np.mean(aps)), 4),
+                                                "instances": int(n_gt[s][fire].sum()),
                                                 "by_class": {k: (round(v, 4) if np.isfinite(v) else None)
                                                              for k, v in per.items()}}
     cols = list(table)
@@ -165,8 +170,8 @@ def main() -> int:
     for k in names:
         print(f"{k:26s}" + "".join(f"{table[c]['by_class'][k] if table[c]['by_class'][k] is not None else float('nan'):12.3f}"
                                   for c in cols))
-    print(f"{'mean of the 15 classes':26s}" + "".join(f"{table[c]['mask_ap50']:12.3f}" for c in cols))
-    print(f"{'instances (15 classes)':26s}" + "".join(f"{table[c]['instances']:12d}" for c in cols))
+    print(f"{'mean, asset classes':26s}" + "".join(f"{table[c]['mask_ap50']:12.3f}" for c in cols))
+    print(f"{'instances, asset classes':26s}" + "".join(f"{table[c]['instances']:12d}" for c in cols))
     lowest = min(model.params.score_threshold, model.params.verifier_candidates) if a.verifier else a.conf
     print(f"\nwho takes each instance at score >= {threshold:.2f} (mask IoU >= 0.5, any class; 'of them unseen': "
           f"covered by no detection at all, the detector's score >= {lowest:g}):")
