@@ -535,3 +535,4 @@ def test_ap_by_size_ignores_the_instances_too_small_to_judge():
     assert taken == [(0, 0), (1, 1)]
     assert ab.what_took(found, gts, 0.75) == [(0, 0), (1, -1)]
     assert ab.what_took([(2, 0.9, big)], gts, 0.5) == [(0, 2), (1, -1)]
+    assert ab.box_iou(np.array([0, 0, 10, 10.]), np.array([5, 0, 15, 10.])) == pytest.approx(50 / 150)

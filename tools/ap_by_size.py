@@ -89,6 +89,14 @@ def what_took(found: list[tuple[int, float, np.ndarray]], gts: list[tuple[int, n
     return out
 
 
+def box_iou(a: np.ndarray, b: np.ndarray) -> float:
+    """IoU of two xyxy boxes."""
+    w = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
+    h = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
+    inter = w * h
+    return inter / max((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter, 1e-9)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", required=True, help="YOLO-seg dataset with data.yaml and images/val, labels/val")
@@ -122,6 +130,7 @@ def main() -> int:
     threshold = model.verify_threshold if a.verifier else model.params.score_threshold
     took = np.zeros((len(names), len(names) + 1), int)   # [instance class, detection class or the last: missed]
     unseen = np.zeros(len(names), int)                    # instances no detection covers at any score kept
+    boxed = np.zeros(len(names), int)                     # ... of them, those a detection's box covers
     faces = sorted(p for p in (data / "images" / "val").iterdir() if p.suffix.lower() in (".jpg", ".png"))
     if not faces:
         print(f"{data}/images/val: no faces", file=sys.stderr)
@@ -141,9 +150,17 @@ def main() -> int:
             side = float(max(np.ptp(xy[:, 0]), np.ptp(xy[:, 1])))
             gts.append((c, m.astype(bool), side))
         if a.verifier:   # (a class the dataset does not have, e.g. person, is dropped)
-            found = [(names.index(n), s, m) for n, s, _, m in judged(model, img)[0] if n in names]
+            raw = [(names.index(n), s, b, m) for n, s, b, m in judged(model, img)[0] if n in names]
         else:
-            found = [(ds_of[c], s, m) for c, s, _, m in model.detect(img, a.conf) if ds_of[c] >= 0]
+            raw = [(ds_of[c], s, b, m) for c, s, b, m in model.detect(img, a.conf) if ds_of[c] >= 0]
+        found = [(c, s, m) for c, s, _, m in raw]
+        # an instance no mask covers, but a box does (IoU >= 0.5): found, its mask too coarse (the model's masks
+        # are 1/4 of the input's resolution)
+        for (gc, gm, _), (_, tc) in zip(gts, what_took(found, gts, -np.inf)):
+            if tc < 0:
+                ys, xs = np.nonzero(gm)
+                gb = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], float) if len(xs) else None
+                boxed[gc] += gb is not None and any(box_iou(np.asarray(b, float), gb) >= 0.5 for _, _, b, _ in raw)
         for gc, tc in what_took(found, gts, threshold):
             took[gc, tc] += 1
         for gc, tc in what_took(found, gts, -np.inf):
@@ -174,7 +191,8 @@ def main() -> int:
     print(f"{'instances, asset classes':26s}" + "".join(f"{table[c]['instances']:12d}" for c in cols))
     lowest = min(model.params.score_threshold, model.params.verifier_candidates) if a.verifier else a.conf
     print(f"\nwho takes each instance at score >= {threshold:.2f} (mask IoU >= 0.5, any class; 'of them unseen': "
-          f"covered by no detection at all, the detector's score >= {lowest:g}):")
+          f"covered by no detection's mask at all, the detector's score >= {lowest:g}; 'boxed': of those, covered by a "
+          f"detection's box, IoU >= 0.5):")
     confusion = {}
     for c, k in enumerate(names):
         n = int(took[c].sum())
@@ -182,8 +200,8 @@ def main() -> int:
             continue
         others = sorted(((int(took[c, o]), names[o]) for o in range(len(names)) if o != c and took[c, o]), reverse=True)
         confusion[k] = {"instances": n, "right": int(took[c, c]), "missed": int(took[c, -1]),
-                        "unseen": int(unseen[c]), "as": {o: v for v, o in others}}
-        print(f"  {k:26s} {n:4d}: right {took[c, c]:4d}, missed {took[c, -1]:4d} (of them unseen {unseen[c]:4d})"
+                        "unseen": int(unseen[c]), "boxed": int(boxed[c]), "as": {o: v for v, o in others}}
+        print(f"  {k:26s} {n:4d}: right {took[c, c]:4d}, missed {took[c, -1]:4d} (of them unseen {unseen[c]:4d}, boxed {boxed[c]:3d})"
               + "".join(f", as {o} {v}" for v, o in others[:3]))
     table["confusion"] = {"threshold": threshold, "by_class": confusion}
     if a.json:
