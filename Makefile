@@ -31,6 +31,7 @@ help:
 	@echo "make faces-v7 - v6 with plain white ceilings lit as real ones are (session 21; validation stays v5's)"
 	@echo "make verifier - train and calibrate the second-stage verifier (build/verifier; ~1 h CPU)"
 	@echo "make eval-real - the bundled model on real photos in ../shared/data (as photographed, survey scale)"
+	@echo "make eval-faces - the bundled model's mask AP50 on v7's validation faces by instance size, and what it misses (needs make faces-v7)"
 	@echo "make bench-sfm-workers - SfM with one and two reconstruct workers (one thread each) beside the one-task path"
 	@echo "make eval-align - the automatic alignment on walks rendered in the real models of ../shared/data (SfM: ~1 h)"
 
@@ -203,10 +204,15 @@ model-bg: setup train-setup faces
 eval-real: setup
 	$(BIN)/python tools/eval_real.py
 
+# the detector alone, then as a survey judges (with the verifier); instances under 8 / 12 / 16 px ignored in turn
+eval-faces: setup
+	$(BIN)/python tools/ap_by_size.py --data $(FACES_V7)
+	$(BIN)/python tools/ap_by_size.py --data $(FACES_V7) --verifier
+
 clean:
 	rm -rf build .pytest_cache
 
-.PHONY: eval-localisers measure-sfm bench-sfm-workers int8 eval-align
+.PHONY: eval-localisers measure-sfm bench-sfm-workers int8 eval-align eval-faces
 # the automatic alignment on walks in the shared real models (scenes/shared/*.yaml; rendered and reconstructed
 # once, cached in ~/.cache/firebim), then the reference scenes with disturbed starts
 eval-align: setup
