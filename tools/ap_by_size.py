@@ -113,6 +113,9 @@ def main() -> int:
     from firebim.runtime.classes import CLASS_NAMES, PERSON
     from firebim.segment.stage import SegmentModel, SegmentParams, judged
     data = pathlib.Path(a.data).expanduser()
+    if not (data / "data.yaml").is_file():
+        print(f"{data}: no data.yaml, not a YOLO dataset (`make faces-v7` renders the campaign's)", file=sys.stderr)
+        return 2
     names = yaml.safe_load((data / "data.yaml").read_text())["names"]
     names = [names[i] for i in sorted(names)] if isinstance(names, dict) else list(names)
     model = SegmentModel(str(a.model or resources.default_model()), SegmentParams(verifier="auto" if a.verifier else ""))
