@@ -176,6 +176,9 @@ def register_stage_commands(sub) -> None:
     p.add_argument("--mapper", choices=["global", "incremental"], default="global")
     p.add_argument("--max-image-size", type=int, default=2048)
     p.add_argument("--import-model", action="store_true", help="FRAMES_DIR is an existing COLMAP model folder")
+    p.add_argument("--set", action="append", default=[], metavar="stage.reconstruct.KEY=VALUE",
+                   help="a reconstruct setting, as in a stack's config (repeatable), e.g. "
+                        "stage.reconstruct.require_floor=false, which a refusal may name")
     p.set_defaults(func=_reconstruct)
 
     p = sub.add_parser("segment", help="run the segmentation model on face images",
@@ -263,19 +266,34 @@ def register_stage_commands(sub) -> None:
 
 
 def _reconstruct(a) -> int:
-    from firebim.reconstruct.stage import (ReconstructionError, ReconstructParams, import_colmap_model,
+    from firebim.reconstruct.stage import (ReconstructionError, ReconstructParams, check_sift, import_colmap_model,
                                             reconstruct, write_outputs)
     import pathlib
     from firebim.runtime.surveys import option_problems
+    from firebim.runtime.config import ConfigError, build
+    from firebim.serve import parse_sets
     problems = option_problems(a.camera_height_m)
     if problems:
         print(f"firebim reconstruct: --camera-height-m: {'; '.join(problems)}", file=sys.stderr)
         return 2
     try:
+        sets = parse_sets(a.set)
+        if not isinstance(sets.get("stage", {}), dict) or not isinstance(sets.get("stage", {}).get("reconstruct", {}), dict):
+            raise ConfigError("--set: give stage.reconstruct.KEY=VALUE")
+        other = sorted(set(sets) - {"stage"}) + sorted(f"stage.{k}" for k in set(sets.get("stage", {})) - {"reconstruct"})
+        if other:
+            raise ConfigError(f"--set {other[0]}: firebim reconstruct takes stage.reconstruct.* settings only")
+        given = (sets.get("stage") or {}).get("reconstruct") or {}
+        params = build(ReconstructParams, {"mapper": a.mapper, "max_image_size_px": a.max_image_size, **given},
+                       "--set", prefix=("stage", "reconstruct"))
+        check_sift(params)
+    except (ConfigError, ReconstructionError) as exc:
+        print(f"firebim reconstruct: {exc}", file=sys.stderr)
+        return 2
+    try:
         if a.import_model:
             res = import_colmap_model(a.frames_dir, a.camera_height_m)
         else:
-            params = ReconstructParams(mapper=a.mapper, max_image_size_px=a.max_image_size)
             res = reconstruct(a.frames_dir, pathlib.Path(a.out) / "work", a.camera_height_m, params,
                               lambda r: print(f"reconstruct: {100 * r:.0f}%", file=sys.stderr, flush=True))
     except ReconstructionError as exc:

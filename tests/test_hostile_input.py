@@ -83,6 +83,16 @@ def test_stage_commands_bound_their_numbers(frames, tmp_path, capsys):
     assert not (tmp_path / "faces").exists()
     assert main(["reconstruct", str(frames), "--out", str(tmp_path / "r"), "--camera-height-m", "nan"]) == 2
     assert "camera height nan m" in capsys.readouterr().err
+    # the settings a refusal names are taken as a stack's config takes them, and checked before any work
+    base = ["reconstruct", str(frames), "--out", str(tmp_path / "r")]
+    assert main(base + ["--set", "stage.reconstruct.require_flor=false"]) == 2
+    err = capsys.readouterr().err
+    assert "unknown key 'stage.reconstruct.require_flor'" in err and "require_floor" in err
+    assert main(base + ["--set", "stage.segment.score_threshold=0.3"]) == 2
+    assert "--set stage.segment: firebim reconstruct takes stage.reconstruct.* settings only" in capsys.readouterr().err
+    assert main(base + ["--set", "stage.reconstruct.estimate_affine_shape=some"]) == 2
+    assert "estimate_affine_shape: 'some' is not 'off', 'poor' or 'all'" in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
 
 
 def test_inbox_refuses_a_sampling_rate_that_would_hang_ingest(frames, tmp_path):

@@ -79,7 +79,7 @@ def test_synthetic_survey_registers_accurately_with_metric_scale(small_survey, t
 
 
 @pytest.mark.heavy
-def test_a_survey_that_sees_no_floor_is_refused_for_want_of_scale(small_survey, tmp_path):
+def test_a_survey_that_sees_no_floor_is_refused_for_want_of_scale(small_survey, tmp_path, capsys):
     """The floor gives a survey its up direction and metric scale; with every frame's lower half blank (no floor
     seen, the walls above the camera still textured) the frames register, but at no known scale and tilted as the
     cameras' axes say: refused, naming why and how to accept it, and accepted at unit scale when asked."""
@@ -92,12 +92,18 @@ def test_a_survey_that_sees_no_floor_is_refused_for_want_of_scale(small_survey, 
     with pytest.raises(ReconstructionError, match=r"frames: reconstruction refused: no floor plane was found under "
                        r"the cameras among the \d+ 3-D points of 1\d registered frames, so the survey has neither a "
                        r"metric scale .*require_floor=false` accepts it"):
-        reconstruct(blank, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=1024))
-    res = reconstruct(blank, tmp_path / "work", 1.6, ReconstructParams(max_image_size_px=1024, require_floor=False))
-    assert res.stats["frames_registered"] >= 12 and res.stats["points"] > 1000
-    assert res.stats["up_source"] == "camera axes"
-    assert res.stats["scale_source"] == "none (no floor plane): unit scale" and res.stats["metric_scale"] == 1.0
-    assert res.stats["extract_seconds"] < 0.5            # the refused run's features were kept for the second
+        reconstruct(blank, tmp_path / "cli" / "work", 1.6, ReconstructParams(max_image_size_px=1024))
+    # accepted when asked, as the refusal says (`firebim reconstruct --set`, in the same work folder)
+    from firebim.cli import main
+    capsys.readouterr()
+    assert main(["reconstruct", str(blank), "--out", str(tmp_path / "cli"), "--max-image-size", "1024",
+                 "--set", "stage.reconstruct.require_floor=false"]) == 0
+    stats = json.loads(capsys.readouterr().out)
+    assert stats["frames_registered"] >= 12 and stats["points"] > 1000
+    assert stats["up_source"] == "camera axes"
+    assert stats["scale_source"] == "none (no floor plane): unit scale" and stats["metric_scale"] == 1.0
+    assert stats["extract_seconds"] < 0.5            # the refused run's features were kept for the second
+    assert (tmp_path / "cli" / "poses.json").exists()
 
 
 def test_a_drifting_camera_height_is_told_from_a_hand_held_one():
