@@ -278,14 +278,17 @@ def _reconstruct(a) -> int:
         return 2
     try:
         sets = parse_sets(a.set)
-        if not isinstance(sets.get("stage", {}), dict) or not isinstance(sets.get("stage", {}).get("reconstruct", {}), dict):
-            raise ConfigError("--set: give stage.reconstruct.KEY=VALUE")
-        other = sorted(set(sets) - {"stage"}) + sorted(f"stage.{k}" for k in set(sets.get("stage", {})) - {"reconstruct"})
+        stage = sets.pop("stage", {})
+        if not isinstance(stage, dict):
+            raise ConfigError("--set stage: give stage.reconstruct.KEY=VALUE")
+        given = stage.pop("reconstruct", {})
+        other = sorted(sets) + sorted(f"stage.{k}" for k in stage)
         if other:
             raise ConfigError(f"--set {other[0]}: firebim reconstruct takes stage.reconstruct.* settings only")
-        given = (sets.get("stage") or {}).get("reconstruct") or {}
-        params = build(ReconstructParams, {"mapper": a.mapper, "max_image_size_px": a.max_image_size, **given},
-                       "--set", prefix=("stage", "reconstruct"))
+        # the flags first, --set over them; `build` names a key it does not know, or a value that is no mapping
+        flags = {"mapper": a.mapper, "max_image_size_px": a.max_image_size}
+        params = build(ReconstructParams, {**flags, **given} if isinstance(given, dict) else given, "--set",
+                       prefix=("stage", "reconstruct"))
         check_sift(params)
     except (ConfigError, ReconstructionError) as exc:
         print(f"firebim reconstruct: {exc}", file=sys.stderr)

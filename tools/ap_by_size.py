@@ -25,6 +25,9 @@ import sys
 import cv2
 import numpy as np
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent / "train"))
+from apmetric import ap101  # noqa: E402  (COCO's 101-point AP, shared with the verifier's training)
+
 
 def polygons(label: pathlib.Path) -> list[tuple[int, np.ndarray]]:
     """A YOLO-seg label file's instances: (class, polygon in 0-1 image coordinates)."""
@@ -37,33 +40,28 @@ def polygons(label: pathlib.Path) -> list[tuple[int, np.ndarray]]:
     return out
 
 
-def ap101(scores: np.ndarray, tp: np.ndarray, n_gt: int) -> float:
-    if not n_gt:
-        return float("nan")
-    if not len(tp):
-        return 0.0
-    order = np.argsort(-scores, kind="stable")
-    ctp = np.cumsum(tp[order])
-    recall = ctp / n_gt
-    prec = np.maximum.accumulate((ctp / np.arange(1, len(ctp) + 1))[::-1])[::-1]
-    k = np.searchsorted(recall, np.linspace(0, 1, 101), side="left")
-    return float(np.where(k < len(prec), prec[np.minimum(k, len(prec) - 1)], 0.0).sum() / 101)
+def mask_ious(found: list[tuple[int, float, np.ndarray]], gts: list[tuple[int, np.ndarray, float]]) -> np.ndarray:
+    """Mask IoU of each detection (rows) with each ground-truth instance (columns)."""
+    return np.array([[np.logical_and(m, gm).sum() / max(np.logical_or(m, gm).sum(), 1) for _, gm, _ in gts]
+                     for _, _, m in found]).reshape(len(found), len(gts))
 
 
-def match_face(found: list[tuple[int, float, np.ndarray]], gts: list[tuple[int, np.ndarray, float]], min_px: float
-               ) -> list[tuple[int, float, bool]]:
+def match_face(found: list[tuple[int, float, np.ndarray]], gts: list[tuple[int, np.ndarray, float]], min_px: float,
+               ious: np.ndarray | None = None) -> list[tuple[int, float, bool]]:
     """One face's detections (class, score, mask), by score, judged against its ground truth (class, mask, size in
     px): (class, score, hit) for each detection that counts. A detection takes the unmatched instance of its
-    class with the highest mask IoU >= 0.5; one that takes an instance under `min_px` is left out (ignored)."""
+    class with the highest mask IoU >= 0.5; one that takes an instance under `min_px` is left out (ignored).
+    `ious`: `mask_ious(found, gts)`, when the caller has it already."""
+    ious = mask_ious(found, gts) if ious is None else ious
     used, out = set(), []
-    for c, score, m in sorted(found, key=lambda d: -d[1]):
+    for d in sorted(range(len(found)), key=lambda d: -found[d][1]):
+        c, score, _ = found[d]
         best, at = 0.5, None
-        for g, (gc, gm, _) in enumerate(gts):
+        for g, (gc, _, _) in enumerate(gts):
             if gc != c or g in used:
                 continue
-            iou = np.logical_and(m, gm).sum() / max(np.logical_or(m, gm).sum(), 1)
-            if iou >= best:
-                best, at = iou, g
+            if ious[d, g] >= best:
+                best, at = ious[d, g], g
         if at is not None:
             used.add(at)
             if gts[at][2] < min_px:
@@ -72,19 +70,18 @@ def match_face(found: list[tuple[int, float, np.ndarray]], gts: list[tuple[int, 
     return out
 
 
-def what_took(found: list[tuple[int, float, np.ndarray]], gts: list[tuple[int, np.ndarray, float]], threshold: float
-              ) -> list[tuple[int, int]]:
+def what_took(found: list[tuple[int, float, np.ndarray]], gts: list[tuple[int, np.ndarray, float]], threshold: float,
+              ious: np.ndarray | None = None) -> list[tuple[int, int]]:
     """For each ground-truth instance (class, mask, size): (its class, the class of the detection scoring at least
-    `threshold` that covers it best, at mask IoU >= 0.5, whatever its class; -1 when none does)."""
+    `threshold` that covers it best, at mask IoU >= 0.5, whatever its class; -1 when none does). `ious`: as for
+    `match_face`."""
+    ious = mask_ious(found, gts) if ious is None else ious
     out = []
-    for gc, gm, _ in gts:
+    for g, (gc, _, _) in enumerate(gts):
         best, took = 0.5, -1
-        for c, score, m in found:
-            if score < threshold:
-                continue
-            iou = np.logical_and(m, gm).sum() / max(np.logical_or(m, gm).sum(), 1)
-            if iou >= best:
-                best, took = iou, c
+        for d, (c, score, _) in enumerate(found):
+            if score >= threshold and ious[d, g] >= best:
+                best, took = ious[d, g], c
         out.append((gc, took))
     return out
 
@@ -157,21 +154,22 @@ def main() -> int:
         else:
             raw = [(ds_of[c], s, b, m) for c, s, b, m in model.detect(img, a.conf) if ds_of[c] >= 0]
         found = [(c, s, m) for c, s, _, m in raw]
-        # an instance no mask covers, but a box does (IoU >= 0.5): found, its mask too coarse (the model's masks
-        # are 1/4 of the input's resolution)
-        for (gc, gm, _), (_, tc) in zip(gts, what_took(found, gts, -np.inf)):
-            if tc < 0:
-                ys, xs = np.nonzero(gm)
-                gb = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], float) if len(xs) else None
-                boxed[gc] += gb is not None and any(box_iou(np.asarray(b, float), gb) >= 0.5 for _, _, b, _ in raw)
-        for gc, tc in what_took(found, gts, threshold):
+        ious = mask_ious(found, gts)   # once per face: every judgement below reads it
+        for gc, tc in what_took(found, gts, threshold, ious):
             took[gc, tc] += 1
-        for gc, tc in what_took(found, gts, -np.inf):
-            unseen[gc] += tc < 0
+        for (gc, gm, _), (_, tc) in zip(gts, what_took(found, gts, -np.inf, ious)):
+            if tc >= 0:
+                continue
+            unseen[gc] += 1
+            # no mask covers it, but a box may (IoU >= 0.5): found, its mask too coarse (the model's masks are 1/4
+            # of the input's resolution)
+            ys, xs = np.nonzero(gm)
+            gb = np.array([xs.min(), ys.min(), xs.max() + 1, ys.max() + 1], float) if len(xs) else None
+            boxed[gc] += gb is not None and any(box_iou(np.asarray(b, float), gb) >= 0.5 for _, _, b, _ in raw)
         for s in sizes:
             for c, _, side in gts:
                 n_gt[s][c] += side >= s
-            for c, score, hit in match_face(found, gts, s):
+            for c, score, hit in match_face(found, gts, s, ious):
                 dets[s][c][0].append(score)
                 dets[s][c][1].append(hit)
         if (i + 1) % 100 == 0:

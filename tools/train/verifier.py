@@ -33,6 +33,9 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from apmetric import ap101  # noqa: E402
+
 N_FIRE = 15
 
 
@@ -62,19 +65,7 @@ def match(det_img, det_cls, det_score, pairs, gt_class, gt_image, images, n_clas
 
 def ap50(matched) -> dict:
     """Mask AP50 per class with ground truth (COCO's 101-point interpolation)."""
-    out = {}
-    for c, (_, tp, n_gt) in matched.items():
-        if not n_gt:
-            continue
-        if not len(tp):
-            out[c] = 0.0
-            continue
-        ctp = np.cumsum(tp)
-        recall = ctp / n_gt
-        prec_env = np.maximum.accumulate((ctp / np.arange(1, len(tp) + 1))[::-1])[::-1]
-        k = np.searchsorted(recall, np.linspace(0, 1, 101), side="left")
-        out[c] = float(np.where(k < len(prec_env), prec_env[np.minimum(k, len(prec_env) - 1)], 0.0).sum() / 101)
-    return out
+    return {c: ap101(scores, tp, n_gt) for c, (scores, tp, n_gt) in matched.items() if n_gt}
 
 
 def f1_at(matched, t) -> tuple[float, int, int, int]:
