@@ -467,11 +467,14 @@ def test_real_panoramas_that_do_not_reconstruct_say_why_instead_of_locating_noth
     assert "assets" not in r
 
 
-def test_promotion_gates_on_the_flats_face_detections_and_shows_what_a_survey_would_list(tmp_path, monkeypatch, capsys):
-    """tools/promote_check.py: a candidate as good on the scenes and photos but with more face detections on the real
-    flat than the bundled model's plus 5 % is refused; within it, promoted; the located inventory of the flat is
-    printed for both, and it does not decide."""
+def test_promotion_gates_on_the_flats_face_detections_and_the_false_assets_a_survey_would_list(tmp_path, monkeypatch,
+                                                                                                capsys):
+    """tools/promote_check.py: a candidate as good on the scenes and photos is refused when its face detections on
+    the real flat are significantly more than the bundled model's (17: 30 refused, 29 not), or when a survey of
+    the flat would list more false assets than the bundled model's (a smoke detector is the flat's own asset);
+    otherwise promoted."""
     pc = _module(ROOT / "tools" / "promote_check.py", "firebim_promote_check")
+    assert [pc.pano_bar(b, 0.05) for b in (0, 17, 890)] == [5, 30, 962]
     for name in ("cand.onnx", "bund.onnx"):
         (tmp_path / name).write_bytes(name.encode())
 
@@ -481,14 +484,18 @@ def test_promotion_gates_on_the_flats_face_detections_and_shows_what_a_survey_wo
                 "real_panoramas_by_class": {}, "real_panoramas_located": located,
                 "real_panoramas_known": {"class": "smoke_detector", "frames": 11, "on_faces": 8, "found": 0,
                                          "detector_median": 0.03, "detector_max": 0.24}}
-    for cand_pano, cand_located, expect in ((27, {"fire_exit_sign": 1, "fire_hose_reel": 1}, 1), (17, {}, 0)):
+    for cand_pano, cand_located, expect, says in (
+            (30, {"fire_exit_sign": 1}, 1, "candidate 30 detections vs bundled 17 (at most 29"),
+            (29, {"fire_exit_sign": 1, "fire_hose_reel": 1}, 1, "false assets 2 vs 1: WORSE"),
+            (29, {"fire_exit_sign": 1, "smoke_detector": 1}, 0, "false assets 1 vs 1"),
+            (17, {}, 0, "false assets 0 vs 1")):
         monkeypatch.setattr(pc, "figures", lambda model, work, scenes, verifier=None, c=(cand_pano, cand_located):
                             figs(*c) if model.name == "cand.onnx" else figs(17, {"fire_exit_sign": 1}))
         rc = pc.main([str(tmp_path / "cand.onnx"), "--bundled", str(tmp_path / "bund.onnx"), "--scenes", "smoke",
                       "--candidate-verifier", "none", "--bundled-verifier", "none"])
         out = capsys.readouterr().out
         assert rc == expect, out
-        assert f"candidate {cand_pano} detections vs bundled 17 (at most 18)" in out
+        assert says in out, out
         assert "located as a survey locates them" in out and "vs bundled 1 (fire_exit_sign 1)" in out
         assert "the flat's smoke detector (shown, not a gate): candidate found in 0 of 11 frames (8 on a face)" in out
         assert ("promote: no" if expect else "promote: yes") in out

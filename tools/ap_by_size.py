@@ -18,6 +18,7 @@ recall end to end depends on; it is a diagnosis, not a replacement for the issue
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import pathlib
 import sys
@@ -103,6 +104,8 @@ def main() -> int:
     ap.add_argument("--verifier", action="store_true",
                     help="the detections as a survey judges them: the bundled verifier re-scores (and may relabel) "
                          "the detector's candidates above its candidate threshold (0.05)")
+    ap.add_argument("--candidates", type=float, default=None,
+                    help="with --verifier: the lowest detector score it re-judges (default: the stage's, 0.05)")
     ap.add_argument("--json", help="write the table here")
     a = ap.parse_args()
     import yaml
@@ -115,7 +118,10 @@ def main() -> int:
         return 2
     names = yaml.safe_load((data / "data.yaml").read_text())["names"]
     names = [names[i] for i in sorted(names)] if isinstance(names, dict) else list(names)
-    model = SegmentModel(str(a.model or resources.default_model()), SegmentParams(verifier="auto" if a.verifier else ""))
+    params = SegmentParams(verifier="auto" if a.verifier else "")
+    if a.candidates is not None:
+        params = dataclasses.replace(params, verifier_candidates=a.candidates)
+    model = SegmentModel(str(a.model or resources.default_model()), params)
     if a.verifier and model.verifier is None:
         print("--verifier: the bundled verifier does not apply to this model", file=sys.stderr)
         return 2
