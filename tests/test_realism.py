@@ -366,6 +366,17 @@ def test_model_card_credits_the_photos_and_says_what_promoted_it(tmp_path):
     assert "survey scale: TP 13, FP 11, FN 4, recall 0.76, precision 0.54; before TP 14" in md
     assert "Photos: Photos by X, CC BY 4.0." in md and "abababababab" in md
     assert "only asset is one smoke detector): 646 detections on their faces; before 890." in md
+    assert "The assets a survey of that flat lists" not in md   # figures from before session 21 have none
+    card["promotion"]["candidate"] = dict(fig, real_panoramas_located={"fire_exit_sign": 1})
+    card["promotion"]["bundled"] = dict(old, real_panoramas_located={})
+    md = tr.model_card_markdown(card, names)
+    assert "- The assets a survey of that flat lists: fire_exit_sign 1; before none." in md
+    (tmp_path / "images" / "val").mkdir(parents=True)
+    (tmp_path / "labels" / "val").mkdir(parents=True)
+    cv2.imwrite(str(tmp_path / "images" / "val" / "f.jpg"), np.zeros((8, 8, 3), np.uint8))
+    (tmp_path / "labels" / "val" / "f.txt").write_text("8 0 0 1 0 1 1\n8 0 0 1 0 1 1\n0 0 0 1 0 1 1\n")
+    got = tr.label_instances(tmp_path / "images" / "val", names)
+    assert (got["sprinkler"], got["fire_extinguisher"], got["smoke_detector"]) == (2, 1, 0)
     assert "## Promotion" not in tr.model_card_markdown(dict(card, promotion=None), names)
 
 

@@ -91,6 +91,19 @@ def image_classes(images_dir: pathlib.Path) -> list[tuple[str, set[int]]]:
     return rows
 
 
+def label_instances(images_dir: pathlib.Path, names: list[str]) -> dict[str, int]:
+    """Instances per class name in the label files of the images in `images_dir` (what the card's validation column
+    counts: a dataset whose validation faces come from another's, `mix_data.py --val-from`, records none itself)."""
+    out = {n: 0 for n in names}
+    for img in sorted(images_dir.iterdir()) if images_dir.is_dir() else []:
+        lbl = pathlib.Path(str(img.parent).replace(f"{os.sep}images", f"{os.sep}labels", 1)) / (img.stem + ".txt")
+        if img.suffix.lower() in (".jpg", ".jpeg", ".png") and lbl.is_file():
+            for line in lbl.read_text().splitlines():
+                if line.strip() and 0 <= int(line.split()[0]) < len(names):
+                    out[names[int(line.split()[0])]] += 1
+    return out
+
+
 def balanced_sample(rows, n: int, rng: np.random.Generator) -> list[str]:
     """n images without replacement, each weighted by its rarest class (background: like the median class)."""
     freq = np.zeros(CLASS_COUNT + 64)
@@ -248,6 +261,11 @@ def promotion_markdown(promo: dict) -> str:
     if c.get("real_panoramas") is not None and b.get("real_panoramas") is not None:
         lines.append(f"- Real panoramas without labels (a furnished flat whose only asset is one smoke detector): "
                      f"{c['real_panoramas']} detections on their faces; before {b['real_panoramas']}.")
+        cl, bl = c.get("real_panoramas_located"), b.get("real_panoramas_located")
+        if cl is not None and bl is not None:
+            def listed(d):
+                return ", ".join(f"{k} {v}" for k, v in d.items()) or "none"
+            lines.append(f"- The assets a survey of that flat lists: {listed(cl)}; before {listed(bl)}.")
     if c.get("real_credit"):
         lines.append(f"\nPhotos: {c['real_credit']}.")
     return "\n".join(lines) + "\n"
@@ -425,6 +443,7 @@ def main(argv=None) -> int:
     init = str(ckpt) if a.resume else (str(pathlib.Path(a.init).resolve()) if a.init else a.arch)
     arch = state.get("arch", a.arch) if a.resume else a.arch
     counts = json.loads((data_dir / "counts.json").read_text()) if (data_dir / "counts.json").is_file() else {}
+    counts.setdefault("instances", {})["val"] = label_instances(data_dir / "images" / "val", names)
     best = state["best"].get(version)
     onnx_path = out / f"{a.name}.onnx"
     if best is None and onnx_path.is_file() and not a.no_export:
