@@ -31,7 +31,7 @@ help:
 	@echo "make faces-v7 - v6 with plain white ceilings lit as real ones are (session 21; validation stays v5's)"
 	@echo "make verifier - train and calibrate the second-stage verifier (build/verifier; ~1 h CPU)"
 	@echo "make eval-real - the bundled model on real photos in ../shared/data (as photographed, survey scale)"
-	@echo "make eval-faces - the bundled model's mask AP50 on v7's validation faces by instance size, and what it misses (needs make faces-v7)"
+	@echo "make eval-faces - the bundled model's mask AP50 on v7's validation faces by instance size, and what it misses (needs make faces-v7; make faces-v7val adds the same scenes in v7's look)"
 	@echo "make bench-sfm-workers - SfM with one and two reconstruct workers (one thread each) beside the one-task path"
 	@echo "make eval-align - the automatic alignment on walks rendered in the real models of ../shared/data (SfM: ~1 h)"
 
@@ -204,15 +204,24 @@ model-bg: setup train-setup faces
 eval-real: setup
 	$(BIN)/python tools/eval_real.py
 
-# the detector alone, then as a survey judges (with the verifier); instances under 8 / 12 / 16 px ignored in turn
+# the detector alone, then as a survey judges (with the verifier); instances under 8 / 12 / 16 px ignored in turn;
+# then the same validation scenes in v7's look (plain white ceilings, low smoke domes) when make faces-v7val made them
+FACES_V7VAL ?= $(HOME)/.cache/firebim/faces-v7val-render
 eval-faces: setup
 	$(BIN)/python tools/ap_by_size.py --data $(FACES_V7)
 	$(BIN)/python tools/ap_by_size.py --data $(FACES_V7) --verifier
+	@if [ -f $(FACES_V7VAL)/counts.json ]; then $(BIN)/python tools/ap_by_size.py --data $(FACES_V7VAL) --verifier; \
+	else echo "eval-faces: no v7-look validation faces ($(FACES_V7VAL)): make faces-v7val renders them (~5 min)"; fi
+
+# v5's 4 validation scenes (the campaign's validation faces) rendered in v7's look, the look the campaign trains on
+faces-v7val: setup
+	OUT=$(FACES_V7VAL) SCENES=44 JOBS=2 SPLIT=val ARGS="--clutter 10 --clutter-crops 0.5 --plain-ceilings" \
+	  bash tools/train/render_faces.sh
 
 clean:
 	rm -rf build .pytest_cache
 
-.PHONY: eval-localisers measure-sfm bench-sfm-workers int8 eval-align eval-faces
+.PHONY: eval-localisers measure-sfm bench-sfm-workers int8 eval-align eval-faces faces-v7val
 # the automatic alignment on walks in the shared real models (scenes/shared/*.yaml; rendered and reconstructed
 # once, cached in ~/.cache/firebim), then the reference scenes with disturbed starts
 eval-align: setup
