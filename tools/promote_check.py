@@ -22,7 +22,7 @@ on the classic look's, yet case-one F1 56 % -> 45 % by the per-class average and
   the test refuses 962 or more (+8 %). Until session 27 the bar was the bundled count plus 5 %, which at the
   bundled model's 17 allowed 18: one detection, under the count's own noise (sd ~4), so four candidates in a
   row (chunks 55, 63, 71, 83, with 24-30) were refused by it while every other check held or improved; the test
-  allows up to 29 against 17. (2) The false assets a survey of the flat would list (eval_real's located
+  allows up to 29 against 17 (chunk 71's 30 would still be refused). (2) The false assets a survey of the flat would list (eval_real's located
   inventory, every asset but one smoke detector; the bundled model lists one false exit sign) may not be more
   than the bundled model's: what a user of the survey would see.
 

@@ -76,31 +76,30 @@ def data_version(data_dir: pathlib.Path) -> str:
     return f"external:{data_dir.name}"
 
 
-def image_classes(images_dir: pathlib.Path) -> list[tuple[str, set[int]]]:
+def _labelled_images(images_dir: pathlib.Path) -> list[tuple[pathlib.Path, list[int]]]:
+    """Each image in `images_dir` with the class of each instance its YOLO label file holds (none without one)."""
     rows = []
-    for img in sorted(images_dir.iterdir()):
+    for img in sorted(images_dir.iterdir()) if images_dir.is_dir() else []:
         if img.suffix.lower() not in (".jpg", ".jpeg", ".png"):
             continue
         lbl = pathlib.Path(str(img.parent).replace(f"{os.sep}images", f"{os.sep}labels", 1)) / (img.stem + ".txt")
-        cls = set()
-        if lbl.is_file():
-            for line in lbl.read_text().splitlines():
-                if line.strip():
-                    cls.add(int(line.split()[0]))
-        rows.append((str(img), cls))
+        lines = lbl.read_text().splitlines() if lbl.is_file() else []
+        rows.append((img, [int(line.split()[0]) for line in lines if line.strip()]))
     return rows
+
+
+def image_classes(images_dir: pathlib.Path) -> list[tuple[str, set[int]]]:
+    return [(str(img), set(cls)) for img, cls in _labelled_images(images_dir)]
 
 
 def label_instances(images_dir: pathlib.Path, names: list[str]) -> dict[str, int]:
     """Instances per class name in the label files of the images in `images_dir` (what the card's validation column
     counts: a dataset whose validation faces come from another's, `mix_data.py --val-from`, records none itself)."""
     out = {n: 0 for n in names}
-    for img in sorted(images_dir.iterdir()) if images_dir.is_dir() else []:
-        lbl = pathlib.Path(str(img.parent).replace(f"{os.sep}images", f"{os.sep}labels", 1)) / (img.stem + ".txt")
-        if img.suffix.lower() in (".jpg", ".jpeg", ".png") and lbl.is_file():
-            for line in lbl.read_text().splitlines():
-                if line.strip() and 0 <= int(line.split()[0]) < len(names):
-                    out[names[int(line.split()[0])]] += 1
+    for _img, classes in _labelled_images(images_dir):
+        for c in classes:
+            if 0 <= c < len(names):
+                out[names[c]] += 1
     return out
 
 
