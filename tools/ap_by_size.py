@@ -27,7 +27,9 @@ import cv2
 import numpy as np
 
 sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent / "train"))
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
 from apmetric import ap101  # noqa: E402  (COCO's 101-point AP, shared with the verifier's training)
+from eval_real import iou as box_iou  # noqa: E402  (IoU of two xyxy boxes, the real-photo check's)
 
 
 def polygons(label: pathlib.Path) -> list[tuple[int, np.ndarray]]:
@@ -85,14 +87,6 @@ def what_took(found: list[tuple[int, float, np.ndarray]], gts: list[tuple[int, n
                 best, took = ious[d, g], c
         out.append((gc, took))
     return out
-
-
-def box_iou(a: np.ndarray, b: np.ndarray) -> float:
-    """IoU of two xyxy boxes."""
-    w = max(0.0, min(a[2], b[2]) - max(a[0], b[0]))
-    h = max(0.0, min(a[3], b[3]) - max(a[1], b[1]))
-    inter = w * h
-    return inter / max((a[2] - a[0]) * (a[3] - a[1]) + (b[2] - b[0]) * (b[3] - b[1]) - inter, 1e-9)
 
 
 def main() -> int:
