@@ -92,6 +92,9 @@ def test_stage_commands_bound_their_numbers(frames, tmp_path, capsys):
     assert "--set stage.segment: firebim reconstruct takes stage.reconstruct.* settings only" in capsys.readouterr().err
     assert main(base + ["--set", "stage.reconstruct.estimate_affine_shape=some"]) == 2
     assert "estimate_affine_shape: 'some' is not 'off', 'poor' or 'all'" in capsys.readouterr().err
+    # (the revisit pass's choice runs after the mapping: a typo in it is refused before the features)
+    assert main(base + ["--set", "stage.reconstruct.revisit_close=bundel"]) == 2
+    assert "revisit_close: 'bundel' is neither 'bundle' nor 'remap'" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()
 
 

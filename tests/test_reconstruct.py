@@ -264,8 +264,12 @@ def test_a_cached_reconstruction_survives_settings_added_later(tmp_path, monkeyp
     monkeypatch.setattr(stage, "OPENCV_CONTRAST_PER_PEAK", stage.OPENCV_CONTRAST_PER_PEAK + 1)
     assert _digest([p], dataclasses.replace(before, sift="opencv")) != opencv   # and OpenCV's threshold with them
     assert _digest([p], before) == "eb010eb15a8dbbc1"
-    assert _digest([p], ReconstructParams()) != "eb010eb15a8dbbc1"   # positioning on 1,000 tracks per frame
-    # and SIFT's first octave chosen per frame: other features for rich frames
+    # positioning on a subset of tracks is how the mapping is done, not what from: the features and matches stay
+    # (since session 28; the first mapping's stamp says how many tracks it solved on)
+    assert _digest([p], dataclasses.replace(before, positioning_tracks_per_frame=300)) == "eb010eb15a8dbbc1"
+    assert stage._mapping_stamp(dataclasses.replace(before, positioning_tracks_per_frame=300)) != \
+        stage._mapping_stamp(dataclasses.replace(before, positioning_tracks_per_frame=1000))
+    # SIFT's first octave chosen per frame: other features for rich frames
     assert _digest([p], dataclasses.replace(before, octave0_min_density=30.0)) != "eb010eb15a8dbbc1"
     assert _digest([p], dataclasses.replace(before, estimate_affine_shape="off")) == "eb010eb15a8dbbc1"
     assert _digest([p], dataclasses.replace(before, estimate_affine_shape="poor")) != "eb010eb15a8dbbc1"

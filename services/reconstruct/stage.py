@@ -126,12 +126,20 @@ class ReconstructParams:
     positioning_tracks_per_frame: int = 1000
     # Revisits (loop closure without a vocabulary tree): after a first mapping, frames that sit within this many
     # walking steps (median distance between consecutive frames) of each other but more than `overlap` frames
-    # apart in the walk are matched too (at most `revisit_pairs_per_frame` nearest per frame), and the mapping
-    # runs again with those matches. Sequential matching alone lets a loop drift on plain walls (case-two with
-    # plain walls and a textured floor: 1.01 m RMSE; with revisits 0.065 m), at the cost of the second mapping.
-    # 0 disables.
+    # apart in the walk are matched too (at most `revisit_pairs_per_frame` nearest per frame), and the loop is
+    # closed with those matches (`revisit_close`). Sequential matching alone lets a loop drift on plain walls
+    # (case-two with plain walls and a textured floor: 1.01 m RMSE; with revisits 0.065 m). 0 disables.
     revisit_radius_steps: float = 12.0
     revisit_pairs_per_frame: int = 8
+    # How the revisit matches close the loop: "bundle" triangulates every match, the revisit pairs' too, from the
+    # first mapping's poses (COLMAP's point triangulator merges the tracks the walk's return joins) and bundle-adjusts
+    # poses and points together, which spreads the drift along the walk; "remap" runs the global mapping again with
+    # the revisit matches (before session 28). Session 28, same databases, one thread: case-two 1.29 cm against 1.11
+    # (first mapping 4.6 cm), 22 CPU s against 52 (the second mapping 36 s, then its points 16 s); case-two with
+    # plain walls and a textured floor 4.87 cm against 4.79 (first 13.7 cm), 4.8 s against 14.1. The mapping is
+    # the part of a survey's SfM that no added worker shares, so this is most of what lets two workers finish in
+    # 0.6x the time of one (#17).
+    revisit_close: str = "bundle"
     # ... and only frames that the verified sequential matches join through at least this many pairs: with quadratic
     # overlap (offsets 1, 2, 4, 8 ...) any two frames of a straight stretch that are within the radius (12 steps) are
     # joined by at most three once the offsets up to 8 verify, so a pair that needs more is one the walk brings back,
@@ -237,15 +245,15 @@ _NOT_IN_DIGEST = ("min_points", "min_frame_points", "max_second_model_share", "m
           "work_limit_gb")
 # Settings of the revisit pass only: they do not change the features, sequential matches or first mapping, so they
 # are kept out of that digest (a cached first pass stays valid) and stamp the revisit pass's own folder.
-_REVISIT = ("revisit_radius_steps", "revisit_pairs_per_frame", "revisit_min_hops")
+_REVISIT = ("revisit_radius_steps", "revisit_pairs_per_frame", "revisit_min_hops", "revisit_close")
 # How the mapping is done, not what it is done from: out of the digest (the features and matches stay valid); the
-# first mapping's stamp says which way its models were made.
-_MAPPING = ("points_after_mapping",)
+# first mapping's stamp says which way its models were made (`_mapping_stamp`), so one made another way is mapped again.
+_MAPPING = ("points_after_mapping", "positioning_tracks_per_frame")
 
 
 # Settings added after reconstructions were cached, with the value that does what was done before them: at that
 # value they stay out of the digest, so caches made before they existed (hours of SfM) stay valid.
-_ADDED_LATER = {"first_octave": -1, "positioning_tracks_per_frame": 0, "sift": "colmap", "octave0_min_density": 0.0,
+_ADDED_LATER = {"first_octave": -1, "sift": "colmap", "octave0_min_density": 0.0,
                 "estimate_affine_shape": "off"}
 
 
@@ -367,12 +375,16 @@ OPENCV_CONTRAST_PER_PEAK = 2.0
 
 
 def check_sift(params: ReconstructParams) -> None:
-    """ReconstructionError naming the setting when `sift` is not one this stage has, or cannot do what is asked."""
+    """ReconstructionError naming the setting when `sift` (or the revisit pass's `revisit_close`) is not one this stage
+    has, or cannot do what is asked: before any work is done."""
     if params.sift not in ("colmap", "opencv"):
         raise ReconstructionError(f"stage.reconstruct.sift: {params.sift!r} is neither 'colmap' nor 'opencv'")
     if params.estimate_affine_shape not in ("off", "poor", "all"):
         raise ReconstructionError(f"stage.reconstruct.estimate_affine_shape: {params.estimate_affine_shape!r} is "
                                   "not 'off', 'poor' or 'all'")
+    if params.revisit_close not in ("bundle", "remap"):
+        raise ReconstructionError(f"stage.reconstruct.revisit_close: {params.revisit_close!r} is neither 'bundle' "
+                                  "nor 'remap'")
     if params.sift == "opencv" and params.estimate_affine_shape == "all":   # ("poor": a no-op there)
         raise ReconstructionError("stage.reconstruct.sift: 'opencv' has no affine shapes; estimate_affine_shape "
                                   f"{params.estimate_affine_shape!r} needs sift 'colmap'")
@@ -525,7 +537,7 @@ def _run_native(image_dir: pathlib.Path, work: pathlib.Path, names: list[str], s
     progress(0.6)
     t0 = time.perf_counter()
     sparse = work / "sparse"
-    how = _mapping_kind(params)
+    how = _mapping_stamp(params)
     if (work / "mapped.stamp").exists() and (work / "mapped.stamp").read_text() == how:
         # a crash after mapping: the models on disk are the result
         recs = {int(d.name): pycolmap.Reconstruction(str(d)) for d in sorted(sparse.iterdir()) if d.is_dir()}
@@ -570,6 +582,13 @@ def _mapping_kind(params) -> str:
     return "poses" if params.points_after_mapping and params.mapper == "global" else "ok"
 
 
+def _mapping_stamp(params) -> str:
+    """What a first mapping's stamp says: its kind (`_mapping_kind`), and for the global mapper the tracks per frame
+    its positioning solved on."""
+    kind = _mapping_kind(params)
+    return f"{kind} tracks={params.positioning_tracks_per_frame}" if params.mapper == "global" else kind
+
+
 def _map(db: pathlib.Path, image_dir: pathlib.Path, sparse: pathlib.Path, params, rename: dict | None = None) -> dict:
     """Map the matches in `db` into models written under `sparse` (emptied first); `rename`: image names to give
     back in the models (see `_aliases`). With `points_after_mapping`, the global mapper stops after its bundle
@@ -600,10 +619,16 @@ def _add_points(rec, params, db: pathlib.Path, image_dir: pathlib.Path, rename: 
     """The model `rec` (mapped from `db` with `points_after_mapping`) with the points COLMAP's point triangulator
     finds from its poses (the poses and the camera held; `rename` as in `_map`, the names the database has being
     its keys' aliases); `rec` itself when the model was mapped with its points already."""
-    import pycolmap
-
     if _mapping_kind(params) != "poses":
         return rec
+    return _triangulate_and_adjust(rec, params, db, image_dir, rename)
+
+
+def _triangulate_and_adjust(rec, params, db: pathlib.Path, image_dir: pathlib.Path, rename: dict | None = None):
+    """A new model: `rec`'s poses, the points COLMAP's point triangulator finds from them in `db`'s matches (its
+    own points cleared), then one bundle adjustment of poses and points (`rename` as in `_add_points`)."""
+    import pycolmap
+
     rename = rename or {}
     to_db = {v: k for k, v in rename.items()}
 
@@ -658,12 +683,13 @@ def revisit_pairs(centres: dict[str, np.ndarray], names: list[str], overlap: int
 
 
 def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs: dict, params,
-             timings: dict) -> tuple[dict, dict, tuple]:
-    """The revisit pass (see ReconstructParams.revisit_radius_steps): the first mapping's models, or the models
-    mapped again with the revisit pairs matched too, when those register no fewer frames and reshape the walk no
-    more than closing a loop does (`path_change`). Works on a copy of the database, so the first pass's cache stays
-    as it was; resumable by its own stamp. Returns (models, the pass's figures for the stats, (the database, image
-    folder and names given back) the models were mapped from, for `_add_points`)."""
+             timings: dict) -> tuple[dict, dict, tuple | None]:
+    """The revisit pass (see ReconstructParams.revisit_radius_steps): the first mapping's models, or the loop closed
+    with the revisit pairs matched too (`revisit_close`), when that registers no fewer frames and reshapes the walk
+    no more than closing a loop does (`path_change`). Works on a copy of the database, so the first pass's cache
+    stays as it was; resumable by its own stamp. Returns (models, the pass's figures for the stats, (the database,
+    image folder and names given back) the models were mapped from, for `_add_points`; None when the models have
+    their points already: the loop closed by bundle adjustment)."""
     import pycolmap
 
     source = (work / "database.db", image_dir, None)
@@ -680,7 +706,7 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
             recs = {int(d.name): pycolmap.Reconstruction(str(d)) for d in sorted((folder / "sparse").iterdir())
                     if d.is_dir()}
             alias, map_dir = _aliases(folder / "database.db", image_dir, folder, names)
-            source = (folder / "database.db", map_dir, {v: k for k, v in alias.items()})
+            source = None if done.get("closed") else (folder / "database.db", map_dir, {v: k for k, v in alias.items()})
     else:
         best = max(recs.values(), key=lambda r: r.num_reg_images())
         first = _poses_centres(best)
@@ -703,7 +729,14 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
                                            match_list_path=str(folder / "pairs.txt")))
             done["verified"] = _verified(db, [(alias.get(a, a), alias.get(b, b)) for a, b in pairs])
             if done["verified"]:
-                again = _map(db, map_dir, folder / "sparse", params, {v: k for k, v in alias.items()})
+                back = {v: k for k, v in alias.items()}
+                if params.revisit_close == "bundle":
+                    again = {0: _triangulate_and_adjust(pycolmap.Reconstruction(best), params, db, map_dir, back)}
+                    shutil.rmtree(folder / "sparse", ignore_errors=True)
+                    (folder / "sparse" / "0").mkdir(parents=True)
+                    again[0].write(str(folder / "sparse" / "0"))
+                else:
+                    again = _map(db, map_dir, folder / "sparse", params, back)
                 n_before = best.num_reg_images()
                 after = max(again.values(), key=lambda r: r.num_reg_images()) if again else None
                 n_after = after.num_reg_images() if after is not None else 0
@@ -716,7 +749,8 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
                     log.warning("revisit pass reshaped the walk (%s): not used", change)
                 else:
                     recs, done["used"] = again, True
-                    source = (db, map_dir, {v: k for k, v in alias.items()})
+                    done["closed"] = params.revisit_close == "bundle"
+                    source = None if done["closed"] else (db, map_dir, back)
                 if change is not None:
                     done["path_change"], done["step_change_p95"] = round(change[0], 5), round(change[1], 4)
         folder.mkdir(exist_ok=True)
@@ -1106,7 +1140,7 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
     mode = f"equirectangular-{params.mapper}"
     rig_recs: dict = {}
     best = max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None
-    if best is not None:
+    if best is not None and source is not None:   # (None: the revisit pass's loop closure made its points)
         t0 = time.perf_counter()
         best = _add_points(best, params, *source)
         timings["points_seconds"] = time.perf_counter() - t0
