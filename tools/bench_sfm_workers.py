@@ -7,7 +7,10 @@ thread each, the per-frame parts (features, matches) shared out as the queue sha
 
 Workers are processes running the reconstruct stage's own part functions (firebim.reconstruct.parts), each on one
 thread, pulling the next part when done (a pool: what several workers on the queue do, without the bus's blob
-transfers); the mapping runs in one of them after every part is in. Prints one JSON row per run and the ratio of
+transfers); the mapping runs in one of them after every part is in. Each worker is held to one core of its own
+(CPU affinity, as a container given one CPU is; `--no-pin`: not held): COLMAP's matching runs its matcher and its
+verifier in threads of their own even with one thread asked for (a part took 5.45 s of CPU in 4.48 s), so an
+unpinned lone worker borrows the idle core and the comparison with two is not one of one core per worker. Prints one JSON row per run and the ratio of
 each run's wall time to the one-worker run's; `make bench-sfm-workers`. Pause other work on the machine first.
 """
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 import argparse
 import concurrent.futures as cf
 import json
+import os
 import pathlib
 import shutil
 import sys
@@ -25,6 +29,20 @@ import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tools"))
+
+
+def _pin(core: int | None) -> None:
+    """Hold this process (and the threads it starts) to one core; None: to every core."""
+    os.sched_setaffinity(0, set(range(os.cpu_count() or 1)) if core is None else {core % (os.cpu_count() or 1)})
+
+
+def _start_worker(counter, pin: bool) -> None:
+    """A pool worker's initializer: with `pin`, the next free core is its own."""
+    with counter.get_lock():
+        k = counter.value
+        counter.value += 1
+    if pin:
+        _pin(k)
 
 
 def _warm(seconds: float) -> None:
@@ -47,9 +65,10 @@ def _match(args):
     return parts.match(pairs, frames, features, work, params)
 
 
-def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params, workers: int, cam_h: float) -> dict:
+def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params, workers: int, cam_h: float,
+              pin: bool = True) -> dict:
     """The survey's parts cut as the coordinator cuts them (reconstruct/inputs.py), computed by `workers`
-    processes, then the mapping."""
+    processes (each held to a core of its own with `pin`), then the mapping (on one core with `pin`)."""
     import multiprocessing
 
     from firebim.reconstruct.inputs import feature_inputs, match_inputs
@@ -57,7 +76,9 @@ def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params
     from firebim.v1 import stages_pb2, survey_pb2
     ingest = stages_pb2.IngestOutput(frames=[stages_pb2.Frame(name=n, index=i) for i, n in enumerate(names)])
     req = survey_pb2.SurveyRequest(survey_id="bench")
-    with cf.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+    ctx = multiprocessing.get_context("spawn")
+    with cf.ProcessPoolExecutor(workers, mp_context=ctx, initializer=_start_worker,
+                                initargs=(ctx.Value("i", 0), pin)) as pool:
         list(pool.map(_warm, [0.5] * workers))   # workers are long-lived: their start-up is not the survey's
         t0 = time.perf_counter()
         feats = {}
@@ -72,7 +93,12 @@ def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params
                 for k, t in enumerate(match_inputs(req, ingest, refs, params.overlap, params.frames_per_part))]
         matches = list(pool.map(_match, jobs))
     t2 = time.perf_counter()
-    res = reconstruct(frames, work / "sfm", cam_h, params, parts=(feats, matches))
+    if pin:
+        _pin(0)
+    try:
+        res = reconstruct(frames, work / "sfm", cam_h, params, parts=(feats, matches))
+    finally:
+        _pin(None)
     t3 = time.perf_counter()
     return {"res": res, "features_s": t1 - t0, "matches_s": t2 - t1, "mapping_s": t3 - t2, "wall_s": t3 - t0}
 
@@ -101,6 +127,8 @@ def main() -> int:
     ap.add_argument("--workers", default="1,2", help="worker counts to run, e.g. 1,2")
     ap.add_argument("--camera-height", type=float, default=1.6)
     ap.add_argument("--no-baseline", action="store_true", help="skip the one-task run")
+    ap.add_argument("--no-pin", action="store_true",
+                    help="do not hold each worker (and the one-task run) to one core of its own")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="a stage.reconstruct setting")
     a = ap.parse_args()
     if bool(a.scene) == bool(a.frames):
@@ -134,12 +162,17 @@ def main() -> int:
             shutil.copyfile(src / n, frames / n)
         if not a.no_baseline:
             t0 = time.perf_counter()
-            res = reconstruct(frames, pathlib.Path(tmp) / "one-task", cam_h, params)
+            if not a.no_pin:
+                _pin(0)
+            try:
+                res = reconstruct(frames, pathlib.Path(tmp) / "one-task", cam_h, params)
+            finally:
+                _pin(None)
             row = {"run": "one task, 1 thread", "wall_s": round(time.perf_counter() - t0, 1), **accuracy(res, gt)}
             rows.append(row)
             print(json.dumps(row), flush=True)
         for w in [int(x) for x in a.workers.split(",") if x]:
-            r = run_parts(frames, names, pathlib.Path(tmp) / f"w{w}", params, w, cam_h)
+            r = run_parts(frames, names, pathlib.Path(tmp) / f"w{w}", params, w, cam_h, pin=not a.no_pin)
             row = {"run": f"{w} worker(s), 1 thread each", **{k: round(v, 1) for k, v in r.items() if k != "res"},
                    **accuracy(r["res"], gt)}
             rows.append(row)
@@ -151,7 +184,7 @@ def main() -> int:
             r["ratio_to_one_worker"] = round(r["wall_s"] / one, 3)
         if task:
             r["ratio_to_one_task"] = round(r["wall_s"] / task, 3)
-    print(json.dumps({"frames": len(names), "settings": settings,
+    print(json.dumps({"frames": len(names), "settings": settings, "pinned": not a.no_pin,
                       "ratios": {r["run"]: {k: r[k] for k in ("ratio_to_one_worker", "ratio_to_one_task") if k in r}
                                  for r in rows}}))
     (ROOT / "build").mkdir(exist_ok=True)
