@@ -133,12 +133,12 @@ class ReconstructParams:
     revisit_pairs_per_frame: int = 8
     # How the revisit matches close the loop: "bundle" triangulates every match, the revisit pairs' too, from the
     # first mapping's poses (COLMAP's point triangulator merges the tracks the walk's return joins) and bundle-adjusts
-    # poses and points together, which spreads the drift along the walk; "remap" runs the global mapping again with
+    # poses and points together, which spreads the drift along the walk, and maps again only when that moved the walk
+    # by more than a small correction (REVISIT_BUNDLE_MAX_CHANGE); "remap" always runs the global mapping again with
     # the revisit matches (before session 28). Session 28, same databases, one thread: case-two 1.29 cm against 1.11
-    # (first mapping 4.6 cm), 22 CPU s against 52 (the second mapping 36 s, then its points 16 s); case-two with
-    # plain walls and a textured floor 4.87 cm against 4.79 (first 13.7 cm), 4.8 s against 14.1. The mapping is
-    # the part of a survey's SfM that no added worker shares, so this is most of what lets two workers finish in
-    # 0.6x the time of one (#17).
+    # (first mapping 4.6 cm), 22 CPU s against 52 (the second mapping 36 s, then its points 16 s); case-one 1.8 mm
+    # against 1.5 mm; the plain-walled scenes, whose first mappings drift more, are mapped again (a few CPU s more).
+    # The mapping is the part of a survey's SfM that no added worker shares (#17's scale-out).
     revisit_close: str = "bundle"
     # ... and only frames that the verified sequential matches join through at least this many pairs: with quadratic
     # overlap (offsets 1, 2, 4, 8 ...) any two frames of a straight stretch that are within the radius (12 steps) are
@@ -698,7 +698,9 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
     t0 = time.perf_counter()
     folder = work / "revisit"
     key = json.dumps({"inputs": (work / "inputs.digest").read_text(),
-                      **{k: getattr(params, k) for k in _REVISIT + _MAPPING}}, sort_keys=True)
+                      **{k: getattr(params, k) for k in _REVISIT + _MAPPING},
+                      **({"bundle": [REVISIT_BUNDLE_MAX_CHANGE, REVISIT_BUNDLE_ROUNDS]} if params.revisit_close == "bundle" else {})},
+                     sort_keys=True)
     stamp = folder / "done.stamp"
     done = json.loads(stamp.read_text()) if stamp.exists() else {}
     if done.get("key") == key:
@@ -730,13 +732,29 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
             done["verified"] = _verified(db, [(alias.get(a, a), alias.get(b, b)) for a, b in pairs])
             if done["verified"]:
                 back = {v: k for k, v in alias.items()}
+                closed_by = "remap"
                 if params.revisit_close == "bundle":
-                    again = {0: _triangulate_and_adjust(pycolmap.Reconstruction(best), params, db, map_dir, back)}
-                    shutil.rmtree(folder / "sparse", ignore_errors=True)
-                    (folder / "sparse" / "0").mkdir(parents=True)
-                    again[0].write(str(folder / "sparse" / "0"))
-                else:
+                    closed, before, moves = pycolmap.Reconstruction(best), first, []
+                    for _ in range(REVISIT_BUNDLE_ROUNDS):
+                        closed = _triangulate_and_adjust(closed, params, db, map_dir, back)
+                        now = _poses_centres(closed)
+                        moved = path_change(before, now, names)
+                        before = now
+                        moves.append(round(moved[0], 6) if moved else None)
+                        if moved is None or moved[0] <= REVISIT_BUNDLE_MAX_CHANGE:
+                            break
+                    done["bundle_moves"] = moves
+                    if moves[-1] is not None and moves[-1] <= REVISIT_BUNDLE_MAX_CHANGE:
+                        closed_by, again = "bundle", {0: closed}
+                        shutil.rmtree(folder / "sparse", ignore_errors=True)
+                        (folder / "sparse" / "0").mkdir(parents=True)
+                        closed.write(str(folder / "sparse" / "0"))
+                    else:
+                        log.info("closing the loop by bundle adjustment still moved the walk by %s of its length after "
+                                 "%d rounds: mapping again with the revisit matches", moves[-1], len(moves))
+                if closed_by == "remap":
                     again = _map(db, map_dir, folder / "sparse", params, back)
+                done["closed_by"] = closed_by
                 n_before = best.num_reg_images()
                 after = max(again.values(), key=lambda r: r.num_reg_images()) if again else None
                 n_after = after.num_reg_images() if after is not None else 0
@@ -749,7 +767,7 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
                     log.warning("revisit pass reshaped the walk (%s): not used", change)
                 else:
                     recs, done["used"] = again, True
-                    done["closed"] = params.revisit_close == "bundle"
+                    done["closed"] = closed_by == "bundle"
                     source = None if done["closed"] else (db, map_dir, back)
                 if change is not None:
                     done["path_change"], done["step_change_p95"] = round(change[0], 5), round(change[1], 4)
@@ -758,7 +776,8 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
     timings["revisit_seconds"] = time.perf_counter() - t0
     return recs, {"revisit_pairs": done["pairs"], "revisit_pairs_verified": done["verified"],
                   "revisit_used": done["used"],
-                  **{f"revisit_{k}": done[k] for k in ("path_change", "step_change_p95") if k in done}}, source
+                  **{f"revisit_{k}": done[k] for k in ("path_change", "step_change_p95", "closed_by", "bundle_moves")
+                     if k in done}}, source
 
 
 # How much the revisit pass may reshape the walk: the RMS change of the camera centres after the best similarity, as
@@ -766,6 +785,16 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
 # the change of a step between consecutive frames (|log| of the ratio; there 0.08).
 REVISIT_MAX_PATH_CHANGE = 0.03
 REVISIT_MAX_STEP_CHANGE = 0.25
+# The loop closed by bundle adjustment (`revisit_close` "bundle"): rounds of triangulation and bundle adjustment, each
+# from the last one's poses, until one moves the walk by at most REVISIT_BUNDLE_MAX_CHANGE of its length (RMS, after
+# the best similarity), at most REVISIT_BUNDLE_ROUNDS; not settled by then, the walk is mapped again instead. COLMAP's
+# triangulator joins the revisit pairs' tracks only within its reprojection and angle tolerances, so a first mapping
+# that drifted far (plain walls) needs several rounds: each joins what the last one's poses bring within reach.
+# Session 28, same databases, the move of each round (camera RMSE after it): case-two 0.025 % (1.29 cm; a second
+# mapping 1.11 cm), case-one 0.016 % (1.8 mm; 1.5 mm); case-two-plain-floor 0.078, 0.020 % (4.87, 4.65 cm; 4.8-5.3),
+# case-one-plain-floor 0.15, 0.09, 0.04, 0.027 % (10.5, 4.5, 2.9, 2.1 cm; 2.05).
+REVISIT_BUNDLE_MAX_CHANGE = 0.0003
+REVISIT_BUNDLE_ROUNDS = 6
 
 
 def path_change(first: dict[str, np.ndarray], second: dict[str, np.ndarray], names: list[str]
