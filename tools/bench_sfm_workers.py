@@ -10,8 +10,9 @@ thread, pulling the next part when done (a pool: what several workers on the que
 transfers); the mapping runs in one of them after every part is in. Each worker is held to one core of its own
 (CPU affinity, as a container given one CPU is; `--no-pin`: not held): COLMAP's matching runs its matcher and its
 verifier in threads of their own even with one thread asked for (a part took 5.45 s of CPU in 4.48 s), so an
-unpinned lone worker borrows the idle core and the comparison with two is not one of one core per worker. Prints one JSON row per run and the ratio of
-each run's wall time to the one-worker run's; `make bench-sfm-workers`. Pause other work on the machine first.
+unpinned lone worker borrows the idle core and the comparison with two is not one of one core per worker. Prints
+one JSON row per run and the ratio of each run's wall time to the one-worker run's; `make bench-sfm-workers`. Pause
+other work on the machine first.
 """
 from __future__ import annotations
 

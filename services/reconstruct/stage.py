@@ -133,11 +133,12 @@ class ReconstructParams:
     revisit_pairs_per_frame: int = 8
     # How the revisit matches close the loop: "bundle" triangulates every match, the revisit pairs' too, from the
     # first mapping's poses (COLMAP's point triangulator merges the tracks the walk's return joins) and bundle-adjusts
-    # poses and points together, which spreads the drift along the walk, and maps again only when that moved the walk
-    # by more than a small correction (REVISIT_BUNDLE_MAX_CHANGE); "remap" always runs the global mapping again with
-    # the revisit matches (before session 28). Session 28, same databases, one thread: case-two 1.29 cm against 1.11
-    # (first mapping 4.6 cm), 22 CPU s against 52 (the second mapping 36 s, then its points 16 s); case-one 1.8 mm
-    # against 1.5 mm; the plain-walled scenes, whose first mappings drift more, are mapped again (a few CPU s more).
+    # poses and points together, which spreads the drift along the walk, in rounds until the walk settles, and maps
+    # again only when it does not (REVISIT_BUNDLE_MAX_CHANGE, REVISIT_BUNDLE_ROUNDS); "remap" always runs the global
+    # mapping again with the revisit matches (before session 28). Session 28, same databases, one thread: case-two
+    # 1.29 cm against 1.11 (first mapping 4.6 cm), 22 CPU s against 52 (the second mapping 36 s, then its points
+    # 16 s); case-one 1.8 mm against 1.5 mm; the plain-walled scenes, whose first mappings drift more, settle in 2-4
+    # cheap rounds (case-two-plain-floor 4.63 cm, case-one-plain-floor 2.04 cm; a second mapping 4.8-5.3 and 2.03).
     # The mapping is the part of a survey's SfM that no added worker shares (#17's scale-out).
     revisit_close: str = "bundle"
     # ... and only frames that the verified sequential matches join through at least this many pairs: with quadratic
@@ -699,8 +700,8 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
     folder = work / "revisit"
     key = json.dumps({"inputs": (work / "inputs.digest").read_text(),
                       **{k: getattr(params, k) for k in _REVISIT + _MAPPING},
-                      **({"bundle": [REVISIT_BUNDLE_MAX_CHANGE, REVISIT_BUNDLE_ROUNDS]} if params.revisit_close == "bundle" else {})},
-                     sort_keys=True)
+                      **({"bundle": [REVISIT_BUNDLE_MAX_CHANGE, REVISIT_BUNDLE_ROUNDS]}
+                         if params.revisit_close == "bundle" else {})}, sort_keys=True)
     stamp = folder / "done.stamp"
     done = json.loads(stamp.read_text()) if stamp.exists() else {}
     if done.get("key") == key:
