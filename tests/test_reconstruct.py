@@ -369,6 +369,36 @@ def test_a_revisit_pass_that_reshapes_the_walk_is_told_from_one_that_closes_its_
     assert path_change(drifted, {names[0]: loop[0]}, names) is None
 
 
+def test_a_loop_closed_by_rounds_of_adjustment_settles_or_is_mapped_again():
+    """The revisit pass closes a loop by rounds of triangulation and bundle adjustment (`revisit_close` "bundle");
+    each round can only join the tracks the last one's poses bring within reach, so a walk that drifted far takes
+    several (case-one-plain-floor: 10.5 cm after one, 2.0 cm after four). It stops at the first round that moves the
+    walk by at most REVISIT_BUNDLE_MAX_CHANGE of its length; a walk that never settles (a wrong pair that folds it
+    back and forth) is reported unsettled after the last round allowed, and mapped again instead."""
+    from firebim.reconstruct.stage import REVISIT_BUNDLE_MAX_CHANGE, REVISIT_BUNDLE_ROUNDS, path_change, settle
+    t = np.linspace(0, 2 * np.pi, 120, endpoint=False)
+    loop = np.c_[20 * np.cos(t), 12 * np.sin(t), np.full_like(t, 1.6)]           # a 40 x 24 m loop, ~1 m steps
+    names = [f"f{i:03d}.jpg" for i in range(len(t))]
+    closed = {n: p for n, p in zip(names, loop)}
+    drifted = {n: p + [1.0 * k / len(t), 0.6 * k / len(t), 0] for k, (n, p) in enumerate(zip(names, loop))}
+
+    def halfway(model):   # a round that takes half the drift that is left
+        return {n: closed[n] + (model[n] - closed[n]) / 2 for n in model}
+
+    model, moves, settled = settle(drifted, halfway, dict, names)
+    assert settled and 2 <= len(moves) < REVISIT_BUNDLE_ROUNDS, moves
+    assert moves[-1] <= REVISIT_BUNDLE_MAX_CHANGE < moves[-2] and moves == sorted(moves, reverse=True)
+    left, _ = path_change(model, closed, names)
+    assert left < path_change(drifted, closed, names)[0] / 2 ** (len(moves) - 0.5)   # the drift halved each round
+    # folded back and forth: every round moves the walk as much as the last
+    folded = {n: (drifted[n] * [1, -1, 1] if k >= 60 else drifted[n]) for k, n in enumerate(names)}
+    model, moves, settled = settle(drifted, lambda m: folded if m is not folded else drifted, dict, names)
+    assert not settled and len(moves) == REVISIT_BUNDLE_ROUNDS and min(moves) > REVISIT_BUNDLE_MAX_CHANGE
+    # a round that loses the walk (fewer than 3 frames left): its move cannot be told, and it is not settled
+    model, moves, settled = settle(drifted, lambda m: {names[0]: loop[0]}, dict, names)
+    assert not settled and moves == [None]
+
+
 # --- SfM's per-frame work as tasks of their own (#17): the parts assemble the one-task path's database ---
 
 def _survey_parts(frames: pathlib.Path, work: pathlib.Path, params: ReconstructParams, per_part: int = 3):

@@ -735,17 +735,11 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
                 back = {v: k for k, v in alias.items()}
                 closed_by = "remap"
                 if params.revisit_close == "bundle":
-                    closed, before, moves = pycolmap.Reconstruction(best), first, []
-                    for _ in range(REVISIT_BUNDLE_ROUNDS):
-                        closed = _triangulate_and_adjust(closed, params, db, map_dir, back)
-                        now = _poses_centres(closed)
-                        moved = path_change(before, now, names)
-                        before = now
-                        moves.append(round(moved[0], 6) if moved else None)
-                        if moved is None or moved[0] <= REVISIT_BUNDLE_MAX_CHANGE:
-                            break
+                    closed, moves, settled = settle(
+                        pycolmap.Reconstruction(best), lambda m: _triangulate_and_adjust(m, params, db, map_dir, back),
+                        _poses_centres, names)
                     done["bundle_moves"] = moves
-                    if moves[-1] is not None and moves[-1] <= REVISIT_BUNDLE_MAX_CHANGE:
+                    if settled:
                         closed_by, again = "bundle", {0: closed}
                         shutil.rmtree(folder / "sparse", ignore_errors=True)
                         (folder / "sparse" / "0").mkdir(parents=True)
@@ -796,6 +790,23 @@ REVISIT_MAX_STEP_CHANGE = 0.25
 # case-one-plain-floor 0.15, 0.09, 0.04, 0.027 % (10.5, 4.5, 2.9, 2.1 cm; 2.05).
 REVISIT_BUNDLE_MAX_CHANGE = 0.0003
 REVISIT_BUNDLE_ROUNDS = 6
+
+
+def settle(model, step, centres_of, names: list[str], max_change: float = REVISIT_BUNDLE_MAX_CHANGE,
+           rounds: int = REVISIT_BUNDLE_ROUNDS) -> tuple[object, list[float | None], bool]:
+    """`step` applied to `model` again and again until a round moves the walk (`centres_of`: a model's camera
+    centres by frame name, `names` the walk's order) by at most `max_change` of its length (`path_change`), at most
+    `rounds` times. Returns (the last model, each round's move, None where it could not be told, whether it settled)."""
+    before, moves = centres_of(model), []
+    for _ in range(rounds):
+        model = step(model)
+        now = centres_of(model)
+        moved = path_change(before, now, names)
+        before = now
+        moves.append(round(moved[0], 6) if moved else None)
+        if moved is None or moved[0] <= max_change:
+            break
+    return model, moves, bool(moves) and moves[-1] is not None and moves[-1] <= max_change
 
 
 def path_change(first: dict[str, np.ndarray], second: dict[str, np.ndarray], names: list[str]
