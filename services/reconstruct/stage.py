@@ -797,16 +797,17 @@ def settle(model, step, centres_of, names: list[str], max_change: float = REVISI
     """`step` applied to `model` again and again until a round moves the walk (`centres_of`: a model's camera
     centres by frame name, `names` the walk's order) by at most `max_change` of its length (`path_change`), at most
     `rounds` times. Returns (the last model, each round's move, None where it could not be told, whether it settled)."""
-    before, moves = centres_of(model), []
+    before, moves, settled = centres_of(model), [], False
     for _ in range(rounds):
         model = step(model)
         now = centres_of(model)
         moved = path_change(before, now, names)
         before = now
         moves.append(round(moved[0], 6) if moved else None)
-        if moved is None or moved[0] <= max_change:
+        settled = moved is not None and moved[0] <= max_change   # (the move itself: the figure kept is rounded)
+        if moved is None or settled:
             break
-    return model, moves, bool(moves) and moves[-1] is not None and moves[-1] <= max_change
+    return model, moves, settled
 
 
 def path_change(first: dict[str, np.ndarray], second: dict[str, np.ndarray], names: list[str]
