@@ -266,7 +266,7 @@ def register_stage_commands(sub) -> None:
 
 
 def _reconstruct(a) -> int:
-    from firebim.reconstruct.stage import (ReconstructionError, ReconstructParams, check_sift, import_colmap_model,
+    from firebim.reconstruct.stage import (ReconstructionError, ReconstructParams, check_settings, import_colmap_model,
                                             reconstruct, write_outputs)
     import pathlib
     from firebim.runtime.surveys import option_problems
@@ -289,7 +289,7 @@ def _reconstruct(a) -> int:
         flags = {"mapper": a.mapper, "max_image_size_px": a.max_image_size}
         params = build(ReconstructParams, {**flags, **given} if isinstance(given, dict) else given, "--set",
                        prefix=("stage", "reconstruct"))
-        check_sift(params)
+        check_settings(params)
     except (ConfigError, ReconstructionError) as exc:
         print(f"firebim reconstruct: {exc}", file=sys.stderr)
         return 2

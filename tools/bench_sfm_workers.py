@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import contextlib
 import json
 import os
 import pathlib
@@ -35,6 +36,17 @@ sys.path.insert(0, str(ROOT / "tools"))
 def _pin(core: int | None) -> None:
     """Hold this process (and the threads it starts) to one core; None: to every core."""
     os.sched_setaffinity(0, set(range(os.cpu_count() or 1)) if core is None else {core % (os.cpu_count() or 1)})
+
+
+@contextlib.contextmanager
+def _pinned(on: bool):
+    """This process on core 0 within (with `on`), on every core again after."""
+    if on:
+        _pin(0)
+    try:
+        yield
+    finally:
+        _pin(None)
 
 
 def _start_worker(counter, pin: bool) -> None:
@@ -94,12 +106,8 @@ def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params
                 for k, t in enumerate(match_inputs(req, ingest, refs, params.overlap, params.frames_per_part))]
         matches = list(pool.map(_match, jobs))
     t2 = time.perf_counter()
-    if pin:
-        _pin(0)
-    try:
+    with _pinned(pin):
         res = reconstruct(frames, work / "sfm", cam_h, params, parts=(feats, matches))
-    finally:
-        _pin(None)
     t3 = time.perf_counter()
     return {"res": res, "features_s": t1 - t0, "matches_s": t2 - t1, "mapping_s": t3 - t2, "wall_s": t3 - t0}
 
@@ -163,12 +171,8 @@ def main() -> int:
             shutil.copyfile(src / n, frames / n)
         if not a.no_baseline:
             t0 = time.perf_counter()
-            if not a.no_pin:
-                _pin(0)
-            try:
+            with _pinned(not a.no_pin):
                 res = reconstruct(frames, pathlib.Path(tmp) / "one-task", cam_h, params)
-            finally:
-                _pin(None)
             row = {"run": "one task, 1 thread", "wall_s": round(time.perf_counter() - t0, 1), **accuracy(res, gt)}
             rows.append(row)
             print(json.dumps(row), flush=True)

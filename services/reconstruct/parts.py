@@ -21,7 +21,7 @@ import time
 import cv2
 import numpy as np
 
-from .stage import (ReconstructionError, ReconstructParams, check_sift, colmap_extraction, colmap_matching,
+from .stage import (ReconstructionError, ReconstructParams, check_settings, colmap_extraction, colmap_matching,
                     first_octaves, image_size, nadir_mask, opencv_features_of)
 
 # inlier matches that make a pair verified (stage._verified's threshold, COLMAP's min_num_inliers default)
@@ -79,7 +79,7 @@ def extract(images: list[pathlib.Path], work: pathlib.Path, params: ReconstructP
             continue
         by_size.setdefault(size, []).append(p)
     work.mkdir(parents=True, exist_ok=True)
-    check_sift(params)
+    check_settings(params)
     if params.sift == "opencv":
         _opencv_extract(by_size, work, params, out, problems)
         return out, problems

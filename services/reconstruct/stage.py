@@ -375,9 +375,9 @@ def first_octaves(images: list[pathlib.Path], params: ReconstructParams) -> dict
 OPENCV_CONTRAST_PER_PEAK = 2.0
 
 
-def check_sift(params: ReconstructParams) -> None:
-    """ReconstructionError naming the setting when `sift` (or the revisit pass's `revisit_close`) is not one this stage
-    has, or cannot do what is asked: before any work is done."""
+def check_settings(params: ReconstructParams) -> None:
+    """ReconstructionError naming the setting when one of the stage's choices (`sift`, `estimate_affine_shape`, the
+    revisit pass's `revisit_close`) is not one this stage has, or cannot do what is asked: before any work is done."""
     if params.sift not in ("colmap", "opencv"):
         raise ReconstructionError(f"stage.reconstruct.sift: {params.sift!r} is neither 'colmap' nor 'opencv'")
     if params.estimate_affine_shape not in ("off", "poor", "all"):
@@ -608,12 +608,19 @@ def _map(db: pathlib.Path, image_dir: pathlib.Path, sparse: pathlib.Path, params
     else:
         opts = pycolmap.IncrementalPipelineOptions(num_threads=params.num_threads, random_seed=params.random_seed)
         recs = pycolmap.incremental_mapping(db, image_dir, sparse, opts)
-    for idx, rec in recs.items():
+    for rec in recs.values():
         for im in rec.images.values():
             if rename and im.name in rename:
                 im.name = rename[im.name]
-        rec.write(str(sparse / str(idx)))
+    _write_models(recs, sparse)
     return recs
+
+
+def _write_models(recs: dict, sparse: pathlib.Path) -> None:
+    """Each model of `recs` under `sparse`/<its index>, as the mapping's cache (a resumed pass reads them back)."""
+    for idx, rec in recs.items():
+        (sparse / str(idx)).mkdir(parents=True, exist_ok=True)
+        rec.write(str(sparse / str(idx)))
 
 
 def _add_points(rec, params, db: pathlib.Path, image_dir: pathlib.Path, rename: dict | None = None):
@@ -626,8 +633,9 @@ def _add_points(rec, params, db: pathlib.Path, image_dir: pathlib.Path, rename: 
 
 
 def _triangulate_and_adjust(rec, params, db: pathlib.Path, image_dir: pathlib.Path, rename: dict | None = None):
-    """A new model: `rec`'s poses, the points COLMAP's point triangulator finds from them in `db`'s matches (its
-    own points cleared), then one bundle adjustment of poses and points (`rename` as in `_add_points`)."""
+    """`rec` with its points replaced by those COLMAP's point triangulator finds from its poses in `db`'s matches,
+    then one bundle adjustment of poses and points (`rename` as in `_add_points`). In place: pycolmap's
+    triangulator works on the model it is given and returns it."""
     import pycolmap
 
     rename = rename or {}
@@ -709,7 +717,8 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
             recs = {int(d.name): pycolmap.Reconstruction(str(d)) for d in sorted((folder / "sparse").iterdir())
                     if d.is_dir()}
             alias, map_dir = _aliases(folder / "database.db", image_dir, folder, names)
-            source = None if done.get("closed") else (folder / "database.db", map_dir, {v: k for k, v in alias.items()})
+            source = (None if done.get("closed_by") == "bundle" else
+                      (folder / "database.db", map_dir, {v: k for k, v in alias.items()}))
     else:
         best = max(recs.values(), key=lambda r: r.num_reg_images())
         first = _poses_centres(best)
@@ -735,6 +744,7 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
                 back = {v: k for k, v in alias.items()}
                 closed_by = "remap"
                 if params.revisit_close == "bundle":
+                    # (on a copy: the rounds work in place, and an unsettled or refused closure keeps the first)
                     closed, moves, settled = settle(
                         pycolmap.Reconstruction(best), lambda m: _triangulate_and_adjust(m, params, db, map_dir, back),
                         _poses_centres, names)
@@ -742,8 +752,7 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
                     if settled:
                         closed_by, again = "bundle", {0: closed}
                         shutil.rmtree(folder / "sparse", ignore_errors=True)
-                        (folder / "sparse" / "0").mkdir(parents=True)
-                        closed.write(str(folder / "sparse" / "0"))
+                        _write_models(again, folder / "sparse")
                     else:
                         log.info("closing the loop by bundle adjustment still moved the walk by %s of its length after "
                                  "%d rounds: mapping again with the revisit matches", moves[-1], len(moves))
@@ -762,8 +771,7 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
                     log.warning("revisit pass reshaped the walk (%s): not used", change)
                 else:
                     recs, done["used"] = again, True
-                    done["closed"] = closed_by == "bundle"
-                    source = None if done["closed"] else (db, map_dir, back)
+                    source = None if closed_by == "bundle" else (db, map_dir, back)
                 if change is not None:
                     done["path_change"], done["step_change_p95"] = round(change[0], 5), round(change[1], 4)
         folder.mkdir(exist_ok=True)
@@ -1156,7 +1164,7 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
     work = pathlib.Path(work_dir)
     work.mkdir(parents=True, exist_ok=True)
     paths = frame_paths or sorted(p for p in frames_dir.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
-    check_sift(params)
+    check_settings(params)
     good, bad, size = check_frames(paths)
     for name, why in bad:
         log.warning("skipping frame %s: %s", name, why)
