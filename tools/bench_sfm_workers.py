@@ -11,8 +11,9 @@ transfers); the mapping runs in one of them after every part is in. Each worker 
 (CPU affinity, as a container given one CPU is; `--no-pin`: not held): COLMAP's matching runs its matcher and its
 verifier in threads of their own even with one thread asked for (a part took 5.45 s of CPU in 4.48 s), so an
 unpinned lone worker borrows the idle core and the comparison with two is not one of one core per worker. Prints
-one JSON row per run and the ratio of each run's wall time to the one-worker run's; `make bench-sfm-workers`. Pause
-other work on the machine first.
+one JSON row per run (each phase's wall time, and the CPU seconds the workers spent in the parts themselves: the
+same parts costing more CPU with two workers than with one is contention, not waiting) and the ratio of each run's
+wall time to the one-worker run's; `make bench-sfm-workers`. Pause other work on the machine first.
 """
 from __future__ import annotations
 
@@ -65,17 +66,24 @@ def _warm(seconds: float) -> None:
     time.sleep(seconds)   # so that every worker of the pool takes one
 
 
+def _timed(fn, *args):
+    """fn(*args), and the CPU seconds this worker (all its threads) spent on it."""
+    c0 = time.process_time()
+    out = fn(*args)
+    return out, time.process_time() - c0
+
+
 def _extract(args):
     from firebim.reconstruct import parts
     paths, work, params = args
-    blobs, _ = parts.extract(paths, work, params)
-    return blobs
+    (blobs, _), cpu = _timed(parts.extract, paths, work, params)
+    return blobs, cpu
 
 
 def _match(args):
     from firebim.reconstruct import parts
     pairs, frames, features, work, params = args
-    return parts.match(pairs, frames, features, work, params)
+    return _timed(parts.match, pairs, frames, features, work, params)
 
 
 def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params, workers: int, cam_h: float,
@@ -94,22 +102,27 @@ def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params
                                 initargs=(ctx.Value("i", 0), pin)) as pool:
         list(pool.map(_warm, [0.5] * workers))   # workers are long-lived: their start-up is not the survey's
         t0 = time.perf_counter()
-        feats = {}
+        feats, cpu = {}, {"features": 0.0, "matches": 0.0}
         tasks = feature_inputs(req, ingest, params.frames_per_part)
-        for k, blobs in enumerate(pool.map(_extract, [([frames / f.name for f in t.frames], work / f"s-f{k}", params)
-                                                      for k, t in enumerate(tasks)])):
+        jobs = [([frames / f.name for f in t.frames], work / f"s-f{k}", params) for k, t in enumerate(tasks)]
+        for blobs, c in pool.map(_extract, jobs):
             feats.update(blobs)
+            cpu["features"] += c
         t1 = time.perf_counter()
         refs = [stages_pb2.SfmPart(kind="features", frame=n, blob={"sha256": "0" * 64}) for n in feats]
         jobs = [([(p.first, p.second) for p in t.pairs], frames, {f.name: feats[f.name] for f in t.frames},
                  work / f"s-m{k}", params)
                 for k, t in enumerate(match_inputs(req, ingest, refs, params.overlap, params.frames_per_part))]
-        matches = list(pool.map(_match, jobs))
+        matches = []
+        for m, c in pool.map(_match, jobs):
+            matches.append(m)
+            cpu["matches"] += c
     t2 = time.perf_counter()
     with _pinned(pin):
         res = reconstruct(frames, work / "sfm", cam_h, params, parts=(feats, matches))
     t3 = time.perf_counter()
-    return {"res": res, "features_s": t1 - t0, "matches_s": t2 - t1, "mapping_s": t3 - t2, "wall_s": t3 - t0}
+    return {"res": res, "features_s": t1 - t0, "matches_s": t2 - t1, "mapping_s": t3 - t2, "wall_s": t3 - t0,
+            "features_cpu_s": cpu["features"], "matches_cpu_s": cpu["matches"]}
 
 
 def accuracy(res, gt: dict | None) -> dict:
@@ -117,7 +130,8 @@ def accuracy(res, gt: dict | None) -> dict:
     reg = [f for f in res.frames if f.registered]
     out = {"registered": len(reg), "frames": len(res.frames), "points": int(len(res.xyz)),
            **{k: res.stats[k] for k in ("extract_seconds", "match_seconds", "assemble_seconds", "map_seconds",
-                                        "revisit_seconds", "points_seconds", "revisit_pairs", "revisit_pairs_verified", "revisit_used")
+                                        "revisit_seconds", "points_seconds", "revisit_pairs", "revisit_pairs_verified",
+                                        "revisit_used")
               if k in res.stats}}
     if gt:
         A = np.array([f.world_from_camera[:3, 3] for f in reg])
