@@ -81,9 +81,14 @@ def _extract(args):
 
 
 def _match(args):
+    """A match part; its features read from the pool's blob folder (as a worker fetches them from the store)."""
     from firebim.reconstruct import parts
-    pairs, frames, features, work, params = args
-    return _timed(parts.match, pairs, frames, features, work, params)
+    pairs, frames, blobs, names, work, params = args
+
+    def fetch_and_match():
+        features = {n: (blobs / f"{n}.npz").read_bytes() for n in names}
+        return parts.match(pairs, frames, features, work, params)
+    return _timed(fetch_and_match)
 
 
 def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params, workers: int, cam_h: float,
@@ -110,7 +115,13 @@ def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params
             cpu["features"] += c
         t1 = time.perf_counter()
         refs = [stages_pb2.SfmPart(kind="features", frame=n, blob={"sha256": "0" * 64}) for n in feats]
-        jobs = [([(p.first, p.second) for p in t.pairs], frames, {f.name: feats[f.name] for f in t.frames},
+        # the features where every worker reads them, once (as the blob store holds them), not pickled to each
+        # match job that needs them (each frame is in ~9): that copying, in this process, ran on the workers' cores
+        blobs = work / "blobs"
+        blobs.mkdir(parents=True, exist_ok=True)
+        for n, blob in feats.items():
+            (blobs / f"{n}.npz").write_bytes(blob)
+        jobs = [([(p.first, p.second) for p in t.pairs], frames, blobs, [f.name for f in t.frames],
                  work / f"s-m{k}", params)
                 for k, t in enumerate(match_inputs(req, ingest, refs, params.overlap, params.frames_per_part))]
         matches = []
