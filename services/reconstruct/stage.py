@@ -632,10 +632,20 @@ def _add_points(rec, params, db: pathlib.Path, image_dir: pathlib.Path, rename: 
     return _triangulate_and_adjust(rec, params, db, image_dir, rename)
 
 
+# Rounds of refinement COLMAP's point triangulator runs after triangulating (IncrementalPipelineOptions.
+# ba_global_max_refinements, default 5: a bundle adjustment of the points with the poses held, then its tracks merged,
+# completed and filtered, until few observations change). The bundle adjustment of poses and points that follows
+# refines the points again, so one round is kept. Session 29, the loop closure's rounds from the same first mappings
+# (CPU s, one thread; camera RMSE after; 5 rounds -> 1): case-two 32.1 -> 22.7 s (1.19 -> 1.16 cm), case-one
+# 31.8 -> 21.5 s (1.8 -> 1.7 mm), case-two-plain-floor 12.2 -> 10.7 s (4.65 -> 4.40 cm), case-one-plain-floor
+# 13.2 -> 11.1 s (1.91 -> 2.18 cm), each settling in as many rounds as before.
+TRIANGULATION_REFINEMENTS = 1
+
+
 def _triangulate_and_adjust(rec, params, db: pathlib.Path, image_dir: pathlib.Path, rename: dict | None = None):
-    """`rec` with its points replaced by those COLMAP's point triangulator finds from its poses in `db`'s matches,
-    then one bundle adjustment of poses and points (`rename` as in `_add_points`). In place: pycolmap's
-    triangulator works on the model it is given and returns it."""
+    """`rec` with its points replaced by those COLMAP's point triangulator finds from its poses in `db`'s matches
+    (with TRIANGULATION_REFINEMENTS rounds of its own refinement), then one bundle adjustment of poses and points
+    (`rename` as in `_add_points`). In place: pycolmap's triangulator works on the model it is given and returns it."""
     import pycolmap
 
     rename = rename or {}
@@ -647,6 +657,7 @@ def _triangulate_and_adjust(rec, params, db: pathlib.Path, image_dir: pathlib.Pa
 
     named(rec, to_db)
     opts = pycolmap.IncrementalPipelineOptions(num_threads=params.num_threads, random_seed=params.random_seed)
+    opts.ba_global_max_refinements = TRIANGULATION_REFINEMENTS
     try:
         with tempfile.TemporaryDirectory() as out:
             full = pycolmap.triangulate_points(rec, db, image_dir, out, clear_points=True, options=opts,
@@ -708,7 +719,7 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
     folder = work / "revisit"
     key = json.dumps({"inputs": (work / "inputs.digest").read_text(),
                       **{k: getattr(params, k) for k in _REVISIT + _MAPPING},
-                      **({"bundle": [REVISIT_BUNDLE_MAX_CHANGE, REVISIT_BUNDLE_ROUNDS]}
+                      **({"bundle": [REVISIT_BUNDLE_MAX_CHANGE, REVISIT_BUNDLE_ROUNDS, TRIANGULATION_REFINEMENTS]}
                          if params.revisit_close == "bundle" else {})}, sort_keys=True)
     stamp = folder / "done.stamp"
     done = json.loads(stamp.read_text()) if stamp.exists() else {}
