@@ -6,14 +6,15 @@ thread each, the per-frame parts (features, matches) shared out as the queue sha
     python tools/bench_sfm_workers.py --frames DIR [--camera-height 1.6]
 
 Workers are processes running the reconstruct stage's own part functions (firebim.reconstruct.parts), each on one
-thread, pulling the next part when done (a pool: what several workers on the queue do, without the bus's blob
-transfers); the mapping runs in one of them after every part is in. Each worker is held to one core of its own
-(CPU affinity, as a container given one CPU is; `--no-pin`: not held): COLMAP's matching runs its matcher and its
-verifier in threads of their own even with one thread asked for (a part took 5.45 s of CPU in 4.48 s), so an
-unpinned lone worker borrows the idle core and the comparison with two is not one of one core per worker. Prints
-one JSON row per run (each phase's wall time, and the CPU seconds the workers spent in the parts themselves: the
-same parts costing more CPU with two workers than with one is contention, not waiting) and the ratio of each run's
-wall time to the one-worker run's; `make bench-sfm-workers`. Pause other work on the machine first.
+thread, pulling the next part when done (a pool: what several workers on the queue do; a match part reads the
+features it needs from a folder they are written to once, as a worker fetches them from the store, without the bus's
+transfers); the mapping then runs in this process, as one task. Each worker (and the mapping) is held to one core of
+its own (CPU affinity, as a container given one CPU is; `--no-pin`: not held): COLMAP's matching runs its matcher
+and its verifier in threads of their own even with one thread asked for (a part took 5.45 s of CPU in 4.48 s), so an
+unpinned lone worker borrows the idle core and the comparison with two is not one of one core per worker. Prints one
+JSON row per run (each phase's wall time, and the CPU seconds the workers spent in the parts themselves: the same
+parts costing more CPU with two workers than with one is contention, not waiting) and the ratio of each run's wall
+time to the one-worker run's; `make bench-sfm-workers`. Pause other work on the machine first.
 """
 from __future__ import annotations
 
@@ -81,12 +82,12 @@ def _extract(args):
 
 
 def _match(args):
-    """A match part; its features read from the pool's blob folder (as a worker fetches them from the store)."""
+    """A match part; its features read from the pool's store folder (as a worker fetches them from the store)."""
     from firebim.reconstruct import parts
-    pairs, frames, blobs, names, work, params = args
+    pairs, frames, store, names, work, params = args
 
     def fetch_and_match():
-        features = {n: (blobs / f"{n}.npz").read_bytes() for n in names}
+        features = {n: (store / f"{n}.npz").read_bytes() for n in names}
         return parts.match(pairs, frames, features, work, params)
     return _timed(fetch_and_match)
 
@@ -115,13 +116,14 @@ def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params
             cpu["features"] += c
         t1 = time.perf_counter()
         refs = [stages_pb2.SfmPart(kind="features", frame=n, blob={"sha256": "0" * 64}) for n in feats]
-        # the features where every worker reads them, once (as the blob store holds them), not pickled to each
-        # match job that needs them (each frame is in ~9): that copying, in this process, ran on the workers' cores
-        blobs = work / "blobs"
-        blobs.mkdir(parents=True, exist_ok=True)
+        # the features where every worker reads them, written once (as the blob store holds them; counted in the
+        # matches phase, as a put), not pickled to each match job that needs them (each frame is in ~9): that
+        # copying, in this process, ran on the workers' cores
+        store = work / "store"
+        store.mkdir(parents=True, exist_ok=True)
         for n, blob in feats.items():
-            (blobs / f"{n}.npz").write_bytes(blob)
-        jobs = [([(p.first, p.second) for p in t.pairs], frames, blobs, [f.name for f in t.frames],
+            (store / f"{n}.npz").write_bytes(blob)
+        jobs = [([(p.first, p.second) for p in t.pairs], frames, store, [f.name for f in t.frames],
                  work / f"s-m{k}", params)
                 for k, t in enumerate(match_inputs(req, ingest, refs, params.overlap, params.frames_per_part))]
         matches = []
