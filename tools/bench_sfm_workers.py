@@ -67,29 +67,18 @@ def _warm(seconds: float) -> None:
     time.sleep(seconds)   # so that every worker of the pool takes one
 
 
-def _timed(fn, *args):
-    """fn(*args), and the CPU seconds this worker (all its threads) spent on it."""
-    c0 = time.process_time()
-    out = fn(*args)
-    return out, time.process_time() - c0
-
-
 def _extract(args):
     from firebim.reconstruct import parts
     paths, work, params = args
-    (blobs, _), cpu = _timed(parts.extract, paths, work, params)
-    return blobs, cpu
+    blobs, _ = parts.extract(paths, work, params)
+    return blobs
 
 
 def _match(args):
     """A match part; its features read from the pool's store folder (as a worker fetches them from the store)."""
     from firebim.reconstruct import parts
     pairs, frames, store, names, work, params = args
-
-    def fetch_and_match():
-        features = {n: (store / f"{n}.npz").read_bytes() for n in names}
-        return parts.match(pairs, frames, features, work, params)
-    return _timed(fetch_and_match)
+    return parts.match(pairs, frames, {n: (store / f"{n}.npz").read_bytes() for n in names}, work, params)
 
 
 def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params, workers: int, cam_h: float,
@@ -98,6 +87,7 @@ def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params
     processes (each held to a core of its own with `pin`), then the mapping (on one core with `pin`)."""
     import multiprocessing
 
+    from firebim.reconstruct import parts
     from firebim.reconstruct.inputs import feature_inputs, match_inputs
     from firebim.reconstruct.stage import reconstruct
     from firebim.v1 import stages_pb2, survey_pb2
@@ -108,12 +98,11 @@ def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params
                                 initargs=(ctx.Value("i", 0), pin)) as pool:
         list(pool.map(_warm, [0.5] * workers))   # workers are long-lived: their start-up is not the survey's
         t0 = time.perf_counter()
-        feats, cpu = {}, {"features": 0.0, "matches": 0.0}
+        feats = {}
         tasks = feature_inputs(req, ingest, params.frames_per_part)
         jobs = [([frames / f.name for f in t.frames], work / f"s-f{k}", params) for k, t in enumerate(tasks)]
-        for blobs, c in pool.map(_extract, jobs):
+        for blobs in pool.map(_extract, jobs):
             feats.update(blobs)
-            cpu["features"] += c
         t1 = time.perf_counter()
         refs = [stages_pb2.SfmPart(kind="features", frame=n, blob={"sha256": "0" * 64}) for n in feats]
         # the features where every worker reads them, written once (as the blob store holds them; counted in the
@@ -126,16 +115,15 @@ def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params
         jobs = [([(p.first, p.second) for p in t.pairs], frames, store, [f.name for f in t.frames],
                  work / f"s-m{k}", params)
                 for k, t in enumerate(match_inputs(req, ingest, refs, params.overlap, params.frames_per_part))]
-        matches = []
-        for m, c in pool.map(_match, jobs):
-            matches.append(m)
-            cpu["matches"] += c
+        matches = list(pool.map(_match, jobs))
     t2 = time.perf_counter()
     with _pinned(pin):
         res = reconstruct(frames, work / "sfm", cam_h, params, parts=(feats, matches))
     t3 = time.perf_counter()
     return {"res": res, "features_s": t1 - t0, "matches_s": t2 - t1, "mapping_s": t3 - t2, "wall_s": t3 - t0,
-            "features_cpu_s": cpu["features"], "matches_cpu_s": cpu["matches"]}
+            # the CPU each part took its worker, as the part records it
+            "features_cpu_s": sum(parts.summary(b, "features", n)[2] for n, b in feats.items()),
+            "matches_cpu_s": sum(parts.summary(b, "matches", f"match part {k}")[2] for k, b in enumerate(matches))}
 
 
 def accuracy(res, gt: dict | None) -> dict:
