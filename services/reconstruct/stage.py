@@ -122,8 +122,15 @@ class ReconstructParams:
     # case-two's 197-frame loop got worse with it (4.7 cm against 3.1). With the revisit pass (on by default,
     # below) the loop holds: 6.2 mm (max 1.1 cm) against 5.3 mm, scale 0.008 %; 0.84x the CPU on case-two's
     # first 50 frames (4.42 against 5.26 s per frame, same run); the real flat's 11 frames keep their points
-    # (4,802 against 4,803, at least 1,322 per frame) at 0.91x the CPU (session 13). On by default since.
-    positioning_tracks_per_frame: int = 1000
+    # (4,802 against 4,803, at least 1,322 per frame) at 0.91x the CPU (session 13). On by default since. 500
+    # since session 30 (the loop closed by bundle adjustment from the first mapping's poses): `tools/measure_sfm.py
+    # SCENE --set num_threads=1`, 1000 -> 500 tracks, first mapping's seconds (camera RMSE after the closure):
+    # case-two 40.0 -> 22.2 s (1.14 -> 1.18 cm), case-one 20.8 -> 14.1 s (1.5 -> 1.4 mm), case-two-plain-floor
+    # 10.1 -> 10.5 s (4.56 -> 4.67 cm), case-one-plain-floor 4.6 -> 4.7 s (2.52 -> 2.61 cm); the real flat 11/11,
+    # 6,420 points against 6,408, at least 1,714 per frame. The revisit pairs the first mapping picks: case-two 175
+    # of which 172 the same as with 1000 (map_variants probe), the others the same. Plain walls have fewer tracks
+    # than either limit keeps, so they cost the same.
+    positioning_tracks_per_frame: int = 500
     # Revisits (loop closure without a vocabulary tree): after a first mapping, frames that sit within this many
     # walking steps (median distance between consecutive frames) of each other but more than `overlap` frames
     # apart in the walk are matched too (at most `revisit_pairs_per_frame` nearest per frame), and the loop is
