@@ -83,10 +83,11 @@ def st_frames(st) -> int:
     return next(p.tasks_total for p in st.stages if p.stage == "split")
 
 
-def sfm_tasks(frames: int, per_part: int = 4) -> int:
-    """SfM's tasks for a survey of `frames` frames: features of `per_part` frames each, matches of as many frames
-    with their partners (the last frame has no partner ahead), one mapping (stage.reconstruct.frames_per_part)."""
-    return -(-frames // per_part) + -(-(frames - 1) // per_part) + 1
+def sfm_tasks(frames: int, per_part: int = 4, match_per_part: int = 16) -> int:
+    """SfM's tasks for a survey of `frames` frames: features of `per_part` frames each, matches of `match_per_part`
+    frames each with their partners (the last frame has no partner ahead), one mapping
+    (stage.reconstruct.frames_per_part, match_frames_per_part)."""
+    return -(-frames // per_part) + -(-(frames - 1) // match_per_part) + 1
 
 
 def same_inventory(a, b, tol_m=0.03):

@@ -484,8 +484,9 @@ def test_parts_assemble_the_database_of_the_one_task_path_and_the_same_walk(smal
     ca, cb = a.centres(), b.centres()
     A = np.array([ca[n] for n in names])
     B = np.array([cb[n] for n in names])
-    assert float(np.sqrt(np.mean(residuals(umeyama(A, B), A, B) ** 2))) < 0.01   # the same walk, within 1 cm
-    assert abs(len(a.xyz) - len(b.xyz)) < 0.03 * len(b.xyz)
+    walk = float(np.sqrt(np.mean(residuals(umeyama(A, B), A, B) ** 2)))
+    assert walk < 0.01, f"the two walks differ by {walk * 100:.2f} cm RMS"   # the same walk, within 1 cm
+    assert abs(len(a.xyz) - len(b.xyz)) < 0.03 * len(b.xyz), (len(a.xyz), len(b.xyz))
 
 
 def test_opencv_sift_gives_colmaps_keypoints_in_colmaps_layout(small_survey, tmp_path):
@@ -686,6 +687,11 @@ def test_the_coordinators_parts_cover_every_frame_and_every_sequential_pair_once
         need = {n for p in t.pairs for n in (p.first, p.second)}
         assert {f.name for f in t.frames} == need == {p.frame for p in t.features}
         assert len({p.first for p in t.pairs}) <= 4
+    # larger match tasks (the default, MATCH_FRAMES_PER_PART): the same pairs, each frame's features loaded into
+    # fewer tasks (a task pays for every frame it loads)
+    big = match_inputs(req, ingest, refs, 10)
+    assert sorted((p.first, p.second) for t in big for p in t.pairs) == sorted(want)
+    assert len(big) == -(-len(kept[:-1]) // 16) and sum(len(t.frames) for t in big) < 0.8 * sum(len(t.frames) for t in tasks)
 
 
 @pytest.mark.heavy

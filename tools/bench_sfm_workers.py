@@ -114,7 +114,7 @@ def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params
             (store / f"{n}.npz").write_bytes(blob)
         jobs = [([(p.first, p.second) for p in t.pairs], frames, store, [f.name for f in t.frames],
                  work / f"s-m{k}", params)
-                for k, t in enumerate(match_inputs(req, ingest, refs, params.overlap, params.frames_per_part))]
+                for k, t in enumerate(match_inputs(req, ingest, refs, params.overlap, params.match_frames_per_part))]
         matches = list(pool.map(_match, jobs))
     t2 = time.perf_counter()
     with _pinned(pin):

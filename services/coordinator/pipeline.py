@@ -310,7 +310,7 @@ class Pipeline:
                                  [p for r in matches for p in _parse(stages_pb2.Reconstruction, r.result).parts])
         match_inputs = reconstruct_inputs.match_inputs(
             req, ingest, feature_parts, int(self._sfm_setting("overlap", reconstruct_inputs.DEFAULT_OVERLAP)),
-            int(self._sfm_setting("frames_per_part", reconstruct_inputs.FRAMES_PER_PART)))
+            int(self._sfm_setting("match_frames_per_part", reconstruct_inputs.MATCH_FRAMES_PER_PART)))
         self._expect(sid, "sfm-matches", len(match_inputs))
         tasks = [_task("reconstruct", sid, m, "matches", m.frames[0].index) for m in match_inputs]
         return tasks or self._sfm_map(sid, req, ingest, feature_parts, [])

@@ -1,8 +1,8 @@
 """The reconstruct stage's tasks, built from upstream messages (the coordinator's DAG; pure).
 
 With per-frame tasks (the default, `stage.reconstruct.per_frame_tasks`): "features" tasks of a few frames each
-(`frames_per_part`), then "matches" tasks, each the pairs of a few frames with their sequential partners (once
-every frame's features are in), then the survey's mapping from those parts (once every match part is in); any
+(`frames_per_part`), then "matches" tasks, each the pairs of several frames with their sequential partners
+(`match_frames_per_part`; once every frame's features are in), then the survey's mapping from those parts (once every match part is in); any
 reconstruct worker takes any of them. A few frames per task, not one: COLMAP's threads share the frames of one
 extraction and the pairs of one matching run, so a worker with several cores keeps them busy. Without per-frame
 tasks: one task per survey that does it all.
@@ -17,6 +17,11 @@ from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 PER_FRAME_TASKS = True
 DEFAULT_OVERLAP = 10
 FRAMES_PER_PART = 4
+# A match task loads the features of every frame its pairs touch, and COLMAP indexes each loaded frame's descriptors
+# afresh (~0.17 CPU s a frame beside ~0.14 s a pair, session 30), so a frame whose partners fall in several tasks
+# is paid for in each: larger match tasks share those loads (case-two, all 1,321 pairs, one core: 4 frames a task,
+# 1,126 frames loaded, 367 CPU s; 16 a task, 745 loaded, 304 s; session 31)
+MATCH_FRAMES_PER_PART = 16
 
 
 def sequential_partners(names: list[str], index: int, overlap: int, quadratic: bool = True) -> list[str]:
@@ -49,7 +54,7 @@ def feature_inputs(request: survey_pb2.SurveyRequest, ingest: stages_pb2.IngestO
 
 def match_inputs(request: survey_pb2.SurveyRequest, ingest: stages_pb2.IngestOutput,
                  features: list[stages_pb2.SfmPart], overlap: int = DEFAULT_OVERLAP,
-                 frames_per_part: int = FRAMES_PER_PART) -> list[stages_pb2.ReconstructInput]:
+                 frames_per_part: int = MATCH_FRAMES_PER_PART) -> list[stages_pb2.ReconstructInput]:
     """One task per `frames_per_part` frames that have partners: the pairs of those frames with their partners,
     every frame of them, and their features. A frame whose features are missing (its extraction failed) is in no
     pair (the mapping reports it unregistered)."""

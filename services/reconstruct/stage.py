@@ -54,7 +54,7 @@ from scipy.spatial.transform import Rotation
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 from firebim.runtime.similarity import AlignmentError, residuals, umeyama
 
-from .inputs import DEFAULT_OVERLAP, FRAMES_PER_PART, PER_FRAME_TASKS
+from .inputs import DEFAULT_OVERLAP, FRAMES_PER_PART, MATCH_FRAMES_PER_PART, PER_FRAME_TASKS
 
 log = logging.getLogger(__name__)
 
@@ -77,9 +77,12 @@ class ReconstructParams:
     # reconstruct worker takes, only the mapping one task per survey (#17; read by the coordinator). False: the
     # whole reconstruction in one task, as before session 14.
     per_frame_tasks: bool = PER_FRAME_TASKS
-    # Frames per part task (features; matches of those frames with their partners): a few, so that COLMAP's
-    # threads share one task's frames and pairs on a worker with several cores (read by the coordinator).
+    # Frames per features task: a few, so that COLMAP's threads share one task's frames on a worker with several
+    # cores (read by the coordinator).
     frames_per_part: int = FRAMES_PER_PART
+    # Frames per matches task (the pairs of those frames with their partners): more, since each task loads and
+    # indexes the features of every frame its pairs touch (inputs.MATCH_FRAMES_PER_PART; read by the coordinator).
+    match_frames_per_part: int = MATCH_FRAMES_PER_PART
     # Whose SIFT finds the features: "colmap" (COLMAP's own, VLFeat's detector) or "opencv" (OpenCV's SIFT: the
     # same DoG detector and 128-D descriptor, written into COLMAP's database as RootSIFT bytes as COLMAP writes its
     # own). Matching and mapping are COLMAP's either way. OpenCV's extraction is ~3x cheaper: case-two 3.93 CPU s per
@@ -249,7 +252,7 @@ def nadir_mask(width: int, height: int, deg: float) -> np.ndarray:
 
 _NOT_IN_DIGEST = ("min_points", "min_frame_points", "max_second_model_share", "max_gap_frames", "max_height_drift",
           "require_floor",
-          "per_frame_tasks", "frames_per_part",   # (how the work is cut into tasks does not change the result either)
+          "per_frame_tasks", "frames_per_part", "match_frames_per_part",   # (how the work is cut into tasks does not change the result either)
           "work_limit_gb")
 # Settings of the revisit pass only: they do not change the features, sequential matches or first mapping, so they
 # are kept out of that digest (a cached first pass stays valid) and stamp the revisit pass's own folder.
