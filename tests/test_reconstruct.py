@@ -251,9 +251,11 @@ def test_a_cached_reconstruction_survives_settings_added_later(tmp_path, monkeyp
     p.write_bytes(b"x" * 100)
     os.utime(p, (1700000000, 1700000000))
     # session 9's settings (positioning on a subset of tracks a default since session 13, the first octave chosen
-    # per frame and affine shapes on the poor ones since session 25)
-    before = ReconstructParams(positioning_tracks_per_frame=0, octave0_min_density=0, estimate_affine_shape="off")
+    # per frame and affine shapes on the poor ones since session 25, sequential overlap 6 since session 31)
+    before = ReconstructParams(positioning_tracks_per_frame=0, octave0_min_density=0, estimate_affine_shape="off",
+                               overlap=10)
     assert _digest([p], before) == "eb010eb15a8dbbc1"
+    assert _digest([p], dataclasses.replace(before, overlap=6)) != "eb010eb15a8dbbc1"   # other pairs matched
     assert _digest([p], dataclasses.replace(before, max_gap_frames=9, min_points=10)) == "eb010eb15a8dbbc1"
     # the revisit pass stamps its own folder: changing it keeps the features, matches and first mapping
     assert _digest([p], dataclasses.replace(before, revisit_radius_steps=0, revisit_pairs_per_frame=2)) == \

@@ -15,7 +15,7 @@ from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 # ReconstructParams' defaults that the coordinator needs to build the tasks (written here once: stage.py uses them)
 PER_FRAME_TASKS = True
-DEFAULT_OVERLAP = 10
+DEFAULT_OVERLAP = 6
 FRAMES_PER_PART = 4
 # A match task loads the features of every frame its pairs touch, and COLMAP indexes each loaded frame's descriptors
 # afresh (~0.17 CPU s a frame beside ~0.14 s a pair, session 30), so a frame whose partners fall in several tasks
@@ -27,7 +27,7 @@ MATCH_FRAMES_PER_PART = 16
 def sequential_partners(names: list[str], index: int, overlap: int, quadratic: bool = True) -> list[str]:
     """The frames COLMAP's sequential matching pairs frame `names[index]` with, ahead of it in `names` (name
     order, as COLMAP sorts them): with `quadratic` (COLMAP's default, SequentialPairingOptions.quadratic_overlap)
-    the frames 2^k ahead for k < overlap (1, 2, 4, ... 512 for overlap 10), without it the next `overlap`
+    the frames 2^k ahead for k < overlap (1, 2, 4, ... 32 for overlap 6), without it the next `overlap`
     (tests/test_reconstruct.py holds this to pycolmap.SequentialPairGenerator)."""
     ahead = [1 << k for k in range(overlap)] if quadratic else list(range(1, overlap + 1))
     return [names[index + d] for d in ahead if index + d < len(names)]

@@ -70,8 +70,16 @@ class ReconstructParams:
     # Longest image side given to SIFT; larger frames are downscaled by COLMAP. 1600 costs 0.6x the extraction
     # but loses accuracy on a long loop (case-two 3.1 cm against 2.6) and a quarter of the points on real frames.
     max_image_size_px: int = 2048
-    # Sequential matching: each frame is matched to the frames 2^k ahead of it for k < overlap (1, 2, 4, ... 512:
-    # COLMAP's quadratic overlap, its default; not the next `overlap` frames, as this comment said until session 14).
+    # Sequential matching: each frame is matched to the frames 2^k ahead of it for k < overlap (1, 2, 4, ... 32 for
+    # 6: COLMAP's quadratic overlap; not the next `overlap` frames). 6 since session 31 (COLMAP's default 10 before,
+    # up to 512 ahead): frames 64 or more ahead in a walk are far apart, and where the walk comes back to them the
+    # revisit pass pairs them by place. In the cached databases of overlap 10, of the pairs 64 and 128 apart
+    # case-two verified 0 of 202, case-one 0 of 60, case-two-plain-floor 1 of 202, case-one-plain-floor 8 of 60,
+    # FZK-Haus 5 of 14. Those pairs taken out and the rest mapped again (camera RMSE after the loop's closure,
+    # 10 -> 6): case-two 1.18 -> 1.18 cm, case-one 1.73 -> 1.73 mm, case-two-plain-floor 4.54 -> 4.49 cm,
+    # case-one-plain-floor 2.03 -> 1.95 cm, fzk-haus-plain 1.86 -> 1.87 mm; every frame registered both ways but
+    # one of case-two-plain-floor's. The real flat's 11 frames pair no further than 8 either way. It drops 15 % of
+    # case-two's pairs, and 27 % of the frames its match tasks load.
     overlap: int = DEFAULT_OVERLAP
     # SfM's per-frame work (features; matches of a frame with its partners) as tasks of their own that any
     # reconstruct worker takes, only the mapping one task per survey (#17; read by the coordinator). False: the
