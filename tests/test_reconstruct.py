@@ -693,7 +693,8 @@ def test_the_coordinators_parts_cover_every_frame_and_every_sequential_pair_once
     # fewer tasks (a task pays for every frame it loads)
     big = match_inputs(req, ingest, refs, 10)
     assert sorted((p.first, p.second) for t in big for p in t.pairs) == sorted(want)
-    assert len(big) == -(-len(kept[:-1]) // 16) and sum(len(t.frames) for t in big) < 0.8 * sum(len(t.frames) for t in tasks)
+    assert len(big) == -(-len(kept[:-1]) // 16)
+    assert sum(len(t.frames) for t in big) < 0.8 * sum(len(t.frames) for t in tasks)
 
 
 @pytest.mark.heavy

@@ -260,7 +260,8 @@ def nadir_mask(width: int, height: int, deg: float) -> np.ndarray:
 
 _NOT_IN_DIGEST = ("min_points", "min_frame_points", "max_second_model_share", "max_gap_frames", "max_height_drift",
           "require_floor",
-          "per_frame_tasks", "frames_per_part", "match_frames_per_part",   # (how the work is cut into tasks does not change the result either)
+          # (how the work is cut into tasks does not change the result either)
+          "per_frame_tasks", "frames_per_part", "match_frames_per_part",
           "work_limit_gb")
 # Settings of the revisit pass only: they do not change the features, sequential matches or first mapping, so they
 # are kept out of that digest (a cached first pass stays valid) and stamp the revisit pass's own folder.
