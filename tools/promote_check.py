@@ -86,7 +86,10 @@ def floor(c: dict, tolerance: int) -> float:
 
 
 def _code_digest() -> str:
-    stages = ("segment", "merge", "split", "project", "cluster")
+    # reconstruct too (its settings' defaults live in its code): the scenes' poses and points the assets are placed
+    # from (session 31: sequential overlap 10 -> 6 left the key as it was, so the bundled model's figures cached on
+    # overlap 10's SfM were compared with a candidate's on overlap 6's)
+    stages = ("segment", "merge", "split", "reconstruct", "project", "cluster")
     files = sorted(p for d in stages for p in (ROOT / "services" / d).glob("*.py"))
     files += [ROOT / "tools" / "eval_real.py", ROOT / "tools" / "eval_localisers.py"]
     return hashlib.sha256(b"".join(p.read_bytes() for p in files)).hexdigest()[:8]
@@ -98,7 +101,7 @@ def figures(model: pathlib.Path, work: pathlib.Path, scenes: list[str], verifier
     by the model's sha256 (and the verifier's) and scene in `work`."""
     key = _sha(model)[:16]   # a 13 MB file: hashed once
     # and the code that turns detections into the figures: a bundled model's figures cached before a change to
-    # segment, merge, projection, clustering or the two tools would be compared with a candidate's made after it
+    # segment, merge, SfM, projection, clustering or the two tools would be compared with a candidate's made after it
     key += "-c" + _code_digest()
     extra = ["--verifier", "none"]
     if verifier is not None:
