@@ -17,9 +17,9 @@ from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 PER_FRAME_TASKS = True
 DEFAULT_OVERLAP = 6
 FRAMES_PER_PART = 4
-# A match task loads the features of every frame its pairs touch, and COLMAP indexes each loaded frame's descriptors
-# afresh (~0.17 CPU s a frame beside ~0.14 s a pair, session 30), so a frame whose partners fall in several tasks
-# is paid for in each: larger match tasks share those loads (case-two's 1,321 pairs at overlap 10, one core: 4 frames
+# A match task loads the features of every frame its pairs touch, and each loaded frame costs it ~0.17 CPU s beside
+# ~0.14 s a pair (session 30; likely COLMAP's matcher indexing each frame's descriptors, not proven), so a frame
+# whose partners fall in several tasks is paid for in each: larger match tasks share those loads (case-two's 1,321 pairs at overlap 10, one core: 4 frames
 # a task, 1,126 frames loaded, 367 CPU s; 16, 745 loaded, 304 s; 32, 564, 230 s; session 31). 16 leaves a 200-frame
 # survey 13 match tasks to share out (at overlap 6, 543 frames loaded).
 MATCH_FRAMES_PER_PART = 16
