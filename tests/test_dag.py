@@ -71,7 +71,8 @@ def request(store, sid="dag", control=b""):
 def test_fan_out_and_fan_in(tmp_path):
     log: list[str] = []
     # SfM's parts one frame each here (the default is a few frames a task), so that both fan-ins are many to one
-    st = run_in_process(request, str(tmp_path / "out"), params={"reconstruct": {"frames_per_part": 1, "match_frames_per_part": 1}},
+    one_frame = {"frames_per_part": 1, "match_frames_per_part": 1}
+    st = run_in_process(request, str(tmp_path / "out"), params={"reconstruct": one_frame},
                         work_dir=str(tmp_path / "w"), handlers=fakes(log))
     assert st.state == survey_pb2.SURVEY_STATE_SUCCEEDED, st.failure.message
     counts = {s: sum(x.split(":")[0] == s for x in log) for s in PIPELINE_STAGES}

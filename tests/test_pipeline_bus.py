@@ -83,10 +83,11 @@ def st_frames(st) -> int:
     return next(p.tasks_total for p in st.stages if p.stage == "split")
 
 
-def sfm_tasks(frames: int, per_part: int = 4, match_per_part: int = 16) -> int:
-    """SfM's tasks for a survey of `frames` frames: features of `per_part` frames each, matches of `match_per_part`
-    frames each with their partners (the last frame has no partner ahead), one mapping
-    (stage.reconstruct.frames_per_part, match_frames_per_part)."""
+def sfm_tasks(frames: int) -> int:
+    """SfM's tasks for a survey of `frames` frames: features of `frames_per_part` frames each, matches of
+    `match_frames_per_part` frames each with their partners (the last frame has no partner ahead), one mapping
+    (stage.reconstruct's defaults)."""
+    from firebim.reconstruct.inputs import FRAMES_PER_PART as per_part, MATCH_FRAMES_PER_PART as match_per_part
     return -(-frames // per_part) + -(-(frames - 1) // match_per_part) + 1
 
 

@@ -32,7 +32,8 @@ class Coordinator:
 
     def __init__(self, url: str, store: LocalBlobStore, handlers: dict, acks: collections.Counter, name: str):
         self.q = TaskQueue(url, lease_s=1.0)
-        self.p = Pipeline(self.q, store, {"reconstruct": {"frames_per_part": 1, "match_frames_per_part": 1}})   # the most fan-in
+        # SfM's parts one frame each: the most fan-in
+        self.p = Pipeline(self.q, store, {"reconstruct": {"frames_per_part": 1, "match_frames_per_part": 1}})
         self.handlers, self.acks, self.name = handlers, acks, name
         self.stop = threading.Event()
         self.errors: list[BaseException] = []

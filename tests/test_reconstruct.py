@@ -671,7 +671,7 @@ def test_the_coordinators_parts_cover_every_frame_and_every_sequential_pair_once
     as many frames with their partners; every frame extracted once, every pair COLMAP's sequential matching makes
     matched exactly once, each task carrying the features of every frame it needs; a frame whose extraction failed
     is in no pair."""
-    from firebim.reconstruct.inputs import feature_inputs, match_inputs
+    from firebim.reconstruct.inputs import MATCH_FRAMES_PER_PART, feature_inputs, match_inputs
     from firebim.v1 import stages_pb2, survey_pb2
     names = [f"frame_{i:04d}.jpg" for i in range(37)]
     ingest = stages_pb2.IngestOutput(frames=[stages_pb2.Frame(name=n, index=i) for i, n in enumerate(reversed(names))])
@@ -693,7 +693,7 @@ def test_the_coordinators_parts_cover_every_frame_and_every_sequential_pair_once
     # fewer tasks (a task pays for every frame it loads)
     big = match_inputs(req, ingest, refs, 10)
     assert sorted((p.first, p.second) for t in big for p in t.pairs) == sorted(want)
-    assert len(big) == -(-len(kept[:-1]) // 16)
+    assert len(big) == -(-len(kept[:-1]) // MATCH_FRAMES_PER_PART)
     assert sum(len(t.frames) for t in big) < 0.8 * sum(len(t.frames) for t in tasks)
 
 

@@ -3,9 +3,9 @@
 With per-frame tasks (the default, `stage.reconstruct.per_frame_tasks`): "features" tasks of a few frames each
 (`frames_per_part`), then "matches" tasks, each the pairs of several frames with their sequential partners
 (`match_frames_per_part`; once every frame's features are in), then the survey's mapping from those parts (once
-every match part is in); any reconstruct worker takes any of them. A few frames per task, not one: COLMAP's threads share the frames of one
-extraction and the pairs of one matching run, so a worker with several cores keeps them busy. Without per-frame
-tasks: one task per survey that does it all.
+every match part is in); any reconstruct worker takes any of them. A few frames per task, not one: COLMAP's
+threads share the frames of one extraction and the pairs of one matching run, so a worker with several cores keeps
+them busy. Without per-frame tasks: one task per survey that does it all.
 """
 from __future__ import annotations
 
@@ -19,9 +19,9 @@ DEFAULT_OVERLAP = 6
 FRAMES_PER_PART = 4
 # A match task loads the features of every frame its pairs touch, and each loaded frame costs it ~0.17 CPU s beside
 # ~0.14 s a pair (session 30; likely COLMAP's matcher indexing each frame's descriptors, not proven), so a frame
-# whose partners fall in several tasks is paid for in each: larger match tasks share those loads (case-two's 1,321 pairs at overlap 10, one core: 4 frames
-# a task, 1,126 frames loaded, 367 CPU s; 16, 745 loaded, 304 s; 32, 564, 230 s; session 31). 16 leaves a 200-frame
-# survey 13 match tasks to share out (at overlap 6, 543 frames loaded).
+# whose partners fall in several tasks is paid for in each: larger match tasks share those loads (case-two's 1,321
+# pairs at overlap 10, one core: 4 frames a task, 1,126 frames loaded, 367 CPU s; 16, 745 loaded, 304 s; 32, 564,
+# 230 s; session 31). 16 leaves a 200-frame survey 13 match tasks to share out (at overlap 6, 543 frames loaded).
 MATCH_FRAMES_PER_PART = 16
 
 

@@ -139,8 +139,8 @@ class ReconstructParams:
     # case-two 40.0 -> 22.2 s (1.14 -> 1.18 cm), case-one 20.8 -> 14.1 s (1.5 -> 1.4 mm), case-two-plain-floor
     # 10.1 -> 10.5 s (4.56 -> 4.67 cm), case-one-plain-floor 4.6 -> 4.7 s (2.52 -> 2.61 cm); the real flat 11/11,
     # 6,420 points against 6,408, at least 1,714 per frame. The revisit pairs the first mapping picks: case-two 175
-    # of which 172 the same as with 1000 (a probe on the cached database, not kept), the others the same. Plain walls have fewer tracks
-    # than either limit keeps, so they cost the same.
+    # of which 172 the same as with 1000 (a probe on the cached database, not kept), the others the same. Plain walls
+    # have fewer tracks than either limit keeps, so they cost the same.
     positioning_tracks_per_frame: int = 500
     # Revisits (loop closure without a vocabulary tree): after a first mapping, frames that sit within this many
     # walking steps (median distance between consecutive frames) of each other but more than `overlap` frames
