@@ -13,10 +13,16 @@ from firebim.runner import run_in_process
 from firebim.runtime.stage import StageInputError, stage_spec
 from firebim.v1 import common_pb2, stages_pb2, survey_pb2
 
-N_FRAMES, N_FACES = 3, 4
+N_FRAMES, N_FACES = 5, 4
 
 
-def fakes(log: list[str], align_ok=lambda n: True, bad_face=None, align_inputs: list | None = None) -> dict:
+# the revisit pairs the fake first mapping chooses: pairs sequential matching leaves out (it pairs f0 with f1 and f2,
+# f1 with f2, f2 with f3 and f4 ...)
+REVISITS = [("f0.jpg", "f3.jpg"), ("f1.jpg", "f4.jpg")]
+
+
+def fakes(log: list[str], align_ok=lambda n: True, bad_face=None, align_inputs: list | None = None,
+          sfm_inputs: list | None = None) -> dict:
     def ingest(msg, ctx):
         return stages_pb2.IngestOutput(frames=[stages_pb2.Frame(name=f"f{i}.jpg", index=i, image=msg.images[i])
                                                for i in range(N_FRAMES)])
@@ -42,12 +48,21 @@ def fakes(log: list[str], align_ok=lambda n: True, bad_face=None, align_inputs: 
         spec = stage_spec(stage)
 
         def wrapped(msg, ctx):
+            if stage == "reconstruct" and msg.part == "mapping":   # the first mapping: it chooses revisit pairs
+                log.append("reconstruct:mapping")
+                if sfm_inputs is not None:
+                    sfm_inputs.append(msg)
+                return stages_pb2.Reconstruction(first_mapping=common_pb2.BlobRef(sha256="1" * 64), revisit_pairs=[
+                    stages_pb2.FramePair(first=a, second=b) for a, b in REVISITS])
             if stage == "reconstruct" and msg.part:   # SfM's parts: "reconstruct:features:f1.jpg" (first frame)
                 first = msg.frames[0].name if msg.part == "features" else msg.pairs[0].first
-                log.append(f"reconstruct:{msg.part}:{first}")
+                pairs = [(p.first, p.second) for p in msg.pairs]
+                log.append(f"reconstruct:{'revisits' if pairs and set(pairs) <= set(REVISITS) else msg.part}:{first}")
                 made = [f.name for f in msg.frames] if msg.part == "features" else [first]
                 return stages_pb2.Reconstruction(parts=[stages_pb2.SfmPart(
                     kind=msg.part, frame=n, blob=common_pb2.BlobRef(sha256="0" * 64)) for n in made])
+            if stage == "reconstruct" and sfm_inputs is not None:
+                sfm_inputs.append(msg)
             log.append(f"{stage}:{getattr(msg, 'frame', None) and msg.frame.name or ''}"
                        f"{':' + msg.face.frame_name + ':' + str(msg.face.face_index) if stage == 'segment' else ''}")
             return fn(msg, ctx) if fn else spec.output_type()
@@ -68,23 +83,38 @@ def request(store, sid="dag", control=b""):
     return req
 
 
-def test_fan_out_and_fan_in(tmp_path):
+@pytest.mark.parametrize("revisit_tasks", [True, False])
+def test_fan_out_and_fan_in(tmp_path, revisit_tasks):
     log: list[str] = []
-    # SfM's parts one frame each here (the default is a few frames a task), so that both fan-ins are many to one
-    one_frame = {"frames_per_part": 1, "match_frames_per_part": 1}
+    sfm: list = []
+    # SfM's parts one frame (one revisit pair) each here (the default is a few frames a task), so that every fan-in
+    # is many to one; revisit_pairs_per_part 0: the revisit pass inside the one mapping task, as before session 32
+    one_frame = {"frames_per_part": 1, "match_frames_per_part": 1, "overlap": 2,
+                 "revisit_pairs_per_part": 1 if revisit_tasks else 0}
     st = run_in_process(request, str(tmp_path / "out"), params={"reconstruct": one_frame},
-                        work_dir=str(tmp_path / "w"), handlers=fakes(log))
+                        work_dir=str(tmp_path / "w"), handlers=fakes(log, sfm_inputs=sfm))
     assert st.state == survey_pb2.SURVEY_STATE_SUCCEEDED, st.failure.message
     counts = {s: sum(x.split(":")[0] == s for x in log) for s in PIPELINE_STAGES}
-    # reconstruct: features of each frame, matches of each frame with partners ahead (f0: f1, f2; f1: f2), mapping
+    # reconstruct: features of each frame, matches of each frame with partners ahead (f0: f1, f2; ... f3: f4), then
+    # the first mapping, the matches of each revisit pair and the mapping that closes the loop (or the one mapping)
+    sfm_tasks = N_FRAMES + (N_FRAMES - 1) + (1 + len(REVISITS) + 1 if revisit_tasks else 1)
     assert counts == {"ingest": 1, "split": N_FRAMES, "segment": N_FRAMES * N_FACES, "merge": N_FRAMES,
-                      "reconstruct": N_FRAMES + (N_FRAMES - 1) + 1, "align": 1, "project": 1, "cluster": 1,
-                      "bim-writer": 1}
+                      "reconstruct": sfm_tasks, "align": 1, "project": 1, "cluster": 1, "bim-writer": 1}
     assert {s.stage: s.tasks_total for s in st.stages if s.tasks_total} == counts
     pos = {x: i for i, x in enumerate(log)}
     features = [pos[f"reconstruct:features:f{i}.jpg"] for i in range(N_FRAMES)]
     matches = [pos[f"reconstruct:matches:f{i}.jpg"] for i in range(N_FRAMES - 1)]
     assert max(features) < min(matches) and max(matches) < pos["reconstruct:"]   # fan-in, twice
+    close = sfm[-1]   # the mapping: every frame's features, every match part
+    assert len(close.features) == N_FRAMES and len(close.matches) == N_FRAMES - 1
+    if revisit_tasks:   # ... fan-in twice more: the first mapping, the revisit pairs' matches, the loop's closure
+        revisits = [pos[f"reconstruct:revisits:{a}"] for a, _ in REVISITS]
+        assert max(matches) < pos["reconstruct:mapping"] < min(revisits) and max(revisits) < pos["reconstruct:"]
+        assert [m.part for m in sfm] == ["mapping", ""] and len(sfm[0].features) == N_FRAMES
+        assert close.first_mapping.sha256 == "1" * 64 and len(close.revisit_matches) == len(REVISITS)
+        assert [(p.first, p.second) for p in close.revisit_pairs] == REVISITS
+    else:
+        assert "reconstruct:mapping" not in pos and [m.part for m in sfm] == [""] and not close.first_mapping.sha256
     for i in range(N_FRAMES):  # a frame's merge waits for every one of its faces
         assert pos[f"merge:f{i}.jpg"] > max(pos[f"segment::f{i}.jpg:{k}"] for k in range(N_FACES))
     assert pos["project:"] > max(pos[f"merge:f{i}.jpg"] for i in range(N_FRAMES)) and pos["project:"] > pos["reconstruct:"]

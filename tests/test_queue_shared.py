@@ -108,9 +108,12 @@ def test_two_coordinators_on_one_queue_finish_every_survey_with_each_effect_once
                                                                                   monkeypatch):
     a, acks, log, states = _run(pg_server, tmp_path, kill, monkeypatch)
     assert states == {s: survey_pb2.SURVEY_STATE_SUCCEEDED for s in SURVEYS}, states
-    # ingest, split, segment, merge; reconstruct's features and matches per frame (none for the last) and mapping;
-    # the four per survey
-    tasks_per_survey = 1 + N_FRAMES + N_FRAMES * N_FACES + N_FRAMES + 2 * N_FRAMES + 4   # (frames_per_part 1)
+    # ingest, split, segment, merge; reconstruct's features and matches per frame (none for the last), its first
+    # mapping, one task for the revisit pairs the fake chooses (those of these frames: fewer than a task's 96) and
+    # the mapping that closes the loop; the four per survey
+    revisit_tasks = int(any(max(int(a[1]), int(b[1])) < N_FRAMES for a, b in test_dag.REVISITS))
+    tasks_per_survey = (1 + N_FRAMES + N_FRAMES * N_FACES + N_FRAMES + 2 * N_FRAMES + 1 + revisit_tasks
+                        + 4)   # (frames_per_part 1)
     for sid in SURVEYS:
         recs = a.q.survey_tasks(sid)
         assert len(recs) == tasks_per_survey and all(r.state == "done" for r in recs), \

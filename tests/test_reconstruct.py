@@ -491,6 +491,46 @@ def test_parts_assemble_the_database_of_the_one_task_path_and_the_same_walk(smal
     assert abs(len(a.xyz) - len(b.xyz)) < 0.03 * len(b.xyz), (len(a.xyz), len(b.xyz))
 
 
+def test_the_revisit_pass_shared_out_as_tasks_closes_the_loop_as_the_one_mapping_task_does(small_survey, tmp_path):
+    """The survey's mapping cut in two around its revisit matching (#17: a "mapping" task, "matches" tasks of the
+    revisit pairs it chose, the mapping that closes the loop, on a worker of its own): the same pairs matched and
+    verified, the same walk and points as the revisit pass inside one mapping task; the first mapping travels as a
+    few kB of poses; a damaged one is refused naming it."""
+    from firebim.reconstruct.inputs import revisit_inputs
+    from firebim.reconstruct.stage import first_mapping
+    from firebim.v1 import stages_pb2, survey_pb2
+    frames = small_survey / "frames"
+    # a straight walk: sequential matching of the next 2 frames only, and no hop filter, so that the frames 3 to 12
+    # steps apart are revisit pairs (their matches verify: the walk sees the same corridor)
+    P = ReconstructParams(max_image_size_px=768, overlap=2, revisit_min_hops=0)
+    names, features, matches = _survey_parts(frames, tmp_path / "parts", P)
+    models, pairs, info = first_mapping(frames, tmp_path / "first", P, parts=(features, matches))
+    assert info["frames_registered"] == len(names) and len(pairs) >= 10
+    assert len(models) < 50_000, len(models)   # poses, not the points and keypoints (MBs)
+    ingest = stages_pb2.IngestOutput(frames=[stages_pb2.Frame(name=n, index=i) for i, n in enumerate(names)])
+    refs = [stages_pb2.SfmPart(kind="features", frame=n, blob={"sha256": "0" * 64}) for n in names]
+    tasks = revisit_inputs(survey_pb2.SurveyRequest(survey_id="s"), ingest, refs, pairs, -(-len(pairs) // 3))
+    assert len(tasks) == 3 and [(p.first, p.second) for t in tasks for p in t.pairs] == pairs
+    revisit_matches = [parts.match([(p.first, p.second) for p in t.pairs], frames, features, tmp_path / "scratch", P)
+                       for t in tasks]
+    a = reconstruct(frames, tmp_path / "close", 1.6, P, parts=(features, matches), first=models,
+                    revisits=(pairs, revisit_matches))
+    b = reconstruct(frames, tmp_path / "one", 1.6, P, parts=(features, matches))
+    assert a.stats["revisit_pairs"] == b.stats["revisit_pairs"] == len(pairs)
+    assert a.stats["revisit_used"] and b.stats["revisit_used"]
+    # RANSAC: COLMAP seeds each verification afresh, so a pair near the threshold may go either way
+    assert abs(a.stats["revisit_pairs_verified"] - b.stats["revisit_pairs_verified"]) <= 2, \
+        (a.stats["revisit_pairs_verified"], b.stats["revisit_pairs_verified"])
+    assert "map_seconds" not in a.stats or a.stats["map_seconds"] < 0.5 * b.stats["map_seconds"]   # not mapped again
+    ca, cb = a.centres(), b.centres()
+    A, B = np.array([ca[n] for n in names]), np.array([cb[n] for n in names])
+    walk = float(np.sqrt(np.mean(residuals(umeyama(A, B), A, B) ** 2)))
+    assert walk < 0.01, f"the two walks differ by {walk * 100:.2f} cm RMS"
+    assert abs(len(a.xyz) - len(b.xyz)) < 0.03 * len(b.xyz), (len(a.xyz), len(b.xyz))
+    with pytest.raises(ReconstructionError, match="first mapping: not a readable SfM part"):
+        reconstruct(frames, tmp_path / "bad", 1.6, P, parts=(features, matches), first=b"damaged", revisits=([], []))
+
+
 def test_opencv_sift_gives_colmaps_keypoints_in_colmaps_layout(small_survey, tmp_path):
     """OpenCV's SIFT (the cheaper extractor, `sift: opencv`) written as COLMAP writes its own: the same keypoints
     of a frame agree with COLMAP's in position (COLMAP's pixel centres at +0.5), scale and orientation, and their

@@ -8,7 +8,8 @@ thread each, the per-frame parts (features, matches) shared out as the queue sha
 Workers are processes running the reconstruct stage's own part functions (firebim.reconstruct.parts), each on one
 thread, pulling the next part when done (a pool: what several workers on the queue do; a match part reads the
 features it needs from a folder they are written to once, as a worker fetches them from the store, without the bus's
-transfers); the mapping then runs in this process, as one task. Each worker (and the mapping) is held to one core of
+transfers); the mapping then runs in this process, as one task (or, as the coordinator cuts it by default since
+session 32, the first mapping, the revisit pairs' matches in the pool, then the mapping that closes the loop). Each worker (and the mapping) is held to one core of
 its own (CPU affinity, as a container given one CPU is; `--no-pin`: not held): COLMAP's matching runs its matcher
 and its verifier in threads of their own even with one thread asked for (a part took 5.45 s of CPU in 4.48 s), so an
 unpinned lone worker borrows the idle core and the comparison with two is not one of one core per worker. Prints one
@@ -82,14 +83,18 @@ def _match(args):
 
 
 def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params, workers: int, cam_h: float,
-              pin: bool = True) -> dict:
+              pin: bool = True, settings: dict | None = None) -> dict:
     """The survey's parts cut as the coordinator cuts them (reconstruct/inputs.py), computed by `workers`
-    processes (each held to a core of its own with `pin`), then the mapping (on one core with `pin`)."""
+    processes (each held to a core of its own with `pin`), then the mapping (on one core with `pin`). Where the
+    coordinator shares out the revisit pass (`revisits_as_tasks` of `settings`), the mapping is the first mapping,
+    the revisit pairs' match parts computed by the workers, and the mapping that closes the loop: with one worker
+    in the first mapping's folder (the same worker), with more in a folder of its own (another worker, which
+    assembles the database again: the dearer case)."""
     import multiprocessing
 
     from firebim.reconstruct import parts
-    from firebim.reconstruct.inputs import feature_inputs, match_inputs
-    from firebim.reconstruct.stage import reconstruct
+    from firebim.reconstruct.inputs import feature_inputs, match_inputs, revisit_inputs, revisits_as_tasks
+    from firebim.reconstruct.stage import first_mapping, reconstruct
     from firebim.v1 import stages_pb2, survey_pb2
     ingest = stages_pb2.IngestOutput(frames=[stages_pb2.Frame(name=n, index=i) for i, n in enumerate(names)])
     req = survey_pb2.SurveyRequest(survey_id="bench")
@@ -116,14 +121,29 @@ def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params
                  work / f"s-m{k}", params)
                 for k, t in enumerate(match_inputs(req, ingest, refs, params.overlap, params.match_frames_per_part))]
         matches = list(pool.map(_match, jobs))
-    t2 = time.perf_counter()
+        t2 = time.perf_counter()
+        shared, revisits = revisits_as_tasks(settings or {}), []
+        if shared:
+            with _pinned(pin):
+                models, pairs, _ = first_mapping(frames, work / "sfm", params, parts=(feats, matches))
+            t_first = time.perf_counter()
+            jobs = [([(p.first, p.second) for p in t.pairs], frames, store, [f.name for f in t.frames],
+                     work / f"s-r{k}", params)
+                    for k, t in enumerate(revisit_inputs(req, ingest, refs, pairs, params.revisit_pairs_per_part))]
+            revisits = list(pool.map(_match, jobs))
+            t_revisits = time.perf_counter()
     with _pinned(pin):
-        res = reconstruct(frames, work / "sfm", cam_h, params, parts=(feats, matches))
+        res = (reconstruct(frames, work / ("sfm" if workers == 1 else "close"), cam_h, params, parts=(feats, matches),
+                           first=models, revisits=(pairs, revisits)) if shared else
+               reconstruct(frames, work / "sfm", cam_h, params, parts=(feats, matches)))
     t3 = time.perf_counter()
-    return {"res": res, "features_s": t1 - t0, "matches_s": t2 - t1, "mapping_s": t3 - t2, "wall_s": t3 - t0,
+    phases = ({"first_mapping_s": t_first - t2, "revisit_matches_s": t_revisits - t_first, "close_s": t3 - t_revisits,
+               "revisit_tasks": len(revisits)} if shared else {})
+    return {"res": res, "features_s": t1 - t0, "matches_s": t2 - t1, "mapping_s": t3 - t2, **phases, "wall_s": t3 - t0,
             # the CPU each part took its worker, as the part records it
             "features_cpu_s": sum(parts.summary(b, "features", n)[2] for n, b in feats.items()),
-            "matches_cpu_s": sum(parts.summary(b, "matches", f"match part {k}")[2] for k, b in enumerate(matches))}
+            "matches_cpu_s": sum(parts.summary(b, "matches", f"match part {k}")[2]
+                                 for k, b in enumerate(matches + revisits))}
 
 
 def accuracy(res, gt: dict | None) -> dict:
@@ -192,7 +212,8 @@ def main() -> int:
             rows.append(row)
             print(json.dumps(row), flush=True)
         for w in [int(x) for x in a.workers.split(",") if x]:
-            r = run_parts(frames, names, pathlib.Path(tmp) / f"w{w}", params, w, cam_h, pin=not a.no_pin)
+            r = run_parts(frames, names, pathlib.Path(tmp) / f"w{w}", params, w, cam_h, pin=not a.no_pin,
+                          settings=settings)
             row = {"run": f"{w} worker(s), 1 thread each", **{k: round(v, 1) for k, v in r.items() if k != "res"},
                    **accuracy(r["res"], gt)}
             rows.append(row)

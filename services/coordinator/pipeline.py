@@ -288,16 +288,19 @@ class Pipeline:
         return [_task("reconstruct", sid, m, "features", m.frames[0].index) for m in tasks]
 
     def _reconstruct_parts(self, rec: TaskRecord) -> list[NewTask]:
-        """Fan-in twice: once every features task is done, the matches of a few frames each with their partners
-        (`reconstruct:<survey>:matches:<index of the first frame>`); once every matches task is done, the mapping
-        (`reconstruct:<survey>`)."""
+        """Fan-in, each time once every task of a kind is done: after the features tasks, the matches of a few frames
+        each with their partners (`reconstruct:<survey>:matches:<index of the first frame>`); after those, the
+        mapping (`reconstruct:<survey>`), or where the revisit pass is shared out (`reconstruct_inputs.
+        revisits_as_tasks`) first the survey's first mapping (`reconstruct:<survey>:mapping:0`), then the matches
+        of the revisit pairs it chose (`reconstruct:<survey>:revisits:<k>`), then the mapping that closes the loop
+        with them."""
         sid = rec.survey_id
         kind = rec.task_id.split(":")[2] if rec.task_id.count(":") >= 3 else ""
-        if kind not in ("features", "matches"):
+        if kind not in ("features", "matches", "mapping", "revisits"):
             return []   # the mapping itself: align and project follow it
-        if kind == "matches":
-            matches = self.q.done_tasks(sid, "reconstruct", f"reconstruct:{sid}:matches:")
-            if len(matches) < (self._expected(sid, "sfm-matches") or 0):
+        if kind in ("matches", "revisits"):
+            done = self.q.done_tasks(sid, "reconstruct", f"reconstruct:{sid}:{kind}:")
+            if len(done) < (self._expected(sid, f"sfm-{kind}") or 0):
                 return []
         features = self.q.done_tasks(sid, "reconstruct", f"reconstruct:{sid}:features:")
         if len(features) < (self._expected(sid, "sfm-features") or 0):
@@ -305,17 +308,39 @@ class Pipeline:
         feature_parts = [p for r in features for p in _parse(stages_pb2.Reconstruction, r.result).parts]
         req = self._request(sid)
         ingest = _parse(stages_pb2.IngestOutput, self.q.record(f"ingest:{sid}").result)
+        if kind == "features":
+            match_inputs = reconstruct_inputs.match_inputs(
+                req, ingest, feature_parts, int(self._sfm_setting("overlap", reconstruct_inputs.DEFAULT_OVERLAP)),
+                int(self._sfm_setting("match_frames_per_part", reconstruct_inputs.MATCH_FRAMES_PER_PART)))
+            self._expect(sid, "sfm-matches", len(match_inputs))
+            tasks = [_task("reconstruct", sid, m, "matches", m.frames[0].index) for m in match_inputs]
+            return tasks or self._sfm_mapping(sid, req, ingest, feature_parts)
         if kind == "matches":
-            return self._sfm_map(sid, req, ingest, feature_parts,
-                                 [p for r in matches for p in _parse(stages_pb2.Reconstruction, r.result).parts])
-        match_inputs = reconstruct_inputs.match_inputs(
-            req, ingest, feature_parts, int(self._sfm_setting("overlap", reconstruct_inputs.DEFAULT_OVERLAP)),
-            int(self._sfm_setting("match_frames_per_part", reconstruct_inputs.MATCH_FRAMES_PER_PART)))
-        self._expect(sid, "sfm-matches", len(match_inputs))
-        tasks = [_task("reconstruct", sid, m, "matches", m.frames[0].index) for m in match_inputs]
-        return tasks or self._sfm_map(sid, req, ingest, feature_parts, [])
+            return self._sfm_mapping(sid, req, ingest, feature_parts)
+        matches = self._sfm_parts(sid, "matches")
+        first = _parse(stages_pb2.Reconstruction, self.q.record(f"reconstruct:{sid}:mapping:0").result)
+        if kind == "mapping":
+            revisits = reconstruct_inputs.revisit_inputs(
+                req, ingest, feature_parts, [(p.first, p.second) for p in first.revisit_pairs],
+                int(self._sfm_setting("revisit_pairs_per_part", reconstruct_inputs.REVISIT_PAIRS_PER_PART)))
+            self._expect(sid, "sfm-revisits", len(revisits))
+            tasks = [_task("reconstruct", sid, m, "revisits", k) for k, m in enumerate(revisits)]
+            if tasks:
+                return tasks
+        return [_task("reconstruct", sid, reconstruct_inputs.map_input(
+            req, ingest, feature_parts, matches, first, self._sfm_parts(sid, "revisits") if kind == "revisits" else []))]
 
-    def _sfm_map(self, sid, req, ingest, features, matches) -> list[NewTask]:
+    def _sfm_parts(self, sid: str, kind: str) -> list[stages_pb2.SfmPart]:
+        """The parts of the survey's done `kind` ("matches", "revisits") reconstruct tasks."""
+        return [p for r in self.q.done_tasks(sid, "reconstruct", f"reconstruct:{sid}:{kind}:")
+                for p in _parse(stages_pb2.Reconstruction, r.result).parts]
+
+    def _sfm_mapping(self, sid, req, ingest, features) -> list[NewTask]:
+        """Once every sequential match is in: the survey's first mapping as a task of its own, or its mapping."""
+        matches = self._sfm_parts(sid, "matches")
+        if reconstruct_inputs.revisits_as_tasks(self.params.get("reconstruct", {})):
+            return [_task("reconstruct", sid, reconstruct_inputs.mapping_input(req, ingest, features, matches),
+                          "mapping", 0)]
         return [_task("reconstruct", sid, reconstruct_inputs.map_input(req, ingest, features, matches))]
 
     def _segment_tasks(self, rec: TaskRecord) -> list[NewTask]:
@@ -454,8 +479,9 @@ DAG: tuple[Node, ...] = (
     Node("reconstruct", ("ingest",), Pipeline._reconstruct_task,
          "one per few frames (their features), or one per survey (per_frame_tasks off)"),
     Node("reconstruct", ("reconstruct",), Pipeline._reconstruct_parts,
-         "one per few frames (their matches) once every frame's features are in; then one per survey (the mapping) "
-         "once every frame's matches are in"),
+         "one per few frames (their matches) once every frame's features are in; then one per survey (the first "
+         "mapping) once every frame's matches are in; then one per few revisit pairs (their matches); then one per "
+         "survey (the mapping that closes the loop)"),
     Node("segment", ("split",), Pipeline._segment_tasks, "one per face"),
     Node("merge", ("segment",), Pipeline._merge_task, "one per frame, once all its faces are segmented"),
     Node("align", ("reconstruct",), Pipeline._align_task, "one per survey and set of control frames"),

@@ -23,6 +23,16 @@ FRAMES_PER_PART = 4
 # pairs at overlap 10, one core: 4 frames a task, 1,126 frames loaded, 367 CPU s; 16, 745 loaded, 304 s; 32, 564,
 # 230 s; session 31). 16 leaves a 200-frame survey 13 match tasks to share out (at overlap 6, 543 frames loaded).
 MATCH_FRAMES_PER_PART = 16
+# The revisit pass's pairs, matched by "matches" tasks of their own after a "mapping" task has made the first
+# mapping and chosen them, this many pairs a task (0: chosen and matched inside the one mapping task, as before
+# session 32). Its matching was a third of that task (case-two's 175 revisit pairs: 41 CPU s in it, 45 s in one
+# task of their own with 102 frames loaded; session 32), the rest of which no added worker shares. 96: about as
+# many pairs as a task of MATCH_FRAMES_PER_PART frames with their sequential partners; case-two's 175 make 2 tasks.
+REVISIT_PAIRS_PER_PART = 96
+# and the stage's defaults that decide whether the mapping can be cut so (ReconstructParams)
+REVISIT_RADIUS_STEPS = 12.0
+MAPPER = "global"
+POINTS_AFTER_MAPPING = True
 
 
 def sequential_partners(names: list[str], index: int, overlap: int, quadratic: bool = True) -> list[str]:
@@ -53,6 +63,15 @@ def feature_inputs(request: survey_pb2.SurveyRequest, ingest: stages_pb2.IngestO
             for chunk in _chunks(frames, frames_per_part)]
 
 
+def _pair_input(request: survey_pb2.SurveyRequest, frames: dict[str, stages_pb2.Frame],
+                features: dict[str, stages_pb2.SfmPart], pairs: list[tuple[str, str]]) -> stages_pb2.ReconstructInput:
+    """A "matches" task: `pairs`, with every frame of them and its features."""
+    involved = sorted({n for pair in pairs for n in pair})
+    return stages_pb2.ReconstructInput(
+        survey_id=request.survey_id, frames=[frames[n] for n in involved], part="matches",
+        features=[features[n] for n in involved], pairs=[stages_pb2.FramePair(first=a, second=b) for a, b in pairs])
+
+
 def match_inputs(request: survey_pb2.SurveyRequest, ingest: stages_pb2.IngestOutput,
                  features: list[stages_pb2.SfmPart], overlap: int = DEFAULT_OVERLAP,
                  frames_per_part: int = MATCH_FRAMES_PER_PART) -> list[stages_pb2.ReconstructInput]:
@@ -60,25 +79,59 @@ def match_inputs(request: survey_pb2.SurveyRequest, ingest: stages_pb2.IngestOut
     every frame of them, and their features. A frame whose features are missing (its extraction failed) is in no
     pair (the mapping reports it unregistered)."""
     by_name = {p.frame: p for p in features if p.blob.sha256}
-    frames = sorted((f for f in ingest.frames if f.name in by_name), key=lambda f: f.name)
-    names = [f.name for f in frames]
-    at = {n: i for i, n in enumerate(names)}
-    with_partners = [n for i, n in enumerate(names) if sequential_partners(names, i, overlap)]
-    out = []
-    for chunk in _chunks(with_partners, frames_per_part):
-        pairs = [(n, m) for n in chunk for m in sequential_partners(names, at[n], overlap)]
-        involved = sorted({n for pair in pairs for n in pair})
-        out.append(stages_pb2.ReconstructInput(
-            survey_id=request.survey_id, frames=[frames[at[n]] for n in involved], part="matches",
-            features=[by_name[n] for n in involved],
-            pairs=[stages_pb2.FramePair(first=a, second=b) for a, b in pairs]))
-    return out
+    frames = {f.name: f for f in ingest.frames if f.name in by_name}
+    names = sorted(frames)
+    partners = {n: sequential_partners(names, i, overlap) for i, n in enumerate(names)}
+    return [_pair_input(request, frames, by_name, [(n, m) for n in chunk for m in partners[n]])
+            for chunk in _chunks([n for n in names if partners[n]], frames_per_part)]
+
+
+def revisits_as_tasks(settings: dict) -> bool:
+    """Whether a survey's mapping is cut in two around its revisit matching ("mapping" task, "matches" tasks of
+    the revisit pairs, the mapping that closes the loop), by its `stage.reconstruct` settings (`settings`; the
+    stage's defaults where unset): with per-frame tasks, the revisit pass on, a first mapping of poses alone (the
+    global mapper, points_after_mapping: its models travel without points) and revisit_pairs_per_part > 0."""
+    get = settings.get
+    return (bool(get("per_frame_tasks", PER_FRAME_TASKS)) and float(get("revisit_radius_steps", REVISIT_RADIUS_STEPS)) > 0
+            and get("mapper", MAPPER) == "global" and bool(get("points_after_mapping", POINTS_AFTER_MAPPING))
+            and int(get("revisit_pairs_per_part", REVISIT_PAIRS_PER_PART)) > 0)
+
+
+def mapping_input(request: survey_pb2.SurveyRequest, ingest: stages_pb2.IngestOutput,
+                  features: list[stages_pb2.SfmPart], matches: list[stages_pb2.SfmPart]) -> stages_pb2.ReconstructInput:
+    """The survey's first mapping ("mapping": it chooses the revisit pairs), from every frame's parts."""
+    msg = map_input(request, ingest, features, matches)
+    msg.part = "mapping"
+    return msg
+
+
+def revisit_inputs(request: survey_pb2.SurveyRequest, ingest: stages_pb2.IngestOutput,
+                   features: list[stages_pb2.SfmPart], pairs: list[tuple[str, str]],
+                   pairs_per_part: int = REVISIT_PAIRS_PER_PART) -> list[stages_pb2.ReconstructInput]:
+    """The revisit pairs a "mapping" task chose, as "matches" tasks of at most `pairs_per_part` pairs each (as
+    even as can be, in walk order, so that a task's frames are a few stretches of the walk): each with every
+    frame of its pairs and their features. A pair with a frame that has no features is left out."""
+    by_name = {p.frame: p for p in features if p.blob.sha256}
+    frames = {f.name: f for f in ingest.frames if f.name in by_name}
+    pairs = [(a, b) for a, b in pairs if a in frames and b in frames]
+    if not pairs:
+        return []
+    n = -(-len(pairs) // max(1, int(pairs_per_part)))
+    cuts = [round(k * len(pairs) / n) for k in range(n + 1)]
+    return [_pair_input(request, frames, by_name, pairs[cuts[k]:cuts[k + 1]]) for k in range(n)]
 
 
 def map_input(request: survey_pb2.SurveyRequest, ingest: stages_pb2.IngestOutput,
-              features: list[stages_pb2.SfmPart], matches: list[stages_pb2.SfmPart]) -> stages_pb2.ReconstructInput:
-    """The survey's mapping, from every frame's parts."""
+              features: list[stages_pb2.SfmPart], matches: list[stages_pb2.SfmPart],
+              first: stages_pb2.Reconstruction | None = None,
+              revisit_matches: list[stages_pb2.SfmPart] = ()) -> stages_pb2.ReconstructInput:
+    """The survey's mapping, from every frame's parts; after a "mapping" task, from its result `first` (the first
+    mapping and the revisit pairs it chose) and the revisit pairs' match parts."""
     msg = input(request, ingest)
     msg.features.extend(sorted(features, key=lambda p: p.frame))
     msg.matches.extend(sorted(matches, key=lambda p: p.frame))
+    if first is not None:
+        msg.first_mapping.CopyFrom(first.first_mapping)
+        msg.revisit_pairs.extend(first.revisit_pairs)
+        msg.revisit_matches.extend(sorted(revisit_matches, key=lambda p: p.frame))
     return msg

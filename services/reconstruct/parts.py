@@ -27,7 +27,8 @@ from .stage import (ReconstructionError, ReconstructParams, check_settings, colm
 # inlier matches that make a pair verified (stage._verified's threshold, COLMAP's min_num_inliers default)
 MIN_VERIFIED = 15
 # the name of the array that says what a blob holds, and the version of its layout
-_KIND, _FEATURES, _MATCHES = "kind", "firebim-sfm-features-1", "firebim-sfm-matches-1"
+_KIND, _FEATURES, _MATCHES, _MODELS = ("kind", "firebim-sfm-features-1", "firebim-sfm-matches-1",
+                                     "firebim-sfm-models-1")
 
 
 def _mask(work: pathlib.Path, size: tuple[int, int], params: ReconstructParams) -> pathlib.Path:
@@ -259,8 +260,6 @@ def assemble(db_path: pathlib.Path, image_dir: pathlib.Path, names: list[str], f
     """The survey's database from its parts: every frame of `names` with its features, every pair of the match
     parts with its matches and two-view geometry. A frame without features is written without any (it stays
     unregistered, as a frame the one-task extraction finds nothing in)."""
-    import pycolmap
-
     if not features:
         raise ReconstructionError("no frame has features")
     db_path = pathlib.Path(db_path)
@@ -268,26 +267,89 @@ def assemble(db_path: pathlib.Path, image_dir: pathlib.Path, names: list[str], f
     tmp = db_path.with_suffix(".assembling")
     db, ids = _new_database(tmp, image_dir, names, _mask(work, _size(features), params), params, features)
     try:
-        for blob_i, blob in enumerate(matches):
-            m = _load(blob, _MATCHES, f"match part {blob_i}")
-            for k in range(int(m["pairs"])):
-                a, b = map(str, m[f"p{k}_names"])
-                if a not in ids or b not in ids:
-                    continue   # a frame the survey's check dropped (unreadable, another size)
-                i, j = ids[a], ids[b]
-                if f"p{k}_matches" in m:
-                    db.write_matches(i, j, np.ascontiguousarray(m[f"p{k}_matches"], np.uint32).reshape(-1, 2))
-                if f"p{k}_config" in m:
-                    g = pycolmap.TwoViewGeometry()
-                    g.config = pycolmap.TwoViewGeometryConfiguration(int(m[f"p{k}_config"]))
-                    for m_name in ("E", "F", "H"):
-                        if f"p{k}_{m_name}" in m:
-                            setattr(g, m_name, np.asarray(m[f"p{k}_{m_name}"], np.float64))
-                    g.inlier_matches = np.ascontiguousarray(m[f"p{k}_inliers"], np.uint32).reshape(-1, 2)
-                    g.tri_angle = float(m[f"p{k}_tri_angle"])
-                    if f"p{k}_pose" in m:
-                        g.cam2_from_cam1 = pycolmap.Rigid3d(m[f"p{k}_pose"])
-                    db.write_two_view_geometry(i, j, g)
+        write_matches(db, ids, matches)
     finally:
         db.close()
     shutil.move(str(tmp), str(db_path))
+
+
+def write_matches(db, ids: dict[str, int], matches: list[bytes], what: str = "match part") -> int:
+    """The matches and two-view geometries of every pair of the match parts `matches` written into the open
+    database `db`, whose image id for each frame name is `ids` (a pair with a frame not in it is left out: one the
+    survey's check dropped, unreadable or of another size; so is a pair the database has matches of already, as
+    COLMAP's matching leaves it: a revisit pair that sequential matching paired too). Returns how many pairs were
+    written."""
+    import pycolmap
+
+    written = 0
+    for blob_i, blob in enumerate(matches):
+        m = _load(blob, _MATCHES, f"{what} {blob_i}")
+        for k in range(int(m["pairs"])):
+            a, b = map(str, m[f"p{k}_names"])
+            if a not in ids or b not in ids or db.exists_matches(ids[a], ids[b]):
+                continue
+            i, j = ids[a], ids[b]
+            if f"p{k}_matches" in m:
+                db.write_matches(i, j, np.ascontiguousarray(m[f"p{k}_matches"], np.uint32).reshape(-1, 2))
+            if f"p{k}_config" in m:
+                g = pycolmap.TwoViewGeometry()
+                g.config = pycolmap.TwoViewGeometryConfiguration(int(m[f"p{k}_config"]))
+                for m_name in ("E", "F", "H"):
+                    if f"p{k}_{m_name}" in m:
+                        setattr(g, m_name, np.asarray(m[f"p{k}_{m_name}"], np.float64))
+                g.inlier_matches = np.ascontiguousarray(m[f"p{k}_inliers"], np.uint32).reshape(-1, 2)
+                g.tri_angle = float(m[f"p{k}_tri_angle"])
+                if f"p{k}_pose" in m:
+                    g.cam2_from_cam1 = pycolmap.Rigid3d(m[f"p{k}_pose"])
+                db.write_two_view_geometry(i, j, g)
+            written += 1
+    return written
+
+
+# The files of a COLMAP model (Reconstruction.write, binary), as pack_models carries them.
+_MODEL_FILES = ("cameras.bin", "rigs.bin", "frames.bin", "images.bin", "points3D.bin")
+
+
+def pack_models(recs: dict) -> bytes:
+    """A mapping's models (index -> pycolmap.Reconstruction) as one blob for the next task: cameras, rigs, frames and
+    poses, without the 2-D and 3-D points (`Reconstruction.delete_all_points2D_and_points3D`). The poses are all a
+    loop's closure and the point triangulator need: the triangulator reads each frame's keypoints from the
+    database (case-two's first model: 37 MB written with its points, ~30 kB without; session 32)."""
+    import tempfile
+
+    import pycolmap
+
+    arrays: dict[str, np.ndarray] = {_KIND: np.array(_MODELS), "models": np.array(sorted(recs), np.int64)}
+    with tempfile.TemporaryDirectory() as tmp:
+        for idx, rec in recs.items():
+            slim = pycolmap.Reconstruction(rec)
+            slim.delete_all_points2D_and_points3D()
+            folder = pathlib.Path(tmp, str(idx))
+            folder.mkdir()
+            slim.write(str(folder))
+            for f in _MODEL_FILES:
+                if (folder / f).exists():
+                    arrays[f"m{idx}_{f}"] = np.frombuffer((folder / f).read_bytes(), np.uint8)
+    return _npz(**arrays)
+
+
+def unpack_models(blob: bytes, folder: pathlib.Path, what: str = "first mapping") -> dict:
+    """The models of a `pack_models` blob, written under `folder`/<index> (emptied first) and read back."""
+    import pycolmap
+
+    m = _load(blob, _MODELS, what)
+    folder = pathlib.Path(folder)
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir(parents=True)
+    recs = {}
+    for idx in (int(i) for i in m["models"]):
+        sub = folder / str(idx)
+        sub.mkdir()
+        for f in _MODEL_FILES:
+            if f"m{idx}_{f}" in m:
+                (sub / f).write_bytes(m[f"m{idx}_{f}"].tobytes())
+        try:
+            recs[idx] = pycolmap.Reconstruction(str(sub))
+        except Exception as exc:   # (pycolmap raises its own errors for a damaged model)
+            raise ReconstructionError(f"{what}: model {idx} unreadable ({exc})") from None
+    return recs

@@ -12,7 +12,7 @@ from firebim.runtime.config import build
 from firebim.runtime.stage import SURVEY_TASK_S, StageContext, StageInputError, StageSpec
 from firebim.runtime import workdir
 
-from .stage import ReconstructionError, ReconstructParams, Result, reconstruct, sfm_settings
+from .stage import ReconstructionError, ReconstructParams, Result, first_mapping, reconstruct, sfm_settings
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 
 
@@ -162,45 +162,81 @@ def work_entries(root: pathlib.Path) -> list[pathlib.Path]:
 
 def run(msg: stages_pb2.ReconstructInput, ctx: StageContext) -> stages_pb2.Reconstruction:
     params = build(ReconstructParams, dict(ctx.params.get("reconstruct", {})), "stage.reconstruct")
-    if msg.part and msg.part not in ("features", "matches"):
-        raise StageInputError(f"{msg.survey_id}: unknown reconstruct part {msg.part!r} (features, matches or none)")
+    if msg.part and msg.part not in ("features", "matches", "mapping"):
+        raise StageInputError(f"{msg.survey_id}: unknown reconstruct part {msg.part!r} "
+                              "(features, matches, mapping or none)")
     root = pathlib.Path(ctx.work_dir)
     # a survey's parts share one folder per worker, keyed by the survey; its mapping (or the one task) one keyed by
     # the frames' content: a survey redelivered to a restarted worker, or the same frames submitted again, resume
-    # from the cached features and matches
-    work = (root / "parts" / msg.survey_id if msg.part else
-            root / frames_digest([(f.name, f.image.sha256) for f in msg.frames]))
+    # from the cached features and matches (and the mapping that closes the loop, on the worker that made the first
+    # mapping, from its database)
+    mapping = msg.part in ("", "mapping")
+    work = (root / frames_digest([(f.name, f.image.sha256) for f in msg.frames]) if mapping else
+            root / "parts" / msg.survey_id)
     try:
         with workdir.in_use(work):
-            return _part(msg, ctx, params, work) if msg.part else _survey(msg, ctx, params, work)
+            if msg.part == "mapping":
+                return _first_mapping(msg, ctx, params, work)
+            return _survey(msg, ctx, params, work) if mapping else _part(msg, ctx, params, work)
     finally:
         workdir.trim(work_entries(root), int(params.work_limit_gb * 1e9), keep={work})
 
 
+def _given_parts(msg: stages_pb2.ReconstructInput, ctx: StageContext) -> tuple[dict[str, bytes], list[bytes]] | None:
+    """The features and sequential matches of a mapping's per-frame tasks, fetched; None for the one-task path."""
+    if not msg.features:
+        return None
+    return ({p.frame: ctx.store.get(p.blob) for p in msg.features if p.blob.sha256},
+            [ctx.store.get(p.blob) for p in msg.matches if p.blob.sha256])
+
+
+def _first_mapping(msg: stages_pb2.ReconstructInput, ctx: StageContext, params: ReconstructParams,
+                   work: pathlib.Path) -> stages_pb2.Reconstruction:
+    """A "mapping" task: the survey's first mapping from its parts, and the revisit pairs it calls for."""
+    if not msg.features:
+        raise StageInputError(f"{msg.survey_id}: a mapping task without features")
+    paths = _fetch_frames(msg.frames, ctx, work / "frames")
+    try:
+        models, pairs, info = first_mapping(work / "frames", work / "sfm", params, ctx.progress, paths,
+                                            _given_parts(msg, ctx))
+    except ReconstructionError as exc:
+        raise StageInputError(str(exc)) from None
+    ctx.log.info("first mapping of %s: %d/%d frames, %d revisit pairs to match", msg.survey_id,
+                 info["frames_registered"], len(paths), len(pairs))
+    return stages_pb2.Reconstruction(
+        first_mapping=ctx.store.put(models, "application/x-npz", f"sfm-first-mapping-{msg.survey_id}"),
+        revisit_pairs=[stages_pb2.FramePair(first=a, second=b) for a, b in pairs],
+        stats=stages_pb2.ReconstructionStats(frames_total=len(paths), frames_registered=info["frames_registered"],
+                                             map_seconds=info.get("map_seconds", 0.0), mode="first mapping"))
+
+
 def _survey(msg: stages_pb2.ReconstructInput, ctx: StageContext, params: ReconstructParams,
             work: pathlib.Path) -> stages_pb2.Reconstruction:
-    """The mapping of a survey's parts, or the whole reconstruction in one task."""
+    """The mapping of a survey's parts (after its "mapping" task, the one that closes the loop with the revisit
+    matches), or the whole reconstruction in one task."""
     paths = _fetch_frames(msg.frames, ctx, work / "frames")
-    given = None
-    if msg.features:
-        given = ({p.frame: ctx.store.get(p.blob) for p in msg.features if p.blob.sha256},
-                 [ctx.store.get(p.blob) for p in msg.matches if p.blob.sha256])
+    first = revisits = None
+    if msg.first_mapping.sha256:
+        first = ctx.store.get(msg.first_mapping)
+        revisits = ([(p.first, p.second) for p in msg.revisit_pairs],
+                    [ctx.store.get(p.blob) for p in msg.revisit_matches if p.blob.sha256])
     try:
         res = reconstruct(work / "frames", work / "sfm", msg.camera_height_m or DEFAULT_CAMERA_HEIGHT_M, params,
-                          ctx.progress, paths, given)
+                          ctx.progress, paths, _given_parts(msg, ctx), first, revisits)
     except ReconstructionError as exc:
         raise StageInputError(str(exc)) from None
     if msg.features:   # the per-frame tasks' time, where the one-task path reports its own
         res.stats["extract_seconds"] = sum(p.cpu_seconds for p in msg.features)
-        res.stats["match_seconds"] = sum(p.cpu_seconds for p in msg.matches)
+        res.stats["match_seconds"] = sum(p.cpu_seconds for p in [*msg.matches, *msg.revisit_matches])
     ctx.log.info("reconstructed %s: %d/%d frames, %d points, %s%s", msg.survey_id,
                  res.stats["frames_registered"], len(paths), len(res.xyz), res.stats["mode"],
-                 f" (from {len(msg.features)} feature and {len(msg.matches)} match parts)" if msg.features else "")
+                 f" (from {len(msg.features)} feature and {len(msg.matches) + len(msg.revisit_matches)} match parts)"
+                 if msg.features else "")
     return to_proto(res, ctx.store)
 
 
 # A part (features or matches of a few frames: seconds to minutes) that runs for an hour is stuck; a survey's
-# mapping, or the whole reconstruction in one task, grows with the survey.
+# mappings (its first, and the one that closes its loops), or the whole reconstruction in one task, grow with it.
 PART_TASK_S = 3600.0
 SPEC = StageSpec("reconstruct", stages_pb2.ReconstructInput, stages_pb2.Reconstruction, run, task_timeout_s=SURVEY_TASK_S,
-                 timeout_for=lambda msg: PART_TASK_S if msg.part else SURVEY_TASK_S)
+                 timeout_for=lambda msg: PART_TASK_S if msg.part in ("features", "matches") else SURVEY_TASK_S)

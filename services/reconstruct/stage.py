@@ -54,7 +54,8 @@ from scipy.spatial.transform import Rotation
 from firebim.runtime.panorama import DEFAULT_CAMERA_HEIGHT_M
 from firebim.runtime.similarity import AlignmentError, residuals, umeyama
 
-from .inputs import DEFAULT_OVERLAP, FRAMES_PER_PART, MATCH_FRAMES_PER_PART, PER_FRAME_TASKS
+from .inputs import (DEFAULT_OVERLAP, FRAMES_PER_PART, MAPPER, MATCH_FRAMES_PER_PART, PER_FRAME_TASKS,
+                     POINTS_AFTER_MAPPING, REVISIT_PAIRS_PER_PART, REVISIT_RADIUS_STEPS)
 
 log = logging.getLogger(__name__)
 
@@ -66,7 +67,7 @@ class ReconstructionError(RuntimeError):
 @dataclasses.dataclass
 class ReconstructParams:
     # "global" (default, registers sparse indoor tours) or "incremental".
-    mapper: str = "global"
+    mapper: str = MAPPER
     # Longest image side given to SIFT; larger frames are downscaled by COLMAP. 1600 costs 0.6x the extraction
     # but loses accuracy on a long loop (case-two 3.1 cm against 2.6) and a quarter of the points on real frames.
     max_image_size_px: int = 2048
@@ -91,6 +92,11 @@ class ReconstructParams:
     # Frames per matches task (the pairs of those frames with their partners): more, since each task loads and
     # indexes the features of every frame its pairs touch (inputs.MATCH_FRAMES_PER_PART; read by the coordinator).
     match_frames_per_part: int = MATCH_FRAMES_PER_PART
+    # Revisit pairs per matches task (inputs.REVISIT_PAIRS_PER_PART): with per-frame tasks, a survey's mapping is
+    # cut in two around the revisit pass's matching, a "mapping" task (the first mapping; it chooses the pairs),
+    # "matches" tasks of the pairs, and the mapping that closes the loop with them, so that added workers share that
+    # matching too. 0: the revisit pairs are matched inside the one mapping task (read by the coordinator).
+    revisit_pairs_per_part: int = REVISIT_PAIRS_PER_PART
     # Whose SIFT finds the features: "colmap" (COLMAP's own, VLFeat's detector) or "opencv" (OpenCV's SIFT: the
     # same DoG detector and 128-D descriptor, written into COLMAP's database as RootSIFT bytes as COLMAP writes its
     # own). Matching and mapping are COLMAP's either way. OpenCV's extraction is ~3x cheaper: case-two 3.93 CPU s per
@@ -147,7 +153,7 @@ class ReconstructParams:
     # apart in the walk are matched too (at most `revisit_pairs_per_frame` nearest per frame), and the loop is
     # closed with those matches (`revisit_close`). Sequential matching alone lets a loop drift on plain walls
     # (case-two with plain walls and a textured floor: 1.01 m RMSE; with revisits 0.065 m). 0 disables.
-    revisit_radius_steps: float = 12.0
+    revisit_radius_steps: float = REVISIT_RADIUS_STEPS
     revisit_pairs_per_frame: int = 8
     # How the revisit matches close the loop: "bundle" triangulates every match, the revisit pairs' too, from the
     # first mapping's poses (COLMAP's point triangulator merges the tracks the walk's return joins) and bundle-adjusts
@@ -171,7 +177,7 @@ class ReconstructParams:
     # the mapper's own retriangulation and refinement is more than half of a mapping (case-one's first 40 frames,
     # one thread: 23 of 40 s), and with the revisit pass it was run for a first model that the second replaces.
     # False: every mapping retriangulates and refines as the global mapper does (before session 15).
-    points_after_mapping: bool = True
+    points_after_mapping: bool = POINTS_AFTER_MAPPING
     # Blank the cap within this angle of the nadir (the surveyor); 0 disables.
     nadir_mask_deg: float = 35.0
     # Below this share of registered frames, the perspective-rig fallback runs.
@@ -261,7 +267,7 @@ def nadir_mask(width: int, height: int, deg: float) -> np.ndarray:
 _NOT_IN_DIGEST = ("min_points", "min_frame_points", "max_second_model_share", "max_gap_frames", "max_height_drift",
           "require_floor",
           # (how the work is cut into tasks does not change the result either)
-          "per_frame_tasks", "frames_per_part", "match_frames_per_part",
+          "per_frame_tasks", "frames_per_part", "match_frames_per_part", "revisit_pairs_per_part",
           "work_limit_gb")
 # Settings of the revisit pass only: they do not change the features, sequential matches or first mapping, so they
 # are kept out of that digest (a cached first pass stays valid) and stamp the revisit pass's own folder.
@@ -721,14 +727,28 @@ def revisit_pairs(centres: dict[str, np.ndarray], names: list[str], overlap: int
     return [(names[i], names[j]) for i, j in sorted(pairs)]
 
 
+def choose_revisits(work: pathlib.Path, names: list[str], recs: dict, params) -> list[tuple[str, str]]:
+    """The revisit pairs of a survey's first mapping `recs` (its largest model; `revisit_pairs`), its matches in
+    `work`/database.db; [] when the pass is off or nothing registered."""
+    if params.revisit_radius_steps <= 0 or not recs:
+        return []
+    best = max(recs.values(), key=lambda r: r.num_reg_images())
+    hops = match_hops(work / "database.db", names) if params.revisit_min_hops > 0 else None
+    return revisit_pairs(_poses_centres(best), names, params.overlap, params.revisit_radius_steps,
+                         params.revisit_pairs_per_frame, hops, params.revisit_min_hops)
+
+
 def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs: dict, params,
-             timings: dict) -> tuple[dict, dict, tuple | None]:
+             timings: dict, given: tuple[list[tuple[str, str]], list[bytes]] | None = None
+             ) -> tuple[dict, dict, tuple | None]:
     """The revisit pass (see ReconstructParams.revisit_radius_steps): the first mapping's models, or the loop closed
     with the revisit pairs matched too (`revisit_close`), when that registers no fewer frames and reshapes the walk
-    no more than closing a loop does (`path_change`). Works on a copy of the database, so the first pass's cache
-    stays as it was; resumable by its own stamp. Returns (models, the pass's figures for the stats, (the database,
-    image folder and names given back) the models were mapped from, for `_add_points`; None when the models have
-    their points already: the loop closed by bundle adjustment)."""
+    no more than closing a loop does (`path_change`). `given`: the revisit pairs (`choose_revisits`, by the
+    survey's "mapping" task) and their match parts (`parts.match`, by "matches" tasks), instead of choosing and
+    matching them here. Works on a copy of the database, so the first pass's cache stays as it was; resumable by its
+    own stamp. Returns (models, the pass's figures for the stats, (the database, image folder and names given back)
+    the models were mapped from, for `_add_points`; None when the models have their points already: the loop closed
+    by bundle adjustment)."""
     import pycolmap
 
     source = (work / "database.db", image_dir, None)
@@ -752,9 +772,7 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
     else:
         best = max(recs.values(), key=lambda r: r.num_reg_images())
         first = _poses_centres(best)
-        hops = match_hops(work / "database.db", names) if params.revisit_min_hops > 0 else None
-        pairs = revisit_pairs(first, names, params.overlap, params.revisit_radius_steps, params.revisit_pairs_per_frame,
-                              hops, params.revisit_min_hops)
+        pairs = list(given[0]) if given is not None else choose_revisits(work, names, recs, params)
         done = {"key": key, "pairs": len(pairs), "verified": 0, "used": False}
         if pairs:
             if folder.exists():
@@ -766,9 +784,19 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
             # frames are renamed inside this copy of the database, and back in the models mapped from it
             alias, map_dir = _aliases(db, image_dir, folder, names)
             (folder / "pairs.txt").write_text("".join(f"{alias.get(a, a)} {alias.get(b, b)}\n" for a, b in pairs))
-            pycolmap.match_image_pairs(db, matching_options=colmap_matching(params),
-                                       pairing_options=pycolmap.ImportedPairingOptions(
-                                           match_list_path=str(folder / "pairs.txt")))
+            if given is not None:
+                from .parts import write_matches
+                back = {v: k for k, v in alias.items()}
+                opened = pycolmap.Database.open(str(db))
+                try:
+                    write_matches(opened, {back.get(im.name, im.name): im.image_id for im in opened.read_all_images()},
+                                  list(given[1]), "revisit match part")
+                finally:
+                    opened.close()
+            else:
+                pycolmap.match_image_pairs(db, matching_options=colmap_matching(params),
+                                           pairing_options=pycolmap.ImportedPairingOptions(
+                                               match_list_path=str(folder / "pairs.txt")))
             done["verified"] = _verified(db, [(alias.get(a, a), alias.get(b, b)) for a, b in pairs])
             if done["verified"]:
                 back = {v: k for k, v in alias.items()}
@@ -1183,15 +1211,11 @@ def to_metric_frame(poses: dict[str, np.ndarray], order: list[str], xyz: np.ndar
     return moved, xyz_m, info
 
 
-def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
-                camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M,
-                params: ReconstructParams = ReconstructParams(), progress=lambda r: None,
-                frame_paths: list[pathlib.Path] | None = None,
-                parts: tuple[dict[str, bytes], list[bytes]] | None = None) -> Result:
-    """`parts`: (features by frame name, match parts) computed by the per-frame tasks (`parts.extract`,
-    `parts.match`); the database is assembled from them instead of extracting and matching here."""
-    frames_dir = pathlib.Path(frames_dir)
-    work = pathlib.Path(work_dir)
+def _prepare(frames_dir: pathlib.Path, work: pathlib.Path, params: ReconstructParams,
+             frame_paths: list[pathlib.Path] | None):
+    """A survey's frames checked and linked into `work`/images, and its cache stamps reset when its inputs or
+    settings changed. Returns (every frame, the usable ones, the skipped ones with why, the frame size, the usable
+    frames' names, the image folder)."""
     work.mkdir(parents=True, exist_ok=True)
     paths = frame_paths or sorted(p for p in frames_dir.iterdir() if p.suffix.lower() in (".jpg", ".jpeg", ".png"))
     check_settings(params)
@@ -1213,10 +1237,61 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
     image_dir.mkdir()
     for p in good:
         os.symlink(p.resolve(), image_dir / p.name)
-    names = [p.name for p in good]
-    t_all = time.perf_counter()
+    return paths, good, bad, size, [p.name for p in good], image_dir
+
+
+def first_mapping(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
+                  params: ReconstructParams = ReconstructParams(), progress=lambda r: None,
+                  frame_paths: list[pathlib.Path] | None = None,
+                  parts: tuple[dict[str, bytes], list[bytes]] | None = None
+                  ) -> tuple[bytes, list[tuple[str, str]], dict]:
+    """A survey's first mapping, as `reconstruct` maps it before its revisit pass (from `parts` as there), and the
+    revisit pairs it calls for (`choose_revisits`): the work of a survey's "mapping" task, whose pairs "matches"
+    tasks then match, so that the revisit pass's matching too is shared out among the workers (#17). Returns (its
+    models, `parts.pack_models`; the revisit pairs; frames registered and the timings). Only for a first mapping
+    that keeps no points of its own (the default: the global mapper with `points_after_mapping`): the models travel
+    as poses."""
+    from .parts import pack_models
+
+    if _mapping_kind(params) != "poses":
+        raise ReconstructionError("a survey's mapping is shared out only for a first mapping of poses alone (the "
+                                  "global mapper with points_after_mapping): map it in one task "
+                                  "(stage.reconstruct.revisit_pairs_per_part=0)")
+    frames_dir, work = pathlib.Path(frames_dir), pathlib.Path(work_dir)
+    _, good, _, size, names, image_dir = _prepare(frames_dir, work, params, frame_paths)
     recs, timings = _run_native(image_dir, work, names, size, params, progress, parts)
-    recs, revisit_stats, source = _revisit(work, image_dir, names, recs, params, timings)
+    t0 = time.perf_counter()
+    pairs = choose_revisits(work, names, recs, params)
+    timings["choose_seconds"] = time.perf_counter() - t0
+    registered = max((r.num_reg_images() for r in recs.values()), default=0)
+    return pack_models(recs), pairs, {"frames_registered": registered, "frames_usable": len(good),
+                                      **{k: round(v, 3) for k, v in timings.items()}}
+
+
+def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
+                camera_height_m: float = DEFAULT_CAMERA_HEIGHT_M,
+                params: ReconstructParams = ReconstructParams(), progress=lambda r: None,
+                frame_paths: list[pathlib.Path] | None = None,
+                parts: tuple[dict[str, bytes], list[bytes]] | None = None, first: bytes | None = None,
+                revisits: tuple[list[tuple[str, str]], list[bytes]] | None = None) -> Result:
+    """`parts`: (features by frame name, match parts) computed by the per-frame tasks (`parts.extract`,
+    `parts.match`); the database is assembled from them instead of extracting and matching here. `first`: the
+    survey's first mapping (`first_mapping`'s models), used instead of mapping here; `revisits`: with it, the
+    revisit pairs it chose and their match parts, for the revisit pass instead of choosing and matching them here."""
+    frames_dir = pathlib.Path(frames_dir)
+    work = pathlib.Path(work_dir)
+    paths, good, bad, size, names, image_dir = _prepare(frames_dir, work, params, frame_paths)
+    t_all = time.perf_counter()
+    if first is not None:
+        from .parts import unpack_models
+        if _mapping_kind(params) != "poses":
+            raise ReconstructionError("a first mapping given as poses needs the global mapper with "
+                                      "points_after_mapping (stage.reconstruct)")
+        unpack_models(first, work / "sparse")
+        (work / "mapped.stamp").write_text(_mapping_stamp(params))
+    recs, timings = _run_native(image_dir, work, names, size, params, progress, parts)
+    recs, revisit_stats, source = _revisit(work, image_dir, names, recs, params, timings,
+                                           revisits if first is not None else None)
     mode = f"equirectangular-{params.mapper}"
     rig_recs: dict = {}
     best = max(recs.values(), key=lambda r: r.num_reg_images()) if recs else None
