@@ -85,9 +85,10 @@ def st_frames(st) -> int:
 
 def sfm_tasks(frames: int) -> int:
     """SfM's tasks for a survey of `frames` frames: features of `frames_per_part` frames each, matches of
-    `match_frames_per_part` frames each with their partners (the last frame has no partner ahead), the first
-    mapping and the mapping that closes the loop (stage.reconstruct's defaults). No revisit pairs to match between
-    them: this walk's 11 frames are each within 3 verified sequential pairs of every other (revisit_min_hops 4)."""
+    `match_frames_per_part` frames each with their partners (the last frame has no partner ahead), one
+    mapping (stage.reconstruct's defaults; with the revisit pass shared out, `revisits_as_tasks`, the first mapping
+    and the one that closes the loop, and no revisit pairs to match between them: this walk's 11 frames are each
+    within 3 verified sequential pairs of every other, revisit_min_hops 4)."""
     from firebim.reconstruct.inputs import FRAMES_PER_PART as per_part, MATCH_FRAMES_PER_PART as match_per_part
     from firebim.reconstruct.inputs import revisits_as_tasks
     return -(-frames // per_part) + -(-(frames - 1) // match_per_part) + (2 if revisits_as_tasks({}) else 1)

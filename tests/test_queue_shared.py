@@ -29,11 +29,14 @@ N_FRAMES, N_FACES = 4, 18
 class Coordinator:
     """A coordinator's queue and pipeline with `threads` loops that lease every stage's tasks, run the fakes and
     ack them (as its workers would), and sweep expired leases."""
+    # SfM's parts one frame each, and its mapping cut around the revisit pairs' matching (off by default), so that
+    # its every fan-in is raced by the two coordinators
+    SFM = {"frames_per_part": 1, "match_frames_per_part": 1, "revisit_pairs_per_part": 96}
 
     def __init__(self, url: str, store: LocalBlobStore, handlers: dict, acks: collections.Counter, name: str):
         self.q = TaskQueue(url, lease_s=1.0)
         # SfM's parts one frame each: the most fan-in
-        self.p = Pipeline(self.q, store, {"reconstruct": {"frames_per_part": 1, "match_frames_per_part": 1}})
+        self.p = Pipeline(self.q, store, {"reconstruct": self.SFM})
         self.handlers, self.acks, self.name = handlers, acks, name
         self.stop = threading.Event()
         self.errors: list[BaseException] = []
@@ -108,12 +111,13 @@ def test_two_coordinators_on_one_queue_finish_every_survey_with_each_effect_once
                                                                                   monkeypatch):
     a, acks, log, states = _run(pg_server, tmp_path, kill, monkeypatch)
     assert states == {s: survey_pb2.SURVEY_STATE_SUCCEEDED for s in SURVEYS}, states
-    # ingest, split, segment, merge; reconstruct's features and matches per frame (none for the last), its first
-    # mapping, one task for the revisit pairs the fake chooses (those of these frames: fewer than a task's 96) and
-    # the mapping that closes the loop; the four per survey
+    # ingest, split, segment, merge; reconstruct's features and matches per frame (none for the last) and mapping
+    # (shared out, `revisits_as_tasks`: its first mapping, one task for the revisit pairs the fake chooses, those of
+    # these frames, and the mapping that closes the loop); the four per survey
+    from firebim.reconstruct.inputs import revisits_as_tasks
     revisit_tasks = int(any(max(int(a[1]), int(b[1])) < N_FRAMES for a, b in test_dag.REVISITS))
-    tasks_per_survey = (1 + N_FRAMES + N_FRAMES * N_FACES + N_FRAMES + 2 * N_FRAMES + 1 + revisit_tasks
-                        + 4)   # (frames_per_part 1)
+    tasks_per_survey = (1 + N_FRAMES + N_FRAMES * N_FACES + N_FRAMES + 2 * N_FRAMES
+                        + (1 + revisit_tasks if revisits_as_tasks(Coordinator.SFM) else 0) + 4)   # (frames_per_part 1)
     for sid in SURVEYS:
         recs = a.q.survey_tasks(sid)
         assert len(recs) == tasks_per_survey and all(r.state == "done" for r in recs), \

@@ -8,8 +8,9 @@ thread each, the per-frame parts (features, matches) shared out as the queue sha
 Workers are processes running the reconstruct stage's own part functions (firebim.reconstruct.parts), each on one
 thread, pulling the next part when done (a pool: what several workers on the queue do; a match part reads the
 features it needs from a folder they are written to once, as a worker fetches them from the store, without the bus's
-transfers); the mapping then runs in this process, as one task (or, as the coordinator cuts it by default since
-session 32, the first mapping, the revisit pairs' matches in the pool, then the mapping that closes the loop). Each worker (and the mapping) is held to one core of
+transfers); the mapping then runs as one task (or, with `--set revisit_pairs_per_part=96`, as
+the coordinator then cuts it: the first mapping, the revisit pairs' matches in the pool, then the mapping that closes
+the loop), on a worker of the pool. Each worker (and the mapping) is held to one core of
 its own (CPU affinity, as a container given one CPU is; `--no-pin`: not held): COLMAP's matching runs its matcher
 and its verifier in threads of their own even with one thread asked for (a part took 5.45 s of CPU in 4.48 s), so an
 unpinned lone worker borrows the idle core and the comparison with two is not one of one core per worker. Prints one
@@ -82,19 +83,43 @@ def _match(args):
     return parts.match(pairs, frames, {n: (store / f"{n}.npz").read_bytes() for n in names}, work, params)
 
 
+def _mapping(args):
+    """A mapping task on a pool worker: its parts read from the pool's store folder (as a worker fetches them from
+    the store). `first` given ("first"): the survey's first mapping and its revisit pairs; else the mapping, or with
+    `closing` (the first mapping's models, the revisit pairs and the files of their match parts) the mapping that
+    closes the loop."""
+    from firebim.reconstruct.stage import first_mapping, reconstruct
+    kind, frames, store, names, match_files, work, params, cam_h, closing = args
+    given = ({n: (store / f"{n}.npz").read_bytes() for n in names}, [f.read_bytes() for f in match_files])
+    if kind == "first":
+        return first_mapping(frames, work, params, parts=given)
+    if closing is None:
+        return reconstruct(frames, work, cam_h, params, parts=given)
+    models, pairs, revisit_files = closing
+    return reconstruct(frames, work, cam_h, params, parts=given, first=models,
+                       revisits=(pairs, [f.read_bytes() for f in revisit_files]))
+
+
+def _put(store: pathlib.Path, prefix: str, blobs: list[bytes]) -> list[pathlib.Path]:
+    """Parts written once to the pool's store folder; their files."""
+    files = [store / f"{prefix}-{k}.npz" for k in range(len(blobs))]
+    for f, b in zip(files, blobs):
+        f.write_bytes(b)
+    return files
+
+
 def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params, workers: int, cam_h: float,
               pin: bool = True, settings: dict | None = None) -> dict:
     """The survey's parts cut as the coordinator cuts them (reconstruct/inputs.py), computed by `workers`
-    processes (each held to a core of its own with `pin`), then the mapping (on one core with `pin`). Where the
-    coordinator shares out the revisit pass (`revisits_as_tasks` of `settings`), the mapping is the first mapping,
-    the revisit pairs' match parts computed by the workers, and the mapping that closes the loop: with one worker
-    in the first mapping's folder (the same worker), with more in a folder of its own (another worker, which
-    assembles the database again: the dearer case)."""
+    processes (each held to a core of its own with `pin`), then the mapping, on one of them. Where the coordinator
+    shares out the revisit pass (`revisits_as_tasks` of `settings`), the mapping is the first mapping, the revisit
+    pairs' match parts, and the mapping that closes the loop: with one worker in the first mapping's folder (the same
+    worker), with more in a folder of its own (another worker, which assembles the database again: the dearer
+    case)."""
     import multiprocessing
 
     from firebim.reconstruct import parts
     from firebim.reconstruct.inputs import feature_inputs, match_inputs, revisit_inputs, revisits_as_tasks
-    from firebim.reconstruct.stage import first_mapping, reconstruct
     from firebim.v1 import stages_pb2, survey_pb2
     ingest = stages_pb2.IngestOutput(frames=[stages_pb2.Frame(name=n, index=i) for i, n in enumerate(names)])
     req = survey_pb2.SurveyRequest(survey_id="bench")
@@ -122,21 +147,26 @@ def run_parts(frames: pathlib.Path, names: list[str], work: pathlib.Path, params
                 for k, t in enumerate(match_inputs(req, ingest, refs, params.overlap, params.match_frames_per_part))]
         matches = list(pool.map(_match, jobs))
         t2 = time.perf_counter()
+        # the mapping tasks on a worker of the pool too, as the queue gives them to one (in this driver, which holds
+        # every part, they ran 19-52 % slower after the two-worker pool than after the one-worker one in sessions
+        # 29-30, and 2x slower than alone in session 32's first runs)
+        match_files = _put(store, "match", matches)
+        common = (frames, store, sorted(feats), match_files)
         shared, revisits = revisits_as_tasks(settings or {}), []
         if shared:
-            with _pinned(pin):
-                models, pairs, _ = first_mapping(frames, work / "sfm", params, parts=(feats, matches))
+            models, pairs, _ = pool.submit(_mapping, ("first", *common, work / "sfm", params, cam_h, None)).result()
             t_first = time.perf_counter()
             jobs = [([(p.first, p.second) for p in t.pairs], frames, store, [f.name for f in t.frames],
                      work / f"s-r{k}", params)
                     for k, t in enumerate(revisit_inputs(req, ingest, refs, pairs, params.revisit_pairs_per_part))]
             revisits = list(pool.map(_match, jobs))
             t_revisits = time.perf_counter()
-    with _pinned(pin):
-        res = (reconstruct(frames, work / ("sfm" if workers == 1 else "close"), cam_h, params, parts=(feats, matches),
-                           first=models, revisits=(pairs, revisits)) if shared else
-               reconstruct(frames, work / "sfm", cam_h, params, parts=(feats, matches)))
-    t3 = time.perf_counter()
+            closing = (models, pairs, _put(store, "revisit", revisits))
+            res = pool.submit(_mapping, ("close", *common, work / ("sfm" if workers == 1 else "close"), params,
+                                         cam_h, closing)).result()
+        else:
+            res = pool.submit(_mapping, ("map", *common, work / "sfm", params, cam_h, None)).result()
+        t3 = time.perf_counter()
     phases = ({"first_mapping_s": t_first - t2, "revisit_matches_s": t_revisits - t_first, "close_s": t3 - t_revisits,
                "revisit_tasks": len(revisits)} if shared else {})
     return {"res": res, "features_s": t1 - t0, "matches_s": t2 - t1, "mapping_s": t3 - t2, **phases, "wall_s": t3 - t0,

@@ -24,11 +24,14 @@ FRAMES_PER_PART = 4
 # 230 s; session 31). 16 leaves a 200-frame survey 13 match tasks to share out (at overlap 6, 543 frames loaded).
 MATCH_FRAMES_PER_PART = 16
 # The revisit pass's pairs, matched by "matches" tasks of their own after a "mapping" task has made the first
-# mapping and chosen them, this many pairs a task (0: chosen and matched inside the one mapping task, as before
-# session 32). Its matching was a third of that task (case-two's 175 revisit pairs: 41 CPU s in it, 45 s in one
-# task of their own with 102 frames loaded; session 32), the rest of which no added worker shares. 96: about as
-# many pairs as a task of MATCH_FRAMES_PER_PART frames with their sequential partners; case-two's 175 make 2 tasks.
-REVISIT_PAIRS_PER_PART = 96
+# mapping and chosen them, this many pairs a task; 0 (the default): chosen and matched inside the one mapping task.
+# Built and tested in session 32, not the default: measured alone it moves the revisit matching out of the serial
+# mapping (case-two's cached first mapping, one core: the revisit pass 57-63 CPU s matched in the task, the closure
+# from given match parts 23-27 s, the 175 pairs as two match parts 42 s), but in the scale-out bench the closure
+# took 43-59 s there, and the bench's mapping phase came out 128-150 s with one worker against 84 s for the one
+# mapping task in the same run (`tools/bench_sfm_workers.py case-two --set revisit_pairs_per_part=96`), so it
+# does not pay yet; 96 (about a match task's pairs; case-two's 177 make 2 tasks) turns it on.
+REVISIT_PAIRS_PER_PART = 0
 # and the stage's defaults that decide whether the mapping can be cut so (ReconstructParams)
 REVISIT_RADIUS_STEPS = 12.0
 MAPPER = "global"

@@ -95,7 +95,8 @@ class ReconstructParams:
     # Revisit pairs per matches task (inputs.REVISIT_PAIRS_PER_PART): with per-frame tasks, a survey's mapping is
     # cut in two around the revisit pass's matching, a "mapping" task (the first mapping; it chooses the pairs),
     # "matches" tasks of the pairs, and the mapping that closes the loop with them, so that added workers share that
-    # matching too. 0: the revisit pairs are matched inside the one mapping task (read by the coordinator).
+    # matching too. 0 (the default, session 32: it did not pay in the scale-out bench): the revisit pairs are
+    # matched inside the one mapping task (read by the coordinator).
     revisit_pairs_per_part: int = REVISIT_PAIRS_PER_PART
     # Whose SIFT finds the features: "colmap" (COLMAP's own, VLFeat's detector) or "opencv" (OpenCV's SIFT: the
     # same DoG detector and 128-D descriptor, written into COLMAP's database as RootSIFT bytes as COLMAP writes its
@@ -163,7 +164,8 @@ class ReconstructParams:
     # 1.29 cm against 1.11 (first mapping 4.6 cm), 22 CPU s against 52 (the second mapping 36 s, then its points
     # 16 s); case-one 1.8 mm against 1.5 mm; the plain-walled scenes, whose first mappings drift more, settle in 2-4
     # cheap rounds (case-two-plain-floor 4.63 cm, case-one-plain-floor 2.04 cm; a second mapping 4.8-5.3 and 2.03).
-    # The mapping is the part of a survey's SfM that no added worker shares (#17's scale-out).
+    # The mapping is the part of a survey's SfM that no added worker shares (#17's scale-out; `revisit_pairs_per_part`
+    # shares out the revisit pairs' matching).
     revisit_close: str = "bundle"
     # ... and only frames that the verified sequential matches join through at least this many pairs: with quadratic
     # overlap (offsets 1, 2, 4, 8 ...) any two frames of a straight stretch that are within the radius (12 steps) are
