@@ -63,6 +63,11 @@ CREATE TABLE IF NOT EXISTS expectations (
 DEFAULT_SPLIT = dataclasses.asdict(SplitSection())
 
 
+def _sfm_parts(records: list[TaskRecord]) -> list[stages_pb2.SfmPart]:
+    """The SfM parts the reconstruct part tasks `records` made."""
+    return [p for r in records for p in _parse(stages_pb2.Reconstruction, r.result).parts]
+
+
 def _task(stage: str, survey_id: str, msg, *parts) -> NewTask:
     tid = ":".join([stage, survey_id, *[str(p) for p in parts]])
     return NewTask(tid, survey_id, stage, msg.SerializeToString(), msg.DESCRIPTOR.full_name)
@@ -298,6 +303,7 @@ class Pipeline:
         kind = rec.task_id.split(":")[2] if rec.task_id.count(":") >= 3 else ""
         if kind not in ("features", "matches", "mapping", "revisits"):
             return []   # the mapping itself: align and project follow it
+        done = []
         if kind in ("matches", "revisits"):
             done = self.q.done_tasks(sid, "reconstruct", f"reconstruct:{sid}:{kind}:")
             if len(done) < (self._expected(sid, f"sfm-{kind}") or 0):
@@ -305,7 +311,7 @@ class Pipeline:
         features = self.q.done_tasks(sid, "reconstruct", f"reconstruct:{sid}:features:")
         if len(features) < (self._expected(sid, "sfm-features") or 0):
             return []
-        feature_parts = [p for r in features for p in _parse(stages_pb2.Reconstruction, r.result).parts]
+        feature_parts = _sfm_parts(features)
         req = self._request(sid)
         ingest = _parse(stages_pb2.IngestOutput, self.q.record(f"ingest:{sid}").result)
         if kind == "features":
@@ -314,10 +320,9 @@ class Pipeline:
                 int(self._sfm_setting("match_frames_per_part", reconstruct_inputs.MATCH_FRAMES_PER_PART)))
             self._expect(sid, "sfm-matches", len(match_inputs))
             tasks = [_task("reconstruct", sid, m, "matches", m.frames[0].index) for m in match_inputs]
-            return tasks or self._sfm_mapping(sid, req, ingest, feature_parts)
+            return tasks or self._sfm_mapping(sid, req, ingest, feature_parts, [])
         if kind == "matches":
-            return self._sfm_mapping(sid, req, ingest, feature_parts)
-        matches = self._sfm_parts(sid, "matches")
+            return self._sfm_mapping(sid, req, ingest, feature_parts, _sfm_parts(done))
         first = _parse(stages_pb2.Reconstruction, self.q.record(f"reconstruct:{sid}:mapping:0").result)
         if kind == "mapping":
             revisits = reconstruct_inputs.revisit_inputs(
@@ -327,17 +332,12 @@ class Pipeline:
             tasks = [_task("reconstruct", sid, m, "revisits", k) for k, m in enumerate(revisits)]
             if tasks:
                 return tasks
+        matches = _sfm_parts(self.q.done_tasks(sid, "reconstruct", f"reconstruct:{sid}:matches:"))
         return [_task("reconstruct", sid, reconstruct_inputs.map_input(
-            req, ingest, feature_parts, matches, first, self._sfm_parts(sid, "revisits") if kind == "revisits" else []))]
+            req, ingest, feature_parts, matches, first, _sfm_parts(done)))]
 
-    def _sfm_parts(self, sid: str, kind: str) -> list[stages_pb2.SfmPart]:
-        """The parts of the survey's done `kind` ("matches", "revisits") reconstruct tasks."""
-        return [p for r in self.q.done_tasks(sid, "reconstruct", f"reconstruct:{sid}:{kind}:")
-                for p in _parse(stages_pb2.Reconstruction, r.result).parts]
-
-    def _sfm_mapping(self, sid, req, ingest, features) -> list[NewTask]:
+    def _sfm_mapping(self, sid, req, ingest, features, matches) -> list[NewTask]:
         """Once every sequential match is in: the survey's first mapping as a task of its own, or its mapping."""
-        matches = self._sfm_parts(sid, "matches")
         if reconstruct_inputs.revisits_as_tasks(self.params.get("reconstruct", {})):
             return [_task("reconstruct", sid, reconstruct_inputs.mapping_input(req, ingest, features, matches),
                           "mapping", 0)]

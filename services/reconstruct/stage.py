@@ -786,9 +786,9 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
             # frames are renamed inside this copy of the database, and back in the models mapped from it
             alias, map_dir = _aliases(db, image_dir, folder, names)
             (folder / "pairs.txt").write_text("".join(f"{alias.get(a, a)} {alias.get(b, b)}\n" for a, b in pairs))
+            back = {v: k for k, v in alias.items()}
             if given is not None:
                 from .parts import write_matches
-                back = {v: k for k, v in alias.items()}
                 opened = pycolmap.Database.open(str(db))
                 try:
                     write_matches(opened, {back.get(im.name, im.name): im.image_id for im in opened.read_all_images()},
@@ -801,7 +801,6 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
                                                match_list_path=str(folder / "pairs.txt")))
             done["verified"] = _verified(db, [(alias.get(a, a), alias.get(b, b)) for a, b in pairs])
             if done["verified"]:
-                back = {v: k for k, v in alias.items()}
                 closed_by = "remap"
                 if params.revisit_close == "bundle":
                     # (on a copy: the rounds work in place, and an unsettled or refused closure keeps the first)
@@ -1242,6 +1241,14 @@ def _prepare(frames_dir: pathlib.Path, work: pathlib.Path, params: ReconstructPa
     return paths, good, bad, size, [p.name for p in good], image_dir
 
 
+def _require_poses_mapping(params: ReconstructParams) -> None:
+    """A first mapping travels between tasks as poses alone (`parts.pack_models`): only one that keeps no points."""
+    if _mapping_kind(params) != "poses":
+        raise ReconstructionError("a survey's mapping is shared out only for a first mapping of poses alone (the "
+                                  "global mapper with points_after_mapping): map it in one task "
+                                  "(stage.reconstruct.revisit_pairs_per_part=0)")
+
+
 def first_mapping(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
                   params: ReconstructParams = ReconstructParams(), progress=lambda r: None,
                   frame_paths: list[pathlib.Path] | None = None,
@@ -1255,10 +1262,7 @@ def first_mapping(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
     as poses."""
     from .parts import pack_models
 
-    if _mapping_kind(params) != "poses":
-        raise ReconstructionError("a survey's mapping is shared out only for a first mapping of poses alone (the "
-                                  "global mapper with points_after_mapping): map it in one task "
-                                  "(stage.reconstruct.revisit_pairs_per_part=0)")
+    _require_poses_mapping(params)
     frames_dir, work = pathlib.Path(frames_dir), pathlib.Path(work_dir)
     _, good, _, size, names, image_dir = _prepare(frames_dir, work, params, frame_paths)
     recs, timings = _run_native(image_dir, work, names, size, params, progress, parts)
@@ -1286,9 +1290,7 @@ def reconstruct(frames_dir: str | pathlib.Path, work_dir: str | pathlib.Path,
     t_all = time.perf_counter()
     if first is not None:
         from .parts import unpack_models
-        if _mapping_kind(params) != "poses":
-            raise ReconstructionError("a first mapping given as poses needs the global mapper with "
-                                      "points_after_mapping (stage.reconstruct)")
+        _require_poses_mapping(params)
         unpack_models(first, work / "sparse")
         (work / "mapped.stamp").write_text(_mapping_stamp(params))
     recs, timings = _run_native(image_dir, work, names, size, params, progress, parts)
