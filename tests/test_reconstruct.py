@@ -502,7 +502,8 @@ def test_the_revisit_pass_shared_out_as_tasks_closes_the_loop_as_the_one_mapping
     frames = small_survey / "frames"
     # a straight walk: sequential matching of the next 2 frames only, and no hop filter, so that the frames 3 to 12
     # steps apart are revisit pairs (their matches verify: the walk sees the same corridor)
-    P = ReconstructParams(max_image_size_px=768, overlap=2, revisit_min_hops=0)
+    # (every feature: the revisit tasks match all a frame has, the one task only those sequential matching repeated)
+    P = ReconstructParams(max_image_size_px=768, overlap=2, revisit_min_hops=0, revisit_feature_min_pairs=0)
     names, features, matches = _survey_parts(frames, tmp_path / "parts", P)
     models, pairs, info = first_mapping(frames, tmp_path / "first", P, parts=(features, matches))
     assert info["frames_registered"] == len(names) and len(pairs) >= 10
@@ -758,6 +759,56 @@ def test_frames_named_with_spaces_close_their_loop_as_others_do(tmp_path):
     assert res.stats["revisit_pairs_verified"] >= 30 and res.stats["revisit_used"], \
         {k: v for k, v in res.stats.items() if "revisit" in k}
     assert all(f.registered for f in res.frames) and all(" " in f.name for f in res.frames)
+
+
+def test_revisit_pairs_matched_on_the_features_the_walk_saw_again_close_the_loop_for_less(tmp_path):
+    """The revisit pass matches each frame on the features its sequential matches verified in 2 pairs or more
+    (`revisit_feature_min_pairs`, #17: the matching costs in proportion to the features, and it runs inside the
+    survey's one mapping task): a fraction of the frame's features, a fraction of the CPU of matching them all,
+    the loop closed all the same (the walk within 1 cm of the all-features closure), and the matches written
+    against the frames' own keypoints (their descriptors agree; indices left in the subset's numbering would pair
+    unrelated features)."""
+    import pycolmap
+    from firebim.demo import ensure_scene
+    frames = ensure_scene(ROOT / "scenes" / "smoke.yaml") / "frames"   # a walk that comes back along its corridor
+    work = tmp_path / "sfm"
+    runs = {}
+    for min_pairs in (2, 0):   # the same folder: features, sequential matches and first mapping cached
+        P = ReconstructParams(max_image_size_px=1024, revisit_min_hops=0, revisit_feature_min_pairs=min_pairs)
+        runs[min_pairs] = reconstruct(frames, work, 1.6, P)
+        if min_pairs:
+            revisit_db = work / "revisit" / "database.db"
+            db = pycolmap.Database.open(str(revisit_db))
+            try:
+                ids = {im.image_id: im.name for im in db.read_all_images()}
+                keypoints = np.mean([len(db.read_keypoints(i)) for i in ids])
+                pair_ids, geometries = db.read_two_view_geometries()
+                descriptors = {i: np.asarray(db.read_descriptors(i).data, np.float32) for i in ids}
+            finally:
+                db.close()
+            order = {n: k for k, n in enumerate(sorted(ids.values()))}
+            gaps = []
+            for pid, g in zip(pair_ids, geometries):
+                a, b = pycolmap.pair_id_to_image_pair(pid)
+                inl = np.asarray(g.inlier_matches, np.int64).reshape(-1, 2)
+                if abs(order[ids[a]] - order[ids[b]]) > P.overlap and len(inl) >= 15:   # a revisit pair
+                    gaps.append(np.linalg.norm(descriptors[a][inl[:, 0]] - descriptors[b][inl[:, 1]], axis=1).mean())
+                    shuffled = np.linalg.norm(descriptors[a][inl[:, 0]] - descriptors[b][np.roll(inl[:, 1], 7)], axis=1)
+                    assert gaps[-1] < 0.6 * shuffled.mean(), (ids[a], ids[b], gaps[-1], shuffled.mean())
+            assert gaps, "no revisit pair verified"
+    few, every = runs[2].stats, runs[0].stats
+    assert few["revisit_used"] and every["revisit_used"], (few, every)
+    assert few["revisit_features_per_frame"] < 0.7 * keypoints, (few["revisit_features_per_frame"], keypoints)
+    assert "revisit_features_per_frame" not in every
+    # (this short walk repeats half its features; case-two's loop 17 %, matched in 6.5 CPU s against 37.4)
+    assert few["revisit_match_cpu_seconds"] < 0.9 * every["revisit_match_cpu_seconds"], \
+        (few["revisit_match_cpu_seconds"], every["revisit_match_cpu_seconds"])
+    assert few["revisit_pairs_verified"] >= 10, few
+    names = [f.name for f in runs[0].frames]
+    ca, cb = runs[2].centres(), runs[0].centres()
+    A, B = np.array([ca[n] for n in names]), np.array([cb[n] for n in names])
+    walk = float(np.sqrt(np.mean(residuals(umeyama(A, B), A, B) ** 2)))
+    assert walk < 0.01, f"the two closures differ by {walk * 100:.2f} cm RMS"
 
 
 def test_the_work_folder_is_kept_within_its_limit_least_recently_used_first(tmp_path):

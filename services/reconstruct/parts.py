@@ -255,6 +255,83 @@ def match(pairs: list[tuple[str, str]], image_dir: pathlib.Path, features: dict[
     return _npz(**out)
 
 
+# A frame with fewer repeated features than this is matched on all it has in the revisit pass (`match_repeated`):
+# plain walls repeat few (case-two-plain-floor: 185 a frame in 2 pairs or more), too few to verify a revisit pair on
+# (0 of 187 verified, the loop left open at 14.2 cm against 5.3 cm with every feature; session 33), and their
+# frames have few features to match anyway (the whole pass's matching there 7.9 CPU s against case-two's 39).
+REVISIT_MIN_REPEATED = 1000
+
+
+def repeated_features(db, names: list[str], min_pairs: int) -> dict[str, np.ndarray]:
+    """The keypoints (sorted indices) of each of `names` that are inlier matches of at least `min_pairs` verified
+    pairs (MIN_VERIFIED inliers) in the open database `db`; a frame with none has an empty array."""
+    import pycolmap
+
+    ids = {im.image_id: im.name for im in db.read_all_images()}
+    want = set(names)
+    seen: dict[str, list[np.ndarray]] = {n: [] for n in names}
+    pair_ids, geometries = db.read_two_view_geometries()
+    for pid, g in zip(pair_ids, geometries):
+        inliers = np.asarray(g.inlier_matches, np.int64).reshape(-1, 2)
+        if len(inliers) < MIN_VERIFIED:
+            continue
+        a, b = (ids.get(i) for i in pycolmap.pair_id_to_image_pair(pid))
+        for name, column in ((a, 0), (b, 1)):
+            if name in want:
+                seen[name].append(inliers[:, column])
+    out = {}
+    for n, cols in seen.items():
+        if not cols:
+            out[n] = np.zeros(0, np.int64)
+            continue
+        kp, count = np.unique(np.concatenate(cols), return_counts=True)
+        out[n] = kp[count >= min_pairs]
+    return out
+
+
+def match_repeated(db_path: pathlib.Path, image_dir: pathlib.Path, pairs: list[tuple[str, str]],
+                   work: pathlib.Path, params: ReconstructParams) -> tuple[bytes, int]:
+    """`match` on each frame's features that the survey's database at `db_path` (its sequential matches) verified
+    in at least `params.revisit_feature_min_pairs` pairs (`repeated_features`; every feature of a frame with fewer
+    than REVISIT_MIN_REPEATED of them), the matches' and inliers' indices
+    mapped back to the frame's own keypoints, so the part is written into that database as any match part is: the
+    revisit pass's matching (stage.ReconstructParams.revisit_feature_min_pairs). Returns (the part, the mean
+    number of features a frame was matched with)."""
+    import pycolmap
+
+    names = sorted({n for pair in pairs for n in pair})
+    db = pycolmap.Database.open(str(db_path))
+    try:
+        keep = repeated_features(db, names, params.revisit_feature_min_pairs)
+        by_name = {im.name: im for im in db.read_all_images()}
+        cameras = {c.camera_id: c for c in db.read_all_cameras()}
+        features = {}
+        for n in names:
+            if n not in by_name:
+                continue
+            im = by_name[n]
+            kp = np.asarray(db.read_keypoints(im.image_id), np.float32).reshape(-1, 6)
+            de = np.asarray(db.read_descriptors(im.image_id).data, np.uint8).reshape(-1, 128)
+            cam = cameras[im.camera_id]
+            if len(keep[n]) < REVISIT_MIN_REPEATED:   # few repeat (plain walls): the frame's every feature
+                keep[n] = np.arange(len(kp))
+            k = keep[n]
+            features[n] = _npz(kind=np.array(_FEATURES), name=np.array(n), width=np.array(cam.width),
+                               height=np.array(cam.height), keypoints=kp[k], descriptors=de[k],
+                               cpu_seconds=np.array(0.0), first_octave=np.array(0))
+    finally:
+        db.close()
+    m = _load(match([p for p in pairs if p[0] in features and p[1] in features], image_dir, features, work, params),
+              _MATCHES, "revisit matches")
+    for k in range(int(m["pairs"])):
+        a, b = map(str, m[f"p{k}_names"])
+        for key in (f"p{k}_matches", f"p{k}_inliers"):
+            if key in m:
+                x = m[key].astype(np.int64).reshape(-1, 2)
+                m[key] = np.stack([keep[a][x[:, 0]], keep[b][x[:, 1]]], 1).astype(np.uint32)
+    return _npz(**m), int(round(np.mean([len(keep[n]) for n in features]))) if features else 0
+
+
 def assemble(db_path: pathlib.Path, image_dir: pathlib.Path, names: list[str], features: dict[str, bytes],
              matches: list[bytes], params: ReconstructParams) -> None:
     """The survey's database from its parts: every frame of `names` with its features, every pair of the match

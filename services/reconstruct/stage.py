@@ -167,6 +167,16 @@ class ReconstructParams:
     # The mapping is the part of a survey's SfM that no added worker shares (#17's scale-out; `revisit_pairs_per_part`
     # shares out the revisit pairs' matching).
     revisit_close: str = "bundle"
+    # The revisit pairs are matched on the features of each frame that its sequential matching verified in at least
+    # this many pairs (inlier matches; `parts.match_repeated`), their indices mapped back to the frame's own: a
+    # feature the walk's neighbouring frames saw again is one a frame of the walk's return can see too, and the
+    # matching's CPU goes with the features matched (COLMAP's matcher is not brute force), inside the survey's one
+    # mapping task, which no added worker shares. Session 33, case-two's first mapping, one core (the training
+    # running niced beside): every feature 7,631 a frame, 37.4 CPU s, 36 of 176 pairs verified, 1.22 cm after the
+    # closure; in 2 pairs 1,322 a frame, 6.5 s, 18 verified, 1.25 cm; in 1 pair 3,947, 15.1 s, 30, 1.27 cm; the
+    # first mapping's tracks alone (540) 2.3 s, 18, 1.48 cm. A frame that repeats fewer than
+    # parts.REVISIT_MIN_REPEATED (plain walls) is matched on every feature. 0: every feature (before session 33).
+    revisit_feature_min_pairs: int = 2
     # ... and only frames that the verified sequential matches join through at least this many pairs: with quadratic
     # overlap (offsets 1, 2, 4, 8 ...) any two frames of a straight stretch that are within the radius (12 steps) are
     # joined by at most three once the offsets up to 8 verify, so a pair that needs more is one the walk brings back,
@@ -273,7 +283,8 @@ _NOT_IN_DIGEST = ("min_points", "min_frame_points", "max_second_model_share", "m
           "work_limit_gb")
 # Settings of the revisit pass only: they do not change the features, sequential matches or first mapping, so they
 # are kept out of that digest (a cached first pass stays valid) and stamp the revisit pass's own folder.
-_REVISIT = ("revisit_radius_steps", "revisit_pairs_per_frame", "revisit_min_hops", "revisit_close")
+_REVISIT = ("revisit_radius_steps", "revisit_pairs_per_frame", "revisit_min_hops", "revisit_close",
+            "revisit_feature_min_pairs")
 # How the mapping is done, not what it is done from: out of the digest (the features and matches stay valid); the
 # first mapping's stamp says which way its models were made (`_mapping_stamp`), so one made another way is mapped again.
 _MAPPING = ("points_after_mapping", "positioning_tracks_per_frame")
@@ -787,6 +798,13 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
             alias, map_dir = _aliases(db, image_dir, folder, names)
             (folder / "pairs.txt").write_text("".join(f"{alias.get(a, a)} {alias.get(b, b)}\n" for a, b in pairs))
             back = {v: k for k, v in alias.items()}
+            if given is None and params.revisit_feature_min_pairs > 0:
+                from .parts import match_repeated
+                t_match = time.process_time()
+                blob, done["features_per_frame"] = match_repeated(work / "database.db", image_dir, pairs,
+                                                                  folder / "scratch", params)
+                done["match_cpu_seconds"] = round(time.process_time() - t_match, 2)
+                given = (pairs, [blob])
             if given is not None:
                 from .parts import write_matches
                 opened = pycolmap.Database.open(str(db))
@@ -796,9 +814,11 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
                 finally:
                     opened.close()
             else:
+                t_match = time.process_time()
                 pycolmap.match_image_pairs(db, matching_options=colmap_matching(params),
                                            pairing_options=pycolmap.ImportedPairingOptions(
                                                match_list_path=str(folder / "pairs.txt")))
+                done["match_cpu_seconds"] = round(time.process_time() - t_match, 2)
             done["verified"] = _verified(db, [(alias.get(a, a), alias.get(b, b)) for a, b in pairs])
             if done["verified"]:
                 closed_by = "remap"
@@ -838,7 +858,8 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
     timings["revisit_seconds"] = time.perf_counter() - t0
     return recs, {"revisit_pairs": done["pairs"], "revisit_pairs_verified": done["verified"],
                   "revisit_used": done["used"],
-                  **{f"revisit_{k}": done[k] for k in ("path_change", "step_change_p95", "closed_by", "bundle_moves")
+                  **{f"revisit_{k}": done[k] for k in ("path_change", "step_change_p95", "closed_by", "bundle_moves",
+                                                       "features_per_frame", "match_cpu_seconds")
                      if k in done}}, source
 
 
