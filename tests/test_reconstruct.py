@@ -800,7 +800,7 @@ def test_revisit_pairs_matched_on_the_features_the_walk_saw_again_close_the_loop
     assert few["revisit_used"] and every["revisit_used"], (few, every)
     assert few["revisit_features_per_frame"] < 0.7 * keypoints, (few["revisit_features_per_frame"], keypoints)
     assert "revisit_features_per_frame" not in every
-    # (this short walk repeats half its features; case-two's loop 17 %, matched in 6.5 CPU s against 37.4)
+    # (this short walk repeats half its features; case-two's loop 19 %, matched in 5.8 CPU s against 39.4)
     assert few["revisit_match_cpu_seconds"] < 0.9 * every["revisit_match_cpu_seconds"], \
         (few["revisit_match_cpu_seconds"], every["revisit_match_cpu_seconds"])
     assert few["revisit_pairs_verified"] >= 10, few

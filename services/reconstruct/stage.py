@@ -170,12 +170,13 @@ class ReconstructParams:
     # The revisit pairs are matched on the features of each frame that its sequential matching verified in at least
     # this many pairs (inlier matches; `parts.match_repeated`), their indices mapped back to the frame's own: a
     # feature the walk's neighbouring frames saw again is one a frame of the walk's return can see too, and the
-    # matching's CPU goes with the features matched (COLMAP's matcher is not brute force), inside the survey's one
-    # mapping task, which no added worker shares. Session 33, case-two's first mapping, one core (the training
-    # running niced beside): every feature 7,631 a frame, 37.4 CPU s, 36 of 176 pairs verified, 1.22 cm after the
-    # closure; in 2 pairs 1,322 a frame, 6.5 s, 18 verified, 1.25 cm; in 1 pair 3,947, 15.1 s, 30, 1.27 cm; the
-    # first mapping's tracks alone (540) 2.3 s, 18, 1.48 cm. A frame that repeats fewer than
-    # parts.REVISIT_MIN_REPEATED (plain walls) is matched on every feature. 0: every feature (before session 33).
+    # matching's CPU goes with the features matched (measured: with the number, not its square), inside the
+    # survey's one mapping task, which no added worker shares. Session 33, case-two's first mapping, one core (the
+    # training running niced beside): every feature 7,631 a frame, 37.4 CPU s, 36 of 176 pairs verified, 1.22 cm
+    # after the closure; in 2 pairs 1,322 a frame, 6.5 s, 18 verified, 1.25 cm; in 1 pair 3,947, 15.1 s, 30, 1.27 cm;
+    # the first mapping's tracks alone (540) 2.3 s, 18, 1.48 cm. A frame that repeats fewer than
+    # parts.REVISIT_MIN_REPEATED (plain walls) is matched on every feature: then case-two 1,465 a frame, 5.8 against
+    # 39.4 s, 26 verified, 1.27 against 1.20 cm (docs/results.md). 0: every feature (before session 33).
     revisit_feature_min_pairs: int = 2
     # ... and only frames that the verified sequential matches join through at least this many pairs: with quadratic
     # overlap (offsets 1, 2, 4, 8 ...) any two frames of a straight stretch that are within the radius (12 steps) are
@@ -751,6 +752,11 @@ def choose_revisits(work: pathlib.Path, names: list[str], recs: dict, params) ->
                          params.revisit_pairs_per_frame, hops, params.revisit_min_hops)
 
 
+def _min_repeated() -> int:
+    from .parts import REVISIT_MIN_REPEATED
+    return REVISIT_MIN_REPEATED
+
+
 def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs: dict, params,
              timings: dict, given: tuple[list[tuple[str, str]], list[bytes]] | None = None
              ) -> tuple[dict, dict, tuple | None]:
@@ -772,7 +778,9 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
     key = json.dumps({"inputs": (work / "inputs.digest").read_text(),
                       **{k: getattr(params, k) for k in _REVISIT + _MAPPING},
                       **({"bundle": [REVISIT_BUNDLE_MAX_CHANGE, REVISIT_BUNDLE_ROUNDS, TRIANGULATION_REFINEMENTS]}
-                         if params.revisit_close == "bundle" else {})}, sort_keys=True)
+                         if params.revisit_close == "bundle" else {}),
+                      **({"repeated": _min_repeated()} if params.revisit_feature_min_pairs > 0 else {})},
+                     sort_keys=True)
     stamp = folder / "done.stamp"
     done = json.loads(stamp.read_text()) if stamp.exists() else {}
     if done.get("key") == key:
@@ -804,6 +812,7 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
                 blob, done["features_per_frame"] = match_repeated(work / "database.db", image_dir, pairs,
                                                                   folder / "scratch", params)
                 done["match_cpu_seconds"] = round(time.process_time() - t_match, 2)
+                shutil.rmtree(folder / "scratch", ignore_errors=True)
                 given = (pairs, [blob])
             if given is not None:
                 from .parts import write_matches
