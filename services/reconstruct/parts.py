@@ -21,8 +21,8 @@ import time
 import cv2
 import numpy as np
 
-from .stage import (ReconstructionError, ReconstructParams, check_settings, colmap_extraction, colmap_matching,
-                    first_octaves, image_size, nadir_mask, opencv_features_of)
+from .stage import (REVISIT_MIN_REPEATED, ReconstructionError, ReconstructParams, check_settings, colmap_extraction,
+                    colmap_matching, first_octaves, image_size, nadir_mask, opencv_features_of)
 
 # inlier matches that make a pair verified (stage._verified's threshold, COLMAP's min_num_inliers default)
 MIN_VERIFIED = 15
@@ -42,6 +42,14 @@ def _npz(**arrays) -> bytes:
     buf = io.BytesIO()
     np.savez(buf, **arrays)
     return buf.getvalue()
+
+
+def _features_part(name: str, size: tuple[int, int], keypoints: np.ndarray, descriptors: np.ndarray,
+                   cpu_seconds: float, first_octave: int) -> bytes:
+    """A frame's features part: its keypoints (N x 6) and descriptors (N x 128 uint8), of a `size` (w, h) frame."""
+    return _npz(kind=np.array(_FEATURES), name=np.array(name), width=np.array(size[0]), height=np.array(size[1]),
+                keypoints=keypoints, descriptors=descriptors, cpu_seconds=np.array(cpu_seconds),
+                first_octave=np.array(first_octave))
 
 
 def _load(blob: bytes, kind: str, what: str) -> dict[str, np.ndarray]:
@@ -110,9 +118,7 @@ def extract(images: list[pathlib.Path], work: pathlib.Path, params: ReconstructP
                     continue
                 kp = np.asarray(db.read_keypoints(ids[p.name]), np.float32)
                 de = np.asarray(db.read_descriptors(ids[p.name]).data, np.uint8)
-                out[p.name] = _npz(kind=np.array(_FEATURES), name=np.array(p.name), width=np.array(size[0]),
-                                   height=np.array(size[1]), keypoints=kp, descriptors=de,
-                                   cpu_seconds=np.array(cpu), first_octave=np.array(first_octave))
+                out[p.name] = _features_part(p.name, size, kp, de, cpu, first_octave)
         finally:
             db.close()
             db_path.unlink(missing_ok=True)
@@ -131,9 +137,7 @@ def _opencv_extract(by_size: dict[tuple[int, int], list[pathlib.Path]], work: pa
             if isinstance(result, ReconstructionError):
                 problems[p.name] = str(result).split(": ", 1)[1]
                 continue
-            out[p.name] = _npz(kind=np.array(_FEATURES), name=np.array(p.name), width=np.array(size[0]),
-                               height=np.array(size[1]), keypoints=result[0], descriptors=result[1],
-                               cpu_seconds=np.array(cpu), first_octave=np.array(-1))
+            out[p.name] = _features_part(p.name, size, result[0], result[1], cpu, -1)
 
 
 def first_octave_of(features: dict[str, bytes]) -> dict[str, int]:
@@ -255,13 +259,6 @@ def match(pairs: list[tuple[str, str]], image_dir: pathlib.Path, features: dict[
     return _npz(**out)
 
 
-# A frame with fewer repeated features than this is matched on all it has in the revisit pass (`match_repeated`):
-# plain walls repeat few (case-two-plain-floor: 185 a frame in 2 pairs or more), too few to verify a revisit pair on
-# (0 of 187 verified, the loop left open at 14.2 cm against 5.3 cm with every feature; session 33), and their
-# frames have few features to match anyway (the whole pass's matching there 7.9 CPU s against case-two's 39).
-REVISIT_MIN_REPEATED = 1000
-
-
 def repeated_features(db, names: list[str], min_pairs: int) -> dict[str, np.ndarray]:
     """The keypoints (sorted indices) of each of `names` that are inlier matches of at least `min_pairs` verified
     pairs (MIN_VERIFIED inliers) in the open database `db`; a frame with none has an empty array."""
@@ -316,9 +313,7 @@ def match_repeated(db_path: pathlib.Path, image_dir: pathlib.Path, pairs: list[t
             if len(keep[n]) < REVISIT_MIN_REPEATED:   # few repeat (plain walls): the frame's every feature
                 keep[n] = np.arange(len(kp))
             k = keep[n]
-            features[n] = _npz(kind=np.array(_FEATURES), name=np.array(n), width=np.array(cam.width),
-                               height=np.array(cam.height), keypoints=kp[k], descriptors=de[k],
-                               cpu_seconds=np.array(0.0), first_octave=np.array(0))
+            features[n] = _features_part(n, (cam.width, cam.height), kp[k], de[k], 0.0, 0)
     finally:
         db.close()
     m = _load(match([p for p in pairs if p[0] in features and p[1] in features], image_dir, features, work, params),

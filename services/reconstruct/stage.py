@@ -175,7 +175,7 @@ class ReconstructParams:
     # training running niced beside): every feature 7,631 a frame, 37.4 CPU s, 36 of 176 pairs verified, 1.22 cm
     # after the closure; in 2 pairs 1,322 a frame, 6.5 s, 18 verified, 1.25 cm; in 1 pair 3,947, 15.1 s, 30, 1.27 cm;
     # the first mapping's tracks alone (540) 2.3 s, 18, 1.48 cm. A frame that repeats fewer than
-    # parts.REVISIT_MIN_REPEATED (plain walls) is matched on every feature: then case-two 1,465 a frame, 5.8 against
+    # REVISIT_MIN_REPEATED (plain walls) is matched on every feature: then case-two 1,465 a frame, 5.8 against
     # 39.4 s, 26 verified, 1.27 against 1.20 cm (docs/results.md). 0: every feature (before session 33).
     revisit_feature_min_pairs: int = 2
     # ... and only frames that the verified sequential matches join through at least this many pairs: with quadratic
@@ -752,11 +752,6 @@ def choose_revisits(work: pathlib.Path, names: list[str], recs: dict, params) ->
                          params.revisit_pairs_per_frame, hops, params.revisit_min_hops)
 
 
-def _min_repeated() -> int:
-    from .parts import REVISIT_MIN_REPEATED
-    return REVISIT_MIN_REPEATED
-
-
 def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs: dict, params,
              timings: dict, given: tuple[list[tuple[str, str]], list[bytes]] | None = None
              ) -> tuple[dict, dict, tuple | None]:
@@ -779,7 +774,7 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
                       **{k: getattr(params, k) for k in _REVISIT + _MAPPING},
                       **({"bundle": [REVISIT_BUNDLE_MAX_CHANGE, REVISIT_BUNDLE_ROUNDS, TRIANGULATION_REFINEMENTS]}
                          if params.revisit_close == "bundle" else {}),
-                      **({"repeated": _min_repeated()} if params.revisit_feature_min_pairs > 0 else {})},
+                      **({"repeated": REVISIT_MIN_REPEATED} if params.revisit_feature_min_pairs > 0 else {})},
                      sort_keys=True)
     stamp = folder / "done.stamp"
     done = json.loads(stamp.read_text()) if stamp.exists() else {}
@@ -872,6 +867,11 @@ def _revisit(work: pathlib.Path, image_dir: pathlib.Path, names: list[str], recs
                      if k in done}}, source
 
 
+# A frame with fewer repeated features than this is matched on all it has in the revisit pass (`parts.match_repeated`):
+# plain walls repeat few (case-two-plain-floor: 185 a frame in 2 pairs or more), too few to verify a revisit pair on
+# (0 of 187 verified, the loop left open at 14.2 cm against 5.3 cm with every feature; session 33), and their
+# frames have few features to match anyway (the whole pass's matching there 7.9 CPU s against case-two's 39).
+REVISIT_MIN_REPEATED = 1000
 # How much the revisit pass may reshape the walk: the RMS change of the camera centres after the best similarity, as
 # a share of the walk's length (case-two-plain-floor closing a metre of drift: 0.65 %), and the 95th percentile of
 # the change of a step between consecutive frames (|log| of the ratio; there 0.08).
